@@ -246,6 +246,12 @@ def project3(x: float, y: float, z: float, A: list, B: list, k: int, lazy_c: flo
                 v0, v1, v2 = e1 * c2 - e2 * c1, e2 * c0 - e0 * c2, e0 * c1 - e1 * c0
                 t0, t1_, t2_ = c1 * d2 - c2 * d1, c2 * d0 - c0 * d2, c0 * d1 - c1 * d0
                 det = c0 * u0 + c1 * u1 + c2 * u2
+                if abs(det) < 1e-12:
+                    # dependent active normals (they span a plane only): the 3-variable dual
+                    # step is undefined; report infeasible so the caller's slack stage (an
+                    # extra variable, always well posed) solves it
+                    return _new_result(QPResult, ((x, y, z), tuple(active), tuple(lam), False,
+                                                  iterations, False))
                 r = ((a0 * u0 + a1 * u1 + a2 * u2) / det, (a0 * v0 + a1 * v1 + a2 * v2) / det,
                      (a0 * t0 + a1 * t1_ + a2 * t2_) / det)
                 w0 = w1 = w2 = 0.0

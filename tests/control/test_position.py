@@ -134,7 +134,7 @@ def test_predictive_controller_never_raises_on_garbage():
     assert out.target.thrust_norm == DEFAULT.position.hover_thrust_norm
 
 
-from hypothesis import given, settings  # noqa: E402
+from hypothesis import example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from offboard.geometry import CylinderZone, PolygonZone  # noqa: E402
@@ -145,6 +145,8 @@ _c = st.floats(-30, 30)
 @settings(max_examples=400, deadline=None)
 @given(st.tuples(_c, _c, _c), st.tuples(*[st.floats(-50, 50)] * 3), st.tuples(_c, _c, _c),
        st.floats(-10, 10), st.sampled_from(["barrier", "one_step"]))
+# found by a random run: three dependent active normals made the 3-row dual step divide by 0
+@example((0.25, -6.0, 26.8125), (-39.0, 0.0, 1.0), (-1.0, -1.0, 0.0), 0.0, "barrier")
 def test_outer_step_always_within_limits(p, v, pd, yaw, mode):
     """Whatever the (finite) state, reference and zone crowding, including inside zones and at
     50 m/s: no exception, valid output, finite unit quaternion, 0.12 <= thrust_norm <= 1 (the
