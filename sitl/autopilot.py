@@ -46,7 +46,9 @@ from offboard.frames import (
     Quat, Vec3, deg_to_rad, q_enu_flu_from_q_ned_frd, quat_normalize, quat_to_euler_zyx,
     wrap_pi, yaw_enu_from_ned,
 )
+from sitl.estimator import Estimator, EstimatorParams
 from sitl.faults import FaultConfig
+from sitl.px4_sih import Px4InnerParams, Px4RateLoop, allocate_quad_x, allocated_torque, rotor_wrench
 from sitl.disturbances import Wind, WindParams, thrust_disturbance_n, torque_disturbance_nm
 from sitl.dynamics import make_dynamics
 from sitl.params import ParamStore
@@ -110,6 +112,8 @@ class SimConfig:
     params: dict = field(default_factory=dict)
     initial_yaw_ned_deg: float = 0.0          # PX4 SITL starts facing north
     faults: FaultConfig | None = None         # sitl.faults: injected faults (None: none)
+    estimator: EstimatorParams | None = None  # sitl.estimator: wire state delay/noise (None: truth)
+    px4_inner: Px4InnerParams = field(default_factory=Px4InnerParams)  # rotor model + px4 controller
 
     def __post_init__(self) -> None:
         if self.attitude_controller not in ("predictive", "px4"):
@@ -162,6 +166,8 @@ class Simulation:
             self._att_params = AttitudeParams(rho_s=cfg.rho_s, inertia_kg_m2=cfg.model.inertia_kg_m2,
                                               torque_max_nm=cfg.model.torque_max_nm)
         self.px4_att = Px4AttitudeParams()
+        self._px4_loop = Px4RateLoop(self.px4_att, cfg.px4_inner, self.dt_s) if cfg.model.has_rotors else None
+        self._rotor_u = [0.0, 0.0, 0.0, 0.0]
         self.t_s = 0.0
         self._n_steps = 0  # sim time = steps * dt (no accumulated rounding in time_boot_ms)
         self.statustexts: list[tuple[int, str]] = []
@@ -207,6 +213,28 @@ class Simulation:
         #: called with this Simulation after every inner-loop step (recorders, plots); None = off
         self.after_inner_step = None
         self.state = self.dyn.state()
+        self.estimator = Estimator(cfg.estimator, self.dt_s, cfg.seed) if cfg.estimator is not None else None
+        if self.estimator is not None:
+            self.estimator.reset(self.state)
+
+    @property
+    def wire_state(self):
+        """The state the MAVLink telemetry reports: the estimate (sitl.estimator), or the truth."""
+        return self.state if self.estimator is None else self.estimator.estimate()
+
+    @property
+    def rotor_commands(self) -> tuple[float, float, float, float]:
+        """Rotor model: the lagged rotor commands u_i in [0, 1] (PX4 numbering); zeros otherwise."""
+        u = self._rotor_u
+        return (u[0], u[1], u[2], u[3])
+
+    def set_plant_state(self, p_enu_m: Vec3, v_enu_m_s: Vec3, q_enu_flu: Quat, omega_flu_rad_s: Vec3) -> None:
+        """Put the plant in the given (airborne) state; the estimate restarts there. Controller
+        memory (integrators, rotor lag) is kept. For replays and tests, not for flight."""
+        self.dyn.set_state(p_enu_m, v_enu_m_s, q_enu_flu, omega_flu_rad_s)
+        self.state = self.dyn.state()
+        if self.estimator is not None:
+            self.estimator.reset(self.state)
 
     # ------------------------------------------------------------------ bookkeeping
     def count(self, what: str) -> None:
@@ -618,30 +646,46 @@ class Simulation:
             b = fc.gyro_bias(self.t_s)
             if b is not None:
                 self.omega_meas = om = (om[0] + b[0], om[1] + b[1], om[2] + b[2])
-        if not self.armed:
-            f_cmd = 0.0
-            tau = (0.0, 0.0, 0.0)
+        if self._px4_loop is not None:
+            f, tx, ty, tz = self._rotor_step(s, om, dt)
         else:
-            f_cmd = self._thrust_sp * m.thrust_max_n
-            tau = self._attitude_control(s, om, dt)
-        self.torque_cmd = tau
-        # motor lag
-        if m.motor_tau_s > 0.0:
-            a = 1.0 - math.exp(-dt / m.motor_tau_s)
-            self._f_act += (f_cmd - self._f_act) * a
-            ta = self._tau_act
-            self._tau_act = (ta[0] + (tau[0] - ta[0]) * a, ta[1] + (tau[1] - ta[1]) * a, ta[2] + (tau[2] - ta[2]) * a)
-            f, tq = self._f_act, self._tau_act
-        else:
-            f, tq = f_cmd, tau
-        tx, ty, tz = tq
+            if not self.armed:
+                f_cmd = 0.0
+                tau = (0.0, 0.0, 0.0)
+            else:
+                f_cmd = self._thrust_sp * m.thrust_max_n
+                tau = self._attitude_control(s, om, dt)
+            self.torque_cmd = tau
+            # motor lag
+            if m.motor_tau_s > 0.0:
+                a = 1.0 - math.exp(-dt / m.motor_tau_s)
+                self._f_act += (f_cmd - self._f_act) * a
+                ta = self._tau_act
+                self._tau_act = (ta[0] + (tau[0] - ta[0]) * a, ta[1] + (tau[1] - ta[1]) * a,
+                                 ta[2] + (tau[2] - ta[2]) * a)
+                f, tq = self._f_act, self._tau_act
+            else:
+                f, tq = f_cmd, tau
+            tx, ty, tz = tq
+        kw = m.angular_damping_nm_per_rad_s
+        if kw > 0.0:  # SIH angular damper -k omega (true body rates)
+            w = s.omega_flu_rad_s
+            tx, ty, tz = tx - kw * w[0], ty - kw * w[1], tz - kw * w[2]
         if self.cfg.disturbances and self.armed:
             t = self.t_s
             f = f + thrust_disturbance_n(t)
             d = torque_disturbance_nm(t)
             tx, ty, tz = tx + d[0], ty + d[1], tz + d[2]
         fx = fy = fz = 0.0
-        if self.wind is not None:
+        kv = m.drag_n_per_m_s
+        if kv > 0.0:  # SIH first-order drag on airspeed, always on (the model's coefficient)
+            v = s.v_enu_m_s
+            if self.wind is not None:
+                w = self.wind.velocity_enu_m_s(dt)
+                fx, fy, fz = -kv * (v[0] - w[0]), -kv * (v[1] - w[1]), -kv * (v[2] - w[2])
+            else:
+                fx, fy, fz = -kv * v[0], -kv * v[1], -kv * v[2]
+        elif self.wind is not None:
             fx, fy, fz = self.wind.force_enu_n(s.v_enu_m_s, dt)
         if fc is not None:
             f = f * fc.thrust_scale(self.t_s)
@@ -652,8 +696,41 @@ class Simulation:
         self._n_steps += 1
         self.t_s = self._n_steps * dt
         self.state = self.dyn.state()
+        if self.estimator is not None:
+            self.estimator.push(self.state)
         if self.after_inner_step is not None:
             self.after_inner_step(self)
+
+    def _rotor_step(self, s, om: Vec3, dt: float) -> tuple[float, float, float, float]:
+        """Rotor model: PX4's inner loop (sitl.px4_sih) -> rotor commands -> SIH rotor lag ->
+        (collective thrust N, FLU torque N m)."""
+        m = self.model
+        loop = self._px4_loop
+        rate_f, acc_f = loop.filter_gyro(om)
+        per = m.rotor_torque_per_unit_nm
+        if not self.armed:
+            u_sp = (0.0, 0.0, 0.0, 0.0)
+            tn = (0.0, 0.0, 0.0)
+            loop.integral = [0.0, 0.0, 0.0]
+        else:
+            if self._rates_sp is None and self.attitude_controller == "predictive":
+                xi_d, xi_d_dot, xi_d_ddot = self._xi_reference()
+                tau = self._attitude_step(s.euler_rad, om, xi_d, xi_d_dot, xi_d_ddot, self._att_params).torque_flu_nm
+                tn = (tau[0] / per[0], tau[1] / per[1], tau[2] / per[2])
+            else:
+                if self._rates_sp is not None:
+                    rate_sp = self._rates_sp
+                else:
+                    rate_sp = px4_attitude_rate_sp(s.q_enu_flu, self._att_sp, self._yaw_rate_sp, self.px4_att)
+                tn = loop.update(rate_f, acc_f, rate_sp, s.on_ground)
+            u_sp = allocate_quad_x(self._thrust_sp, tn[0], tn[1], tn[2])
+            loop.report_allocation(tn, allocated_torque(u_sp))
+        self.torque_cmd = (tn[0] * per[0], tn[1] * per[1], tn[2] * per[2])
+        k = dt / m.motor_tau_s if m.motor_tau_s > dt else 1.0  # SIH: u += dt / SIH_T_TAU (u_sp - u)
+        u = self._rotor_u
+        for i in range(4):
+            u[i] += k * (u_sp[i] - u[i])
+        return rotor_wrench(u, m.rotor_thrust_max_n, m.arm_length_m, m.rotor_yaw_torque_max_nm)
 
     def _attitude_control(self, s, om: Vec3, dt: float) -> Vec3:
         m = self.model

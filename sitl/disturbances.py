@@ -44,14 +44,18 @@ class Wind:
         self._rng = random.Random(seed ^ 0x5A5A5A)
         self._g = [0.0, 0.0, 0.0]
 
-    def force_enu_n(self, v_enu: Vec3, dt_s: float) -> Vec3:
+    def velocity_enu_m_s(self, dt_s: float) -> Vec3:
+        """Advance the gusts by `dt_s` and return the wind velocity (m/s, ENU)."""
         p = self.p
         if p.gust_sigma_m_s > 0.0:
             phi = math.exp(-dt_s / p.gust_corr_time_s)
             s = p.gust_sigma_m_s * math.sqrt(1.0 - phi * phi)
             for i in range(3):
                 self._g[i] = phi * self._g[i] + self._rng.gauss(0.0, s)
-        c = p.drag_n_per_m_s
-        return (c * (p.mean_enu_m_s[0] + self._g[0] - v_enu[0]),
-                c * (p.mean_enu_m_s[1] + self._g[1] - v_enu[1]),
-                c * (p.mean_enu_m_s[2] + self._g[2] - v_enu[2]))
+        return (p.mean_enu_m_s[0] + self._g[0], p.mean_enu_m_s[1] + self._g[1], p.mean_enu_m_s[2] + self._g[2])
+
+    def force_enu_n(self, v_enu: Vec3, dt_s: float) -> Vec3:
+        """Linear drag on airspeed with this wind's own coefficient `drag_n_per_m_s` (N, ENU)."""
+        w = self.velocity_enu_m_s(dt_s)
+        c = self.p.drag_n_per_m_s
+        return (c * (w[0] - v_enu[0]), c * (w[1] - v_enu[1]), c * (w[2] - v_enu[2]))

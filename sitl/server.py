@@ -790,11 +790,11 @@ class Sitl:
         return int(round(lat * 1e7)), int(round(lon * 1e7)), self.cfg.home_alt_m + p_enu[2]
 
     def _cached(self):
-        """NED/FRD views of the current state, computed once per simulated instant:
+        """NED/FRD views of the state on the wire, computed once per simulated instant:
         (q_ned_frd, (roll, pitch, yaw) NED, p_ned, v_ned, omega_frd)."""
         sim = self.sim
         if self._cache_t != sim.t_s:
-            s = sim.state
+            s = sim.wire_state  # the estimate (sitl.estimator) when the profile has one, else truth
             roll, pitch, yaw = s.euler_rad
             # R_ned_frd = Rz(pi/2 - yaw_enu) Ry(-pitch_enu) Rx(roll): see offboard.frames
             yaw_ned = 0.5 * math.pi - yaw

@@ -49,6 +49,10 @@ class Dynamics(Protocol):
              fx: float = 0.0, fy: float = 0.0, fz: float = 0.0) -> None:
         """Advance `dt_s` with thrust, FLU torque (tx, ty, tz) and ENU world force held."""
 
+    def set_state(self, p_enu_m: Vec3, v_enu_m_s: Vec3, q_enu_flu: Quat, omega_flu_rad_s: Vec3) -> None:
+        """Put the vehicle in this state (position/velocity ENU, attitude, FLU body rates); above
+        the ground it is airborne. For replays and tests."""
+
     def state(self) -> PlantState: ...
 
 

@@ -22,7 +22,7 @@ import tempfile
 from importlib import resources
 from pathlib import Path
 
-from offboard.frames import GRAVITY_M_S2, Vec3, euler_zyx_to_quat
+from offboard.frames import GRAVITY_M_S2, Vec3, euler_zyx_to_quat, quat_to_euler_zyx
 from sitl.dynamics import PlantState
 from sitl.vehicle import VehicleModel
 
@@ -126,6 +126,13 @@ class JsbsimDynamics:
 
     def reset(self, p_enu_m: Vec3 = (0.0, 0.0, 0.0), yaw_enu_rad: float = 0.0) -> None:
         """At rest at `p_enu_m`; above the ground the vehicle starts at hover thrust."""
+        self._initialise(p_enu_m, None, (0.0, 0.0, float(yaw_enu_rad)), (0.0, 0.0, 0.0))
+
+    def set_state(self, p_enu_m: Vec3, v_enu_m_s: Vec3, q_enu_flu, omega_flu_rad_s: Vec3) -> None:
+        """Re-initialise JSBSim in this state (ENU position/velocity, attitude, FLU rates)."""
+        self._initialise(p_enu_m, v_enu_m_s, quat_to_euler_zyx(q_enu_flu), omega_flu_rad_s)
+
+    def _initialise(self, p_enu_m, v_enu_m_s, euler_enu_flu, omega_flu) -> None:
         f = self._fdm
         self._origin_en = (float(p_enu_m[0]), float(p_enu_m[1]))
         z0 = max(float(p_enu_m[2]), 0.0)
@@ -133,15 +140,21 @@ class JsbsimDynamics:
         f["ic/long-gc-deg"] = 0.0
         f["ic/terrain-elevation-ft"] = 0.0
         f["ic/h-agl-ft"] = (z0 + self._rest_m) / FT
-        f["ic/u-fps"] = 0.0
-        f["ic/v-fps"] = 0.0
-        f["ic/w-fps"] = 0.0
-        f["ic/p-rad_sec"] = 0.0
-        f["ic/q-rad_sec"] = 0.0
-        f["ic/r-rad_sec"] = 0.0
-        f["ic/phi-rad"] = 0.0
-        f["ic/theta-rad"] = 0.0
-        f["ic/psi-true-rad"] = (0.5 * math.pi - float(yaw_enu_rad)) % (2.0 * math.pi)
+        roll, pitch, yaw = euler_enu_flu
+        if v_enu_m_s is None:  # at rest (the order of the original reset, kept bit-for-bit)
+            f["ic/u-fps"] = 0.0
+            f["ic/v-fps"] = 0.0
+            f["ic/w-fps"] = 0.0
+        f["ic/p-rad_sec"] = float(omega_flu[0])
+        f["ic/q-rad_sec"] = -float(omega_flu[1])
+        f["ic/r-rad_sec"] = -float(omega_flu[2])
+        f["ic/phi-rad"] = float(roll)
+        f["ic/theta-rad"] = -float(pitch)
+        f["ic/psi-true-rad"] = (0.5 * math.pi - float(yaw)) % (2.0 * math.pi)
+        if v_enu_m_s is not None:  # local-frame velocity, after the attitude
+            f["ic/vn-fps"] = float(v_enu_m_s[1]) / FT
+            f["ic/ve-fps"] = float(v_enu_m_s[0]) / FT
+            f["ic/vd-fps"] = -float(v_enu_m_s[2]) / FT
         for name in ("thrust-n", "torque-x-frd-nm", "torque-y-frd-nm", "torque-z-frd-nm",
                      "force-n-ned-n", "force-e-ned-n", "force-d-ned-n"):
             f["fcs/" + name] = 0.0

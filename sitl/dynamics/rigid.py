@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-from offboard.frames import GRAVITY_M_S2, Vec3, euler_zyx_to_quat
+from offboard.frames import GRAVITY_M_S2, Vec3, euler_zyx_to_quat, quat_to_euler_zyx
 from sitl.dynamics import PlantState
 from sitl.vehicle import VehicleModel
 
@@ -41,6 +41,18 @@ class RigidBodyDynamics:
         self._landed = p_enu_m[2] <= 0.0
         if self._landed:
             self._x[2] = 0.0
+
+    def set_state(self, p_enu_m: Vec3, v_enu_m_s: Vec3, q_enu_flu, omega_flu_rad_s: Vec3) -> None:
+        """Put the vehicle in this state (airborne if z > 0; at z <= 0 it is landed at rest)."""
+        phi, theta, psi = quat_to_euler_zyx(q_enu_flu)
+        self._x = [float(p_enu_m[0]), float(p_enu_m[1]), float(p_enu_m[2]),
+                   float(v_enu_m_s[0]), float(v_enu_m_s[1]), float(v_enu_m_s[2]), phi, theta, psi,
+                   float(omega_flu_rad_s[0]), float(omega_flu_rad_s[1]), float(omega_flu_rad_s[2])]
+        self._landed = p_enu_m[2] <= 0.0
+        if self._landed:
+            self._x[2:6] = [0.0, 0.0, 0.0, 0.0]
+            self._x[6] = self._x[7] = 0.0
+            self._x[9:12] = [0.0, 0.0, 0.0]
 
     def _deriv(self, x, f_t, tx, ty, tz, fx, fy, fz):
         m = self._m

@@ -33,8 +33,9 @@ def test_unknown_key_rejected(tmp_path):
     f.write_text("mass = 2.0\n")
     with pytest.raises(ConfigError) as e:
         load_vehicle_model(f)
-    assert str(e.value) == (f"{f}: mass: unknown key (known keys: gear_height_m, hover_thrust, inertia_kg_m2, "
-                            "mass_kg, motor_tau_s, torque_max_nm)")
+    assert str(e.value) == (f"{f}: mass: unknown key (known keys: angular_damping_nm_per_rad_s, arm_length_m, "
+                            "drag_n_per_m_s, gear_height_m, hover_thrust, inertia_kg_m2, "
+                            "mass_kg, motor_tau_s, rotor_thrust_max_n, rotor_yaw_torque_max_nm, torque_max_nm)")
 
 
 @pytest.mark.parametrize("text,msg", [

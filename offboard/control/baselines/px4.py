@@ -10,7 +10,8 @@ Structure and defaults follow PX4's `PositionControl` / `AttitudeControl` / `Rat
   collective thrust in [MPC_THR_MIN, MPC_THR_MAX] with vertical priority (the horizontal part is
   cut first, as PX4 does); attitude = body z along t with the reference heading;
 * attitude: PX4's quaternion law with reduced (tilt-first) attitude and yaw weight MC_YAW_WEIGHT,
-  rate setpoint = 2 sgn(q_e,w) q_e,xyz * MC_*_P, yaw-rate feed-forward, rate limits MC_*RATE_MAX;
+  rate setpoint = 2 sgn(q_e,w) q_e,xyz * (MC_ROLL_P, MC_PITCH_P, MC_YAW_P / MC_YAW_WEIGHT) (PX4's
+  setProportionalGain compensates the weight), yaw-rate feed-forward, rate limits MC_*RATE_MAX;
 * rate PID with PX4's integrator shaping (i_factor) and limit MC_*R_INT_LIM.
 
 The rate loop's output in PX4 is a normalized actuator command (1 = full authority of the
@@ -39,6 +40,16 @@ _DEG = math.pi / 180.0
 # Position / velocity loop
 # ---------------------------------------------------------------------------------------------
 
+#: PositionControl::HOVER_THRUST_MIN / HOVER_THRUST_MAX (setHoverThrust clamps to them).
+_HOVER_THRUST_MIN = 0.05
+_HOVER_THRUST_MAX = 0.9
+#: MulticopterPositionControl::Run constrains the loop's dt to [2 ms, 40 ms].
+_DT_MIN_S = 0.002
+_DT_MAX_S = 0.04
+#: FLT_EPSILON, the corner-case thresholds of ControlMath (single precision in PX4).
+_FLT_EPS = 1.1920929e-07
+
+
 @dataclass(frozen=True, slots=True)
 class Px4PositionParams:
     xy_p: float = 0.95             # MPC_XY_P
@@ -56,105 +67,229 @@ class Px4PositionParams:
     thr_min: float = 0.12          # MPC_THR_MIN
     thr_max: float = 1.0           # MPC_THR_MAX
     thr_hover: float = 0.5         # MPC_THR_HOVER
-    thr_xy_margin: float = 0.3     # MPC_THR_XY_MARG
+    thr_xy_margin: float = 0.3     # MPC_THR_XY_MARG (absolute, normalized thrust units)
+    vel_lp_hz: float = 0.0         # MPC_VEL_LP (0: velocity low pass off)
+    vel_deriv_lp_hz: float = 5.0   # MPC_VELD_LP (low pass on the velocity derivative, D term)
+    acc_decouple: bool = True      # MPC_ACC_DECOUPLE (tilt ignores the vertical acceleration)
 
 
 @dataclass(frozen=True, slots=True)
 class Px4PositionState:
+    """PositionControl's memory plus the velocity filters of MulticopterPositionControl.
+
+    `vel_int_enu` is PX4's `_vel_int` as left by the last update (the vertical clamp to +-g is
+    applied at the start of the next update, as PX4 does); `vel_prev_enu` the (low-passed)
+    velocity of the last update, None before the first; `vel_dot_enu` the low-passed velocity
+    derivative (the D term's input); `acc_sp_enu` / `thr_sp_enu` the last acceleration and
+    thrust setpoints (PX4 publishes them in vehicle_local_position_setpoint)."""
+
     vel_int_enu: Vec3 = (0.0, 0.0, 0.0)      # velocity integrator (m/s^2)
-    vel_prev_enu: Vec3 | None = None         # for the D term (acceleration estimate)
+    vel_prev_enu: Vec3 | None = None         # filtered velocity of the previous update
+    vel_dot_enu: Vec3 = (0.0, 0.0, 0.0)      # filtered velocity derivative (m/s^2)
+    acc_sp_enu: Vec3 = (0.0, 0.0, 0.0)       # last acceleration setpoint (m/s^2)
+    thr_sp_enu: Vec3 = (0.0, 0.0, 0.0)       # last thrust setpoint (normalized)
 
 
 def _clip(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else (hi if x > hi else x)
 
 
+def _finite(x: float) -> bool:
+    return math.isfinite(x)
+
+
+def _add_if_not_nan(sp: float, add: float) -> float:
+    """ControlMath::addIfNotNan: a NaN setpoint takes the addition, a NaN addition is ignored."""
+    if _finite(sp) and _finite(add):
+        return sp + add
+    if not _finite(sp):
+        return add
+    return sp
+
+
+def _hover_thrust(p: Px4PositionParams) -> float:
+    return _clip(p.thr_hover, _HOVER_THRUST_MIN, _HOVER_THRUST_MAX)
+
+
+def _thrust_min(p: Px4PositionParams) -> float:
+    # setThrustLimits: keep a thrust vector long enough to infer the attitude
+    return max(p.thr_min, 10e-4)
+
+
+def _constrain_xy(v0: tuple[float, float], v1: tuple[float, float], vmax: float
+                  ) -> tuple[float, float]:
+    """ControlMath::constrainXY: |v0 + v1| <= vmax, v0 (the position P part) has priority."""
+    sx, sy = v0[0] + v1[0], v0[1] + v1[1]
+    if math.hypot(sx, sy) <= vmax:
+        return (sx, sy)
+    n0 = math.hypot(v0[0], v0[1])
+    if n0 >= vmax:
+        return (v0[0] / n0 * vmax, v0[1] / n0 * vmax)
+    if math.hypot(v1[0] - v0[0], v1[1] - v0[1]) < 0.001:
+        return (v0[0] / n0 * vmax, v0[1] / n0 * vmax)
+    n1 = math.hypot(v1[0], v1[1])
+    if n0 < 0.001:
+        return (v1[0] / n1 * vmax, v1[1] / n1 * vmax)
+    u = (v1[0] / n1, v1[1] / n1)
+    m = u[0] * v0[0] + u[1] * v0[1]
+    c = v0[0] * v0[0] + v0[1] * v0[1] - vmax * vmax
+    s = -m + math.sqrt(m * m - c)
+    return (v0[0] + u[0] * s, v0[1] + u[1] * s)
+
+
 def velocity_setpoint(state: VehicleState, ref: Reference, p: Px4PositionParams) -> Vec3:
-    """P on position plus velocity feed-forward, limited like PX4 (horizontal norm, vertical)."""
-    px, py, pz = state.p_enu_m
-    rx, ry, rz = ref.p_enu_m
-    vx = ref.v_enu_m_s[0] + p.xy_p * (rx - px)
-    vy = ref.v_enu_m_s[1] + p.xy_p * (ry - py)
-    vz = ref.v_enu_m_s[2] + p.z_p * (rz - pz)
-    n = math.hypot(vx, vy)
-    if n > p.xy_vel_max_m_s:
-        vx, vy = vx * p.xy_vel_max_m_s / n, vy * p.xy_vel_max_m_s / n
-    vz = _clip(vz, -p.z_vel_max_dn_m_s, p.z_vel_max_up_m_s)
+    """PositionControl::_positionControl: vel_sp = v_ff + K_p (p_sp - p) (NaN parts have no
+    influence), horizontal norm limited with the position part first (constrainXY), vertical
+    limited to [-MPC_Z_VEL_MAX_DN, MPC_Z_VEL_MAX_UP] (ENU up positive)."""
+    gains = (p.xy_p, p.xy_p, p.z_p)
+    vel_pos = tuple(gains[i] * (ref.p_enu_m[i] - state.p_enu_m[i]) for i in range(3))
+    vel = [_add_if_not_nan(ref.v_enu_m_s[i], vel_pos[i]) for i in range(3)]
+    vel_pos = tuple(x if _finite(x) else 0.0 for x in vel_pos)
+    vx, vy = _constrain_xy((vel_pos[0], vel_pos[1]), (vel[0] - vel_pos[0], vel[1] - vel_pos[1]),
+                           p.xy_vel_max_m_s)
+    vz = _clip(vel[2], -p.z_vel_max_dn_m_s, p.z_vel_max_up_m_s)
     return (vx, vy, vz)
+
+
+def _limit_tilt(bz: Vec3, max_angle_rad: float) -> Vec3:
+    """ControlMath::limitTilt of the unit vector `bz` against world up (ENU; in PX4's NED the
+    body z and world down, the same angle)."""
+    dot = _clip(bz[2], -1.0, 1.0)
+    angle = min(math.acos(dot), max_angle_rad)
+    rx, ry, rz = bz[0], bz[1], bz[2] - dot
+    nsq = rx * rx + ry * ry + rz * rz
+    if nsq < _FLT_EPS:
+        # exactly parallel: PX4 sets the NED x (north) of the rejection to 1; for the FRD z
+        # pointing up (FLU z down, ENU) that tilts the FLU z towards south
+        rx, ry, rz = 0.0, -1.0, 0.0
+        nsq = rx * rx + ry * ry + rz * rz
+        if nsq < _FLT_EPS:  # pragma: no cover - unreachable
+            return (0.0, 0.0, 1.0)
+    n = math.sqrt(nsq)
+    ca, sa = math.cos(angle), math.sin(angle)
+    return (sa * rx / n, sa * ry / n, ca + sa * rz / n)
+
+
+def _acceleration_control(acc_sp_enu: Vec3, p: Px4PositionParams) -> Vec3:
+    """PositionControl::_accelerationControl: the unsaturated thrust setpoint (ENU, normalized).
+
+    body z (FLU, up) = normalize(a_x, a_y, g [+ a_z unless MPC_ACC_DECOUPLE]), tilt-limited;
+    collective = max(t_h (a_z + g) / g / bz_z, MPC_THR_MIN); thrust = collective * body z."""
+    ax, ay, az = acc_sp_enu
+    h = _hover_thrust(p)
+    z_sf = GRAVITY_M_S2 if p.acc_decouple else GRAVITY_M_S2 + az
+    n = math.sqrt(ax * ax + ay * ay + z_sf * z_sf)
+    if not n > 0.0:
+        return (math.nan, math.nan, math.nan)  # PX4: normalized() of 0 -> NaN -> update invalid
+    bz = (ax / n, ay / n, z_sf / n)
+    bz = _limit_tilt(bz, p.tilt_max_rad)
+    thrust_up = (az + GRAVITY_M_S2) * (h / GRAVITY_M_S2)   # = -thrust_ned_z
+    collective = max(thrust_up / bz[2], _thrust_min(p))    # PX4: min(thrust_ned_z / cos, -min)
+    return (bz[0] * collective, bz[1] * collective, bz[2] * collective)
+
+
+def _saturate_thrust(thr: Vec3, p: Px4PositionParams) -> Vec3:
+    """The vertical-priority saturation of PositionControl::_velocityControl: the vertical part
+    may use all of MPC_THR_MAX but min(|t_xy|, MPC_THR_XY_MARG), the horizontal part the rest."""
+    tx, ty, tz = thr
+    txy = math.hypot(tx, ty)
+    tmax_sq = p.thr_max * p.thr_max
+    allocated_xy = min(txy, p.thr_xy_margin)
+    tz = min(tz, math.sqrt(max(tmax_sq - allocated_xy * allocated_xy, 0.0)))
+    xy_sq = tmax_sq - tz * tz
+    xy_max = math.sqrt(xy_sq) if xy_sq > 0.0 else 0.0
+    if txy > xy_max:
+        tx, ty = tx / txy * xy_max, ty / txy * xy_max
+    return (tx, ty, tz)
+
+
+def thrust_and_attitude(acc_sp_enu: Vec3, yaw_enu_rad: float, p: Px4PositionParams
+                        ) -> tuple[Vec3, Quat]:
+    """Acceleration setpoint -> normalized thrust vector (PX4's _accelerationControl, then its
+    vertical-priority saturation) and the attitude with body z along it and heading
+    `yaw_enu_rad` (thrustToAttitude). Thrust magnitude = |thrust vector|."""
+    thr = _saturate_thrust(_acceleration_control(acc_sp_enu, p), p)
+    return thr, attitude_from_thrust_dir(thr, yaw_enu_rad)
+
+
+def _lp_alpha(cutoff_hz: float, dt_s: float, alpha_invalid: float) -> float:
+    """AlphaFilter::setCutoffFreq(1/dt, f_c): alpha = dt / (dt + 1 / (2 pi f_c)); 0 disables the
+    filter (alpha 1); an invalid cutoff (>= Nyquist) leaves PX4's alpha unchanged, here
+    `alpha_invalid`."""
+    if cutoff_hz <= 0.0:
+        return 1.0
+    if cutoff_hz >= 0.5 / dt_s:
+        return alpha_invalid
+    return dt_s / (dt_s + 1.0 / (2.0 * math.pi * cutoff_hz))
 
 
 def velocity_control(state: VehicleState, vel_sp: Vec3, acc_ff: Vec3, yaw_enu_rad: float,
                      p: Px4PositionParams, s: Px4PositionState, dt_s: float
                      ) -> tuple[AttitudeTarget, Vec3, Px4PositionState]:
-    """Velocity PID -> thrust vector -> (attitude target, normalized thrust vector, new state)."""
-    v = state.v_enu_m_s
-    ex, ey, ez = vel_sp[0] - v[0], vel_sp[1] - v[1], vel_sp[2] - v[2]
-    if s.vel_prev_enu is None or dt_s <= 0.0:
-        dvx = dvy = dvz = 0.0
-    else:
-        dvx = (v[0] - s.vel_prev_enu[0]) / dt_s
-        dvy = (v[1] - s.vel_prev_enu[1]) / dt_s
-        dvz = (v[2] - s.vel_prev_enu[2]) / dt_s
-    ix, iy, iz = s.vel_int_enu
-    ax = acc_ff[0] + p.xy_vel_p * ex + ix - p.xy_vel_d * dvx
-    ay = acc_ff[1] + p.xy_vel_p * ey + iy - p.xy_vel_d * dvy
-    az = acc_ff[2] + p.z_vel_p * ez + iz - p.z_vel_d * dvz
-    thr_vec, q = thrust_and_attitude((ax, ay, az), yaw_enu_rad, p)
-    # vertical anti-windup: stop integrating when the thrust saturates in the error's direction
-    tz = thr_vec[2]
-    t_norm = math.sqrt(thr_vec[0] ** 2 + thr_vec[1] ** 2 + tz * tz)
-    if (t_norm >= p.thr_max - 1e-6 and ez > 0.0) or (tz <= p.thr_min + 1e-6 and ez < 0.0):
-        ez_i = 0.0
-    else:
-        ez_i = ez
-    # horizontal tracking anti-windup (PX4: arw_gain = 2 / P): use the acceleration produced
-    g_over_h = GRAVITY_M_S2 / p.thr_hover
-    ax_prod = thr_vec[0] * g_over_h
-    ay_prod = thr_vec[1] * g_over_h
-    arw = 2.0 / p.xy_vel_p
-    ex_i = ex - arw * (ax - ax_prod)
-    ey_i = ey - arw * (ay - ay_prod)
-    new_int = (ix + p.xy_vel_i * ex_i * dt_s, iy + p.xy_vel_i * ey_i * dt_s,
-               _clip(iz + p.z_vel_i * ez_i * dt_s, -GRAVITY_M_S2, GRAVITY_M_S2))
-    thrust = t_norm
-    return AttitudeTarget(q, thrust), thr_vec, Px4PositionState(new_int, tuple(v))
+    """PositionControl::_velocityControl (+ _accelerationControl, thrustToAttitude) with the
+    velocity filters of MulticopterPositionControl::set_vehicle_states.
 
-
-def thrust_and_attitude(acc_sp_enu: Vec3, yaw_enu_rad: float, p: Px4PositionParams
-                        ) -> tuple[Vec3, Quat]:
-    """Acceleration setpoint -> normalized thrust vector (tilt and magnitude limited, vertical
-    first) and the attitude with body z along it and heading `yaw_enu_rad`."""
-    ax, ay, az = acc_sp_enu
-    k = p.thr_hover / GRAVITY_M_S2
-    tz = (az + GRAVITY_M_S2) * k
-    tz = _clip(tz, p.thr_min, p.thr_max)
-    tx, ty = ax * k, ay * k
-    # tilt limit
-    txy = math.hypot(tx, ty)
-    max_xy_tilt = tz * math.tan(p.tilt_max_rad)
-    if txy > max_xy_tilt:
-        tx, ty, txy = tx * max_xy_tilt / txy, ty * max_xy_tilt / txy, max_xy_tilt
-    # magnitude: vertical priority, keeping a horizontal margin (PX4 MPC_THR_XY_MARG)
-    allocated_xy = min(txy, p.thr_xy_margin * p.thr_max)
-    tz = min(tz, math.sqrt(max(p.thr_max ** 2 - allocated_xy ** 2, 0.0)))
-    xy_room = math.sqrt(max(p.thr_max ** 2 - tz * tz, 0.0))
-    if txy > xy_room:
-        tx, ty = tx * xy_room / txy, ty * xy_room / txy
-    thr = (tx, ty, tz)
-    return thr, attitude_from_thrust_dir(thr, yaw_enu_rad)
+    Returns (attitude target, normalized thrust vector ENU, new state)."""
+    dt = dt_s if _finite(dt_s) else _DT_MIN_S
+    dt = _clip(dt, _DT_MIN_S, _DT_MAX_S)
+    # velocity low pass (MPC_VEL_LP) and the low-passed derivative (MPC_VELD_LP) for the D term
+    v_raw = tuple(float(x) for x in state.v_enu_m_s)
+    if s.vel_prev_enu is None:
+        # first update: the filters taken as settled on the current velocity (PX4 runs them
+        # continuously, whatever the mode), so no derivative spike
+        v = v_raw
+        vel_dot = (0.0, 0.0, 0.0)
+    else:
+        a_v = _lp_alpha(p.vel_lp_hz, dt, 1.0)
+        v = tuple(s.vel_prev_enu[i] + a_v * (v_raw[i] - s.vel_prev_enu[i]) for i in range(3))
+        a_d = _lp_alpha(p.vel_deriv_lp_hz, dt, 0.0)
+        vel_dot = tuple(s.vel_dot_enu[i] + a_d * ((v[i] - s.vel_prev_enu[i]) / dt - s.vel_dot_enu[i])
+                        for i in range(3))
+    kp = (p.xy_vel_p, p.xy_vel_p, p.z_vel_p)
+    ki = (p.xy_vel_i, p.xy_vel_i, p.z_vel_i)
+    kd = (p.xy_vel_d, p.xy_vel_d, p.z_vel_d)
+    # vertical integrator constrained to +-g before use
+    vi = (s.vel_int_enu[0], s.vel_int_enu[1], _clip(s.vel_int_enu[2], -GRAVITY_M_S2, GRAVITY_M_S2))
+    err = [vel_sp[i] - v[i] for i in range(3)]
+    acc_pid = [kp[i] * err[i] + vi[i] - kd[i] * vel_dot[i] for i in range(3)]
+    acc_sp = tuple(_add_if_not_nan(acc_ff[i], acc_pid[i]) for i in range(3))
+    thr = _acceleration_control(acc_sp, p)
+    # vertical anti-windup (before the saturation): no integration further into a thrust limit
+    if (thr[2] <= _thrust_min(p) and err[2] <= 0.0) or (thr[2] >= p.thr_max and err[2] >= 0.0):
+        err[2] = 0.0
+    thr = _saturate_thrust(thr, p)
+    # horizontal tracking anti-windup (Rundqwist), only while the output is saturated
+    g_over_h = GRAVITY_M_S2 / _hover_thrust(p)
+    prod_x, prod_y = thr[0] * g_over_h, thr[1] * g_over_h
+    if acc_sp[0] * acc_sp[0] + acc_sp[1] * acc_sp[1] > prod_x * prod_x + prod_y * prod_y:
+        arw = 2.0 / p.xy_vel_p
+        err[0] -= arw * (acc_sp[0] - prod_x)
+        err[1] -= arw * (acc_sp[1] - prod_y)
+    err = [e if _finite(e) else 0.0 for e in err]
+    new_int = (vi[0] + err[0] * ki[0] * dt, vi[1] + err[1] * ki[1] * dt, vi[2] + err[2] * ki[2] * dt)
+    q = attitude_from_thrust_dir(thr, yaw_enu_rad)
+    thrust = math.sqrt(thr[0] ** 2 + thr[1] ** 2 + thr[2] ** 2)
+    return (AttitudeTarget(q, thrust), thr,
+            Px4PositionState(new_int, v, vel_dot, acc_sp, thr))
 
 
 def attitude_from_thrust_dir(t_enu: Vec3, yaw_enu_rad: float) -> Quat:
     """q_enu_flu with body z along `t_enu` and body x's horizontal heading `yaw_enu_rad`
-    (PX4's bodyzToAttitude)."""
-    n = math.sqrt(t_enu[0] ** 2 + t_enu[1] ** 2 + t_enu[2] ** 2)
-    if n < 1e-9:
-        bz = (0.0, 0.0, 1.0)
-    else:
-        bz = (t_enu[0] / n, t_enu[1] / n, t_enu[2] / n)
+    (PX4's bodyzToAttitude, with its zero-vector, inverted and horizontal-thrust cases)."""
+    nsq = t_enu[0] ** 2 + t_enu[1] ** 2 + t_enu[2] ** 2
+    if nsq < _FLT_EPS:
+        # PX4 sets the NED z of body z (FRD) to 1, i.e. the ENU z of the FLU z axis to 1
+        t_enu = (t_enu[0], t_enu[1], 1.0)
+        nsq = t_enu[0] ** 2 + t_enu[1] ** 2 + 1.0
+    n = math.sqrt(nsq)
+    bz = (t_enu[0] / n, t_enu[1] / n, t_enu[2] / n)
     # y_C = heading's left vector in the horizontal plane
     yc = (-math.sin(yaw_enu_rad), math.cos(yaw_enu_rad), 0.0)
     bx = (yc[1] * bz[2] - yc[2] * bz[1], yc[2] * bz[0] - yc[0] * bz[2], yc[0] * bz[1] - yc[1] * bz[0])
+    if bz[2] < 0.0:
+        bx = (-bx[0], -bx[1], -bx[2])  # keep the nose to the front while inverted
+    if abs(bz[2]) < 0.000001:
+        bx = (0.0, 0.0, -1.0)          # thrust horizontal: PX4 sets body x down (NED z = 1)
     nx = math.sqrt(bx[0] ** 2 + bx[1] ** 2 + bx[2] ** 2)
     bx = (bx[0] / nx, bx[1] / nx, bx[2] / nx)
     by = (bz[1] * bx[2] - bz[2] * bx[1], bz[2] * bx[0] - bz[0] * bx[2], bz[0] * bx[1] - bz[1] * bx[0])
@@ -165,7 +300,8 @@ def attitude_from_thrust_dir(t_enu: Vec3, yaw_enu_rad: float) -> Quat:
 
 def px4_position_step(state: VehicleState, ref: Reference, p: Px4PositionParams,
                       s: Px4PositionState, dt_s: float) -> tuple[AttitudeTarget, Px4PositionState]:
-    """One PX4-style outer step: position P, velocity PID, thrust/attitude with limits."""
+    """One PositionControl::update: position P (+ velocity feed-forward) -> velocity PID (+
+    acceleration feed-forward) -> thrust/attitude with PX4's limits."""
     vel_sp = velocity_setpoint(state, ref, p)
     att, _, s2 = velocity_control(state, vel_sp, ref.a_enu_m_s2, ref.yaw_enu_rad, p, s, dt_s)
     return att, s2
@@ -220,13 +356,16 @@ def px4_attitude_rate_sp(q_enu_flu: Quat, q_sp_enu_flu: Quat, yaw_rate_sp_rad_s:
         q_mix = (-q_mix[0], -q_mix[1], -q_mix[2], -q_mix[3])
     mw = _clip(q_mix[0], -1.0, 1.0)
     mz = _clip(q_mix[3], -1.0, 1.0)
-    qd = quat_multiply(qd_red, (math.cos(p.yaw_weight * math.acos(mw)), 0.0, 0.0,
-                                math.sin(p.yaw_weight * math.asin(mz))))
+    yw = _clip(p.yaw_weight, 0.0, 1.0)
+    qd = quat_multiply(qd_red, (math.cos(yw * math.acos(mw)), 0.0, 0.0, math.sin(yw * math.asin(mz))))
     qe = quat_multiply(quat_conjugate(q), qd)
     sgn = 2.0 if qe[0] >= 0.0 else -2.0
     rx = sgn * qe[1] * p.roll_p
     ry = sgn * qe[2] * p.pitch_p
-    rz = sgn * qe[3] * p.yaw_p
+    # PX4 setProportionalGain: the yaw gain is divided by the yaw weight, which compensates the
+    # weight's rescaling of the yaw error (so MC_YAW_P is the small-error yaw gain)
+    yaw_w = _clip(p.yaw_weight, 0.0, 1.0)
+    rz = sgn * qe[3] * (p.yaw_p / yaw_w if yaw_w > 1e-4 else p.yaw_p)
     if yaw_rate_sp_rad_s != 0.0:
         zb = quat_rotate(quat_conjugate(q), (0.0, 0.0, 1.0))
         rx += zb[0] * yaw_rate_sp_rad_s
