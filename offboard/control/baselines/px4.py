@@ -3,16 +3,50 @@
 Structure and defaults follow PX4's `PositionControl` / `AttitudeControl` / `RateControl`
 (PX4 v1.14+ parameter defaults, noted per field):
 
-* position P -> velocity setpoint (limited: MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN) + feed-forward;
-* velocity PID -> acceleration setpoint, integrator with vertical anti-windup when the thrust
-  saturates and horizontal tracking anti-windup;
-* acceleration -> thrust vector t = (a + g e3) * t_hover / g, tilt limited to MPC_TILTMAX_AIR,
-  collective thrust in [MPC_THR_MIN, MPC_THR_MAX] with vertical priority (the horizontal part is
-  cut first, as PX4 does); attitude = body z along t with the reference heading;
+* position / velocity / acceleration: exactly `PositionControl::update` (see "Position loop"
+  below);
 * attitude: PX4's quaternion law with reduced (tilt-first) attitude and yaw weight MC_YAW_WEIGHT,
   rate setpoint = 2 sgn(q_e,w) q_e,xyz * (MC_ROLL_P, MC_PITCH_P, MC_YAW_P / MC_YAW_WEIGHT) (PX4's
   setProportionalGain compensates the weight), yaw-rate feed-forward, rate limits MC_*RATE_MAX;
 * rate PID with PX4's integrator shaping (i_factor) and limit MC_*R_INT_LIM.
+
+Position loop (checked against PX4 main, src/modules/mc_pos_control: PositionControl.cpp,
+ControlMath.cpp, MulticopterPositionControl.cpp and the *_params.c defaults). PX4 works in NED
+with the FRD body z; here the same equations in ENU with the FLU body z (z_enu = -z_ned, the
+thrust's upward part t_z = -thr_sp_ned(2), body z FLU = -body z FRD):
+
+* `_positionControl`: vel_sp = v_ff + K_p (p_sp - p), a NaN setpoint part has no influence
+  (addIfNotNan); horizontal norm <= MPC_XY_VEL_MAX with the position part kept first and the
+  feed-forward shortened (constrainXY); v_z in [-MPC_Z_VEL_MAX_DN, MPC_Z_VEL_MAX_UP].
+* `_velocityControl`: the vertical integrator is clamped to +-g *before* use; acc_sp = a_ff +
+  (K_p e + vel_int - K_d vel_dot) (feed-forward added unfiltered, a NaN part means "PID only");
+  `_accelerationControl`; vertical anti-windup on the *unsaturated* thrust (no integration when
+  t_z <= MPC_THR_MIN and e_z <= 0, or t_z >= MPC_THR_MAX and e_z >= 0); the vertical-priority
+  saturation (t_z <= sqrt(MPC_THR_MAX^2 - min(|t_xy|, MPC_THR_XY_MARG)^2), MPC_THR_XY_MARG an
+  absolute thrust, then |t_xy| <= sqrt(MPC_THR_MAX^2 - t_z^2)); horizontal tracking anti-windup
+  e_xy -= (2 / MPC_XY_VEL_P_ACC) (acc_sp_xy - t_xy g / t_h) only while |acc_sp_xy| exceeds the
+  produced horizontal acceleration; vel_int += K_i e dt.
+* `_accelerationControl`: body z = normalize(a_x, a_y, g) (MPC_ACC_DECOUPLE = 1, the default:
+  the vertical acceleration does not change the tilt; 0 uses g + a_z), then `limitTilt` to
+  MPC_TILTMAX_AIR; collective = max(t_h (a_z + g) / g / body_z_z, MPC_THR_MIN); thrust =
+  collective * body z. So a feed-forward a_ff at zero error gives the thrust t_h/g *
+  (a_x (a_z+g)/g, a_y (a_z+g)/g, a_z + g), not (a + g e3) t_h / g, unless a_z = 0.
+* thrustToAttitude / bodyzToAttitude: body z along the thrust, body x from the heading (with
+  PX4's zero-vector, inverted and horizontal-thrust cases); collective = |thrust|.
+* PositionControl's own clamps: t_h (MPC_THR_HOVER) to [0.05, 0.9], MPC_THR_MIN to >= 0.001.
+* From MulticopterPositionControl: dt constrained to [0.002, 0.04] s; the D term's vel_dot is
+  its low-passed velocity derivative, AlphaFilter with MPC_VELD_LP = 5 Hz on (v_k - v_k-1)/dt of
+  the (MPC_VEL_LP = 0, unfiltered) velocity, alpha = dt / (dt + 1 / (2 pi f_c)); a cutoff at or
+  above Nyquist leaves PX4's alpha at its last value (here: 0, the boot value).
+
+Deviations: float64, not float32 (and acos clamped to [-1, 1], where float32 PX4 could see NaN);
+the filters' alpha uses this step's dt (PX4: the running mean sample interval); on the first
+update (`vel_prev_enu` None) the filters are taken as settled on the current velocity (PX4's
+run continuously across modes; they start at zero only at boot), so vel_dot = 0; not modelled
+here: the velocity notch filter (MPC_VEL_NF_FRQ, off by default), updateHoverThrust's
+integrator transfer (the hover thrust estimator), the takeoff ramp / landed integrator reset,
+the tilt-limit slew rate and the failsafe setpoint of the input-validity check (those belong
+to MulticopterPositionControl and are the SITL's modes' business), and a NaN yaw setpoint.
 
 The rate loop's output in PX4 is a normalized actuator command (1 = full authority of the
 airframe it was tuned for). Here it is an angular acceleration: torque = J * k_accel * u, with
