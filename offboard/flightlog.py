@@ -67,6 +67,12 @@ class StepRecord:
     infeasible: int
     latency_us: float
     step_us: float
+    # the offset-free law's observer (empty cells for a controller without one): modelled
+    # disturbance acceleration D = d_hat - c_hat v (ENU, m/s^2) and the drag estimate (1/s)
+    dist_e_m_s2: float = math.nan
+    dist_n_m_s2: float = math.nan
+    dist_u_m_s2: float = math.nan
+    drag_per_s: float = math.nan
 
 
 COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(StepRecord))

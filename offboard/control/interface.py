@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 from offboard.control.params import ControllerParams
+from offboard.control.offset_free import ObserverState, OffsetFreeLaw
 from offboard.control.position import PositionLaw, PositionParams
 from offboard.control.setpoint import attitude_from_thrust
 from offboard.control.types import AttitudeTarget, Reference, VehicleState
@@ -61,6 +62,10 @@ class Diagnostics:
     clearance_m: float = math.inf
     accel_demand_enu_m_s2: Vec3 = (0.0, 0.0, 0.0)
     valid: bool = True
+    #: the offset-free law's modelled disturbance acceleration D = d_hat - c_hat v (m/s^2) and
+    #: drag estimate c_hat (1/s); NaN for controllers without an observer
+    disturbance_enu_m_s2: Vec3 = (math.nan, math.nan, math.nan)
+    drag_per_s: float = math.nan
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,7 +99,9 @@ class PredictiveController:
     """The paper's continuous predictive position controller with no-fly zones.
 
     `params`: a `ControllerParams` (uses its `.position`) or a `PositionParams`; `zones`: the
-    no-fly zones (ENU). Stateless between calls."""
+    no-fly zones (ENU). With the paper's law (lag_tau_s, delay_s and observer_bandwidth_rad_s
+    all 0) it is stateless between calls; otherwise it runs the offset-free, lag-aware law
+    (`offboard.control.offset_free`), whose observer `reset()` clears."""
 
     def __init__(self, params: ControllerParams | PositionParams, zones: Iterable[Zone] = ()) -> None:
         self.position_params: PositionParams = (
@@ -102,21 +109,43 @@ class PredictiveController:
         if not isinstance(self.position_params, PositionParams):
             raise TypeError("params must be ControllerParams or PositionParams")
         self.zones: tuple[Zone, ...] = tuple(zones)
-        self._law = PositionLaw(self.position_params, self.zones)  # zone constants, once
+        pp = self.position_params
+        self.offset_free = (pp.lag_tau_s > 0.0 or pp.delay_s > 0.0
+                            or pp.observer_bandwidth_rad_s > 0.0 or pp.drag_per_s > 0.0)
+        self._law = PositionLaw(pp, self.zones)  # zone constants, once
+        self._of = OffsetFreeLaw(pp, self.zones) if self.offset_free else None
 
     @property
     def hover_thrust_norm(self) -> float:
         return self.position_params.hover_thrust_norm
 
-    def reset(self) -> None:
-        """Nothing to reset: the law is a pure function of the current sample."""
+    @property
+    def observer(self) -> ObserverState | None:
+        """The offset-free law's estimates (None for the paper's stateless law)."""
+        return None if self._of is None else self._of.observer
+
+    def reset(self, on_ground: bool = False) -> None:
+        """Clear the offset-free law's observer and setpoint history (the paper's law is a pure
+        function of the current sample: nothing to clear). `on_ground`: the flight starts on the
+        ground (the observer holds until lift-off)."""
+        if self._of is not None:
+            self._of.reset(on_ground)
 
     def update(self, state: VehicleState, ref: Reference) -> ControlOutput:
         try:
-            out = self._law.step(state, ref)
-            diag = Diagnostics(out.active, out.multipliers, out.thrust_limited, out.tilt_limited,
-                               out.tilt_relaxed, out.infeasible, out.zone_slack_m_s2,
-                               out.clearance_m, out.accel_demand_enu_m_s2, out.valid)
+            of = self._of
+            if of is None:
+                out = self._law.step(state, ref)
+                diag = Diagnostics(out.active, out.multipliers, out.thrust_limited,
+                                   out.tilt_limited, out.tilt_relaxed, out.infeasible,
+                                   out.zone_slack_m_s2, out.clearance_m,
+                                   out.accel_demand_enu_m_s2, out.valid)
+            else:
+                out, dist = of.step(state, ref)
+                diag = Diagnostics(out.active, out.multipliers, out.thrust_limited,
+                                   out.tilt_limited, out.tilt_relaxed, out.infeasible,
+                                   out.zone_slack_m_s2, out.clearance_m,
+                                   out.accel_demand_enu_m_s2, out.valid, dist, of._c)
             return ControlOutput(AttitudeTarget(out.q_enu_flu, out.thrust_norm),
                                  out.accel_enu_m_s2, diag)
         except Exception:  # noqa: BLE001 - the control loop must never see an exception

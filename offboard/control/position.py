@@ -70,6 +70,25 @@ class PositionParams:
     barrier_omega_rad_s: barrier rate w (k0 = w^2, k1 = 2 w), rad/s.
     zone_margin_m: extra clearance added to every zone, m.
     tilt_facets: number of linear facets of the (inscribed) tilt cone, >= 4.
+    barrier_braking_m_s2: the speed-aware barrier (0 = off: constant barrier_omega_rad_s). The
+        barrier's rate is chosen per zone and step from the approach speed s toward the zone:
+        w = clamp(e * a_b / s, barrier_omega_rad_s, barrier_omega_max_rad_s), the largest rate
+        whose critically damped braking from s peaks at a_b = this value (peak s w / e); slow
+        or tangential passes get the fast rate (no hold-back at a detour's margin), fast
+        approaches the slow one (braking starts early).
+    barrier_omega_max_rad_s: the speed-aware barrier's fastest rate, rad/s.
+
+    The offset-free, lag-aware law (`offboard.control.offset_free`; all 0 = the paper's law):
+    lag_tau_s: time constant of the autopilot's first-order response from commanded to
+        achieved acceleration (attitude + thrust), s; > 0 selects the relative-degree-3 law.
+    delay_s: delay from a telemetry sample's time to the moment a setpoint computed from it
+        starts acting (transport + autopilot dead time), s; predicted across.
+    observer_bandwidth_rad_s: disturbance observer bandwidth (both poles), rad/s; 0 = no
+        observer.
+    disturbance_max_m_s2: bound on the estimated constant disturbance, m/s^2 per axis.
+    drag_per_s: the linear drag coefficient (k/m, 1/s) the law starts from (drag -k/m v).
+    drag_adapt: adaptation gain of the online drag estimate (1/m^2, 0 = fixed at drag_per_s).
+    drag_max_per_s: upper bound of the drag estimate, 1/s (the lower bound is 0).
     """
 
     h_s: float
@@ -81,6 +100,15 @@ class PositionParams:
     barrier_omega_rad_s: float = 1.0
     zone_margin_m: float = 0.0
     tilt_facets: int = 8
+    barrier_braking_m_s2: float = 0.0
+    barrier_omega_max_rad_s: float = 4.0
+    lag_tau_s: float = 0.0
+    delay_s: float = 0.0
+    observer_bandwidth_rad_s: float = 0.0
+    disturbance_max_m_s2: float = 4.0
+    drag_per_s: float = 0.0
+    drag_adapt: float = 0.0
+    drag_max_per_s: float = 3.0
     # derived (not part of init/equality)
     _tilt_rows: tuple = field(init=False, repr=False, compare=False, default=())
     _t_min: float = field(init=False, repr=False, compare=False, default=0.0)
@@ -90,6 +118,7 @@ class PositionParams:
     _sector: float = field(init=False, repr=False, compare=False, default=0.0)
     _limit_a: tuple = field(init=False, repr=False, compare=False, default=())
     _limit_b: tuple = field(init=False, repr=False, compare=False, default=())
+    _barrier_brake: float = field(init=False, repr=False, compare=False, default=0.0)
 
     def __post_init__(self) -> None:
         s = object.__setattr__
@@ -128,6 +157,24 @@ class PositionParams:
                 and 4 <= self.tilt_facets <= 64):
             raise ConfigError("tilt_facets", f"{self.tilt_facets!r} is not an integer in 4..64",
                               "give e.g. 8")
+        for name, unit in (("barrier_braking_m_s2", "m/s^2"), ("lag_tau_s", "s"), ("delay_s", "s"),
+                           ("observer_bandwidth_rad_s", "rad/s"), ("drag_per_s", "1/s"),
+                           ("drag_adapt", "1/m^2")):
+            s(self, name, _nonneg(getattr(self, name), name, unit))
+        for name, unit in (("barrier_omega_max_rad_s", "rad/s"), ("disturbance_max_m_s2", "m/s^2"),
+                           ("drag_max_per_s", "1/s")):
+            s(self, name, positive_float(getattr(self, name), name, unit))
+        if self.barrier_omega_max_rad_s < self.barrier_omega_rad_s:
+            raise ConfigError("barrier_omega_max_rad_s", f"{self.barrier_omega_max_rad_s} is below "
+                              f"barrier_omega_rad_s = {self.barrier_omega_rad_s}",
+                              "the fastest rate must be at least the base rate")
+        if self.drag_per_s > self.drag_max_per_s:
+            raise ConfigError("drag_per_s", f"{self.drag_per_s} is above drag_max_per_s = "
+                              f"{self.drag_max_per_s}", "raise drag_max_per_s or lower drag_per_s")
+        if self.delay_s > 0.5:
+            raise ConfigError("delay_s", f"{self.delay_s} s is not a control-loop delay",
+                              "give the telemetry-to-actuation delay in seconds, e.g. 0.05")
+        s(self, "_barrier_brake", math.e * self.barrier_braking_m_s2)
         g = GRAVITY_M_S2
         s(self, "_t_min", g * tmin / th)
         s(self, "_t_max", g * tmax / th)
@@ -146,6 +193,16 @@ class PositionParams:
         from offboard.control.params import build_dataclass
 
         return build_dataclass(cls, data, prefix)
+
+
+def _nonneg(value: object, name: str, unit: str) -> float:
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ConfigError(name, f"{value!r} is not a number", f"give {unit} >= 0") from None
+    if isinstance(value, bool) or not (math.isfinite(v) and v >= 0.0):
+        raise ConfigError(name, f"{value!r} is not a finite number >= 0", f"give {unit} >= 0 (0 = off)")
+    return v
 
 
 class PositionOutput(NamedTuple):
@@ -246,7 +303,12 @@ def position_step(state: VehicleState, ref: Reference, params: PositionParams,
 
 
 def _invalid(ref: Reference, params: PositionParams) -> PositionOutput:
-    yaw = ref.yaw_enu_rad if isinstance(ref.yaw_enu_rad, float) and math.isfinite(ref.yaw_enu_rad) else 0.0
+    return _invalid_yaw(getattr(ref, "yaw_enu_rad", 0.0), params)
+
+
+def _invalid_yaw(yaw: object, params: PositionParams) -> PositionOutput:
+    """Level hover at the hover thrust, heading `yaw` if usable: the answer to bad input."""
+    yaw = yaw if isinstance(yaw, float) and math.isfinite(yaw) else 0.0
     g = GRAVITY_M_S2
     return PositionOutput((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, g),
                           attitude_from_thrust(0.0, 0.0, g, yaw), params.hover_thrust_norm,
@@ -260,7 +322,6 @@ def _position_step(params: PositionParams, compiled: tuple[tuple, ...],
     three arguments bound). Never raises: bad input gives `_invalid`'s hover command."""
     try:
         h = params.h_s
-        g = GRAVITY_M_S2
         px, py, pz = state.p_enu_m
         vx, vy, vz = state.v_enu_m_s
         pd, vd, ad = ref.p_enu_m, ref.v_enu_m_s, ref.a_enu_m_s2
@@ -272,6 +333,31 @@ def _position_step(params: PositionParams, compiled: tuple[tuple, ...],
         yaw = ref.yaw_enu_rad
         if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(uz) and math.isfinite(yaw)):
             return _invalid(ref, params)
+        return _constrain(params, compiled, row_labels, px, py, pz, vx, vy, vz, ux, uy, uz, yaw,
+                          0.0, 0.0, 0.0)
+    except (ArithmeticError, TypeError, ValueError, IndexError, AttributeError):
+        return _invalid(ref, params)
+
+
+def _constrain(params: PositionParams, compiled: tuple[tuple, ...], row_labels: tuple[str, ...],
+               px: float, py: float, pz: float, vx: float, vy: float, vz: float,
+               ux: float, uy: float, uz: float, yaw: float,
+               dx: float, dy: float, dz: float) -> PositionOutput:
+    """Limits and zones applied to the demand u* = (ux, uy, uz) at position p and velocity v,
+    exactly (see the module docstring), and the attitude/thrust setpoint.
+
+    (dx, dy, dz) is a known acceleration acting on the vehicle besides the commanded one (the
+    offset-free law's disturbance and drag estimate, 0 for the paper's law): the vehicle's
+    acceleration is u + d, so every zone row n^T (u + d) >= b becomes n^T u >= b - n^T d, while
+    the tilt and thrust limits stay on u (they are limits of the thrust vector u + g e3).
+    Finite inputs are the caller's duty; arithmetic trouble gives `_invalid`'s hover command.
+
+    The body is one flat function, with the presaturation, the zone rows and the one-row
+    shortcut inlined: it runs once per control step and `offboard bench` holds it to ~20 us on a
+    2-core machine; splitting it into helpers costs a Python frame each (~0.1-0.3 us)."""
+    try:
+        g = GRAVITY_M_S2
+        h = params.h_s
         demand = (ux, uy, uz)
         t_min, t_max = params._t_min, params._t_max
 
@@ -316,8 +402,10 @@ def _position_step(params: PositionParams, compiled: tuple[tuple, ...],
         clearance = math.inf
         worst = 0.0  # smallest slack n^T u_sat - b over the zone rows, in row iworst
         iworst = -1
-        omega = params.barrier_omega_rad_s
+        omega0 = omega = params.barrier_omega_rad_s
         w2 = omega * omega
+        brake = params._barrier_brake  # e * braking acceleration (0: constant omega)
+        omega_max = params.barrier_omega_max_rad_s
         margin = params.zone_margin_m
         vv = vx * vx + vy * vy + vz * vz
         for c in compiled:
@@ -329,8 +417,14 @@ def _position_step(params: PositionParams, compiled: tuple[tuple, ...],
                 if dist > 1e-9:
                     inv = 1.0 / dist
                     nx, ny, nz = rx * inv, ry * inv, rz * inv
-                    b = -(vv + 2.0 * omega * (rx * vx + ry * vy + rz * vz)
-                          + 0.5 * w2 * (r2 - c[7])) * inv
+                    rv = rx * vx + ry * vy + rz * vz
+                    if brake > 0.0:  # speed-aware rate: peak braking s w / e <= a_brake
+                        sa = -rv * inv  # approach speed
+                        omega = omega_max if sa * omega_max <= brake else brake / sa
+                        if omega < omega0:
+                            omega = omega0
+                        w2 = omega * omega
+                    b = -(vv + 2.0 * omega * rv + 0.5 * w2 * (r2 - c[7])) * inv
                 else:  # at the centre: an infeasible row, the slack stage takes over
                     nx, ny, nz, b = 0.0, 0.0, 1.0, 1e9
                 dd = dist - c[5]
@@ -353,7 +447,13 @@ def _position_step(params: PositionParams, compiled: tuple[tuple, ...],
                 else:
                     dd = dz
                     nx, ny, nz = 0.0, 0.0, sgn
-                b = -2.0 * omega * (nx * vx + ny * vy + nz * vz) - w2 * (dd - margin)
+                nv = nx * vx + ny * vy + nz * vz
+                if brake > 0.0:
+                    omega = omega_max if -nv * omega_max <= brake else -brake / nv
+                    if omega < omega0:
+                        omega = omega0
+                    w2 = omega * omega
+                b = -2.0 * omega * nv - w2 * (dd - margin)
             elif kind == 2:  # barrier polygon prism (horizontal distance, then geometry._combine inlined)
                 s_h, gx, gy = _polygon_sdf2(c[2], px, py)
                 dz = abs(pz - c[3]) - c[4]
@@ -367,11 +467,18 @@ def _position_step(params: PositionParams, compiled: tuple[tuple, ...],
                 else:
                     dd = dz
                     nx, ny, nz = 0.0, 0.0, sgn
-                b = -2.0 * omega * (nx * vx + ny * vy + nz * vz) - w2 * (dd - margin)
+                nv = nx * vx + ny * vy + nz * vz
+                if brake > 0.0:
+                    omega = omega_max if -nv * omega_max <= brake else -brake / nv
+                    if omega < omega0:
+                        omega = omega0
+                    w2 = omega * omega
+                b = -2.0 * omega * nv - w2 * (dd - margin)
             else:  # one_step mode
                 nx, ny, nz, b, d = zone_row(c[2], (px, py, pz), (vx, vy, vz), "one_step", h, omega,
                                             margin)
                 dd = d + margin
+            b -= nx * dx + ny * dy + nz * dz  # the known acceleration d acts on the vehicle too
             s = nx * sx + ny * sy + nz * sz - b
             if s < worst:
                 worst = s
@@ -521,4 +628,4 @@ def _position_step(params: PositionParams, compiled: tuple[tuple, ...],
                                             thrust_limited, tilt_limited, tilt_relaxed, infeasible,
                                             zone_slack, clearance, True))
     except (ArithmeticError, TypeError, ValueError, IndexError, AttributeError):
-        return _invalid(ref, params)
+        return _invalid_yaw(yaw, params)

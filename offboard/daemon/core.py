@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from offboard import frames
+from offboard.control.interface import PredictiveController
 from offboard.control.types import Reference, VehicleState
 from offboard.daemon.plan import FlightPlan, TakeoffSettings
 from offboard.errors import HeartbeatTimeout
@@ -145,6 +146,19 @@ def _control_fields(out: Any) -> tuple[Any, tuple[float, float, float], tuple[st
     u = out.accel_enu_m_s2
     return (out.target, (float(u[0]), float(u[1]), float(u[2])),
             tuple(diag.active_constraints), float(diag.clearance_m), bool(diag.infeasible))
+
+
+_NO_OBSERVER = (math.nan, math.nan, math.nan, math.nan)
+
+
+def _observer_fields(out: Any) -> tuple[float, float, float, float]:
+    """(D_e, D_n, D_u, drag) of the offset-free law's diagnostics, NaN where a controller has
+    no observer (baselines whose diagnostics lack the fields included)."""
+    diag = out.diagnostics
+    d = getattr(diag, "disturbance_enu_m_s2", None)
+    if d is None:
+        return _NO_OBSERVER
+    return (float(d[0]), float(d[1]), float(d[2]), float(getattr(diag, "drag_per_s", math.nan)))
 
 
 class Daemon:
@@ -522,6 +536,13 @@ class Daemon:
                 yaw0 = frames.quat_to_euler_zyx(state.q_enu_flu)[2]
                 self.plan = FlightPlan(self.mission.trajectory, state.p_enu_m, yaw0, state.t_s,
                                        self.opt.takeoff, mission_start_s=self._resume_mission_s)
+                # a new flight: the offset-free law's observer starts from its priors, and holds
+                # until lift-off when the daemon armed the vehicle itself (it is on the ground)
+                reset = getattr(self.controller, "reset", None)
+                if isinstance(self.controller, PredictiveController):
+                    self.controller.reset(on_ground=self.opt.arm and self._resume_mission_s == 0.0)
+                elif reset is not None:
+                    reset()
                 self._event(t_recv, f"flight starts at t = {state.t_s:.3f} s: take-off "
                             f"{self.plan.takeoff_end_s - state.t_s:.2f} s, mission "
                             f"{self.plan.end_s - self.plan.takeoff_end_s:.2f} s")
@@ -539,6 +560,7 @@ class Daemon:
             try:
                 out = self.controller.update(state, ref)
                 target, u, active, clearance, infeasible = _control_fields(out)
+                obs = _observer_fields(out)
                 q_ned_frd = frames.q_ned_frd_from_q_enu_flu(target.q_enu_flu)
                 thrust = float(target.thrust_norm)
                 if not math.isfinite(thrust):
@@ -554,6 +576,7 @@ class Daemon:
             yaw_ned = frames.yaw_ned_from_enu(ref.yaw_enu_rad)
             q_ned_frd = frames.euler_zyx_to_quat(0.0, 0.0, yaw_ned)
             thrust = self.opt.ground_idle_thrust
+            obs = _NO_OBSERVER
         # time_boot_ms of the setpoint = the vehicle time of the sample it answers (PX4 ignores
         # the field; it tells the autopilot, the bundled SITL's lockstep and a log reader exactly
         # which sample each setpoint was computed from)
@@ -571,7 +594,7 @@ class Daemon:
             *state.p_enu_m, *state.v_enu_m_s, *state.q_enu_flu,
             *ref.p_enu_m, *ref.v_enu_m_s, *ref.a_enu_m_s2, ref.yaw_enu_rad,
             *u, *q_ned_frd, thrust, err, clearance, ";".join(active), int(infeasible),
-            latency * 1e6, step_s * 1e6)
+            latency * 1e6, step_s * 1e6, *obs)
         if self.flight_log is not None:
             self.flight_log.write(rec)
         if self.opt.keep_records:
