@@ -16,7 +16,9 @@ PX4-compatible SITL quadrotor over MAVLink/UDP. With no arguments it serves inst
 PX4 SITL: offboard/API link binds 127.0.0.1:14580 and sends to 14540, ground-station link binds
 18570 and sends to 14550 (instance i adds i to every port and uses sysid i+1). Each link latches
 the first client address it hears. Units: SI (m, s, N, N m), angles in rad unless a flag says deg.
-`sitl bench --help` benchmarks the plant in lockstep."""
+`sitl bench --help` benchmarks the plant in lockstep; `sitl replay --help` replays a recorded PX4
+setpoint stream and compares. Plant profile (--profile): px4-sih (default) is PX4's SIH quad-X with
+PX4's inner loop; paper is the paper's idealised 1.5 kg plant with the predictive inner law."""
 
 
 def _params(values: list[str]) -> dict[str, float]:
@@ -42,21 +44,30 @@ def _params(values: list[str]) -> dict[str, float]:
 
 
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
+    from sitl.profiles import DEFAULT_PROFILE, PROFILES
+
     g = p.add_argument_group("plant")
+    g.add_argument("--profile", default=DEFAULT_PROFILE, metavar="|".join(PROFILES),
+                   help="plant profile (default px4-sih): px4-sih = PX4's SIH quad-X (1 kg, 4 x 5 N rotors, drag "
+                   "1 N per m/s, angular damping 0.025 N m per rad/s, 50 ms rotor lag) flown by PX4's attitude/rate "
+                   "loops and allocator at 400 Hz, no paper disturbances; paper = the paper's 1.5 kg plant with the "
+                   "predictive inner law at 300 Hz. The flags below override the profile's values when given")
     g.add_argument("--dynamics", choices=("jsbsim", "rigid"), default="jsbsim",
                    help="plant backend: JSBSim (default) or RK4 of the paper's eqs. 2-5")
     g.add_argument("--model", metavar="FILE", help="vehicle model TOML (mass_kg, inertia_kg_m2, hover_thrust, "
                    "torque_max_nm, motor_tau_s, gear_height_m); default: the paper's 1.5 kg quadrotor")
-    g.add_argument("--inner-hz", type=float, default=300.0, help="inner (attitude) loop rate, Hz, >= 250 (default 300)")
-    g.add_argument("--attitude-controller", choices=("predictive", "px4"), default="predictive",
-                   help="inner loop: the paper's predictive law with the exact torque box (default) or a PX4-style "
-                   "attitude/rate cascade")
+    g.add_argument("--inner-hz", type=float, default=None,
+                   help="inner (attitude) loop rate, Hz, >= 250 (profile default: 400 px4-sih, 300 paper)")
+    g.add_argument("--attitude-controller", choices=("predictive", "px4"), default=None,
+                   help="inner loop: the paper's predictive law with the exact torque box or a PX4-style "
+                   "attitude/rate cascade (profile default: px4 for px4-sih, predictive for paper)")
     g.add_argument("--rho-s", type=float, default=0.2, help="predictive inner-loop horizon rho, s (default 0.2)")
     g.add_argument("--setpoint-derivatives", choices=("fd", "zero"), default="fd",
                    help="xi_d derivatives for the predictive law: finite differences of the received setpoints "
                    "extrapolated across the hold (default), or zero")
     g.add_argument("--no-disturbances", action="store_true",
-                   help="turn off the paper's thrust delta(t) and torque tau_d(t) disturbances (on by default)")
+                   help="turn off the paper's thrust delta(t) and torque tau_d(t) disturbances (on in the paper "
+                   "profile, off in px4-sih)")
     g.add_argument("--no-gyro-noise", action="store_true", help="ideal gyro (default: ARW + bias instability + bias)")
     g.add_argument("--wind-enu-m-s", type=float, nargs=3, metavar=("E", "N", "U"),
                    help="mean wind, m/s ENU (enables linear drag 0.25 N per m/s of airspeed)")
@@ -78,12 +89,14 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def build_sim_config(args):
-    from sitl.autopilot import SimConfig
     from sitl.disturbances import WindParams
     from sitl.sensors import NO_NOISE, GyroNoiseParams
-    from sitl.vehicle import VehicleModel, load_vehicle_model
+    from sitl.vehicle import load_vehicle_model
 
-    model = load_vehicle_model(args.model) if args.model else VehicleModel()
+    from sitl.profiles import check_profile, sim_config
+
+    profile = check_profile(getattr(args, "profile", "paper"))
+    model = load_vehicle_model(args.model) if args.model else None
     wind = None
     if args.wind_enu_m_s is not None:
         if not all(math.isfinite(v) for v in args.wind_enu_m_s) or not (args.wind_gust_m_s >= 0):
@@ -94,11 +107,12 @@ def build_sim_config(args):
         from sitl.faults import parse_fault_flags
 
         faults = parse_fault_flags(args.fault, seed=args.seed)
-    return SimConfig(model=model, dynamics=args.dynamics, inner_hz=args.inner_hz, faults=faults,
-                     attitude_controller=args.attitude_controller, rho_s=args.rho_s,
-                     setpoint_derivatives=args.setpoint_derivatives, disturbances=not args.no_disturbances,
-                     gyro=NO_NOISE if args.no_gyro_noise else GyroNoiseParams(), wind=wind, seed=args.seed,
-                     boot_s=args.boot_s, params=_params(args.param))
+    return sim_config(profile, model=model, dynamics=args.dynamics, inner_hz=args.inner_hz, faults=faults,
+                      attitude_controller=args.attitude_controller, rho_s=args.rho_s,
+                      setpoint_derivatives=args.setpoint_derivatives,
+                      disturbances=False if args.no_disturbances else None,
+                      gyro=NO_NOISE if args.no_gyro_noise else GyroNoiseParams(), wind=wind, seed=args.seed,
+                      boot_s=args.boot_s, params=_params(args.param))
 
 
 def build_serve_parser() -> argparse.ArgumentParser:
@@ -180,6 +194,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from sitl.bench import main as bench_main
 
             return bench_main(argv[1:])
+        if argv and argv[0] == "replay":
+            from sitl.replay import main as replay_main
+
+            return replay_main(argv[1:])
         return serve(argv)
     except OffboardError as exc:
         print(f"sitl: error: {exc}", file=sys.stderr)

@@ -65,7 +65,8 @@ def test_help_explains_ports_and_units():
 def test_bad_lockstep_period_is_one_line_error():
     """A lockstep period that is not a whole number of inner steps: one-line error, exit 2."""
     out = subprocess.run([sys.executable, "-m", "sitl.cli", "--offboard-port", "0", "--gcs-port", "0",
-                          "--lockstep-period-s", "0.011"], capture_output=True, text=True, timeout=60)
+                          "--profile", "paper", "--lockstep-period-s", "0.011"], capture_output=True, text=True,
+                         timeout=60)
     assert out.returncode == 2
     assert out.stderr.strip() == ("sitl: error: --lockstep-period-s: 0.011 s is not a whole number of inner-loop "
                                   "steps at 300 Hz (e.g. 0.01 s at 300 Hz (3 steps))")
