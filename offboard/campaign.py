@@ -41,10 +41,12 @@ class RunSpec:
     duration_s: float | None = None
     #: `--fault KEY=VALUE` items (`sitl.faults.parse_fault_flags`), seeded by the run's seed
     faults: tuple[str, ...] = ()
+    #: SITL plant profile (`--profile`, sitl.profiles); None: px4-sih, paper under preset paper
+    profile: str | None = None
 
     def group_key(self) -> tuple:
         return (self.mission, self.controller, self.preset, self.dynamics, self.disturbances,
-                self.overrides)
+                self.overrides, self.profile)
 
     def fault_config(self):
         """The run's `FaultConfig` (None without faults); fault randomness follows `seed`."""
@@ -105,11 +107,13 @@ def expand(
     disturbances: bool = True,
     duration_s: float | None = None,
     faults: Sequence[str] = (),
+    profile: str | None = None,
 ) -> list[RunSpec]:
-    """Every combination, seeds innermost; `faults` (--fault items) apply to every run."""
+    """Every combination, seeds innermost; `faults` (--fault items) and the plant `profile`
+    apply to every run."""
     return [RunSpec(mission=m, controller=c, preset=preset, dynamics=dynamics, seed=s,
                     disturbances=disturbances, overrides=g, duration_s=duration_s,
-                    faults=tuple(faults))
+                    faults=tuple(faults), profile=profile)
             for m in missions for c in controllers for g in grid for s in seeds]
 
 
@@ -120,7 +124,7 @@ def sim_worker(spec: RunSpec) -> dict[str, Any]:
     cfg = SimConfig(mission=spec.mission, controller=spec.controller, preset=spec.preset,
                     dynamics=spec.dynamics, seed=spec.seed, disturbances=spec.disturbances,
                     overrides=dict(spec.overrides), duration_s=spec.duration_s,
-                    faults=spec.fault_config())
+                    faults=spec.fault_config(), profile=spec.profile)
     # One SITL thread inside the worker: the campaign's parallelism is the worker processes.
     result = run_sim(cfg, sitl_in="thread")
     out = result.report.to_dict()
@@ -132,7 +136,8 @@ def sim_worker(spec: RunSpec) -> dict[str, Any]:
 def _failed_report(spec: RunSpec, exc: BaseException) -> dict[str, Any]:
     return {"completed": False, "exit_reason": f"error: {type(exc).__name__}: {exc}",
             "mission": spec.mission, "controller": spec.controller, "dynamics": spec.dynamics,
-            "seed": spec.seed, "preset": spec.preset, "overrides": dict(spec.overrides)}
+            "profile": spec.profile, "seed": spec.seed, "preset": spec.preset,
+            "overrides": dict(spec.overrides)}
 
 
 @dataclass

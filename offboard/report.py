@@ -54,6 +54,7 @@ REPORT_KEYS: tuple[str, ...] = (
     "mission",
     "controller",
     "dynamics",
+    "profile",
     "seed",
     "sim_time_s",
     "wall_time_s",
@@ -280,6 +281,7 @@ def build_report(
     wall_time_s: float,
     sim_time_s: float | None = None,
     ss_start_s: float = 5.0,
+    profile: str | None = None,
 ) -> Report:
     """All metrics of one run. `sim_time_s` defaults to the span of the outer-loop samples."""
     if sim_time_s is None:
@@ -291,6 +293,7 @@ def build_report(
         "mission": str(mission),
         "controller": str(controller),
         "dynamics": str(dynamics),
+        "profile": None if profile is None else str(profile),   # SITL plant profile (null: not a SITL run)
         "seed": None if seed is None else int(seed),
         "sim_time_s": float(sim_time_s),
         "wall_time_s": float(wall_time_s),
@@ -341,6 +344,7 @@ SUMMARY_ROWS: tuple[tuple[str, str], ...] = (
     ("mission", "mission"),
     ("controller", "controller"),
     ("dynamics", "dynamics"),
+    ("plant profile", "profile"),
     ("seed", "seed"),
     ("sim time [s]", "sim_time_s"),
     ("wall time [s]", "wall_time_s"),

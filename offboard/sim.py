@@ -144,9 +144,17 @@ class SimConfig:
     timeout_s: float = 600.0
     faults: Any = None
     signing_key: Any = field(default=None, repr=False)
+    #: SITL plant profile (sitl.profiles): "px4-sih" (PX4's SIH quad-X and inner loop) or "paper"
+    #: (the paper's idealised plant); None = px4-sih, or paper under preset "paper" (so the
+    #: paper's Table 1 / figures stay reproducible). `plant_profile` is the resolved name.
+    profile: str | None = None
 
     def __post_init__(self) -> None:
         from sitl.faults import FaultConfig
+        from sitl.profiles import check_profile
+
+        if self.profile is not None:
+            check_profile(self.profile, "--profile")
 
         if self.faults is not None and not isinstance(self.faults, FaultConfig):
             raise ConfigError("--fault", f"not a fault configuration: {self.faults!r}",
@@ -172,11 +180,20 @@ class SimConfig:
             raise ConfigError("--timeout", f"must be positive, got {self.timeout_s!r}")
 
     @property
+    def plant_profile(self) -> str:
+        """The SITL plant profile: as asked, else paper under preset "paper", else px4-sih."""
+        if self.profile is not None:
+            return self.profile
+        return "paper" if self.preset == "paper" else "px4-sih"
+
+    @property
     def inner_controller(self) -> str:
-        """The SITL's attitude loop: as asked, else px4 for the PX4-style cascade (a whole PX4
-        stack), else the paper's predictive law."""
+        """The SITL's attitude loop: as asked, else PX4's on the px4-sih profile, else px4 for
+        the PX4-style cascade (a whole PX4 stack), else the paper's predictive law."""
         if self.attitude_controller is not None:
             return self.attitude_controller
+        if self.plant_profile == "px4-sih":
+            return "px4"
         return "px4" if self.controller == "pid" else "predictive"
 
     @property
@@ -538,10 +555,14 @@ def _sitl_config(config: SimConfig, remote_port: int, gcs_remote_port: int):
 
     sitl_over = _split_overrides(config).get("sitl", {})
     rho = sitl_over.get("rho_s", CORE_PRESETS[config.preset].attitude.rho_s)
-    sim_cfg = ap.SimConfig(dynamics=config.dynamics, attitude_controller=config.inner_controller,
-                           rho_s=float(rho), disturbances=config.disturbances,
-                           gyro=GyroNoiseParams() if config.disturbances else NO_NOISE,
-                           seed=int(config.seed), faults=config.faults)
+    from sitl.profiles import sim_config
+
+    profile = config.plant_profile
+    # the paper's thrust/torque disturbances belong to the paper's plant only
+    sim_cfg = sim_config(profile, dynamics=config.dynamics, attitude_controller=config.inner_controller,
+                         rho_s=float(rho), disturbances=config.disturbances if profile == "paper" else False,
+                         gyro=GyroNoiseParams() if config.disturbances else NO_NOISE,
+                         seed=int(config.seed), faults=config.faults)
     return SitlConfig(sim=sim_cfg, offboard_port=0, offboard_remote_port=remote_port,
                       gcs_port=0, gcs_remote_port=gcs_remote_port, signing_key=config.signing_key,
                       clock="realtime" if config.realtime else "lockstep",
@@ -974,7 +995,7 @@ def run_sim(config: SimConfig, progress: ProgressBar | None = None,
     base = build_report(trace, completed=result.completed, exit_reason=reason,
                         mission=mission.name, controller=config.label,
                         dynamics=config.dynamics, seed=config.seed, wall_time_s=wall,
-                        sim_time_s=float(sim_time_s))
+                        sim_time_s=float(sim_time_s), profile=config.plant_profile)
     extra: dict[str, Any] = {"faults": None, "signing": None}
     if config.faults is not None:
         extra["faults"] = {"config": faults_config_dict(config.faults),

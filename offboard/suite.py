@@ -187,20 +187,22 @@ def run_suite(
     duration_s: float | None = None,
     on_done: Callable[[int, int], None] | None = None,
     out_dir: str | Path | None = None,
+    profile: str | None = None,
 ) -> dict[str, Any]:
-    """Run the suite; returns {rows, targets, text, markdown, wall_time_s}; writes
-    suite.json and suite.md into `out_dir` when given."""
+    """Run the suite on SITL plant `profile` (None: px4-sih, paper for the paper preset's
+    runs); returns {rows, targets, text, markdown, wall_time_s}; writes suite.json and
+    suite.md into `out_dir` when given."""
     controllers = tuple(controllers or available_controllers())
     specs = [(scen, label, RunSpec(mission=mission, controller=ctrl, preset=preset,
                                    dynamics=dynamics, seed=seed, disturbances=True,
-                                   duration_s=duration_s))
+                                   duration_s=duration_s, profile=profile))
              for scen, mission in scenarios for label, ctrl, preset in controllers]
     res = run_campaign([s for _, _, s in specs], workers=workers, worker=sim_worker,
                        on_done=on_done)
     rows = suite_rows(specs, res.reports)
     # The real-time factor target is for the whole loop alone: the table's runs share the
     # cores with each other, so one more run of the waypoint mission goes alone, here.
-    alone = sim_worker(RunSpec(mission="default", dynamics=dynamics, seed=seed))
+    alone = sim_worker(RunSpec(mission="default", dynamics=dynamics, seed=seed, profile=profile))
     rows[("real-time check", "predictive")] = dict(alone, scenario="real-time check (alone)",
                                                    controller="predictive", cost_ratio=None,
                                                    max_abs_torque_max_nm=max(
@@ -208,7 +210,7 @@ def run_suite(
     targets = check_targets(rows)
     text, md = suite_tables(rows, targets)
     out = {"rows": list(rows.values()), "targets": targets, "text": text, "markdown": md,
-           "wall_time_s": res.wall_time_s, "dynamics": dynamics, "seed": seed}
+           "wall_time_s": res.wall_time_s, "dynamics": dynamics, "seed": seed, "profile": profile}
     if out_dir is not None:
         d = Path(out_dir)
         d.mkdir(parents=True, exist_ok=True)
@@ -236,6 +238,10 @@ def add_suite_arguments(parser) -> None:
                    help="where --suite writes suite.json and suite.md (default: bench-suite)")
     g.add_argument("--suite-dynamics", choices=("jsbsim", "rigid"), default="jsbsim",
                    help="plant dynamics for --suite (default: jsbsim)")
+    g.add_argument("--profile", choices=("px4-sih", "paper"), default=None,
+                   help="SITL plant profile for --suite: px4-sih (PX4's SIH quad-X, 1 kg, drag 1 N per "
+                        "m/s, PX4's inner loop) or paper (the paper's idealised 1.5 kg plant); "
+                        "default: px4-sih, paper for the paper-preset runs")
     g.add_argument("--suite-workers", type=int, default=None, metavar="N",
                    help="worker processes for --suite (default: the CPU count)")
     g.add_argument("--suite-duration", type=float, default=None, metavar="SECONDS",
@@ -254,7 +260,7 @@ def run_from_args(args) -> int:
     out = run_suite(dynamics=args.suite_dynamics, seed=0,
                     workers=args.suite_workers, controllers=controllers,
                     duration_s=args.suite_duration, on_done=lambda d, _n: bar.update(d),
-                    out_dir=args.suite_out)
+                    out_dir=args.suite_out, profile=getattr(args, "profile", None))
     bar.close()
     print(out["text"])
     print(f"\n{n} runs (+ 1 alone for the real-time factor) in {out['wall_time_s']:.1f} s wall "

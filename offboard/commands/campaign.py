@@ -34,6 +34,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "--grid options is run), e.g. --grid h_s=0.5,0.8")
     p.add_argument("--dynamics", choices=("jsbsim", "rigid"), default="jsbsim",
                    help="plant dynamics; default: %(default)s")
+    p.add_argument("--profile", choices=("px4-sih", "paper"), default=None,
+                   help="SITL plant profile of every run: px4-sih (PX4's SIH quad-X, 1 kg, drag 1 N "
+                        "per m/s, PX4's inner loop) or paper (the paper's idealised 1.5 kg plant); "
+                        "default: px4-sih, paper with --preset paper")
     p.add_argument("--no-disturbances", action="store_true",
                    help="switch off the paper's disturbances and the gyro noise")
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
@@ -73,7 +77,7 @@ def run(args) -> int:
     specs = expand(args.missions, controllers, parse_seeds(args.seeds),
                    grid=parse_grid(args.grid), preset=args.preset, dynamics=args.dynamics,
                    disturbances=not args.no_disturbances, duration_s=args.duration,
-                   faults=args.fault)
+                   faults=args.fault, profile=args.profile)
     bar = None if args.quiet else ProgressBar(len(specs), "campaign", unit="runs")
     result = run_campaign(specs, workers=args.workers,
                           on_done=(lambda d, n: bar.update(d)) if bar else None)

@@ -31,10 +31,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--preset", choices=PRESETS, default="default",
                    help="predictive-law parameters: default (tuned by benchmark) or paper "
                         "(h = 0.1 s outer, rho = 1.1 s inner, as printed); default: %(default)s")
+    p.add_argument("--profile", choices=("px4-sih", "paper"), default=None,
+                   help="SITL plant profile: px4-sih (PX4's SIH quad-X: 1 kg, 4 x 5 N rotors, drag "
+                        "1 N per m/s, PX4's attitude/rate loops and allocator, an EKF-like state on "
+                        "the wire) or paper (the paper's idealised 1.5 kg plant, predictive inner "
+                        "law, the paper's disturbances); default: px4-sih, paper with --preset paper")
     p.add_argument("--attitude-controller", choices=("predictive", "px4"), default=None,
                    help="the SITL's inner attitude loop: predictive (the paper's eq. 27) or px4 "
-                        "(PX4-style attitude/rate cascade); default: px4 for --controller pid, "
-                        "else predictive")
+                        "(PX4-style attitude/rate cascade); default: px4 on the px4-sih profile; "
+                        "on paper px4 for --controller pid, else predictive")
     p.add_argument("--dynamics", choices=DYNAMICS, default="jsbsim",
                    help="plant: jsbsim (JSBSim quadrotor model) or rigid (RK4 of the paper's "
                         "eqs. 2-5); default: %(default)s")
@@ -227,6 +232,7 @@ def run_compare(args, specs) -> int:
         config = SimConfig(
             mission=args.mission, controller=ctrl, preset=preset,
             attitude_controller=args.attitude_controller, dynamics=args.dynamics,
+            profile=args.profile,
             seed=args.seed, disturbances=not args.no_disturbances, realtime=args.realtime,
             duration_s=args.duration,
             log_dir=(args.log_dir / f"{ctrl}-{preset}") if args.log_dir else None,
@@ -274,7 +280,7 @@ def run(args) -> int:
     config = SimConfig(
         mission=args.mission, controller=args.controller, preset=args.preset,
         attitude_controller=args.attitude_controller, dynamics=args.dynamics, seed=args.seed,
-        disturbances=not args.no_disturbances, realtime=args.realtime,
+        profile=args.profile, disturbances=not args.no_disturbances, realtime=args.realtime,
         duration_s=args.duration, log_dir=args.log_dir, overrides=parse_overrides(args.set),
         timeout_s=args.timeout, faults=faults, signing_key=key,
     )
