@@ -1,6 +1,10 @@
 """`offboard bench`: per-step cost of the control core (median and p99).
 
 Cases:
+  (0) update: what runs in flight, the figure that counts: `PredictiveController.update` of the
+      default controller (the offset-free law with observer, drag estimate and dead-time
+      prediction) with 4 zones, on a continuous sequence of fresh VehicleState / Reference
+      records 10 ms apart, the garbage collector ON as in the daemon;
   (a) outer: one outer step (`PositionLaw.step`, what `PredictiveController.update` calls)
       with 4 no-fly zones present (two spheres, a cylinder, a polygon prism) close to the
       vehicle, the tilt/thrust limits and the attitude setpoint; states drawn so that usually
@@ -12,9 +16,9 @@ Cases:
   (b) inner: one `attitude_step` with the exact torque box, on states where the box is active
       most of the time.
 Each case cycles through 1,000 pre-generated states (seeded) for `--steps` steps and times every
-call alone with `time.perf_counter_ns` (the state lookup is outside the timed interval); the
-garbage collector is disabled while timing (stated in the output), so that a collection of other
-objects is not charged to one step. Progress goes to stderr only when it is a terminal.
+call alone with `time.perf_counter_ns` (the state lookup is outside the timed interval); for the
+bare-law cases the garbage collector is disabled while timing (stated in the output), so that a
+collection of other objects is not charged to one step; `update` keeps it on, as in flight. Progress goes to stderr only when it is a terminal.
 Structure: `CASES` maps a name to a builder returning (step function, its argument tuples,
 stats); `run_cases` times them; `--suite` (closed-loop comparison suite) has its own branch in
 `run`.
@@ -152,8 +156,61 @@ def _inner_case(seed: int):
     return attitude_step, cases, stats
 
 
+def _update_case(seed: int):
+    """The daemon's call: `PredictiveController.update(state, ref)` of the default controller
+    (the offset-free law: observer, drag estimate, lag and dead-time prediction) with 4 zones,
+    on a continuous flight-like sequence of samples 10 ms apart (the observer and the setpoint
+    history evolve as in flight), each sample a fresh VehicleState / Reference as the telemetry
+    decoder and the flight plan build them. The result is a ControlOutput with its Diagnostics,
+    as the daemon receives it."""
+    from offboard.control.interface import PredictiveController
+    from offboard.control.params import DEFAULT
+    from offboard.control.types import Reference, VehicleState
+    from offboard.geometry import CylinderZone, PolygonZone, SphereZone
+
+    zones = (
+        SphereZone((6.0, 0.0, 10.0), 3.0, "sphere_a"),
+        SphereZone((0.0, 6.0, 12.0), 2.5, "sphere_b"),
+        CylinderZone((-5.0, -4.0), 2.0, 0.0, 30.0, "cyl"),
+        PolygonZone(((2.0, -8.0), (6.0, -8.0), (6.0, -4.0), (3.0, -3.0)), 0.0, 25.0, "poly"),
+    )
+    ctl = PredictiveController(DEFAULT, zones)
+    rng = random.Random(seed)
+    samples = []
+    w = 0.5  # a 2 m/s circle of radius 4 m between the zones, measured with noise
+    for k in range(STATES_PER_CASE):
+        t = 0.01 * k
+        c, s_ = math.cos(w * t), math.sin(w * t)
+        p = (4.0 * c + rng.gauss(0.0, 0.05), 4.0 * s_ + rng.gauss(0.0, 0.05), 10.0 + rng.gauss(0.0, 0.02))
+        v = (-2.0 * s_ + rng.gauss(0.0, 0.05), 2.0 * c + rng.gauss(0.0, 0.05), rng.gauss(0.0, 0.02))
+        ref = (4.0 * c, 4.0 * s_, 10.0), (-2.0 * s_, 2.0 * c, 0.0), (-c, -s_, 0.0)
+        samples.append((t, p, v, ref))
+    period = 0.01 * STATES_PER_CASE
+    counter = [0]
+    update = ctl.update
+
+    def make_args(i: int) -> tuple:
+        # fresh records for every call, time always increasing (the sequence repeats in space)
+        t, p, v, (rp, rv, ra) = samples[i % STATES_PER_CASE]
+        t += period * (i // STATES_PER_CASE)
+        counter[0] += 1
+        return (VehicleState(t, p, v, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+                Reference(rp, rv, ra, 1.5707963, 0.0))
+
+    def stats() -> dict:
+        probe = PredictiveController(DEFAULT, zones)
+        outs = [probe.update(*make_args(i)) for i in range(STATES_PER_CASE)]
+        n_active = [len(o.diagnostics.active_constraints) for o in outs]
+        return {"mean active constraints": sum(n_active) / len(n_active),
+                "states with >= 1 active": sum(1 for n in n_active if n) / len(n_active)}
+
+    return update, make_args, stats
+
+
 #: name -> (description, builder(seed) -> (step function, argument tuples, stats))
 CASES: dict[str, tuple[str, _Builder]] = {
+    "update": ("PredictiveController.update (default: offset-free law), 4 zones, GC ON, as the "
+               "daemon calls it", _update_case),
     "outer": ("PositionLaw.step: 4 zones present + tilt/thrust limits + attitude setpoint",
               _outer_case),
     "outer4": ("PositionLaw.step: 4 zone rows violated by u*, 3 zones active at the solution",
@@ -161,24 +218,32 @@ CASES: dict[str, tuple[str, _Builder]] = {
     "inner": ("attitude_step, exact torque box", _inner_case),
 }
 
+#: cases timed with the garbage collector on, as in flight (the others time the bare law)
+GC_ON_CASES = frozenset({"update"})
 
-def time_steps(step: Callable[..., object], args: list[tuple], n: int,
-               progress: Callable[[int], None] | None = None) -> list[int]:
+
+def time_steps(step: Callable[..., object], args: list[tuple] | Callable[[int], tuple], n: int,
+               progress: Callable[[int], None] | None = None, gc_on: bool = False) -> list[int]:
     """Per-call wall time in ns of step(*args[i % len(args)]) for n calls (after a warm-up of
-    1 % of n, at least 10 calls). Only the call is inside the timed interval; the garbage
-    collector is disabled during the loop (and restored after)."""
+    1 % of n, at least 10 calls); `args` may be a function of the call index that builds the
+    arguments (outside the timed interval). Only the call is inside the timed interval; the
+    garbage collector is disabled during the loop (and restored after) unless `gc_on` (as in
+    flight: a collection that falls in a call is charged to it)."""
     clock = time.perf_counter_ns
-    m = len(args)
-    for i in range(max(n // 100, 10)):
-        step(*args[i % m])
+    build = args if callable(args) else None
+    m = 0 if build is not None else len(args)  # type: ignore[arg-type]
+    n_warm = max(n // 100, 10)
+    for i in range(n_warm):
+        step(*(build(i) if build is not None else args[i % m]))  # type: ignore[index]
     out = [0] * n
     chunk = max(n // 20, 1)
     gc_was_enabled = gc.isenabled()
     gc.collect()
-    gc.disable()
+    if not gc_on:
+        gc.disable()
     try:
         for i in range(n):
-            a = args[i % m]
+            a = build(n_warm + i) if build is not None else args[i % m]  # type: ignore[index]
             t0 = clock()
             step(*a)
             out[i] = clock() - t0
@@ -206,12 +271,14 @@ def run_cases(names: list[str], steps: int, seed: int, show_progress: bool = Tru
         def progress(i: int, name: str = name) -> None:
             print(f"\r  {name}: {100 * i // steps:3d}%", end="", file=sys.stderr, flush=True)
 
-        ns = sorted(time_steps(step, args, steps, progress if show_progress else None))
+        gc_on = name in GC_ON_CASES
+        ns = sorted(time_steps(step, args, steps, progress if show_progress else None, gc_on))
         if show_progress:
             print("\r" + " " * 40 + "\r", end="", file=sys.stderr, flush=True)
         results[name] = {"description": desc, "median_us": percentile(ns, 50) / 1e3,
                          "p99_us": percentile(ns, 99) / 1e3, "max_us": ns[-1] / 1e3,
-                         "steps": steps, "states": len(args), **stats()}
+                         "steps": steps, "states": STATES_PER_CASE if callable(args) else len(args),
+                         "gc": "on" if gc_on else "off", **stats()}
     return results
 
 
@@ -252,16 +319,19 @@ def run(args: argparse.Namespace) -> int:
     names = args.case or list(CASES)
     print(f"offboard bench: {args.steps} steps per case, Python {platform.python_version()} "
           f"({platform.python_implementation()}), {platform.machine()}, {os.cpu_count()} CPUs, "
-          f"load average {os.getloadavg()[0]:.2f}; garbage collector off while timing")
+          f"load average {os.getloadavg()[0]:.2f}; 'update' is the daemon's call "
+          "(PredictiveController.update on fresh records, garbage collector ON as in flight); "
+          "the other cases time the bare laws with the garbage collector off")
     show = not args.no_progress and sys.stderr.isatty()
     res = run_cases(names, args.steps, args.seed, show_progress=show)
-    print(f"{'case':<7} {'median us':>10} {'p99 us':>9} {'max us':>9}  what")
+    print(f"{'case':<7} {'median us':>10} {'p99 us':>9} {'max us':>9} {'gc':>3}  what")
     for name in names:
         r = res[name]
-        print(f"{name:<7} {r['median_us']:10.2f} {r['p99_us']:9.2f} {r['max_us']:9.1f}  {r['description']}")
+        print(f"{name:<7} {r['median_us']:10.2f} {r['p99_us']:9.2f} {r['max_us']:9.1f} {r['gc']:>3}  "
+              f"{r['description']}")
     for name in names:
         extra = {k: v for k, v in res[name].items()
-                 if k not in ("description", "median_us", "p99_us", "max_us", "steps", "states")}
+                 if k not in ("description", "median_us", "p99_us", "max_us", "steps", "states", "gc")}
         print(f"  {name}: distinct states cycled: {res[name]['states']}")
         for k, v in extra.items():
             print(f"  {name}: {k}: {v:.2f}")

@@ -33,8 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
 
 from offboard.control.params import ControllerParams
 from offboard.control.offset_free import ObserverState, OffsetFreeLaw
@@ -45,9 +44,10 @@ from offboard.frames import GRAVITY_M_S2, Vec3
 from offboard.geometry import Zone, min_clearance
 
 
-@dataclass(frozen=True, slots=True)
-class Diagnostics:
-    """Per-step diagnostics. `active_constraints`: labels "zone:<name|index>", "tilt",
+class Diagnostics(NamedTuple):
+    """Per-step diagnostics (immutable; a NamedTuple rather than a frozen dataclass because
+    one is built in every control step and a frozen dataclass this size costs ~2 us to build).
+    `active_constraints`: labels "zone:<name|index>", "tilt",
     "thrust_min", "thrust_max"; `multipliers`: their KKT multipliers (m/s^2); flags as in
     `offboard.control.position.PositionOutput`; `clearance_m`: smallest signed distance to a
     zone (inf without zones); `accel_demand_enu_m_s2`: the unconstrained demand."""
@@ -68,9 +68,8 @@ class Diagnostics:
     drag_per_s: float = math.nan
 
 
-@dataclass(frozen=True, slots=True)
-class ControlOutput:
-    """What a controller returns for one sample (ENU/FLU)."""
+class ControlOutput(NamedTuple):
+    """What a controller returns for one sample (ENU/FLU; immutable)."""
 
     target: AttitudeTarget
     accel_enu_m_s2: Vec3

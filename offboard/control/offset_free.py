@@ -49,7 +49,6 @@ the samples (`VehicleState.t_s`). No clocks, no I/O.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Iterable
 
 from offboard.control.position import (
@@ -64,6 +63,7 @@ _GAP_S = 0.25
 _JERK_MAX = 50.0
 #: the vehicle counts as resting on the ground below the reset altitude + this (m)
 _GROUND_BAND_M = 0.2
+_ZERO = (0.0, 0.0, 0.0)
 
 
 class ObserverState:
@@ -104,33 +104,75 @@ class OffsetFreeLaw:
         the first sample after this call (the ground's reaction is no disturbance to learn)."""
         self._hold_ground = bool(on_ground)
         self._t: float | None = None
-        self._vh = [0.0, 0.0, 0.0]
-        self._d = [0.0, 0.0, 0.0]
+        self._vh = (0.0, 0.0, 0.0)
+        self._d = (0.0, 0.0, 0.0)
         self._c = self.params.drag_per_s
-        self._a = [0.0, 0.0, 0.0]        # achieved acceleration (delayed, lag-filtered command)
+        self._a = (0.0, 0.0, 0.0)        # achieved acceleration (delayed, lag-filtered command)
         self._ad_prev: tuple[float, float, float] | None = None
         self._jerk = (0.0, 0.0, 0.0)
-        self._hist: deque[tuple[float, float, float, float]] = deque()  # (t_sent, u)
+        # setpoints sent: hist[0] is the one in force at t - delay, the rest are pending
+        self._hist: list[tuple[float, float, float, float]] = [(-math.inf, 0.0, 0.0, 0.0)]
         self._ground_z = -math.inf
         self._airborne = False
         self._limited = False
+        self._span = -1.0
+        self._span_k = (0.0, 0.0, 0.0)
+        self._w_key: tuple[int, float, float] = (-1, 0.0, 0.0)
+        self._w: list[tuple[float, float, float]] = []
 
     @property
     def observer(self) -> ObserverState:
-        return ObserverState(tuple(self._d), self._c, tuple(self._vh), tuple(self._a))  # type: ignore[arg-type]
+        return ObserverState(self._d, self._c, self._vh, self._a)
 
-    # -- the command in force at a time, from the setpoint history -------------------------
-    def _command_at(self, t: float) -> tuple[float, float, float]:
-        """The last command sent at or before `t` (zero-order hold; hover before the first)."""
-        u = (0.0, 0.0, 0.0)
-        for ts, ux, uy, uz in self._hist:
-            if ts <= t + 1e-9:
-                u = (ux, uy, uz)
-            else:
-                break
-        return u
+    def _lag_terms(self, span: float) -> tuple[float, float, float]:
+        """exp(-span/tau), int_0^span e^{-s/tau} ds, and its integral (cached for a repeated
+        span: at a steady sample rate every pending segment has the same length)."""
+        if abs(span - self._span) < 1e-7:
+            return self._span_k
+        tau = self._tau
+        if tau > 0.0:
+            f = math.exp(-span / tau)
+            i1 = tau * (1.0 - f)
+            k = (f, i1, tau * (span - i1))
+        else:
+            k = (0.0, 0.0, 0.0)
+        self._span, self._span_k = span, k
+        return k
+
+    def _pred_weights(self, hist: list, t_eff: float, t: float) -> list[tuple[float, float, float]]:
+        """Weights (position, velocity, acceleration) of the achieved acceleration a(t_eff)
+        (entry 0) and of each setpoint in `hist` (entries 1..n; setpoint k acts from its send
+        time, shifted by the delay, until the next one) in the state predicted from t_eff to t
+        through the first-order lag. Recomputed only when the send-time pattern changes."""
+        n = len(hist)
+        first = hist[1][0] - t_eff if n > 1 else -1.0
+        last = t - hist[-1][0]
+        key = self._w_key
+        if key[0] == n and abs(key[1] - first) < 1e-7 and abs(key[2] - last) < 1e-7:
+            return self._w
+        # propagate one basis input at a time through the segments (exact per segment)
+        bounds = [t_eff] + [hist[k][0] for k in range(1, n)] + [t]
+        W = []
+        for j in range(n + 1):  # j = 0: a(t_eff); j >= 1: setpoint j - 1
+            P = V = 0.0
+            A = 1.0 if j == 0 else 0.0
+            for k in range(n):
+                span = bounds[k + 1] - bounds[k]
+                if span <= 0.0:
+                    continue
+                u = 1.0 if j == k + 1 else 0.0
+                f, i1, i2 = self._lag_terms(span)
+                P += V * span + u * 0.5 * span * span + (A - u) * i2
+                V += u * span + (A - u) * i1
+                A = u + (A - u) * f
+            W.append((P, V, A))
+        self._w_key = (n, first, last)
+        self._w = W
+        return W
 
     def step(self, state: VehicleState, ref: Reference) -> tuple[PositionOutput, tuple[float, float, float]]:
+        """One step (never raises; non-finite input gives the hover command, valid=False, and
+        leaves the estimates untouched)."""
         p = self.params
         try:
             t = state.t_s
@@ -138,149 +180,151 @@ class OffsetFreeLaw:
             vx, vy, vz = state.v_enu_m_s
             pd, vd, ad = ref.p_enu_m, ref.v_enu_m_s, ref.a_enu_m_s2
             yaw = ref.yaw_enu_rad
-            if not all(map(math.isfinite, (t, px, py, pz, vx, vy, vz, yaw, *pd, *vd, *ad))):
-                return _invalid_yaw(yaw, p), (0.0, 0.0, 0.0)
-        except (TypeError, ValueError, AttributeError):
-            return _invalid_yaw(getattr(ref, "yaw_enu_rad", 0.0), p), (0.0, 0.0, 0.0)
-        try:
+            # one finiteness test for all inputs: a NaN or inf anywhere makes the sum non-finite
+            if not math.isfinite(t + px + py + pz + vx + vy + vz + yaw + pd[0] + pd[1] + pd[2]
+                                 + vd[0] + vd[1] + vd[2] + ad[0] + ad[1] + ad[2]):
+                return _invalid_yaw(yaw, p), _ZERO
             return self._step(t, px, py, pz, vx, vy, vz, pd, vd, ad, yaw)
-        except (ArithmeticError, TypeError, ValueError, IndexError):
-            return _invalid_yaw(yaw, p), (0.0, 0.0, 0.0)
+        except (ArithmeticError, TypeError, ValueError, IndexError, AttributeError):
+            return _invalid_yaw(getattr(ref, "yaw_enu_rad", 0.0), p), _ZERO
 
     def _step(self, t, px, py, pz, vx, vy, vz, pd, vd, ad, yaw):
-        p = self.params
+        """The step on finite scalars. Written out per axis and with the state in locals: it runs
+        in every control period of the daemon, and `offboard bench` (case `update`) holds the
+        whole call to <= 25 us; loops over axes and small helper calls cost ~1 us each."""
         tau, delay, h = self._tau, self._delay, self._h
-        a = self._a
+        ax_, ay_, az_ = self._a
         hist = self._hist
-        # ---- 1. observer and lag filter up to this sample
+        # ---- 1. the setpoint in force at t - delay (hist[0]), the lag filter and the observer
         t_prev = self._t
         if t_prev is None or t - t_prev > _GAP_S or t < t_prev:
             if t_prev is None:
                 self._ground_z = pz + _GROUND_BAND_M if self._hold_ground else -math.inf
-            self._vh = [vx, vy, vz]
+            self._vh = (vx, vy, vz)
             self._ad_prev = None
             dt = 0.0
         else:
             dt = t - t_prev
         self._t = t
+        t_eff = t - delay
+        while len(hist) > 1 and hist[1][0] <= t_eff + 1e-9:
+            del hist[0]
+        c = self._c
+        dx_, dy_, dz_ = self._d
         if dt > 0.0:
-            uin = self._command_at(t - delay)
-            a0x, a0y, a0z = a
+            _, ux0, uy0, uz0 = hist[0]
             if tau > 0.0:
-                f = math.exp(-dt / tau)
-                for i in range(3):
-                    a[i] = uin[i] + (a[i] - uin[i]) * f
+                f = math.exp(-dt / tau) if abs(dt - self._span) > 1e-7 else self._span_k[0]
+                nax = ux0 + (ax_ - ux0) * f
+                nay = uy0 + (ay_ - uy0) * f
+                naz = uz0 + (az_ - uz0) * f
             else:
-                a[0], a[1], a[2] = uin
+                nax, nay, naz = ux0, uy0, uz0
             if self._observe:
-                vh, d, c = self._vh, self._d, self._c
+                vhx, vhy, vhz = self._vh
                 # predict v_hat over the interval (mean achieved acceleration, drag at v_hat)
-                vh[0] += (0.5 * (a0x + a[0]) + d[0] - c * vh[0]) * dt
-                vh[1] += (0.5 * (a0y + a[1]) + d[1] - c * vh[1]) * dt
-                vh[2] += (0.5 * (a0z + a[2]) + d[2] - c * vh[2]) * dt
-                ex, ey, ez = vx - vh[0], vy - vh[1], vz - vh[2]
+                vhx += (0.5 * (ax_ + nax) + dx_ - c * vhx) * dt
+                vhy += (0.5 * (ay_ + nay) + dy_ - c * vhy) * dt
+                vhz += (0.5 * (az_ + naz) + dz_ - c * vhz) * dt
+                ex, ey, ez = vx - vhx, vy - vhy, vz - vhz
                 if not self._airborne and pz > self._ground_z:
                     self._airborne = True
-                hold = (not self._airborne) or self._limited
-                if not hold:
+                if self._airborne and not self._limited:
                     l2dt = self._l2 * dt
-                    dm = p.disturbance_max_m_s2
-                    for i, e in enumerate((ex, ey, ez)):
-                        di = d[i] + l2dt * e
-                        d[i] = dm if di > dm else (-dm if di < -dm else di)
+                    dm = self.params.disturbance_max_m_s2
+                    dx_ += l2dt * ex
+                    dy_ += l2dt * ey
+                    dz_ += l2dt * ez
+                    dx_ = dm if dx_ > dm else (-dm if dx_ < -dm else dx_)
+                    dy_ = dm if dy_ > dm else (-dm if dy_ < -dm else dy_)
+                    dz_ = dm if dz_ > dm else (-dm if dz_ < -dm else dz_)
+                    self._d = (dx_, dy_, dz_)
                     if self._gamma > 0.0:
-                        vv = vx * vx + vy * vy + vz * vz
-                        c -= self._gamma * (vx * ex + vy * ey + vz * ez) * dt / (1.0 + vv)
-                        cm = p.drag_max_per_s
+                        c -= self._gamma * (vx * ex + vy * ey + vz * ez) * dt / (1.0 + vx * vx + vy * vy + vz * vz)
+                        cm = self.params.drag_max_per_s
                         c = 0.0 if c < 0.0 else (cm if c > cm else c)
                         self._c = c
-                # correct v_hat with the innovation
                 l1dt = self._l1 * dt
-                vh[0] += l1dt * ex
-                vh[1] += l1dt * ey
-                vh[2] += l1dt * ez
-        d = self._d if self._observe else (0.0, 0.0, 0.0)
-        c = self._c
+                self._vh = (vhx + l1dt * ex, vhy + l1dt * ey, vhz + l1dt * ez)
+            ax_, ay_, az_ = nax, nay, naz
+            self._a = (nax, nay, naz)
+        if not self._observe:
+            dx_ = dy_ = dz_ = 0.0
         # reference jerk by differencing the reference acceleration
         adp = self._ad_prev
         if adp is not None and dt > 0.0:
             jx, jy, jz = (ad[0] - adp[0]) / dt, (ad[1] - adp[1]) / dt, (ad[2] - adp[2]) / dt
-            jn = math.sqrt(jx * jx + jy * jy + jz * jz)
-            if jn > _JERK_MAX:
-                k = _JERK_MAX / jn
+            jn2 = jx * jx + jy * jy + jz * jz
+            if jn2 > _JERK_MAX * _JERK_MAX:
+                k = _JERK_MAX / math.sqrt(jn2)
                 jx, jy, jz = jx * k, jy * k, jz * k
             self._jerk = (jx, jy, jz)
-        self._ad_prev = (ad[0], ad[1], ad[2])
-        jx, jy, jz = self._jerk
-        # ---- 2. predict the state across the dead time with the setpoints already sent
-        qx, qy, qz = px, py, pz
-        wx, wy, wz = vx, vy, vz
-        bx, by, bz = a[0], a[1], a[2]
-        if delay > 0.0:
-            t_from = t - delay
-            seg_t = t - delay
-            u_cur = self._command_at(t_from)
-            pending = [e for e in hist if e[0] > t_from + 1e-9]
-            for k in range(len(pending) + 1):
-                t_next = pending[k][0] if k < len(pending) else t
-                span = t_next - seg_t
-                if span > 0.0:
-                    dx_, dy_, dz_ = d[0] - c * wx, d[1] - c * wy, d[2] - c * wz
-                    if tau > 0.0:
-                        f = math.exp(-span / tau)
-                        i1 = tau * (1.0 - f)            # int_0^span e^{-s/tau} ds
-                        i2 = tau * (span - i1)          # int_0^span int_0^s e^{-r/tau} dr ds
-                    else:
-                        f, i1, i2 = 0.0, 0.0, 0.0
-                    half = 0.5 * span * span
-                    qx += wx * span + (u_cur[0] + dx_) * half + (bx - u_cur[0]) * i2
-                    qy += wy * span + (u_cur[1] + dy_) * half + (by - u_cur[1]) * i2
-                    qz += wz * span + (u_cur[2] + dz_) * half + (bz - u_cur[2]) * i2
-                    wx += (u_cur[0] + dx_) * span + (bx - u_cur[0]) * i1
-                    wy += (u_cur[1] + dy_) * span + (by - u_cur[1]) * i1
-                    wz += (u_cur[2] + dz_) * span + (bz - u_cur[2]) * i1
-                    bx = u_cur[0] + (bx - u_cur[0]) * f
-                    by = u_cur[1] + (by - u_cur[1]) * f
-                    bz = u_cur[2] + (bz - u_cur[2]) * f
-                    seg_t = t_next
-                if k < len(pending):
-                    e = pending[k]
-                    u_cur = (e[1], e[2], e[3])
-            # the reference at the same instant
-            s_, s2, s3 = delay, 0.5 * delay * delay, delay * delay * delay / 6.0
-            rpx = pd[0] + vd[0] * s_ + ad[0] * s2 + jx * s3
-            rpy = pd[1] + vd[1] * s_ + ad[1] * s2 + jy * s3
-            rpz = pd[2] + vd[2] * s_ + ad[2] * s2 + jz * s3
-            rvx, rvy, rvz = vd[0] + ad[0] * s_ + jx * s2, vd[1] + ad[1] * s_ + jy * s2, vd[2] + ad[2] * s_ + jz * s2
-            rax, ray, raz = ad[0] + jx * s_, ad[1] + jy * s_, ad[2] + jz * s_
         else:
+            jx, jy, jz = self._jerk
+        self._ad_prev = ad
+        # ---- 2. predict the state across the dead time with the setpoints already sent: the
+        # prediction is linear in the achieved acceleration and the pending setpoints, with
+        # weights that depend only on when the setpoints were sent (cached while the rate is
+        # steady); the modelled disturbance D is held over the dead time
+        if delay > 0.0:
+            n = len(hist)
+            W = self._pred_weights(hist, t_eff, t)
+            Dx0, Dy0, Dz0 = dx_ - c * vx, dy_ - c * vy, dz_ - c * vz
+            hd = 0.5 * delay * delay
+            wp, wv, wa = W[0]
+            qx = px + vx * delay + Dx0 * hd + wp * ax_
+            qy = py + vy * delay + Dy0 * hd + wp * ay_
+            qz = pz + vz * delay + Dz0 * hd + wp * az_
+            wx, wy, wz = vx + Dx0 * delay + wv * ax_, vy + Dy0 * delay + wv * ay_, vz + Dz0 * delay + wv * az_
+            bx, by, bz = wa * ax_, wa * ay_, wa * az_
+            for k in range(n):
+                wp, wv, wa = W[k + 1]
+                _, cx, cy, cz = hist[k]
+                qx += wp * cx
+                qy += wp * cy
+                qz += wp * cz
+                wx += wv * cx
+                wy += wv * cy
+                wz += wv * cz
+                bx += wa * cx
+                by += wa * cy
+                bz += wa * cz
+            ax_, ay_, az_ = bx, by, bz
+            # the reference at the same instant
+            s1, s2, s3 = delay, hd, delay * hd / 3.0
+            rpx = pd[0] + vd[0] * s1 + ad[0] * s2 + jx * s3
+            rpy = pd[1] + vd[1] * s1 + ad[1] * s2 + jy * s3
+            rpz = pd[2] + vd[2] * s1 + ad[2] * s2 + jz * s3
+            rvx, rvy, rvz = vd[0] + ad[0] * s1 + jx * s2, vd[1] + ad[1] * s1 + jy * s2, vd[2] + ad[2] * s1 + jz * s2
+            rax, ray, raz = ad[0] + jx * s1, ad[1] + jy * s1, ad[2] + jz * s1
+        else:
+            qx, qy, qz = px, py, pz
+            wx, wy, wz = vx, vy, vz
             rpx, rpy, rpz = pd
             rvx, rvy, rvz = vd
             rax, ray, raz = ad
         # ---- 3. the law at the predicted state
-        Dx, Dy, Dz = d[0] - c * wx, d[1] - c * wy, d[2] - c * wz
+        Dx, Dy, Dz = dx_ - c * wx, dy_ - c * wy, dz_ - c * wz
         ex, ey, ez = qx - rpx, qy - rpy, qz - rpz
         evx, evy, evz = wx - rvx, wy - rvy, wz - rvz
         if tau > 0.0:
             hh = 0.5 * h * h
             k3 = 6.0 / (h * h * h)
-            ux = bx + tau * (jx + c * (bx + Dx) - k3 * (ex + h * evx + hh * (bx + Dx - rax)))
-            uy = by + tau * (jy + c * (by + Dy) - k3 * (ey + h * evy + hh * (by + Dy - ray)))
-            uz = bz + tau * (jz + c * (bz + Dz) - k3 * (ez + h * evz + hh * (bz + Dz - raz)))
+            ux = ax_ + tau * (jx + c * (ax_ + Dx) - k3 * (ex + h * evx + hh * (ax_ + Dx - rax)))
+            uy = ay_ + tau * (jy + c * (ay_ + Dy) - k3 * (ey + h * evy + hh * (ay_ + Dy - ray)))
+            uz = az_ + tau * (jz + c * (az_ + Dz) - k3 * (ez + h * evz + hh * (az_ + Dz - raz)))
         else:
             k0, k1 = 2.0 / (h * h), 2.0 / h
             ux = rax - Dx - k0 * ex - k1 * evx
             uy = ray - Dy - k0 * ey - k1 * evy
             uz = raz - Dz - k0 * ez - k1 * evz
-        out = _constrain(p, self._compiled, self._labels, qx, qy, qz, wx, wy, wz, ux, uy, uz, yaw,
-                         Dx, Dy, Dz)
+        out = _constrain(self.params, self._compiled, self._labels, qx, qy, qz, wx, wy, wz,
+                         ux, uy, uz, yaw, Dx, Dy, Dz)
         # ---- 4. remember what was sent (its effect is predicted from now on)
-        self._limited = out.thrust_limited or out.tilt_limited
-        u = out.accel_enu_m_s2
-        if hist and hist[-1][0] >= t:
-            hist.pop()
-        hist.append((t, u[0], u[1], u[2]))
-        keep_from = t - delay - 0.1
-        while len(hist) > 2 and hist[1][0] <= keep_from:
-            hist.popleft()
+        self._limited = out[7] or out[8]  # thrust_limited, tilt_limited
+        u = out[0]
+        if hist[-1][0] >= t:
+            hist[-1] = (t, u[0], u[1], u[2])
+        else:
+            hist.append((t, u[0], u[1], u[2]))
         return out, (Dx, Dy, Dz)
