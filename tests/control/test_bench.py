@@ -13,10 +13,12 @@ def test_bench_prints_table(capsys):
     stderr not being a terminal, nothing on stderr (no progress)."""
     assert main(["bench", "--steps", "1000"]) == 0
     captured = capsys.readouterr()
-    for case in ("outer", "outer4", "inner"):
+    for case in ("update", "outer", "outer4", "inner"):
         assert re.search(rf"^{case}\s+\d+\.\d\d\s+\d+\.\d\d\s+\d+\.\d", captured.out, re.M), captured.out
     assert "1000 steps per case" in captured.out
-    assert "garbage collector off while timing" in captured.out
+    assert "garbage collector ON as in flight" in captured.out
+    assert re.search(r"^update\s.*\son\s", captured.out, re.M)
+    assert re.search(r"^outer\s.*\soff\s", captured.out, re.M)
     assert captured.err == ""
 
 

@@ -30,10 +30,22 @@ def test_paper_preset_values():
 
 
 def test_default_preset_values():
-    """The measured default: h = 0.8 s, rho = 0.2 s, exponential barrier with w = 1 rad/s."""
-    assert (DEFAULT.position.h_s, DEFAULT.attitude.rho_s) == (0.8, 0.2)
-    assert DEFAULT.position.zone_mode == "barrier"
-    assert DEFAULT.position.barrier_omega_rad_s == 1.0
+    """The measured default is the offset-free, lag-aware law (lag, delay, observer and drag
+    estimate on) with the exponential barrier; the inner horizon stays rho = 0.2 s."""
+    pos = DEFAULT.position
+    assert DEFAULT.attitude.rho_s == 0.2
+    assert pos.zone_mode == "barrier"
+    assert pos.lag_tau_s > 0 and pos.delay_s > 0 and pos.observer_bandwidth_rad_s > 0
+    assert pos.drag_adapt > 0
+
+
+def test_paper_preset_is_the_paper_law():
+    """The paper preset keeps the paper's law exactly: h = 0.1 s, one-step zones, and none of
+    the offset-free additions (so Table 1 and Figures 2-4 stay reproducible)."""
+    pos = PAPER.position
+    assert (pos.h_s, pos.zone_mode, PAPER.attitude.rho_s) == (0.1, "one_step", 1.1)
+    assert (pos.lag_tau_s, pos.delay_s, pos.observer_bandwidth_rad_s, pos.drag_per_s,
+            pos.barrier_braking_m_s2) == (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def test_from_dict_overrides_preset():

@@ -113,12 +113,14 @@ def test_predictive_controller_implements_interface():
     """PredictiveController is a Controller; update returns a ControlOutput whose target and
     acceleration are position_step's, and the diagnostics carry the clearance."""
     zones = (SphereZone((10.0, 0.0, 0.0), 2.0, "tower"),)
-    ctl = PredictiveController(DEFAULT, zones)
+    params = PositionParams(h_s=0.8)  # the paper's (stateless) law
+    ctl = PredictiveController(params, zones)
     assert isinstance(ctl, Controller)
+    assert isinstance(PredictiveController(DEFAULT, zones), Controller)
     st = VehicleState(0.0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0))
     ref = Reference((1.0, 0.0, 0.0))
     out = ctl.update(st, ref)
-    direct = position_step(st, ref, DEFAULT.position, zones)
+    direct = position_step(st, ref, params, zones)
     assert isinstance(out, ControlOutput)
     assert out.target.q_enu_flu == direct.q_enu_flu
     assert out.target.thrust_norm == direct.thrust_norm
