@@ -51,8 +51,8 @@ def test_hover_at_zero_error_is_hover_thrust():
     """_accelerationControl with acc_sp = 0: body z = (0, 0, g)/g, collective = t_h (0 + g)/g
     / 1 = MPC_THR_HOVER (here 0.42, to be distinct from the 0.5 default), level attitude."""
     p = replace(P, thr_hover=0.42)
-    _, att, thr, s = _step((3.0, -1.0, 5.0), (0.0, 0.0, 0.0), Reference((3.0, -1.0, 5.0), yaw_enu_rad=1.1),
-                           params=p)
+    ref = Reference((3.0, -1.0, 5.0), yaw_enu_rad=1.1)
+    _, att, thr, s = _step((3.0, -1.0, 5.0), (0.0, 0.0, 0.0), ref, params=p)
     assert att.thrust_norm == pytest.approx(0.42, abs=1e-15)
     assert thr == pytest.approx((0.0, 0.0, 0.42), abs=1e-15)
     assert _body_z(att) == pytest.approx((0.0, 0.0, 1.0), abs=1e-12)
@@ -69,7 +69,8 @@ def test_hand_computed_step_east_offset():
     assert s.acc_sp_enu == pytest.approx((1.71, 0.0, 0.0), abs=1e-14)
     assert thr == pytest.approx((0.5 * 1.71 / G, 0.0, 0.5), abs=1e-14)
     assert att.thrust_norm == pytest.approx(0.5 * math.sqrt(1.71 ** 2 + G ** 2) / G, abs=1e-14)
-    assert _body_z(att) == pytest.approx((1.71 / math.hypot(1.71, G), 0.0, G / math.hypot(1.71, G)), abs=1e-12)
+    n = math.hypot(1.71, G)
+    assert _body_z(att) == pytest.approx((1.71 / n, 0.0, G / n), abs=1e-12)
     assert s.vel_int_enu == pytest.approx((0.4 * 0.95 * DT, 0.0, 0.0), abs=1e-15)
 
 
@@ -108,8 +109,8 @@ def test_px4_gtest_max_thrust_limit():
                           z_vel_i=20.0, z_vel_d=20.0, xy_vel_max_m_s=1.0, z_vel_max_up_m_s=1.0,
                           z_vel_max_dn_m_s=1.0, thr_min=0.1, thr_max=0.9, thr_xy_margin=0.3,
                           tilt_max_rad=1.0, thr_hover=0.5)
-    vel_sp, att, thr, _ = _step((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), Reference((10.0, 10.0, 10.0), yaw_enu_rad=math.pi / 2),
-                                params=p, dt=0.1)
+    ref = Reference((10.0, 10.0, 10.0), yaw_enu_rad=math.pi / 2)
+    vel_sp, att, thr, _ = _step((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), ref, params=p, dt=0.1)
     assert math.hypot(vel_sp[0], vel_sp[1]) == pytest.approx(1.0) and vel_sp[2] == 1.0
     assert thr == pytest.approx((0.3 / math.sqrt(2), 0.3 / math.sqrt(2), math.sqrt(0.81 - 0.09)), abs=1e-12)
     assert att.thrust_norm == pytest.approx(0.9, abs=1e-12)
@@ -123,8 +124,8 @@ def test_px4_gtest_min_thrust_limit():
                           z_vel_i=20.0, z_vel_d=20.0, xy_vel_max_m_s=1.0, z_vel_max_up_m_s=1.0,
                           z_vel_max_dn_m_s=1.0, thr_min=0.1, thr_max=0.9, thr_xy_margin=0.3,
                           tilt_max_rad=1.0, thr_hover=0.5)
-    _, att, _, _ = _step((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), Reference((0.0, 10.0, -10.0), yaw_enu_rad=math.pi / 2),
-                         params=p, dt=0.1)
+    ref = Reference((0.0, 10.0, -10.0), yaw_enu_rad=math.pi / 2)
+    _, att, _, _ = _step((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), ref, params=p, dt=0.1)
     assert att.thrust_norm == pytest.approx(0.1, abs=1e-12)
     assert _body_z(att) == pytest.approx((0.0, math.sin(1.0), math.cos(1.0)), abs=1e-12)
 
@@ -244,10 +245,8 @@ def _px4_ned_reference(pos, vel, vel_int, pos_sp, vel_ff, acc_ff, p: Px4Position
     NED from PositionControl.cpp (vel_dot = 0): returns (thr_sp_ned, vel_int_ned)."""
     kp = (p.xy_p, p.xy_p, p.z_p)
     vsp = [vel_ff[i] + kp[i] * (pos_sp[i] - pos[i]) for i in range(3)]
-    vpos = [kp[i] * (pos_sp[i] - pos[i]) for i in range(3)]
     assert math.hypot(vsp[0], vsp[1]) <= p.xy_vel_max_m_s  # constrainXY not active here
     vsp[2] = min(max(vsp[2], -p.z_vel_max_up_m_s), p.z_vel_max_dn_m_s)
-    del vpos
     vi = list(vel_int)
     vi[2] = min(max(vi[2], -G), G)
     e = [vsp[i] - vel[i] for i in range(3)]
