@@ -148,6 +148,11 @@ class SimConfig:
     #: (the paper's idealised plant); None = px4-sih, or paper under preset "paper" (so the
     #: paper's Table 1 / figures stay reproducible). `plant_profile` is the resolved name.
     profile: str | None = None
+    #: the plant's mass relative to the profile's (1.3 = a 30 % heavier vehicle than the
+    #: autopilot and the controller believe: an unmodelled payload)
+    mass_scale: float = 1.0
+    #: a steady wind (ENU, m/s; the profile's drag acts on airspeed); None = calm
+    wind_enu_m_s: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         from sitl.faults import FaultConfig
@@ -155,6 +160,15 @@ class SimConfig:
 
         if self.profile is not None:
             check_profile(self.profile, "--profile")
+        if not (isinstance(self.mass_scale, (int, float)) and math.isfinite(self.mass_scale)
+                and 0.5 <= self.mass_scale <= 1.8):
+            raise ConfigError("--mass-scale", f"{self.mass_scale!r} is not a factor in [0.5, 1.8]",
+                              "1.3 flies a vehicle 30 % heavier than the profile's")
+        if self.wind_enu_m_s is not None and not (
+                len(self.wind_enu_m_s) == 3 and all(math.isfinite(v) and abs(v) <= 15.0
+                                                    for v in self.wind_enu_m_s)):
+            raise ConfigError("--wind-enu-m-s", f"{self.wind_enu_m_s!r} is not 3 speeds within "
+                              "+-15 m/s", "e.g. --wind-enu-m-s 3 0 0 (3 m/s towards east)")
 
         if self.faults is not None and not isinstance(self.faults, FaultConfig):
             raise ConfigError("--fault", f"not a fault configuration: {self.faults!r}",
@@ -557,12 +571,21 @@ def _sitl_config(config: SimConfig, remote_port: int, gcs_remote_port: int):
     rho = sitl_over.get("rho_s", CORE_PRESETS[config.preset].attitude.rho_s)
     from sitl.profiles import sim_config
 
+    from sitl.disturbances import WindParams
+    from sitl.profiles import profile_defaults
+
     profile = config.plant_profile
+    model = None
+    if config.mass_scale != 1.0:
+        base = profile_defaults(profile).get("model") or ap.SimConfig().model
+        model = dataclasses.replace(base, mass_kg=base.mass_kg * config.mass_scale)
+    wind = (None if config.wind_enu_m_s is None
+            else WindParams(mean_enu_m_s=tuple(float(v) for v in config.wind_enu_m_s)))
     # the paper's thrust/torque disturbances belong to the paper's plant only
     sim_cfg = sim_config(profile, dynamics=config.dynamics, attitude_controller=config.inner_controller,
                          rho_s=float(rho), disturbances=config.disturbances if profile == "paper" else False,
                          gyro=GyroNoiseParams() if config.disturbances else NO_NOISE,
-                         seed=int(config.seed), faults=config.faults)
+                         seed=int(config.seed), faults=config.faults, model=model, wind=wind)
     return SitlConfig(sim=sim_cfg, offboard_port=0, offboard_remote_port=remote_port,
                       gcs_port=0, gcs_remote_port=gcs_remote_port, signing_key=config.signing_key,
                       clock="realtime" if config.realtime else "lockstep",

@@ -96,6 +96,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "hex digits or a passphrase line; mode 0600): the SITL and the daemon "
                         "sign everything and drop unsigned, wrongly signed and replayed frames "
                         "(counted in the report's 'signing' key); the key is never printed")
+    p.add_argument("--mass-scale", type=float, default=1.0, metavar="FACTOR",
+                   help="the plant's mass relative to the profile's, in [0.5, 1.8] (1.3 = a 30 %% "
+                   "heavier vehicle than the autopilot and the controller believe); default 1")
+    p.add_argument("--wind-enu-m-s", type=float, nargs=3, default=None, metavar=("E", "N", "U"),
+                   help="steady wind, m/s ENU (the plant's drag acts on airspeed); default calm")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
     p.set_defaults(func=run)
     return p
@@ -237,7 +242,8 @@ def run_compare(args, specs) -> int:
             duration_s=args.duration,
             log_dir=(args.log_dir / f"{ctrl}-{preset}") if args.log_dir else None,
             overrides=parse_overrides(args.set), timeout_s=args.timeout, faults=faults,
-            signing_key=key)
+            signing_key=key, mass_scale=args.mass_scale,
+            wind_enu_m_s=tuple(args.wind_enu_m_s) if args.wind_enu_m_s else None)
         bar = None if args.quiet else ProgressBar(1.0, config.label, unit="s")
         results.append(run_sim(config, progress=bar, sitl_in=args.sitl_in,
                                trim=not args.all_streams))
@@ -282,7 +288,8 @@ def run(args) -> int:
         attitude_controller=args.attitude_controller, dynamics=args.dynamics, seed=args.seed,
         profile=args.profile, disturbances=not args.no_disturbances, realtime=args.realtime,
         duration_s=args.duration, log_dir=args.log_dir, overrides=parse_overrides(args.set),
-        timeout_s=args.timeout, faults=faults, signing_key=key,
+        timeout_s=args.timeout, faults=faults, signing_key=key, mass_scale=args.mass_scale,
+        wind_enu_m_s=tuple(args.wind_enu_m_s) if args.wind_enu_m_s else None,
     )
     bar = None if args.quiet else ProgressBar(1.0, "sim", unit="s")
     result = run_sim(config, progress=bar, sitl_in=args.sitl_in, trim=not args.all_streams)

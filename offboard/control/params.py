@@ -141,6 +141,7 @@ PAPER = ControllerParams(
 #: Defaults chosen by closed-loop measurement (`offboard.control.sim`, README "Control core").
 DEFAULT = ControllerParams(
     PositionParams(h_s=0.35, zone_mode="barrier", barrier_omega_rad_s=1.0,
+                   barrier_braking_m_s2=4.0, barrier_omega_max_rad_s=4.0, zone_margin_m=0.2,
                    lag_tau_s=0.13, delay_s=0.045, observer_bandwidth_rad_s=4.0,
                    drag_per_s=0.5, drag_adapt=20.0),
     AttitudeParams(rho_s=0.2, inertia_kg_m2=DEFAULT_INERTIA_KG_M2, torque_max_nm=PAPER_TORQUE_MAX_NM),
