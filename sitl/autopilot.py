@@ -166,7 +166,10 @@ class Simulation:
             self._att_params = AttitudeParams(rho_s=cfg.rho_s, inertia_kg_m2=cfg.model.inertia_kg_m2,
                                               torque_max_nm=cfg.model.torque_max_nm)
         self.px4_att = Px4AttitudeParams()
-        self._px4_loop = Px4RateLoop(self.px4_att, cfg.px4_inner, self.dt_s) if cfg.model.has_rotors else None
+        self._px4_loop = None
+        if cfg.model.has_rotors:  # PX4's inner loop on the rotor model: its MC_ROLL_P / MC_PITCH_P too
+            self.px4_att = replace(self.px4_att, roll_p=cfg.px4_inner.roll_p, pitch_p=cfg.px4_inner.pitch_p)
+            self._px4_loop = Px4RateLoop(self.px4_att, cfg.px4_inner, self.dt_s)
         self._rotor_u = [0.0, 0.0, 0.0, 0.0]
         self.t_s = 0.0
         self._n_steps = 0  # sim time = steps * dt (no accumulated rounding in time_boot_ms)

@@ -8,8 +8,11 @@
   SIH_T_TAU 0.05 s rotor lag; SIH_KDV 1.0 N/(m/s) first-order drag on airspeed (world frame,
   always on); SIH_KDW 0.025 N m/(rad/s) angular damping; the quad-X allocation, the attitude and
   rate controllers, gyro filters and yaw torque filter of `sitl.px4_sih`; no paper disturbances.
-  The inner loop runs at 400 Hz (PX4's IMU_GYRO_RATEMAX default; SIH steps with the IMU, and
-  400 Hz keeps a 10 ms lockstep period a whole number of steps). The wire carries an estimate
+  The inner loop runs at 400 Hz. PX4's SIH steps (and publishes the gyro that clocks the rate
+  controller) at min(IMU_GYRO_RATEMAX, IMU_INTEG_RATE) = min(800, 250) = 250 Hz in SITL
+  (rc.mc_defaults raises IMU_GYRO_RATEMAX to 800, px4-rc.simulator sets IMU_INTEG_RATE 250), but
+  250 Hz does not divide the server's 10 ms lockstep period; the replay scores 250, 400 and 500 Hz
+  within 0.01 deg of each other, and 400 Hz is the cheapest whole-step rate above 250. The wire carries an estimate
   (`sitl.estimator`) with the delay chosen to match the recorded PX4 (see `PX4_SIH_ESTIMATOR`).
 * ``paper``: the paper's idealised plant, exactly today's defaults of `sitl.autopilot.SimConfig`
   (1.5 kg, collective thrust and a torque box, the predictive inner attitude law at 300 Hz, the

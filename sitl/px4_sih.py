@@ -5,8 +5,9 @@ from its source and parameter defaults, body FLU here (PX4 works in FRD: pitch a
 the loops are symmetric, so only the rotor sign tables change):
 
 * gyro: `vehicle_angular_velocity` low-passes the gyro (IMU_GYRO_CUTOFF 40 Hz, 2-pole Butterworth)
-  and differentiates it for the D term, low-passed at IMU_DGYRO_CUTOFF 30 Hz;
-* attitude: `offboard.control.baselines.px4.px4_attitude_rate_sp` (AttitudeControl, MC_*_P,
+  and differentiates it for the D term, low-passed at IMU_DGYRO_CUTOFF 20 Hz;
+* attitude: `offboard.control.baselines.px4.px4_attitude_rate_sp` (AttitudeControl, MC_*_P (roll and
+  pitch 4.0 from `Px4InnerParams`),
   MC_YAW_WEIGHT with PX4's yaw-gain compensation, rate limits);
 * rate: RateControl (MC_*RATE_P/I/D/FF, i_factor, MC_*R_INT_LIM, the integrator frozen towards a
   saturation the allocator reports, and while landed); the yaw torque is then low-passed by an
@@ -40,13 +41,22 @@ _SAT_EPS = 1e-6
 
 @dataclass(frozen=True, slots=True)
 class Px4InnerParams:
-    """PX4 parameters of the inner loop that `Px4AttitudeParams` does not carry (PX4 defaults)."""
+    """PX4 parameters of the inner loop with the rotor model, at their defaults in PX4 main
+    752ecd3d (the version the record `tests/sitl/data/px4-sih-response.json` was flown on):
+    `src/modules/sensors/vehicle_angular_velocity/imu_gyro_parameters.c`,
+    `src/modules/mc_att_control/mc_att_control_params.c`, `src/modules/mc_rate_control/...`.
+
+    `roll_p` / `pitch_p` replace `Px4AttitudeParams`' MC_ROLL_P / MC_PITCH_P (6.5 there, an older
+    PX4 default; 4.0 in 752ecd3d, and neither rc.mc_defaults nor airframe 10040 sets them) for
+    the rotor model only, so the paper plant keeps its numbers."""
 
     gyro_cutoff_hz: float = 40.0       # IMU_GYRO_CUTOFF
-    dgyro_cutoff_hz: float = 30.0      # IMU_DGYRO_CUTOFF
+    dgyro_cutoff_hz: float = 20.0      # IMU_DGYRO_CUTOFF
     yaw_torque_cutoff_hz: float = 2.0  # MC_YAW_TQ_CUTOFF
     rate_ff: Vec3 = (0.0, 0.0, 0.0)    # MC_*RATE_FF
     rate_k: Vec3 = (1.0, 1.0, 1.0)     # MC_*RATE_K
+    roll_p: float = 4.0                # MC_ROLL_P
+    pitch_p: float = 4.0               # MC_PITCH_P
 
 
 def _biquad_coeffs(fs_hz: float, fc_hz: float) -> tuple[float, float, float, float, float]:

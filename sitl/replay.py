@@ -220,17 +220,23 @@ def replay(record: dict, profile: str = "px4-sih", dynamics: str = "rigid", keep
         offs = clock_offsets(record, segs)
     else:
         offs = [0.0] * len(segs)
-    # every sent row on PX4's clock: a row takes its segment's offset (rows before the first
-    # segment the first one's)
     starts = [t0 for _, t0, _ in segs]
+    segs = [(label, t0 + offs[i], (segs[i + 1][1] + offs[i + 1]) if i + 1 < len(segs) else t1 + offs[i])
+            for i, (label, t0, t1) in enumerate(segs)]
+    # every sent row on PX4's clock: a row takes its segment's offset (rows before the first
+    # segment the first one's). PX4 received the rows in send order: a row that lands at or past
+    # the start of the next segment (whose offset is smaller: the sender's clock estimate jumped,
+    # by up to ~0.1 s) had been superseded by then, so it is dropped rather than replayed out of
+    # order (that interleaved two segments' setpoints at a phase depending on the inner rate)
     shifted = []
     for r in sent:
         j = bisect_left(starts, r[0] + 1e-9) - 1
-        shifted.append([r[0] + offs[max(j, 0)]] + list(r[1:]))
+        t = r[0] + offs[max(j, 0)]
+        if j + 1 < len(segs) and t >= segs[j + 1][1] - 1e-9:
+            continue
+        shifted.append([t] + list(r[1:]))
     shifted.sort(key=lambda r: r[0])
     sent = shifted
-    segs = [(label, t0 + offs[i], (segs[i + 1][1] + offs[i + 1]) if i + 1 < len(segs) else t1 + offs[i])
-            for i, (label, t0, t1) in enumerate(segs)]
 
     def state_at(t: float):
         a = _interp_row(att, att_t, t)
