@@ -1,8 +1,10 @@
 """`offboard bench --suite`: every controller on every benchmark scenario, one table.
 
-For each controller x scenario (hover step, helix 2 m/s, lemniscate 5 m/s, the waypoint
-mission with zones, the paper scenario), with the paper's disturbances and gyro noise on, one
-lockstep `offboard sim` run (seed 0); the report metrics in one table (Markdown and JSON), the
+For each controller x scenario (hover step, helix 2 m/s, lemniscate 5 m/s, the two circles flown
+on the real PX4, the waypoint mission with zones, a head-on approach, the paper scenario), one
+lockstep `offboard sim` run (seed 0) on the plant profile (default px4-sih: PX4's SIH quad-X
+with PX4's inner loop; runs of the paper preset fly the paper's plant with its disturbances and
+gyro noise unless a profile is given); the report metrics in one table (Markdown and JSON), the
 per-step controller cost beside the predictive controller's (ratio), the whole-loop lockstep
 real-time factor, and the issue's targets checked one by one (met / missed by how much).
 
@@ -25,9 +27,16 @@ SCENARIOS: tuple[tuple[str, str], ...] = (
     ("hover step", "hover_step"),
     ("helix 2 m/s", "helix"),
     ("lemniscate 5 m/s", "lemniscate"),
+    ("circle r 3 m, 2 m/s", "circle"),
+    ("circle r 4 m, 4 m/s", "circle_fast"),
     ("waypoints + zones", "default"),
+    ("head-on 5 m/s", "head_on"),
     ("paper scenario", "paper"),
 )
+
+#: what PX4's own position controller got on the real PX4 on the r = 3 m / 2 m/s circle
+#: (PX4-SIH-DYNAMICS.md: time-aligned RMSE over the steady window), m
+PX4_NATIVE_CIRCLE_RMSE_M = 1.20
 
 #: (row label, controller, preset)
 CONTROLLERS: tuple[tuple[str, str, str], ...] = (
@@ -109,6 +118,24 @@ TARGETS: tuple[Target, ...] = (
            lambda rows: _get(rows, "paper scenario", "predictive", "rmse_m")),
     Target("zone violation anywhere, predictive [s]", "<=", 0.0,
            lambda rows: _max_over(rows, "zone_violation_s", "predictive")),
+    # issue 10: on the PX4-faithful plant (the default profile)
+    Target("predictive steady-state RMSE, circle r 3 m 2 m/s [m]", "<=", 0.030,
+           lambda rows: _get(rows, "circle r 3 m, 2 m/s", "predictive", "rmse_ss_m")),
+    Target("cascade / predictive steady-state RMSE, circle r 3 m", ">=", 10.0,
+           lambda rows: _ratio(_get(rows, "circle r 3 m, 2 m/s", "PX4-style cascade", "rmse_ss_m"),
+                               _get(rows, "circle r 3 m, 2 m/s", "predictive", "rmse_ss_m"))),
+    Target("predictive steady-state RMSE, circle r 4 m 4 m/s [m]", "<=", 0.060,
+           lambda rows: _get(rows, "circle r 4 m, 4 m/s", "predictive", "rmse_ss_m")),
+    Target("cascade steady-state RMSE / PX4's own 1.20 m, circle r 3 m (0.7..1.3)", ">=", 0.7,
+           lambda rows: _ratio(_get(rows, "circle r 3 m, 2 m/s", "PX4-style cascade", "rmse_ss_m"),
+                               PX4_NATIVE_CIRCLE_RMSE_M)),
+    Target("cascade steady-state RMSE / PX4's own 1.20 m, circle r 3 m (upper)", "<=", 1.3,
+           lambda rows: _ratio(_get(rows, "circle r 3 m, 2 m/s", "PX4-style cascade", "rmse_ss_m"),
+                               PX4_NATIVE_CIRCLE_RMSE_M)),
+    Target("predictive max error, waypoints + zones [m]", "<=", 0.5,
+           lambda rows: _get(rows, "waypoints + zones", "predictive", "max_error_m")),
+    Target("head-on min clearance, predictive [m]", ">=", 0.0,
+           lambda rows: _get(rows, "head-on 5 m/s", "predictive", "min_clearance_m")),
 )
 
 
@@ -229,9 +256,11 @@ def add_suite_arguments(parser) -> None:
     g = parser.add_argument_group("closed-loop suite (--suite)")
     g.add_argument("--suite", action="store_true",
                    help="run the closed-loop benchmark suite instead of the per-step cases: "
-                        "every controller on hover step, helix 2 m/s, lemniscate 5 m/s, the "
-                        "waypoint mission with zones and the paper scenario, in lockstep with "
-                        "the paper's disturbances and gyro noise; prints the metrics table, the "
+                        "every controller on hover step, helix 2 m/s, lemniscate 5 m/s, the two "
+                        "circles flown on the real PX4 (r 3 m at 2 m/s, r 4 m at 4 m/s), the "
+                        "waypoint mission with zones, a head-on approach and the paper scenario, "
+                        "in lockstep on the plant profile (default px4-sih); prints the metrics "
+                        "table, the "
                         "per-step cost ratio to the predictive controller, the real-time factor "
                         "and the targets met or missed")
     g.add_argument("--suite-out", default="bench-suite", metavar="DIR",

@@ -60,6 +60,6 @@ def test_without_the_observer_the_offset_is_there(heavy_windy):
 def test_head_on_approach_keeps_out_of_the_zone():
     """Head-on into a sphere at 5 m/s with routing off (the reference runs through its centre):
     the speed-aware barrier stops the vehicle outside: clearance >= 0 over the whole flight."""
-    r = run_sim(SimConfig(mission=str(DATA / "head_on.toml"))).report.to_dict()
+    r = run_sim(SimConfig(mission="head_on")).report.to_dict()
     assert r["min_clearance_m"] >= 0.0
     assert r["zone_violation_s"] == 0.0

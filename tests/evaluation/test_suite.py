@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from offboard.campaign import RunSpec
-from offboard.suite import check_targets, suite_rows, suite_tables
+from offboard.suite import TARGETS, check_targets, suite_rows, suite_tables
 
 
 def _rows():
@@ -59,9 +59,11 @@ def test_unmeasured_targets_say_not_available():
 
 
 def test_suite_tables_list_every_row_and_target():
-    """Markdown: header + separator + 6 rows, blank line, header + separator + 10 targets."""
+    """Markdown: header + separator + 6 rows, blank line, header + separator + one row per
+    target (TARGETS: 10 of issue 6, 7 of issue 10)."""
     rows = _rows()
     _, md = suite_tables(rows, check_targets(rows))
     metrics, targets = md.split("\n\n")
     assert len(metrics.splitlines()) == 8
-    assert len(targets.splitlines()) == 12
+    assert len(TARGETS) == 17
+    assert len(targets.splitlines()) == 2 + len(TARGETS)

@@ -25,9 +25,9 @@ def test_package_copies_equal_the_examples():
 
 def test_bundled_names():
     """The five missions issue 4 asks for are bundled, and the two circles flown on the real PX4
-    (issue 10)."""
-    assert bundled_mission_names() == ("circle", "circle_fast", "default", "helix", "hover_step",
-                                       "lemniscate", "paper")
+    and the head-on approach (issue 10)."""
+    assert bundled_mission_names() == ("circle", "circle_fast", "default", "head_on", "helix",
+                                       "hover_step", "lemniscate", "paper")
 
 
 def test_unknown_bundled_name():
@@ -35,7 +35,8 @@ def test_unknown_bundled_name():
     with pytest.raises(MissionError) as info:
         bundled_mission_path("nope")
     assert str(info.value) == ("nope: no bundled mission of that name (bundled: circle, "
-                               "circle_fast, default, helix, hover_step, lemniscate, paper)")
+                               "circle_fast, default, head_on, helix, hover_step, lemniscate, "
+                               "paper)")
 
 
 def test_paper_scenario():
