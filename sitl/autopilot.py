@@ -215,6 +215,8 @@ class Simulation:
         self.torque_cmd: Vec3 = (0.0, 0.0, 0.0)
         #: called with this Simulation after every inner-loop step (recorders, plots); None = off
         self.after_inner_step = None
+        #: a constant world-frame force (N, ENU) added to the plant's; None = off (the default)
+        self.external_force_enu_n: Vec3 | None = None
         self.state = self.dyn.state()
         self.estimator = Estimator(cfg.estimator, self.dt_s, cfg.seed) if cfg.estimator is not None else None
         if self.estimator is not None:
@@ -690,6 +692,9 @@ class Simulation:
                 fx, fy, fz = -kv * v[0], -kv * v[1], -kv * v[2]
         elif self.wind is not None:
             fx, fy, fz = self.wind.force_enu_n(s.v_enu_m_s, dt)
+        xf = self.external_force_enu_n
+        if xf is not None:  # a force the model does not explain (sitl.replay: the record's)
+            fx, fy, fz = fx + xf[0], fy + xf[1], fz + xf[2]
         if fc is not None:
             f = f * fc.thrust_scale(self.t_s)
             g = fc.gust_force_enu_n(self.t_s)

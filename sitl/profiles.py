@@ -40,7 +40,9 @@ PX4_SIH_MODEL = VehicleModel(
 )
 
 #: EKF2 output on the wire. PX4 does not define these numbers as such; they are chosen against
-#: the recorded PX4 (sitl replay of px4-sih-response.json): see `sitl.replay`.
+#: the recorded PX4 (sitl replay of px4-sih-response.json): an attitude delay of 0.03 s worsens
+#: the attitude RMS (1.09 -> 1.19 deg), position/velocity delays of 0-0.1 s move the velocity RMS
+#: by <= 0.004 m/s, so the fit supports no delay. Noise stays 0 (not yet measured on the record).
 PX4_SIH_ESTIMATOR = EstimatorParams(pos_vel_delay_s=0.0, att_delay_s=0.0, pos_noise_m=0.0,
                                     vel_noise_m_s=0.0, att_noise_rad=0.0)
 

@@ -9,7 +9,10 @@ attitude + thrust), one inner step at a time. Each labelled segment (roll+10, le
 from the record's state at the segment's start (attitude and body rates from att_q, velocity
 from lpn, horizontal position from lpn, an altitude 20 m above ground) so open-loop drift does not
 carry from one segment to the next; controller memory (integrators, filters, rotor lag) carries
-on, and a warm-up second before the first segment is flown but not scored.
+on, and a warm-up second before the first segment is flown but not scored. Sent rows take their
+segment's clock offset; a row that then lands past the next segment's start is dropped (PX4 had
+it before that segment's first row). `--bias-window-s S` (default off) also starts each segment
+with the record's unexplained horizontal acceleration over the S seconds before it.
 
 Errors, time-aligned by linear interpolation of the simulated wire state (`Simulation.wire_state`,
 what the SITL's telemetry would say) at the record's sample times: attitude error = angle of the
@@ -198,9 +201,15 @@ def _angle_deg(q1, q2) -> float:
 
 # ------------------------------------------------------------------------------------- replay
 def replay(record: dict, profile: str = "px4-sih", dynamics: str = "rigid", keep_trace: bool = False,
-           align_clock: bool = True, **overrides) -> ReplayResult:
+           align_clock: bool = True, bias_window_s: float = 0.0, **overrides) -> ReplayResult:
     """Replay `record` on profile `profile` (sitl.profiles) with backend `dynamics`; overrides
-    go to `sitl.profiles.sim_config`. Pure apart from the simulation itself."""
+    go to `sitl.profiles.sim_config`. Pure apart from the simulation itself.
+
+    `bias_window_s` > 0: each segment also starts with the record's unexplained horizontal
+    acceleration over the `bias_window_s` before it (`unexplained_accel_ned`, causal: nothing
+    from the segment itself) applied as a constant force. The record carries one of ~0.3-0.5
+    m/s^2 that wanders over seconds (EKF2's tilt/velocity error: its attitude and drag do not
+    explain its velocity); 0 (the default) flies the model alone."""
     from sitl import autopilot as ap
     from sitl.profiles import sim_config
 
@@ -208,6 +217,7 @@ def replay(record: dict, profile: str = "px4-sih", dynamics: str = "rigid", keep
     cfg = sim_config(profile, dynamics=dynamics, boot_s=0.0, **overrides)
     sim = ap.Simulation(cfg)
     dt = sim.dt_s
+    kv_per_s = cfg.model.drag_n_per_m_s / cfg.model.mass_kg
     sent = sorted(record["sent"], key=lambda r: r[0])  # stable: a few ms of send-time jitter
     att = record["att_q"]
     lpn = record["lpn"]
@@ -270,6 +280,10 @@ def replay(record: dict, profile: str = "px4-sih", dynamics: str = "rigid", keep
     for t0, t1, label in bounds:
         if label is not None:
             sim.set_plant_state(*state_at(t0))
+            if bias_window_s > 0.0:
+                h = unexplained_accel_ned(att, att_t, lpn, lpn_t, t0 - bias_window_s, t0, kv_per_s)
+                m = cfg.model.mass_kg
+                sim.external_force_enu_n = (m * h[1], m * h[0], 0.0)
             t_rec = t0
         i_first = len(trace_t)
         while t_rec < t1 - 1e-9:
@@ -313,6 +327,33 @@ def replay(record: dict, profile: str = "px4-sih", dynamics: str = "rigid", keep
                                for r in att if t0 <= r[0] <= t1)
     return ReplayResult(profile, dynamics, tuple(results), _rms(all_att), _rms(all_vel), yaw_peak, px4_yaw_peak,
                         steps, (tuple(trace_t), tuple(trace_q), tuple(trace_v)) if keep_trace else ())
+
+
+def unexplained_accel_ned(att, att_t, lpn, lpn_t, ta: float, tb: float, kv_per_s: float) -> tuple[float, float]:
+    """The record's mean horizontal acceleration (NED N, E) over [ta, tb] that its own attitude
+    (thrust along the body axis, holding the weight) and the plant's drag do not explain:
+    (v(tb) - v(ta) - integral of (g tilt_h - kv v) dt) / (tb - ta)."""
+    from offboard.frames import quat_rotate
+    i0 = bisect_left(lpn_t, ta)
+    i1 = bisect_left(lpn_t, tb)
+    if i1 - i0 < 3:
+        return (0.0, 0.0)
+    ix = iy = 0.0
+    prev = None
+    for r in lpn[i0:i1]:
+        a = _interp_row(att, att_t, r[0])
+        z = quat_rotate(quat_normalize(a[1:5]), (0.0, 0.0, -1.0))
+        zv = abs(z[2]) if abs(z[2]) > 0.3 else 0.3
+        gx = 9.80665 * z[0] / zv - kv_per_s * r[4]
+        gy = 9.80665 * z[1] / zv - kv_per_s * r[5]
+        if prev is not None:
+            d = r[0] - prev[0]
+            ix += 0.5 * (gx + prev[1]) * d
+            iy += 0.5 * (gy + prev[2]) * d
+        prev = (r[0], gx, gy)
+    first, last = lpn[i0], lpn[i1 - 1]
+    span = last[0] - first[0]
+    return ((last[4] - first[4] - ix) / span, (last[5] - first[5] - iy) / span)
 
 
 def _rms(xs: Sequence[float]) -> float:
@@ -374,6 +415,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dynamics", choices=("jsbsim", "rigid"), default="rigid",
                    help="plant backend (default rigid: faster; jsbsim gives the same within a few 0.01 deg)")
     p.add_argument("--seed", type=int, default=0, help="seed of the gyro and estimator noise (default 0)")
+    p.add_argument("--bias-window-s", type=float, default=0.0, metavar="S",
+                   help="start each segment with the record's unexplained horizontal acceleration over the S "
+                   "seconds before it, as a constant force (EKF2's tilt/velocity error; default 0: off)")
     return p
 
 
@@ -383,7 +427,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         check_profile(args.profile)
-        result = replay(load_record(args.record), args.profile, args.dynamics, seed=args.seed)
+        if not (math.isfinite(args.bias_window_s) and 0.0 <= args.bias_window_s <= 10.0):
+            raise ConfigError("--bias-window-s", f"must be in [0, 10] s, got {args.bias_window_s!r}", "0 disables it")
+        result = replay(load_record(args.record), args.profile, args.dynamics, seed=args.seed,
+                        bias_window_s=args.bias_window_s)
     except OffboardError as exc:
         print(f"sitl replay: error: {exc}", flush=True, file=__import__("sys").stderr)
         return exc.exit_code

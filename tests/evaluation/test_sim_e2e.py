@@ -22,6 +22,25 @@ TIMING_KEYS = {"wall_time_s", "realtime_factor", "controller_step_us", "latency_
                "sim_time_s"}
 
 
+def _torque_bound_nm(profile: str) -> tuple[float, float, float]:
+    """The largest body torque (FLU magnitudes, N m) the profile's plant can produce."""
+    from sitl.profiles import profile_defaults
+    from sitl.vehicle import VehicleModel
+
+    m = profile_defaults(profile).get("model", VehicleModel())
+    if not m.has_rotors:
+        return tuple(m.torque_max_nm)
+    rp = 2.0 * m.arm_length_m * m.rotor_thrust_max_n
+    return (rp, rp, 2.0 * m.rotor_yaw_torque_max_nm)
+
+
+def test_torque_bound_comes_from_the_profile():
+    """Evidence: sitl.profiles: the paper plant's 0.2 N m box; PX4 SIH (SIH_L_ROLL 0.2 m,
+    SIH_T_MAX 5 N, SIH_Q_MAX 0.1 N m): 2.0 / 2.0 / 0.2 N m."""
+    assert _torque_bound_nm("paper") == pytest.approx((0.2, 0.2, 0.2))
+    assert _torque_bound_nm("px4-sih") == pytest.approx((2.0, 2.0, 0.2))
+
+
 @pytest.fixture(scope="module")
 def default_report(tmp_path_factory):
     """One short `offboard sim` of the bundled default mission (waypoints + 3 zones), 12 s."""
@@ -42,8 +61,11 @@ def test_sim_cli_completes_the_default_mission(default_report):
 
 def test_sim_report_is_within_physical_bounds(default_report):
     """Every key within its bound: tracking error small, clearance >= 0 and no time inside a
-    zone, torque within the 0.2 N m box, RMS torque <= max torque, timings positive."""
+    zone, torque within what the report's plant profile can produce (the paper plant's 0.2 N m
+    box; px4-sih's rotors: 2 L T_max roll/pitch, 2 Q_max yaw, two rotors full and two off), RMS
+    torque <= max torque, timings positive."""
     _, r = default_report
+    bound = _torque_bound_nm(r["profile"])
     assert r["mission"] == "default" and r["controller"] == "predictive"
     assert r["dynamics"] == "rigid" and r["seed"] == 0
     assert r["samples"] >= 1100  # 12 s at 100 Hz
@@ -55,7 +77,7 @@ def test_sim_report_is_within_physical_bounds(default_report):
     assert r["min_clearance_m"] >= 0.0
     assert set(r["min_clearance_per_zone_m"]) == {"tower", "balloon", "building"}
     assert r["zone_violation_s"] == 0.0
-    assert all(0.0 <= t <= 0.2 + 1e-9 for t in r["max_abs_torque_nm"])
+    assert all(0.0 <= t <= b + 1e-9 for t, b in zip(r["max_abs_torque_nm"], bound))
     assert all(0.0 <= e <= m for e, m in zip(r["control_effort"], r["max_abs_torque_nm"]))
     assert r["sim_time_s"] > 12.0 and r["wall_time_s"] > 0.0
     assert r["realtime_factor"] == pytest.approx(r["sim_time_s"] / r["wall_time_s"])

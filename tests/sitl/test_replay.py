@@ -45,17 +45,47 @@ def test_px4_sih_yaw_overshoot_matches_px4(px4):
 
 def test_px4_sih_tracks_the_record(px4):
     """Evidence: the record's att_q / lpn. Regression bounds of what the profile achieves now
-    (1.77 deg / 0.29 m/s measured); the brief's targets are in the xfail test below."""
-    assert px4.att_rms_deg < 2.0
-    assert px4.vel_rms_m_s < 0.35
+    (1.09 deg / 0.284 m/s measured with PX4 752ecd3d's MC_ROLL_P/MC_PITCH_P 4.0, IMU_DGYRO_CUTOFF
+    20 Hz)."""
+    assert px4.att_rms_deg < 1.25
+    assert px4.vel_rms_m_s < 0.31
     assert len(px4.segments) == 11 and all(s.n_att > 50 and s.n_vel > 40 for s in px4.segments)
 
 
-@pytest.mark.xfail(reason="not yet met: PX4's roll/pitch steps rise more slowly than the modelled "
-                   "inner loop (measured 1.77 deg / 0.29 m/s)", strict=False)
-def test_px4_sih_meets_the_brief_targets(px4):
-    """Evidence: the record; targets from the brief: overall <= 1.5 deg and <= 0.15 m/s."""
-    assert px4.att_rms_deg <= 1.5 and px4.vel_rms_m_s <= 0.15
+def test_px4_sih_meets_the_attitude_target(px4):
+    """Evidence: the record; the brief's attitude target: overall <= 1.5 deg."""
+    assert px4.att_rms_deg <= 1.5
+
+
+@pytest.mark.xfail(reason="not met: the record's velocity carries an unexplained horizontal acceleration of "
+                   "~0.3-0.5 m/s^2 that wanders over seconds (EKF2's tilt/velocity error; 0.284 m/s measured, "
+                   "0.105 if it were known per segment, 0.217 with --bias-window-s 1)", strict=False)
+def test_px4_sih_meets_the_velocity_target(px4):
+    """Evidence: the record; the brief's velocity target: overall <= 0.15 m/s."""
+    assert px4.vel_rms_m_s <= 0.15
+
+
+def test_yaw0_does_not_depend_on_the_inner_rate(record):
+    """Evidence: the record's clock offsets (yaw+45 -0.023 s, yaw0 -0.128 s): rows of yaw+45 that
+    land after yaw0's start are superseded, not interleaved; yaw0 scored 2.28 deg at 400 Hz and
+    0.2 at 500 Hz before."""
+    a = {s.label: s for s in replay(record, "px4-sih", inner_hz=400.0).segments}
+    b = {s.label: s for s in replay(record, "px4-sih", inner_hz=500.0).segments}
+    assert a["yaw0"].att_rms_deg < 0.4 and b["yaw0"].att_rms_deg < 0.4
+    assert abs(a["yaw0"].att_rms_deg - b["yaw0"].att_rms_deg) < 0.1
+
+
+def test_bias_window_is_causal_and_helps(record, px4):
+    """Evidence: the record: the unexplained acceleration estimated from the second before each
+    segment (nothing from the segment) lowers the velocity error; attitude is untouched."""
+    r = replay(record, "px4-sih", bias_window_s=1.0)
+    assert r.vel_rms_m_s < px4.vel_rms_m_s - 0.03
+    assert r.att_rms_deg == pytest.approx(px4.att_rms_deg, abs=0.02)
+
+
+def test_bias_window_out_of_range_is_a_config_error(capsys):
+    assert main([str(RECORD), "--bias-window-s", "-1"]) == 2
+    assert "--bias-window-s" in capsys.readouterr().err
 
 
 def test_paper_plant_is_far(px4, paper):
