@@ -33,7 +33,8 @@ class RunSpec:
 
     mission: str
     controller: str = "predictive"
-    preset: str = "default"
+    #: predictive-law preset; None: the one tuned for the profile (`offboard.sim.resolve_preset_profile`)
+    preset: str | None = None
     dynamics: str = "jsbsim"
     seed: int = 0
     disturbances: bool = True
@@ -43,6 +44,11 @@ class RunSpec:
     faults: tuple[str, ...] = ()
     #: SITL plant profile (`--profile`, sitl.profiles); None: px4-sih, paper under preset paper
     profile: str | None = None
+
+    def __post_init__(self) -> None:
+        from offboard.control.params import resolve_preset_profile
+
+        object.__setattr__(self, "preset", resolve_preset_profile(self.preset, self.profile)[0])
 
     def group_key(self) -> tuple:
         return (self.mission, self.controller, self.preset, self.dynamics, self.disturbances,
@@ -102,7 +108,7 @@ def expand(
     seeds: Sequence[int],
     *,
     grid: Sequence[tuple[tuple[str, float], ...]] = ((),),
-    preset: str = "default",
+    preset: str | None = None,
     dynamics: str = "jsbsim",
     disturbances: bool = True,
     duration_s: float | None = None,

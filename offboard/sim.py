@@ -113,7 +113,7 @@ class ProgressBar:
 # =============================================================================================
 
 CONTROLLERS = ("predictive", "pid", "smpc", "linear_mpc")
-PRESETS = ("default", "paper")
+PRESETS = ("default", "idealised", "paper")
 DYNAMICS = ("jsbsim", "rigid")
 
 #: The control period of the whole loop in lockstep (s): one plant period per setpoint, and the
@@ -132,7 +132,9 @@ class SimConfig:
 
     mission: str = "default"
     controller: str = "predictive"
-    preset: str = "default"
+    #: predictive-law preset; None: the one tuned for the plant profile (default on px4-sih,
+    #: idealised on paper), see `offboard.control.params.resolve_preset_profile`
+    preset: str | None = None
     attitude_controller: str | None = None
     dynamics: str = "jsbsim"
     seed: int = 0
@@ -160,6 +162,13 @@ class SimConfig:
 
         if self.profile is not None:
             check_profile(self.profile, "--profile")
+        if self.preset is not None and self.preset not in PRESETS:
+            raise ConfigError("--preset", f"unknown preset {self.preset!r}",
+                              "choose from " + ", ".join(PRESETS))
+        from offboard.control.params import resolve_preset_profile
+
+        preset, _ = resolve_preset_profile(self.preset, self.profile)
+        object.__setattr__(self, "preset", preset)
         if not (isinstance(self.mass_scale, (int, float)) and math.isfinite(self.mass_scale)
                 and 0.5 <= self.mass_scale <= 1.8):
             raise ConfigError("--mass-scale", f"{self.mass_scale!r} is not a factor in [0.5, 1.8]",
@@ -195,10 +204,11 @@ class SimConfig:
 
     @property
     def plant_profile(self) -> str:
-        """The SITL plant profile: as asked, else paper under preset "paper", else px4-sih."""
-        if self.profile is not None:
-            return self.profile
-        return "paper" if self.preset == "paper" else "px4-sih"
+        """The SITL plant profile: as asked, else the one the preset was tuned on (paper for the
+        paper and idealised presets, px4-sih for default)."""
+        from offboard.control.params import resolve_preset_profile
+
+        return resolve_preset_profile(self.preset, self.profile)[1]
 
     @property
     def inner_controller(self) -> str:
@@ -389,10 +399,13 @@ class Px4CascadeController:
                 dt = CONTROL_PERIOD_S
             self._t_prev = state.t_s
             vel_sp = velocity_setpoint(state, ref, self.params)
-            att, acc, self._state = velocity_control(state, vel_sp, ref.a_enu_m_s2,
+            att, _thr, self._state = velocity_control(state, vel_sp, ref.a_enu_m_s2,
                                                      ref.yaw_enu_rad, self.params, self._state, dt)
             clearance = min_clearance(self.zones, state.p_enu_m) if self.zones else math.inf
-            a = tuple(float(x) for x in acc) if acc is not None else (0.0, 0.0, 0.0)
+            # the acceleration setpoint PX4's PositionControl produced (the second return value
+            # is the normalized thrust vector, not an acceleration)
+            acc_sp = getattr(self._state, "acc_sp_enu", None)
+            a = tuple(float(x) for x in acc_sp) if acc_sp is not None else (0.0, 0.0, 0.0)
             if not all(math.isfinite(x) for x in (*att.q_enu_flu, att.thrust_norm)):
                 raise ValueError("non-finite PX4 cascade output")
             return ControlOutput(att, a, Diagnostics(clearance_m=clearance))

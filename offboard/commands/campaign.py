@@ -24,8 +24,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--controller", default="predictive", metavar="NAMES",
                    help="comma-separated controllers (predictive, pid, smpc, linear_mpc); "
                         "default: %(default)s")
-    p.add_argument("--preset", choices=("default", "paper"), default="default",
-                   help="predictive-law parameter preset; default: %(default)s")
+    p.add_argument("--preset", choices=("default", "idealised", "paper"), default=None,
+                   help="predictive-law parameter preset; default: the one tuned for --profile "
+                        "(default on px4-sih, idealised on paper)")
     p.add_argument("--seeds", default="100", metavar="N|A:B|A,B,...",
                    help="seeds: a count (100 = 0..99), a range (5:10) or a list; "
                         "default: %(default)s")

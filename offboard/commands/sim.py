@@ -28,9 +28,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "(PX4-style cascade with PX4's default gains), smpc (sliding-mode "
                         "predictive control, the paper's comparison), linear_mpc (OSQP; extra "
                         "'mpc'); default: %(default)s")
-    p.add_argument("--preset", choices=PRESETS, default="default",
-                   help="predictive-law parameters: default (tuned by benchmark) or paper "
-                        "(h = 0.1 s outer, rho = 1.1 s inner, as printed); default: %(default)s")
+    p.add_argument("--preset", choices=PRESETS, default=None,
+                   help="predictive-law parameters: default (the offset-free, lag-aware law tuned "
+                        "on the PX4-faithful plant), idealised (the paper's law tuned on the "
+                        "paper's idealised plant: h = 0.8 s) or paper (h = 0.1 s outer, rho = 1.1 s "
+                        "inner, as printed); default: the one tuned for --profile (default on "
+                        "px4-sih, idealised on paper)")
     p.add_argument("--profile", choices=("px4-sih", "paper"), default=None,
                    help="SITL plant profile: px4-sih (PX4's SIH quad-X: 1 kg, 4 x 5 N rotors, drag "
                         "1 N per m/s, PX4's attitude/rate loops and allocator, an EKF-like state on "

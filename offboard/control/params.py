@@ -138,7 +138,11 @@ PAPER = ControllerParams(
     "paper",
 )
 
-#: Defaults chosen by closed-loop measurement (`offboard.control.sim`, README "Control core").
+#: Defaults chosen by closed-loop measurement on the PX4-faithful plant (`offboard bench
+#: --suite`, README "Control core"): the offset-free, lag-aware law. lag_tau_s and delay_s come
+#: from PX4's recorded attitude steps (PX4-SIH-DYNAMICS.md: motion starts ~45 ms after the
+#: setpoint, 63 % at ~0.17 s and 90 % at ~0.335 s: a first-order lag tau = (0.335 - 0.17) / 1.3
+#: = 0.127 s after a 45 ms dead time).
 DEFAULT = ControllerParams(
     PositionParams(h_s=0.35, zone_mode="barrier", barrier_omega_rad_s=1.0,
                    barrier_braking_m_s2=4.0, barrier_omega_max_rad_s=4.0, zone_margin_m=0.2,
@@ -148,4 +152,30 @@ DEFAULT = ControllerParams(
     "default",
 )
 
-PRESETS: dict[str, ControllerParams] = {"default": DEFAULT, "paper": PAPER}
+#: The law tuned on the paper's idealised plant (`sitl --profile paper`: a near-instant attitude
+#: loop, no drag, the true state): the paper's relative-degree-2 law, h = 0.8 s, exponential
+#: barrier w = 1 rad/s (README "Control core"). The offset-free DEFAULT assumes a PX4-like inner
+#: loop (lag 0.13 s, 45 ms dead time); on the paper's torque-limited airframe it is too fast.
+IDEALISED = ControllerParams(
+    PositionParams(h_s=0.8, zone_mode="barrier", barrier_omega_rad_s=1.0),
+    AttitudeParams(rho_s=0.2, inertia_kg_m2=DEFAULT_INERTIA_KG_M2, torque_max_nm=PAPER_TORQUE_MAX_NM),
+    "idealised",
+)
+
+PRESETS: dict[str, ControllerParams] = {"default": DEFAULT, "idealised": IDEALISED, "paper": PAPER}
+
+#: the plant profile each preset was tuned on (`offboard sim`: a preset given alone picks it)
+PRESET_PROFILE = {"default": "px4-sih", "idealised": "paper", "paper": "paper"}
+#: the preset for a plant profile given alone
+PROFILE_PRESET = {"px4-sih": "default", "paper": "idealised"}
+
+
+def resolve_preset_profile(preset: str | None, profile: str | None) -> tuple[str, str]:
+    """(preset, plant profile) of a run: each given one wins; one given alone picks the other it
+    was tuned with (preset default <-> px4-sih, idealised/paper -> paper, profile paper ->
+    idealised); neither: default on px4-sih."""
+    if preset is None:
+        preset = PROFILE_PRESET.get(profile or "px4-sih", "default")
+    if profile is None:
+        profile = PRESET_PROFILE.get(preset, "px4-sih")
+    return preset, profile

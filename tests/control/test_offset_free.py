@@ -211,3 +211,25 @@ def test_hover_thrust_at_rest_on_target():
     assert out.accel_enu_m_s2 == pytest.approx((0.0, 0.0, 0.0), abs=1e-12)
     assert out.target.thrust_norm == pytest.approx(params.hover_thrust_norm)
     assert G > 0
+
+
+@pytest.mark.parametrize("speed, omega, x", [(0.5, 4.0, 6.8), (3.0, math.e * 4.0 / 3.0, 5.0),
+                                             (12.0, 1.0, 5.0)])
+def test_speed_aware_barrier_rate(speed, omega, x):
+    """The speed-aware barrier's row for a sphere approached at `speed` equals the exponential
+    barrier written out here with w = clamp(e a_b / s, w_min, w_max) (a_b 4 m/s^2, w 1..4):
+    the fast rate for a slow approach, e a_b / s in between, the base rate for a fast one."""
+    from offboard.control.position import position_step
+
+    params = PositionParams(h_s=0.8, barrier_braking_m_s2=4.0, barrier_omega_rad_s=1.0,
+                            barrier_omega_max_rad_s=4.0)
+    zone = SphereZone((10.0, 0.0, 5.0), 3.0, "s")
+    p, v = (x, 0.0, 5.0), (speed, 0.0, 0.0)
+    out = position_step(VehicleState(0.0, p, v), Reference((30.0, 0.0, 5.0), (speed, 0.0, 0.0)),
+                        params, [zone])
+    assert out.active == ("zone:s",)
+    r = np.array(p) - np.array(zone.center_enu_m)
+    H = r @ r - zone.radius_m**2
+    b = -(speed**2 + 2 * omega * (r @ np.array(v)) + 0.5 * omega**2 * H) / np.linalg.norm(r)
+    n = r / np.linalg.norm(r)
+    assert n @ np.array(out.accel_enu_m_s2) == pytest.approx(b, abs=1e-9)

@@ -12,7 +12,7 @@ import math
 
 import pytest
 
-from offboard.control.params import DEFAULT, PAPER
+from offboard.control.params import IDEALISED, PAPER
 from offboard.control.position import PositionParams
 from offboard.control.sim import SetpointDerivatives, helix, rk4_step, simulate, straight_line
 from offboard.frames import GRAVITY_M_S2, quat_to_euler_zyx
@@ -57,9 +57,9 @@ def test_setpoint_derivatives_of_a_parabola():
 
 
 def test_default_tracks_helix():
-    """Default preset, helix at 2 m/s with the paper's disturbances: no divergence and
+    """The idealised preset (the law tuned on this study's plant), helix at 2 m/s with the paper's disturbances: no divergence and
     steady-state 3-D RMSE below 1 cm (study: 0.0071 m)."""
-    r = simulate(helix(2.0), DEFAULT.position, DEFAULT.attitude, t_end_s=15.0)
+    r = simulate(helix(2.0), IDEALISED.position, IDEALISED.attitude, t_end_s=15.0)
     assert not r.diverged
     assert r.rmse_m(5.0) < 0.01
 
@@ -74,9 +74,9 @@ def test_paper_pairing_diverges():
 @pytest.mark.parametrize("speed", [3.0, 10.0])
 def test_barrier_keeps_clearance(speed):
     """Straight line 1 m off the centre of a 5 m sphere: the default exponential barrier keeps
-    the clearance above 5 cm (study: +0.109 m at 3 m/s, +1.35 m at 10 m/s)."""
+    the clearance above 5 cm with the idealised preset (study: +0.109 m at 3 m/s, +1.35 m at 10 m/s)."""
     zone = (SphereZone((0.0, 1.0, 10.0), 5.0),)
-    r = simulate(straight_line(speed), DEFAULT.position, DEFAULT.attitude, zone,
+    r = simulate(straight_line(speed), IDEALISED.position, IDEALISED.attitude, zone,
                  t_end_s=60.0 / speed + 4.0)
     assert not r.diverged
     assert r.min_clearance_m() >= 0.05
@@ -87,6 +87,6 @@ def test_one_step_form_violates_zone_at_3_m_s():
     which is why it is not the default."""
     zone = (SphereZone((0.0, 1.0, 10.0), 5.0),)
     r = simulate(straight_line(3.0), PositionParams(h_s=0.8, zone_mode="one_step"),
-                 DEFAULT.attitude, zone, t_end_s=24.0)
+                 IDEALISED.attitude, zone, t_end_s=24.0)
     assert r.min_clearance_m() < -0.3
     assert math.isfinite(r.rmse_m())

@@ -57,8 +57,11 @@ def test_plot_gets_a_yaw_setpoint_without_360_degree_flips(monkeypatch, tmp_path
 
 @pytest.fixture(scope="module")
 def default_flight():
-    """The whole default mission, lockstep, rigid plant, seed 0: the daemon's mission records."""
-    res = run_sim(SimConfig(mission="default", dynamics="rigid", seed=0))
+    """The whole default mission, lockstep, rigid plant, seed 0, on the paper's plant with the law
+    tuned for it (profile paper, preset idealised: the flight these tests were written on; on
+    px4-sih the default law has no barrier hold-back to find): the daemon's mission records."""
+    res = run_sim(SimConfig(mission="default", dynamics="rigid", seed=0, profile="paper"))
+    assert res.report["profile"] == "paper" and res.report["controller"] == "predictive/idealised"
     assert res.report["completed"]
     return [r for r in res.daemon_result.records if r.plan == "mission"]
 
