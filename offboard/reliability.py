@@ -134,9 +134,12 @@ class Flight:
     _threads: list = field(default_factory=list)
 
     def sitl_config(self, daemon_port: int, gcs_port: int, offboard_port: int = 0) -> SitlConfig:
+        from sitl.profiles import DEFAULT_PROFILE, sim_config
         from sitl.sensors import GyroNoiseParams
 
-        sim = ap.SimConfig(dynamics=self.dynamics, seed=self.seed, gyro=GyroNoiseParams(), faults=self.faults)
+        # the default plant profile (px4-sih), which the daemon's default law is tuned for
+        sim = sim_config(DEFAULT_PROFILE, dynamics=self.dynamics, seed=self.seed, gyro=GyroNoiseParams(),
+                         faults=self.faults)
         return SitlConfig(sim=sim, offboard_port=offboard_port, offboard_remote_port=daemon_port, gcs_port=0,
                           gcs_remote_port=gcs_port, clock="lockstep", lockstep_period_s=0.01,
                           signing_key=self.sitl_key, battery_capacity_mah=self.battery_mah)

@@ -42,9 +42,14 @@ PX4_SIH_MODEL = VehicleModel(
 #: EKF2 output on the wire. PX4 does not define these numbers as such; they are chosen against
 #: the recorded PX4 (sitl replay of px4-sih-response.json): an attitude delay of 0.03 s worsens
 #: the attitude RMS (1.09 -> 1.19 deg), position/velocity delays of 0-0.1 s move the velocity RMS
-#: by <= 0.004 m/s, so the fit supports no delay. Noise stays 0 (not yet measured on the record).
-PX4_SIH_ESTIMATOR = EstimatorParams(pos_vel_delay_s=0.0, att_delay_s=0.0, pos_noise_m=0.0,
-                                    vel_noise_m_s=0.0, att_noise_rad=0.0)
+#: by <= 0.004 m/s, so the fit supports no delay. The noise is the record's: the standard deviation
+#: of LOCAL_POSITION_NED / ATTITUDE around their 0.2 s moving average in the hover segments
+#: (climb_hold 21-25.7 s, hold 44.8-47.6 s, yaw+45 37.5-40.3 s): position 0.8-2.1 mm, velocity
+#: 3.6-13.6 mm/s, roll/pitch/yaw 0.015-0.08 deg; taken as 1 mm, 10 mm/s and 0.001 rad (0.06 deg).
+#: (The record also shows a slow horizontal drift the attitude does not explain, 0.3-0.5 m/s^2 for
+#: ~10 s, most likely EKF2's tilt error: not modelled, see README "Calibration".)
+PX4_SIH_ESTIMATOR = EstimatorParams(pos_vel_delay_s=0.0, att_delay_s=0.0, pos_noise_m=0.001,
+                                    vel_noise_m_s=0.01, att_noise_rad=0.001)
 
 PX4_SIH_INNER_HZ = 400.0
 

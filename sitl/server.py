@@ -89,11 +89,19 @@ MAX_DATAGRAM = 1400  # bytes of MAVLink frames per UDP datagram
 _SAT = FORMATS["SET_ATTITUDE_TARGET"]
 
 
+def _default_sim() -> SimConfig:
+    from sitl.profiles import DEFAULT_PROFILE, sim_config
+
+    return sim_config(DEFAULT_PROFILE)
+
+
 @dataclass(frozen=True, slots=True)
 class SitlConfig:
-    """Endpoint and clock settings. Ports: None = PX4's default for the instance, 0 = free."""
+    """Endpoint and clock settings. Ports: None = PX4's default for the instance, 0 = free.
+    `sim`: the plant and emulated autopilot; default: the default plant profile (px4-sih,
+    `sitl.profiles`), as the `sitl` command serves."""
 
-    sim: SimConfig = field(default_factory=SimConfig)
+    sim: SimConfig = field(default_factory=_default_sim)
     instance: int = 0
     bind_host: str = "127.0.0.1"
     remote_host: str = "127.0.0.1"

@@ -82,7 +82,7 @@ def test_unknown_preset():
     """An unknown preset name lists the presets."""
     with pytest.raises(ConfigError) as info:
         ControllerParams.from_dict({"preset": "fast"})
-    assert str(info.value) == "preset: 'fast' is not a preset (use one of: default, paper)"
+    assert str(info.value) == "preset: 'fast' is not a preset (use one of: default, idealised, paper)"
 
 
 def test_load_params_toml(tmp_path):

@@ -273,7 +273,7 @@ def test_missing_file_and_unknown_suffix(tmp_path):
     with pytest.raises(MissionError) as info:
         load_mission(tmp_path / "nope.toml")
     assert info.value.problem.startswith("no such file (give a .toml or .plan mission, or one of "
-                                         "the bundled names: default, ")
+                                         "the bundled names: circle, circle_fast, default, ")
     other = tmp_path / "m.yaml"
     other.write_text("frame: enu\n")
     with pytest.raises(MissionError) as info:
