@@ -35,7 +35,7 @@ SCENARIOS: tuple[tuple[str, str], ...] = (
 )
 
 #: what PX4's own position controller got on the real PX4 on the r = 3 m / 2 m/s circle
-#: (PX4-SIH-DYNAMICS.md: time-aligned RMSE over the steady window), m
+#: (docs/PX4-SIH-DYNAMICS.md: time-aligned RMSE over the steady window), m
 PX4_NATIVE_CIRCLE_RMSE_M = 1.20
 
 #: (row label, controller, preset)

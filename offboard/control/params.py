@@ -140,7 +140,7 @@ PAPER = ControllerParams(
 
 #: Defaults chosen by closed-loop measurement on the PX4-faithful plant (`offboard bench
 #: --suite`, README "Control core"): the offset-free, lag-aware law. lag_tau_s and delay_s come
-#: from PX4's recorded attitude steps (PX4-SIH-DYNAMICS.md: motion starts ~45 ms after the
+#: from PX4's recorded attitude steps (docs/PX4-SIH-DYNAMICS.md: motion starts ~45 ms after the
 #: setpoint, 63 % at ~0.17 s and 90 % at ~0.335 s: a first-order lag tau = (0.335 - 0.17) / 1.3
 #: = 0.127 s after a 45 ms dead time).
 DEFAULT = ControllerParams(
