@@ -112,7 +112,7 @@ class ProgressBar:
 # Orchestration
 # =============================================================================================
 
-CONTROLLERS = ("predictive", "pid", "smpc", "linear_mpc")
+CONTROLLERS = ("predictive", "pid", "smpc", "linear_mpc", "nmpc")
 PRESETS = ("default", "idealised", "paper")
 DYNAMICS = ("jsbsim", "rigid")
 
@@ -233,7 +233,8 @@ class SimReport(Report):
     fault settings that differ from none, and ``counters``: the SITL's per-direction datagram
     counts ``sent``/``lost``/``duplicated``/``reordered``/``delivered``) and ``signing`` (null
     without a key, else the frames each end rejected, by kind, and how many the daemon
-    accepted)."""
+    accepted) and ``solver`` (null but for the NMPC: its solver outcomes over the flight's
+    control steps, `nmpc_solver_counts`)."""
 
     extra: Mapping[str, Any] = field(default_factory=dict)
 
@@ -249,7 +250,23 @@ class SimReport(Report):
 
 
 #: the keys `SimReport.to_dict` adds after REPORT_KEYS
-SIM_REPORT_KEYS = ("faults", "signing")
+SIM_REPORT_KEYS = ("faults", "signing", "solver")
+
+
+def nmpc_solver_counts(records: Any) -> dict[str, int]:
+    """The NMPC's solver outcomes over a flight's control steps (its diagnostics labels):
+    `failures` (did not converge within the iteration budget), `fallback_steps` (the last
+    converged plan, shifted, was flown), `brake_steps` (no plan left: braking)."""
+    counts = {"steps": 0, "failures": 0, "fallback_steps": 0, "brake_steps": 0}
+    for r in records:
+        labels = r.active.split(";") if r.active else ()
+        if not math.isfinite(r.step_us):
+            continue
+        counts["steps"] += 1
+        counts["failures"] += "nmpc:not_converged" in labels
+        counts["fallback_steps"] += "nmpc:fallback" in labels
+        counts["brake_steps"] += "nmpc:brake" in labels
+    return counts
 
 
 def _json_number(v: Any) -> Any:
@@ -431,6 +448,10 @@ def _split_overrides(config: SimConfig) -> dict[str, dict[str, float]]:
         sets["smpc"] = names(SMPCParams)
     elif config.controller == "linear_mpc":
         sets["linear_mpc"] = names(LinearMPCParams)
+    elif config.controller == "nmpc":
+        from offboard.control.baselines.nmpc import NMPCParams
+
+        sets["nmpc"] = names(NMPCParams) - {"solver"}
     elif config.controller == "pid":
         sets = {"pid": names(Px4PositionParams), "sitl": set(_SITL_OVERRIDES)}
     out: dict[str, dict[str, float]] = {k: {} for k in sets}
@@ -497,6 +518,9 @@ def make_controller_factory(config: SimConfig, zones: tuple):
 
         return smpc_factory
 
+    if config.controller == "nmpc":
+        return _nmpc_factory(config, params, groups.get("nmpc", {}), zones)
+
     from offboard.control.baselines.linear_mpc import LinearMPCController, LinearMPCParams
 
     mpc_params = LinearMPCParams(**groups.get("linear_mpc", {}))
@@ -507,6 +531,30 @@ def make_controller_factory(config: SimConfig, zones: tuple):
         return _StepController(LinearMPCController(mp, pos, zones), zones)
 
     return mpc_factory
+
+
+def _nmpc_factory(config: SimConfig, params: Any, over: dict, zones: tuple):
+    """The NMPC (offboard.control.baselines.nmpc): its model constants from the plant profile
+    (px4-sih: the defaults, tau 0.13 s, 45 ms, drag 1/s; paper: the preset's lag and delay, no
+    drag) unless --set; the law's thrust/tilt limits with the autopilot's values."""
+    from offboard.control.baselines.nmpc import NMPCController, NMPCParams, require_casadi
+    from offboard.daemon.control import position_params_with_autopilot
+
+    require_casadi()  # a clear ConfigError before the SITL starts
+    model: dict[str, float] = {}
+    if config.plant_profile == "paper":
+        model = {"lag_tau_s": params.position.lag_tau_s, "delay_s": params.position.delay_s,
+                 "drag_per_s": 0.0}
+    try:
+        nmpc_params = NMPCParams(**{**model, **over})
+    except ConfigError as exc:
+        raise ConfigError(f"--set {exc.field}", exc.problem, exc.fix) from None
+
+    def nmpc_factory(values: dict[str, float]):
+        pos, _ = position_params_with_autopilot(params, values)
+        return NMPCController(nmpc_params, pos, zones)
+
+    return nmpc_factory
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1032,7 +1080,9 @@ def run_sim(config: SimConfig, progress: ProgressBar | None = None,
                         mission=mission.name, controller=config.label,
                         dynamics=config.dynamics, seed=config.seed, wall_time_s=wall,
                         sim_time_s=float(sim_time_s), profile=config.plant_profile)
-    extra: dict[str, Any] = {"faults": None, "signing": None}
+    extra: dict[str, Any] = {"faults": None, "signing": None, "solver": None}
+    if config.controller == "nmpc":
+        extra["solver"] = nmpc_solver_counts(result.records)
     if config.faults is not None:
         extra["faults"] = {"config": faults_config_dict(config.faults),
                            "counters": fault_counters}

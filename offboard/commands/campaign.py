@@ -22,7 +22,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("missions", nargs="*", default=["default"], metavar="MISSION",
                    help="bundled mission names or mission files; default: default")
     p.add_argument("--controller", default="predictive", metavar="NAMES",
-                   help="comma-separated controllers (predictive, pid, smpc, linear_mpc); "
+                   help="comma-separated controllers (predictive, pid, smpc, linear_mpc, nmpc); "
                         "default: %(default)s")
     p.add_argument("--preset", choices=("default", "idealised", "paper"), default=None,
                    help="predictive-law parameter preset; default: the one tuned for --profile "
@@ -66,7 +66,7 @@ def run(args) -> int:
     if args.workers < 1:
         raise ConfigError("--workers", f"must be >= 1, got {args.workers}", "e.g. --workers 2")
     controllers = [c.strip() for c in args.controller.split(",") if c.strip()]
-    known = ("predictive", "pid", "smpc", "linear_mpc")
+    known = ("predictive", "pid", "smpc", "linear_mpc", "nmpc")
     for c in controllers:
         if c not in known:
             raise ConfigError("--controller", f"unknown controller {c!r}",

@@ -27,7 +27,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="offboard position controller: predictive (the paper's law), pid "
                         "(PX4-style cascade with PX4's default gains), smpc (sliding-mode "
                         "predictive control, the paper's comparison), linear_mpc (OSQP; extra "
-                        "'mpc'); default: %(default)s")
+                        "'mpc'), nmpc (nonlinear MPC with the zones in the horizon, CasADi + "
+                        "IPOPT; extra 'nmpc'); default: %(default)s")
     p.add_argument("--preset", choices=PRESETS, default=None,
                    help="predictive-law parameters: default (the offset-free, lag-aware law tuned "
                         "on the PX4-faithful plant), idealised (the paper's law tuned on the "

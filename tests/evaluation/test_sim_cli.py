@@ -62,4 +62,4 @@ def test_campaign_rejects_unknown_controller(capsys):
     err = capsys.readouterr().err
     assert rc == 2
     assert err.strip() == ("offboard campaign: error: --controller: unknown controller 'lqr' "
-                           "(choose from predictive, pid, smpc, linear_mpc)")
+                           "(choose from predictive, pid, smpc, linear_mpc, nmpc)")
