@@ -45,16 +45,18 @@ CONTROLLERS: tuple[tuple[str, str, str], ...] = (
     ("PX4-style cascade", "pid", "default"),
     ("SMPC", "smpc", "default"),
     ("linear MPC (OSQP)", "linear_mpc", "default"),
+    ("NMPC (CasADi)", "nmpc", "default"),
 )
 
 
 def available_controllers() -> tuple[tuple[str, str, str], ...]:
-    """CONTROLLERS without linear MPC when osqp is not installed."""
-    try:
-        import osqp  # noqa: F401
-    except ImportError:
-        return tuple(c for c in CONTROLLERS if c[1] != "linear_mpc")
-    return CONTROLLERS
+    """CONTROLLERS without linear MPC when osqp is not installed, without the NMPC when casadi
+    is not."""
+    import importlib.util
+
+    missing = {ctrl for ctrl, module in (("linear_mpc", "osqp"), ("nmpc", "casadi"))
+               if importlib.util.find_spec(module) is None}
+    return tuple(c for c in CONTROLLERS if c[1] not in missing)
 
 
 @dataclass(frozen=True)
@@ -169,6 +171,7 @@ SUITE_COLUMNS: tuple[tuple[str, str], ...] = (
     ("RMS tau xyz [N m]", "control_effort"),
     ("step med/p99 [us]", "controller_step_us"),
     ("cost ratio", "cost_ratio"),
+    ("solver fails", "solver_failures"),
     ("RTF", "realtime_factor"),
 )
 
@@ -182,6 +185,8 @@ def suite_rows(specs: Sequence[tuple[str, str, RunSpec]], reports: Sequence[Mapp
         r["scenario"], r["controller"] = scen, ctrl
         tau = rep.get("max_abs_torque_nm")
         r["max_abs_torque_max_nm"] = max(tau) if tau else None
+        solver = rep.get("solver")  # the NMPC's solver outcomes (null for the others)
+        r["solver_failures"] = solver.get("failures") if isinstance(solver, Mapping) else None
         rows[(scen, ctrl)] = r
     for (scen, _ctrl), r in rows.items():
         base = rows.get((scen, "predictive"), {}).get("controller_step_us") or {}

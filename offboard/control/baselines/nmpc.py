@@ -92,6 +92,9 @@ SOLVERS = ("sqp_qrqp", "ipopt", "sqp_osqp")
 #: where along the brake fallback's stopping path from the last node (fractions of
 #: (brake_time_s + lag_tau_s) v_N) the zone rows are also imposed
 BRAKE_POINTS = (0.25, 0.5, 0.75, 1.0)
+#: node 1's zone slack above which the step is reported infeasible (the model says the vehicle
+#: enters a zone by more than this within one step; the daemon holds after 0.1 s of it)
+INFEASIBLE_SLACK_M = 0.1
 _EXTRA_OPTS: dict = {}
 
 
@@ -627,7 +630,7 @@ class NMPCController:
                 if mpc.zones:
                     s = mpc.slacks(w)
                     slack_m = float(np.max(s)) if s.size else 0.0
-                    infeasible = bool(s.size and float(np.max(s[:, 0])) > 0.01)
+                    infeasible = bool(s.size and float(np.max(s[:, 0])) > INFEASIBLE_SLACK_M)
                     if slack_m > 1e-4:
                         labels.append("nmpc:slack")
             else:
