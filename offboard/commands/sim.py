@@ -147,9 +147,9 @@ def parse_compare(text: str) -> list[tuple[str, str]]:
     for item in (x.strip() for x in text.split(",")):
         if not item:
             continue
-        ctrl, _, preset = item.partition("/")
-        preset = preset or "default"
-        if ctrl not in CONTROLLERS or preset not in PRESETS:
+        ctrl, _, given = item.partition("/")
+        preset = given or None  # None: the preset tuned for the plant profile
+        if ctrl not in CONTROLLERS or (preset is not None and preset not in PRESETS):
             raise ConfigError("--compare", f"{item!r} is not CONTROLLER[/PRESET]",
                               f"controllers: {', '.join(CONTROLLERS)}; presets: "
                               f"{', '.join(PRESETS)}")

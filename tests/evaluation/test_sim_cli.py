@@ -9,8 +9,9 @@ from offboard.errors import ConfigError
 
 
 def test_compare_specs_default_the_preset():
-    """'predictive/paper,smpc' -> [(predictive, paper), (smpc, default)]."""
-    assert parse_compare("predictive/paper, smpc") == [("predictive", "paper"), ("smpc", "default")]
+    """'predictive/paper,smpc' -> [(predictive, paper), (smpc, None)]: a spec without a preset
+    leaves it to the plant profile (default on px4-sih, idealised on paper)."""
+    assert parse_compare("predictive/paper, smpc") == [("predictive", "paper"), ("smpc", None)]
 
 
 def test_compare_rejects_unknown_controller_naming_the_option():
