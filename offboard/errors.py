@@ -103,6 +103,20 @@ class OffboardProtocolError(OffboardError):
     exit_code = 4
 
 
+class MissionTransferError(OffboardError):
+    """A mission-protocol transfer (download or upload of a mission, fence or rally plan) failed:
+    `what` names the transfer, `problem` what happened and what to do, `result` the
+    MAV_MISSION_RESULT name when the autopilot answered with one."""
+
+    exit_code = 4
+
+    def __init__(self, what: str, problem: str, result: str = "") -> None:
+        self.what = what
+        self.problem = problem
+        self.result = result
+        super().__init__(f"{what}: {problem}")
+
+
 class DaemonCrash(OffboardError):
     """The daemon stopped on an unexpected internal error (a bug, not a user mistake). The
     flight log and events.log are closed and readable; the events log ends with the reason."""

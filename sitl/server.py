@@ -241,6 +241,11 @@ class Sitl:
         self._cache = None
         self._pl_t = None
         self._pl_cache: dict[str, bytes] = {}
+        from sitl.missions import MissionServer
+
+        #: mission, fence and rally plans and the mission-protocol server (sitl.missions)
+        self.missions = MissionServer(self.cfg.sysid)
+        self._mission_current_due_s = 0.0
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> "Sitl":
@@ -442,6 +447,7 @@ class Sitl:
         # battery: current ~ 1 A per N of thrust (+0.5 A avionics)
         self._consumed_mah += self._current_a() * self.period_s / 3.6
         self._emit_telemetry()
+        self._emit_missions()
         self._flush_statustext()
         # ground-station datagram first: the offboard one wakes the client that paces lockstep
         self.gcs.flush()
@@ -590,10 +596,8 @@ class Sitl:
             if self._for_us(msg.target_system, msg.target_component):
                 self._param_set(link, msg)
             return False
-        if mtype == "MISSION_REQUEST_LIST":
-            if self._for_us(msg.target_system, msg.target_component):
-                link.send(link.framer.pack("MISSION_COUNT", 0, msg.get_srcSystem(), msg.get_srcComponent(),
-                                           getattr(msg, "mission_type", 0)))
+        if mtype.startswith("MISSION_"):  # the mission protocol: sitl.missions (PX4's rules)
+            self._missions_reply(link, self.missions.handle(msg, link.name, time.monotonic()))
             return False
         if mtype == "PING":
             if msg.target_system == 0:  # a request: answer as PX4 does, to the asker
@@ -611,6 +615,30 @@ class Sitl:
         # used by the SITL: counted, not warned about
         self.count(f"{link.name}: ignored {mtype}", warn=False)
         return False
+
+    def _missions_reply(self, link: Link, replies) -> None:
+        for r in replies:
+            link.send(link.framer.frame(r.fmt, r.payload))
+        for note in self.missions.notes:
+            self.count(f"{link.name}: {note}", warn=False)
+        self.missions.notes.clear()
+        if self.missions.plan_changed:
+            self.missions.plan_changed = False
+            self._mission_current_due_s = self.sim.t_s  # announce the new plan ids at once
+            self._emit_missions()
+
+    def _emit_missions(self) -> None:
+        """Mission re-requests (timeouts) and MISSION_CURRENT on every link at 1 Hz of simulated
+        time and at once after a plan change (PX4's mission manager)."""
+        name, replies = self.missions.tick(time.monotonic())
+        for link in self.links:
+            if link.name == name and replies:
+                self._missions_reply(link, replies)
+        if self.sim.t_s + 1e-9 >= self._mission_current_due_s:
+            self._mission_current_due_s = self.sim.t_s + 1.0
+            r = self.missions.mission_current()
+            for link in self.links:
+                link.send(link.framer.frame(r.fmt, r.payload))
 
     def _forward(self, link: Link, msg) -> None:
         other = self.gcs if link is self.offboard else self.offboard

@@ -34,7 +34,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
             "reference to every zone. Coordinates are printed in local ENU metres (x east, "
             "y north, z up). Exit 0 if valid, 2 with the errors otherwise."),
     )
-    p.add_argument("mission", help="mission file (.toml or .plan) or bundled mission name")
+    p.add_argument("mission", help="mission file (.toml or .plan), bundled mission name, or "
+                                   "'autopilot': download the mission and fences from --connect")
+    p.add_argument("--connect", default=None, metavar="URL",
+                   help="with 'autopilot': where the autopilot is (as for offboard run); "
+                        "default: udpin://0.0.0.0:14540")
     p.add_argument("--plot", metavar="OUT.png", type=Path,
                    help="draw the route, reference and zones (top and side views); needs "
                         "matplotlib (pip install 'offboard[plot]')")
@@ -179,7 +183,17 @@ def plot_mission(mission: Mission, path: Path) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    mission = load_mission(args.mission)
+    if args.mission == "autopilot":
+        from offboard.daemon.autopilot_plan import connect, fetch_mission
+        from offboard.link.address import DEFAULT_CONNECTION
+
+        link, sysid = connect(args.connect or DEFAULT_CONNECTION)
+        try:
+            mission, _plan = fetch_mission(link, sysid)
+        finally:
+            link.close()
+    else:
+        mission = load_mission(args.mission)
     summarize(mission, sys.stdout)
     if args.export:
         args.export.write_text(mission_to_toml(mission))

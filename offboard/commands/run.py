@@ -64,9 +64,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--connect", default=DEFAULT_CONNECTION, metavar="URL",
                    help="where the autopilot is (see below); default: %(default)s")
     p.add_argument("--mission", metavar="FILE",
-                   help="mission file (.toml or QGroundControl .plan) or a bundled mission name "
-                        "(default, helix, lemniscate, hover_step, paper); required unless "
-                        "--bench-latency")
+                   help="mission file (.toml or QGroundControl .plan), a bundled mission name "
+                        "(default, helix, lemniscate, hover_step, paper), or 'autopilot': the "
+                        "mission and fences uploaded to the autopilot (QGroundControl, MAVSDK, "
+                        "offboard upload); required unless --bench-latency")
     p.add_argument("--arm", action="store_true",
                    help="arm the vehicle (after OFFBOARD is engaged); without it the daemon "
                         "waits for a pilot to arm")
@@ -183,12 +184,13 @@ def run(args: argparse.Namespace) -> int:
                                  ("battery_action", args.battery_action)) if v is not None}
     if changes:
         failsafe = replace(failsafe, **changes)
-    mission = load_mission(args.mission)
+    from_autopilot = args.mission == "autopilot"
+    mission = None if from_autopilot else load_mission(args.mission)
     key = None
     if args.signing_key:
         from offboard.link.signing import load_key
         key = load_key(args.signing_key)
-    log_dir = _run_dir(args.log_dir, mission.name) if args.log_dir else None
+    log_dir = _run_dir(args.log_dir, mission.name if mission else "autopilot") if args.log_dir else None
     options = DaemonOptions(
         arm=args.arm, sysid=args.sysid, source_system=args.source_system,
         source_component=args.source_component, heartbeat_timeout_s=args.heartbeat_timeout_s,
@@ -197,15 +199,39 @@ def run(args: argparse.Namespace) -> int:
         resume_after_takeover=args.resume_after_takeover,
         takeoff=cfg.takeoff, supervisor=failsafe, log_dir=log_dir, echo_events=args.verbose,
         signing_key=key)
+    link = None
+    if from_autopilot:
+        # the plan lives on the autopilot: download, validate and route it (the same errors as a
+        # file, exit 2) and print its summary before anything is armed
+        from offboard.commands.check import summarize
+        from offboard.daemon.autopilot_plan import fetch_mission, wait_autopilot
+        from offboard.daemon.runner import open_link
+
+        print(f"offboard run: mission from the autopilot via {spec}; waiting for it...",
+              file=sys.stderr)
+        if log_dir is not None:
+            log_dir.mkdir(parents=True, exist_ok=True)
+        link = open_link(spec, options, log_dir / "flight.tlog" if log_dir else None)
+        try:
+            sysid = wait_autopilot(link, args.sysid, args.heartbeat_timeout_s)
+            mission, _plan = fetch_mission(link, sysid)
+        except BaseException:
+            link.close()
+            raise
+        options = replace(options, sysid=sysid)
+        summarize(mission, sys.stdout)
     print(f"offboard run: {mission.name!r} ({mission.duration_s:.1f} s, on completion "
           f"{mission.on_complete}) via {spec}; waiting for the autopilot...", file=sys.stderr)
     try:
-        result = run_mission(spec, mission, options=options, controller_params=cfg.controller,
-                             handle_signals=True)
+        result = run_mission(link if link is not None else spec, mission, options=options,
+                             controller_params=cfg.controller, handle_signals=True)
     except (OffboardError, KeyboardInterrupt):
         raise
     except Exception as exc:  # a bug: one line, the logs say the rest
         raise DaemonCrash(f"{type(exc).__name__}: {exc}", str(log_dir or "")) from exc
+    finally:
+        if link is not None:
+            link.close()
     summary = (f"{result.exit_reason.value}: {result.detail}; flight {result.flight_time_s:.1f} s, "
                f"{result.setpoints_sent} setpoints")
     if result.latency.n:
