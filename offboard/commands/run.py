@@ -123,6 +123,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "non-replayed ones, with the key in FILE (32 raw bytes, 64 hex digits, or "
                         "a passphrase line -> sha256 as pymavlink/MAVProxy do; UDP links only). "
                         "FILE must be mode 0600; the key is never printed or logged")
+    p.add_argument("--controller", choices=("predictive", "nmpc"), default="predictive",
+                   help="position controller: predictive (the paper's law, configured by "
+                        "--config) or nmpc (the nonlinear-MPC baseline, CasADi; extra 'nmpc'; "
+                        "one solve per telemetry sample: the achieved rate is printed at the "
+                        "end); default: %(default)s")
     p.add_argument("--bench-latency", action="store_true",
                    help="instead of flying: measure telemetry-receipt -> setpoint-sent latency "
                         "against a fake autopilot on loopback UDP and print p50/p99")
@@ -223,8 +228,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"offboard run: {mission.name!r} ({mission.duration_s:.1f} s, on completion "
           f"{mission.on_complete}) via {spec}; waiting for the autopilot...", file=sys.stderr)
     try:
+        from offboard.daemon.controllers import run_controller_factory
+
+        factory = run_controller_factory(getattr(args, "controller", "predictive"),
+                                         cfg.controller, tuple(getattr(mission, "zones", ())))
         result = run_mission(link if link is not None else spec, mission, options=options,
-                             controller_params=cfg.controller, handle_signals=True)
+                             controller_params=cfg.controller, controller_factory=factory,
+                             handle_signals=True)
     except (OffboardError, KeyboardInterrupt):
         raise
     except Exception as exc:  # a bug: one line, the logs say the rest
@@ -241,6 +251,10 @@ def run(args: argparse.Namespace) -> int:
     if result.link_rejected:
         summary += ", ignored from other sources: " + ", ".join(
             f"{k} {v}" for k, v in sorted(result.link_rejected.items()))
+    if getattr(args, "controller", "predictive") != "predictive":
+        from offboard.daemon.controllers import control_rate_line
+
+        summary += f"; {args.controller} " + control_rate_line(result, args.telemetry_rate_hz)
     if result.log_path is not None:
         summary += f"; logs in {result.log_path.parent}"
     reason = result.exit_reason
