@@ -130,6 +130,16 @@ class PredictiveController:
         if self._of is not None:
             self._of.reset(on_ground)
 
+    def set_zones(self, zones: Iterable[Zone]) -> None:
+        """Replace the no-fly zones in flight (a fence uploaded to the autopilot): both laws'
+        zone constants are rebuilt at once; the offset-free observer's state is kept."""
+        new = tuple(zones)
+        law = PositionLaw(self.position_params, new)
+        if self._of is not None:
+            self._of.set_zones(new)
+        self._law = law
+        self.zones = new
+
     def update(self, state: VehicleState, ref: Reference) -> ControlOutput:
         try:
             of = self._of

@@ -120,6 +120,13 @@ class OffsetFreeLaw:
         self._w_key: tuple[int, float, float] = (-1, 0.0, 0.0)
         self._w: list[tuple[float, float, float]] = []
 
+    def set_zones(self, zones: Iterable[Zone]) -> None:
+        """Replace the no-fly zones (their row constants and labels) in flight; the observer's
+        estimates and the setpoint history are kept (unlike `reset`)."""
+        self.zones = tuple(zones)
+        self._compiled = _compile_zones(self.zones, self.params)
+        self._labels = _row_labels(self._compiled, self.params)
+
     @property
     def observer(self) -> ObserverState:
         return ObserverState(self._d, self._c, self._vh, self._a)
