@@ -38,18 +38,19 @@ SCENARIOS: tuple[tuple[str, str], ...] = (
 #: (docs/PX4-SIH-DYNAMICS.md: time-aligned RMSE over the steady window), m
 PX4_NATIVE_CIRCLE_RMSE_M = 1.20
 
-#: (row label, controller, preset)
-CONTROLLERS: tuple[tuple[str, str, str], ...] = (
-    ("predictive", "predictive", "default"),
+#: (row label, controller, preset); preset None: the one tuned for the plant profile (default on
+#: px4-sih, idealised on paper; `offboard.control.params.resolve_preset_profile`)
+CONTROLLERS: tuple[tuple[str, str, str | None], ...] = (
+    ("predictive", "predictive", None),
     ("predictive (paper h, rho)", "predictive", "paper"),
-    ("PX4-style cascade", "pid", "default"),
-    ("SMPC", "smpc", "default"),
-    ("linear MPC (OSQP)", "linear_mpc", "default"),
-    ("NMPC (CasADi)", "nmpc", "default"),
+    ("PX4-style cascade", "pid", None),
+    ("SMPC", "smpc", None),
+    ("linear MPC (OSQP)", "linear_mpc", None),
+    ("NMPC (CasADi)", "nmpc", None),
 )
 
 
-def available_controllers() -> tuple[tuple[str, str, str], ...]:
+def available_controllers() -> tuple[tuple[str, str, str | None], ...]:
     """CONTROLLERS without linear MPC when osqp is not installed, without the NMPC when casadi
     is not."""
     import importlib.util
