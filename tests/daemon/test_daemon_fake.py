@@ -281,6 +281,25 @@ def test_flight_log_columns_and_rows(tmp_path):
         "autopilot heartbeat from system 1 (autopilot type 12)")
 
 
+def test_flight_log_has_the_observer_columns(tmp_path):
+    """The old columns stay first, in order, and the offset-free law's observer follows them:
+    dist_e/n/u_m_s2 (its modelled disturbance D) and drag_per_s (its drag estimate), empty before
+    the controller runs (prearm, disarmed) and numbers once it flies; the drag estimate starts
+    at the default preset's prior (0.5 /s) at the flight's start (the daemon resets it then)."""
+    from offboard.control.params import DEFAULT
+    from offboard.flightlog import COLUMNS
+    fly(log_dir=tmp_path)
+    with open(tmp_path / "flight.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert COLUMNS[-4:] == ("dist_e_m_s2", "dist_n_m_s2", "dist_u_m_s2", "drag_per_s")
+    assert COLUMNS[:5] == ("t_s", "wall_s", "phase", "plan", "waypoint")
+    flying = [r for r in rows if r["plan"] in ("takeoff", "mission")]
+    assert flying and all(r["drag_per_s"] != "" and r["dist_u_m_s2"] != "" for r in flying)
+    assert float(flying[0]["drag_per_s"]) == pytest.approx(DEFAULT.position.drag_per_s, abs=1e-3)
+    assert all(r["drag_per_s"] == "" for r in rows if r["plan"] == "prearm" and r["phase"] != "flying"
+               and float(r["cmd_thrust_norm"]) < 0.2)
+
+
 def test_setup_end_and_first_sample_in_one_batch():
     """The last setup reply and the first telemetry sample arrive in the same read (PX4 packs
     several messages per datagram): the controller is still built and the mission completes."""
