@@ -35,6 +35,20 @@ What PX4 does, and so does this (the protocol leaves these open):
   MISSION_CURRENT mission_id / fence_id / rally_points_id (0 for an empty plan). Here the CRC32
   (zlib) is taken over the packed items, not PX4's exact byte layout: the ids change exactly
   when the plan changes, but their values differ from a real PX4's for the same plan.
+
+Where this SITL chose (PX4's behaviour not reproduced exactly, or the protocol silent):
+
+* MISSION_CURRENT goes out on every link at 1 Hz of *simulated* time (lockstep: as fast as the
+  offboard client steps it) and at once on every link after any plan change (upload, count-0
+  upload, clear), so a client on another link than the uploader's learns the new ids within one
+  round trip; PX4 streams it at each link's configured rate.
+* uploads are accepted in every vehicle state, armed and in flight included (PX4 accepts fence
+  and mission uploads in flight too); refusing a new mission during a flight is the daemon's
+  decision (offboard.link.plan_watch), not the autopilot's.
+* MISSION_CLEAR_ALL of a plan that is already empty changes nothing (no new id, no
+  MISSION_CURRENT); MISSION_CLEAR_ALL(255) clears the three plans at once.
+* the current mission item is reset to 0 whenever the mission is replaced; the SITL never
+  advances it (it does not fly AUTO.MISSION), so MISSION_CURRENT.seq stays 0.
 """
 
 from __future__ import annotations

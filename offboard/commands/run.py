@@ -29,6 +29,10 @@ failsafes (each logged with its reason):
   mode changed / disarmed by someone else stop commanding at once, no fight   exit 6
                                            (--resume-after-takeover: pause, resume on OFFBOARD)
   no-fly-zone constraint infeasible        hold                              exit 5
+  --mission autopilot, fence changed in flight: the new zones apply at once, the rest of the
+    route is re-planned from where the vehicle is; vehicle inside a new zone, or no route
+    around it                              hold                              exit 5
+    (a new mission uploaded in flight is refused with a log line)
   geofence breached                        hold                              exit 5
   battery below --battery-min-percent      --battery-action (land)           exit 5
   SIGINT / SIGTERM (Ctrl-C)                hold (a second one: leave now)    exit 0
@@ -205,6 +209,7 @@ def run(args: argparse.Namespace) -> int:
         takeoff=cfg.takeoff, supervisor=failsafe, log_dir=log_dir, echo_events=args.verbose,
         signing_key=key)
     link = None
+    autopilot_plan = None
     if from_autopilot:
         # the plan lives on the autopilot: download, validate and route it (the same errors as a
         # file, exit 2) and print its summary before anything is armed
@@ -219,7 +224,7 @@ def run(args: argparse.Namespace) -> int:
         link = open_link(spec, options, log_dir / "flight.tlog" if log_dir else None)
         try:
             sysid = wait_autopilot(link, args.sysid, args.heartbeat_timeout_s)
-            mission, _plan = fetch_mission(link, sysid)
+            mission, autopilot_plan = fetch_mission(link, sysid)
         except BaseException:
             link.close()
             raise
@@ -234,7 +239,7 @@ def run(args: argparse.Namespace) -> int:
                                          cfg.controller, tuple(getattr(mission, "zones", ())))
         result = run_mission(link if link is not None else spec, mission, options=options,
                              controller_params=cfg.controller, controller_factory=factory,
-                             handle_signals=True)
+                             handle_signals=True, autopilot_plan=autopilot_plan)
     except (OffboardError, KeyboardInterrupt):
         raise
     except Exception as exc:  # a bug: one line, the logs say the rest

@@ -30,11 +30,14 @@ from typing import Any
 from offboard import frames
 from offboard.control.interface import PredictiveController
 from offboard.control.types import Reference, VehicleState
+from offboard.daemon.fence_update import fence_change
 from offboard.daemon.plan import FlightPlan, TakeoffSettings
 from offboard.errors import HeartbeatTimeout
 from offboard.flightlog import EventLog, FlightLog, StatusLine, StepRecord
 from offboard.link import messages, px4
 from offboard.link.messages import MAVLinkMessage
+from offboard.link.mission_protocol import MissionTransferConfig, TransferResult, current_plan_ids
+from offboard.link.plan_watch import PlanWatcher
 from offboard.link.protocol import ExitReason, OffboardProtocol, Phase, ProtocolConfig, VehicleStatus
 from offboard.link.telemetry import TelemetryDecoder
 from offboard.link.transport import Link
@@ -49,6 +52,11 @@ STATE_SOURCES = ("local", "odometry")
 #: LOCAL_POSITION_NED, COMMAND_ACK, BATTERY_STATUS, STATUSTEXT, ODOMETRY); the transport need not
 #: decode anything else (it still goes to the .tlog).
 HANDLED_MESSAGE_IDS = frozenset({0, 1, 22, 31, 32, 77, 147, 253, 331})
+#: ... and, when the plan came from the autopilot (live fence updates): MISSION_CURRENT and the
+#: mission-protocol messages of a fence download
+PLAN_MESSAGE_IDS = frozenset({42, 44, 73, 39, 51, 40, 47})
+PLAN_MESSAGES = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_INT",
+                 "MISSION_REQUEST", "MISSION_ACK")
 
 #: latency / processing / controller-step statistics are over the last this many steps (a
 #: bounded window, so memory stays flat on long flights: ~17 min at 100 Hz)
@@ -164,14 +172,29 @@ def _observer_fields(out: Any) -> tuple[float, float, float, float]:
 class Daemon:
     """Flies `mission` through `link`. `controller` has `update(state, ref) -> ControlOutput`;
     None builds the predictive controller from `controller_params` (with the autopilot's
-    MPC_THR_HOVER / MPC_TILTMAX_AIR when they are read) and the mission's zones."""
+    MPC_THR_HOVER / MPC_TILTMAX_AIR when they are read) and the mission's zones.
+
+    `autopilot_plan` (an `offboard.daemon.autopilot_plan.AutopilotPlan`: `mission` was
+    downloaded from the autopilot): the daemon watches MISSION_CURRENT's plan ids
+    (`offboard.link.plan_watch.PlanWatcher`); a new fence is downloaded between control steps,
+    its zones go to the controller (`set_zones`) at once and the rest of the route is re-planned
+    from the vehicle's position (`offboard.daemon.fence_update`); a vehicle inside a new zone
+    holds (exit 5). A new mission is refused with a log line."""
 
     def __init__(self, link: Link, mission: Any, controller: Any = None,
                  options: DaemonOptions = DaemonOptions(), controller_params: Any = None,
                  controller_factory: Callable[[dict[str, float]], Any] | None = None,
-                 tlog_path: Path | None = None) -> None:
+                 tlog_path: Path | None = None, autopilot_plan: Any = None) -> None:
         self.link = link
         self.mission = mission
+        self.autopilot_plan = autopilot_plan
+        self.plan_watch: PlanWatcher | None = None
+        #: original waypoint index of the re-planned mission's first waypoint after the join
+        #: (None: flying the mission as downloaded)
+        self._wp_base: int | None = None
+        self._flight_t0_s: float | None = None
+        #: fences applied in flight: (fence id, seconds the re-plan took)
+        self.fence_updates: list[tuple[int, float]] = []
         self.controller = controller
         self.controller_params = controller_params
         self.controller_factory = controller_factory
@@ -247,6 +270,15 @@ class Daemon:
         return t
 
     def _drain_events(self) -> None:
+        watch = self.plan_watch
+        if watch is not None and watch.events:
+            pending = list(watch.events)
+            watch.events.clear()
+            for now_s, text in pending:
+                self.events.write(now_s - self._t0, text)
+                if self._echo_events:
+                    self.status.clear()
+                    print(f"offboard: {text}", file=sys.stderr)
         if self.proto is not None and self.proto.events:
             pending = list(self.proto.events)
             self.proto.events.clear()
@@ -309,8 +341,12 @@ class Daemon:
     def _loop(self) -> None:
         proto = self.proto = OffboardProtocol(self._protocol_config())
         set_filter = getattr(self.link, "set_message_filter", None)
+        ap = self.autopilot_plan
+        if ap is not None:
+            self.plan_watch = PlanWatcher(ap.mission_id, ap.fence_id, MissionTransferConfig(
+                self.target_system, px4.MAV_COMP_ID_AUTOPILOT1))
         if set_filter is not None:
-            set_filter(HANDLED_MESSAGE_IDS)
+            set_filter(HANDLED_MESSAGE_IDS | (PLAN_MESSAGE_IDS if ap is not None else frozenset()))
         # Everything loaded so far (numpy, scipy, pymavlink, the mission) is long-lived: move it
         # out of the collector's way so a full collection cannot stall a control step.
         gc.collect()
@@ -331,6 +367,9 @@ class Daemon:
                     break
             now = self.link.now()
             self._send(proto.tick(now))
+            if self.plan_watch is not None and self.plan_watch.busy and not proto.done:
+                self._send(self.plan_watch.tick(now))
+                self._take_fence(now)
             self._after_setup_check(now)
             self._supervise(now)
             if self._stop.is_set() or (self.opt.max_wall_s is not None
@@ -510,7 +549,90 @@ class Daemon:
         "SYS_STATUS": _on_battery,
         "BATTERY_STATUS": _on_battery,
         "STATUSTEXT": _on_statustext,
+        "MISSION_CURRENT": lambda self, msg, t: self._on_mission_current(msg, t),
+        **{k: (lambda self, msg, t: self._on_plan_message(msg, t)) for k in PLAN_MESSAGES},
     }
+
+    # -- the plan on the autopilot (live fence updates) ------------------------------------
+    def _on_mission_current(self, msg: MAVLinkMessage, t_recv: float) -> None:
+        watch = self.plan_watch
+        if watch is None or self.proto is None or self.proto.done:
+            return
+        mission_id, fence_id, _rally = current_plan_ids(msg)
+        self._send(watch.on_mission_current(mission_id, fence_id, t_recv))
+        self._take_fence(t_recv)
+
+    def _on_plan_message(self, msg: MAVLinkMessage, t_recv: float) -> None:
+        watch = self.plan_watch
+        if watch is None or self.proto is None or self.proto.done:
+            return
+        self._send(watch.on_message(msg, t_recv))
+        self._take_fence(t_recv)
+
+    def _next_waypoint(self) -> int | None:
+        """Original (downloaded) index of the waypoint being flown to; 0 before the first leg
+        of the mission as downloaded; None when the mission is flown to its end."""
+        traj = self.mission.trajectory
+        st = self._last_state
+        if self.plan is not None and st is not None:
+            if self.plan.done(st.t_s):
+                return None
+            mission_s = self.plan.mission_time(st.t_s)
+        else:
+            mission_s = self._resume_mission_s
+        j = 0 if mission_s <= 0.0 else max(0, int(traj.waypoint_index(mission_s)) - 1)
+        if self._wp_base is None:
+            return j
+        return self._wp_base + max(j - 1, 0)
+
+    def _take_fence(self, now: float) -> None:
+        watch = self.plan_watch
+        assert watch is not None
+        got = watch.take_fence()
+        if got is not None:
+            self._apply_fence(got, now)
+
+    def _apply_fence(self, fence: TransferResult, now: float) -> None:
+        proto = self.proto
+        assert proto is not None
+        st = self._last_state
+        yaw = frames.quat_to_euler_zyx(st.q_enu_flu)[2] if st is not None else 0.0
+        nxt = self._next_waypoint()
+        t_c = time.perf_counter()
+        ch = fence_change(self.autopilot_plan, fence.items, fence.opaque_id, self.mission,
+                          st.p_enu_m if st is not None else None, yaw, nxt)
+        took_s = time.perf_counter() - t_c
+        self.fence_updates.append((fence.opaque_id, took_s))
+        self._event(now, ch.summary())
+        for note in ch.notes:
+            self._event(now, note)
+        if self.controller is not None:
+            set_zones = getattr(self.controller, "set_zones", None)
+            if set_zones is None:
+                self._failsafe(Failsafe(ExitReason.CONTROLLER_ERROR, "hold",
+                                        f"{type(self.controller).__name__} cannot take new no-fly "
+                                        f"zones in flight (fence {fence.opaque_id})"), now)
+                return
+            set_zones(ch.zones)  # the law keeps out of the new zones from the next step on
+        if ch.failsafe is not None:
+            self.mission = replace(self.mission, zones=ch.zones, geofence=ch.geofence)
+            self._failsafe(ch.failsafe, now)
+            return
+        if ch.mission is None:
+            self.mission = replace(self.mission, zones=ch.zones, geofence=ch.geofence)
+            self._event(now, "the mission is flown: no re-plan")
+            return
+        joined = bool(nxt) and st is not None
+        self.mission = ch.mission
+        self._wp_base = nxt if joined else None
+        self._resume_mission_s = 0.0
+        where = "from the vehicle's position" if joined else "from the mission's start"
+        if self.plan is not None and st is not None:
+            self.plan = FlightPlan(ch.mission.trajectory, st.p_enu_m, yaw, st.t_s,
+                                   self.opt.takeoff)
+        n_left = len(ch.mission.waypoints) - (1 if joined else 0)
+        self._event(now, f"re-planned {where} in {took_s * 1e3:.1f} ms: {n_left} waypoint(s), "
+                    f"{ch.mission.duration_s:.2f} s, {len(ch.mission.detours)} detour(s)")
 
     # -- the control step ------------------------------------------------------------------
     def _on_state(self, state: VehicleState, t_recv: float) -> None:
@@ -536,6 +658,8 @@ class Daemon:
                 yaw0 = frames.quat_to_euler_zyx(state.q_enu_flu)[2]
                 self.plan = FlightPlan(self.mission.trajectory, state.p_enu_m, yaw0, state.t_s,
                                        self.opt.takeoff, mission_start_s=self._resume_mission_s)
+                if self._flight_t0_s is None:
+                    self._flight_t0_s = state.t_s
                 # a new flight: the offset-free law's observer starts from its priors, and holds
                 # until lift-off when the daemon armed the vehicle itself (it is on the ground)
                 reset = getattr(self.controller, "reset", None)
@@ -634,8 +758,8 @@ class Daemon:
             reason = proto.exit_reason or ExitReason.COMMAND_FAILED
             detail = proto.exit_detail
         flight_time = 0.0
-        if self.plan is not None and self._last_state is not None:
-            flight_time = self._last_state.t_s - self.plan.t0_s
+        if self._flight_t0_s is not None and self._last_state is not None:
+            flight_time = self._last_state.t_s - self._flight_t0_s
         log_path = self.flight_log.path if self.flight_log else None
         return Result(
             completed=reason is ExitReason.COMPLETED,

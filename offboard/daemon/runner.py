@@ -28,7 +28,7 @@ def open_link(connection: str | ConnectionSpec, options: DaemonOptions,
 def run_mission(connection: str | ConnectionSpec | Link, mission: Any, controller: Any = None,
                 options: DaemonOptions = DaemonOptions(), controller_params: Any = None,
                 controller_factory: Any = None, handle_signals: bool = False,
-                on_daemon: Any = None) -> Result:
+                on_daemon: Any = None, autopilot_plan: Any = None) -> Result:
     """Fly `mission` over `connection` (a connection string, a `ConnectionSpec`, or an open
     `Link`, which is then left open). `controller`: any object with
     `update(state, ref) -> ControlOutput`; None builds `PredictiveController` from
@@ -36,7 +36,8 @@ def run_mission(connection: str | ConnectionSpec | Link, mission: Any, controlle
     MPC_THR_HOVER / MPC_TILTMAX_AIR. With `options.log_dir`, writes `flight.csv`, `events.log`
     and `flight.tlog` there. `handle_signals`: SIGINT/SIGTERM ask for hold and a clean exit; a
     second one leaves at once (KeyboardInterrupt; only from the main thread). `on_daemon(daemon)` is called before the run starts (e.g. to
-    keep a handle for `request_stop()` from another thread)."""
+    keep a handle for `request_stop()` from another thread). `autopilot_plan`: the
+    `AutopilotPlan` `mission` was downloaded from (live fence updates; see `Daemon`)."""
     log_dir = Path(options.log_dir) if options.log_dir is not None else None
     if log_dir is not None:
         log_dir.mkdir(parents=True, exist_ok=True)
@@ -47,7 +48,7 @@ def run_mission(connection: str | ConnectionSpec | Link, mission: Any, controlle
     try:
         daemon = Daemon(link, mission, controller, options, controller_params=controller_params,
                         controller_factory=controller_factory,
-                        tlog_path=tlog if own_link else None)
+                        tlog_path=tlog if own_link else None, autopilot_plan=autopilot_plan)
         if on_daemon is not None:
             on_daemon(daemon)
         if handle_signals and threading.current_thread() is threading.main_thread():

@@ -77,6 +77,10 @@ class ExitReason(str, Enum):
     CONTROLLER_ERROR = "controller error"
     COMMAND_FAILED = "command failed"
     AUTOPILOT_RESTARTED = "autopilot restarted"
+    #: a fence uploaded during the flight has a zone around the vehicle: it holds there
+    INSIDE_ZONE = "inside a new no-fly zone"
+    #: a fence uploaded during the flight leaves no route for the rest of the mission
+    REROUTE_FAILED = "no route with the new fence"
 
     @property
     def exit_code(self) -> int:
@@ -99,6 +103,8 @@ _EXIT_CODES = {
     ExitReason.PILOT_TAKEOVER: 6,
     ExitReason.DISARMED: 6,
     ExitReason.AUTOPILOT_RESTARTED: 5,
+    ExitReason.INSIDE_ZONE: 5,
+    ExitReason.REROUTE_FAILED: 5,
 }
 
 #: Failsafe actions -> the PX4 mode asked for.

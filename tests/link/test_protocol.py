@@ -321,7 +321,7 @@ def test_exit_codes():
     assert {r.name: r.exit_code for r in ExitReason} == {
         "COMPLETED": 0, "INTERRUPTED": 0, "TELEMETRY_LOST": 5, "PILOT_TAKEOVER": 6,
         "DISARMED": 6, "INFEASIBLE": 5, "GEOFENCE": 5, "LOW_BATTERY": 5, "CONTROLLER_ERROR": 5,
-        "COMMAND_FAILED": 4, "AUTOPILOT_RESTARTED": 5}
+        "COMMAND_FAILED": 4, "AUTOPILOT_RESTARTED": 5, "INSIDE_ZONE": 5, "REROUTE_FAILED": 5}
 
 
 def test_resume_option_pauses_then_resumes_without_commands():

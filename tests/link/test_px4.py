@@ -5,7 +5,7 @@ import struct
 
 import pytest
 
-from offboard.daemon.core import HANDLED_MESSAGE_IDS, Daemon
+from offboard.daemon.core import HANDLED_MESSAGE_IDS, PLAN_MESSAGE_IDS, Daemon
 from offboard.link import px4
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -33,6 +33,8 @@ def test_type_mask_is_mavsdk_attitude():
 
 
 def test_message_filter_covers_every_handler():
-    """The ids the transport decodes are exactly those the daemon has handlers for."""
+    """The ids the transport decodes are exactly those the daemon has handlers for (the plan
+    messages only when the mission came from the autopilot)."""
     ids = {getattr(mavlink2, f"MAVLINK_MSG_ID_{name}") for name in Daemon._handlers}
-    assert ids == set(HANDLED_MESSAGE_IDS)
+    assert ids == set(HANDLED_MESSAGE_IDS) | set(PLAN_MESSAGE_IDS)
+    assert not HANDLED_MESSAGE_IDS & PLAN_MESSAGE_IDS
