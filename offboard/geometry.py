@@ -308,14 +308,16 @@ def signed_distance(zone: Zone, p_enu_m: Sequence[float]) -> tuple[float, Vec3]:
     if type(zone) is SphereZone:
         cx, cy, cz = zone.center_enu_m
         rx, ry, rz = x - cx, y - cy, z - cz
-        n = math.sqrt(rx * rx + ry * ry + rz * rz)
+        # hypot scales before squaring: a point 1e-162 m from the centre still gets a unit
+        # gradient (the sum of squares underflowed there and the "unit" vector came out 0.949)
+        n = math.hypot(rx, ry, rz)
         if n > 0.0:
             return n - zone.radius_m, (rx / n, ry / n, rz / n)
         return -zone.radius_m, _UP
     if type(zone) is CylinderZone:
         cx, cy = zone.center_enu_m
         rx, ry = x - cx, y - cy
-        rho = math.sqrt(rx * rx + ry * ry)
+        rho = math.hypot(rx, ry)  # no underflow near the axis (see the sphere)
         if rho > 0.0:
             gx, gy = rx / rho, ry / rho
         else:  # on the axis: the side is equally near in every direction; pick +x (east)

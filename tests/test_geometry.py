@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from matplotlib.path import Path
 
@@ -102,6 +102,8 @@ def test_sphere_centre_has_defined_gradient():
 
 @settings(max_examples=300, deadline=None)
 @given(point, point, st.floats(0.1, 10))
+# found by a random run: the gradient's normalisation underflowed 1e-162 m from the centre
+@example((0.0, 0.0, 0.0), (0.0, 0.0, 2.1e-162), 1.0)
 def test_sphere_matches_analytic(c, p, r):
     """Analytic: d = |p - c| - R for random spheres and points."""
     d, g = signed_distance(SphereZone(c, r), p)
