@@ -82,19 +82,19 @@ def _client(sitl_port: int, port_q, n_setpoints: int, result_q) -> None:
         result_q.put(None)
 
 
-def lockstep_rtf(dynamics: str, sim_s: float, attitude_controller: str, inner_hz: float
-                 ) -> tuple[float, float, float, float]:
+def lockstep_rtf(dynamics: str, sim_s: float, attitude_controller: str | None, inner_hz: float | None,
+                 profile: str = "paper") -> tuple[float, float, float, float]:
     """(real-time factor, simulated s, wall s, SITL CPU real-time factor) of a lockstep run
     against the scripted client. The CPU factor is simulated time per CPU second of the SITL
     process over the whole run: what the plant would reach with a core to itself."""
-    from sitl.autopilot import SimConfig
+    from sitl.profiles import sim_config
     from sitl.server import Sitl, SitlConfig
 
     ctx = mp.get_context("fork")
     port_q, result_q = ctx.Queue(), ctx.Queue()
     n = 400 + int(round(sim_s / 0.01))
-    sitl = Sitl(SitlConfig(sim=SimConfig(dynamics=dynamics, boot_s=0.0, attitude_controller=attitude_controller,
-                                         inner_hz=inner_hz),
+    sitl = Sitl(SitlConfig(sim=sim_config(profile, dynamics=dynamics, boot_s=0.0,
+                                          attitude_controller=attitude_controller, inner_hz=inner_hz),
                            clock="lockstep", lockstep_timeout_s=2.0, offboard_port=0, gcs_port=0,
                            offboard_remote_port=9, gcs_remote_port=9))
     sitl.start()
@@ -119,16 +119,17 @@ def lockstep_rtf(dynamics: str, sim_s: float, attitude_controller: str, inner_hz
     return sim / wall, sim, wall, cpu_rtf
 
 
-def plant_cost_us(dynamics: str, periods: int, attitude_controller: str, inner_hz: float) -> tuple[float, float]:
+def plant_cost_us(dynamics: str, periods: int, attitude_controller: str | None, inner_hz: float | None,
+                  profile: str = "paper") -> tuple[float, float]:
     """(median, p99) wall microseconds per control period, armed hover, telemetry sent."""
-    from sitl.autopilot import SimConfig
+    from sitl.profiles import sim_config
     from sitl.server import Sitl, SitlConfig
 
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
     port = sink.getsockname()[1]
-    sitl = Sitl(SitlConfig(sim=SimConfig(dynamics=dynamics, boot_s=0.0, attitude_controller=attitude_controller,
-                                         inner_hz=inner_hz),
+    sitl = Sitl(SitlConfig(sim=sim_config(profile, dynamics=dynamics, boot_s=0.0,
+                                          attitude_controller=attitude_controller, inner_hz=inner_hz),
                            offboard_port=0, gcs_port=0, offboard_remote_port=port, gcs_remote_port=port))
     try:
         sitl.start()
@@ -190,19 +191,30 @@ def main(argv=None) -> int:
     p.add_argument("--dynamics", choices=("jsbsim", "rigid", "both"), default="both")
     p.add_argument("--sim-s", type=float, default=20.0, help="simulated seconds measured per backend (default 20)")
     p.add_argument("--periods", type=int, default=2000, help="periods timed in process (default 2000)")
-    p.add_argument("--attitude-controller", choices=("predictive", "px4"), default="predictive")
-    p.add_argument("--inner-hz", type=float, default=300.0)
+    p.add_argument("--profile", choices=("px4-sih", "paper", "both"), default="px4-sih",
+                   help="plant profile (sitl.profiles): px4-sih (default: PX4's SIH quad-X and inner "
+                        "loop at 400 Hz), paper (the paper's plant, predictive inner loop at 300 Hz) "
+                        "or both, one after the other")
+    p.add_argument("--attitude-controller", choices=("predictive", "px4"), default=None,
+                   help="inner loop; default: the profile's")
+    p.add_argument("--inner-hz", type=float, default=None, help="inner loop rate, Hz; default: the profile's")
     p.add_argument("--derivatives", action="store_true", help="also measure the setpoint-derivative effect")
     args = p.parse_args(argv)
     print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    from sitl.profiles import sim_config
+
     backends = ("jsbsim", "rigid") if args.dynamics == "both" else (args.dynamics,)
-    print(f"sitl bench: lockstep, 10 ms period, inner loop {args.inner_hz:g} Hz, "
-          f"{args.attitude_controller} attitude law, telemetry on both links")
-    for b in backends:
-        med, p99 = plant_cost_us(b, args.periods, args.attitude_controller, args.inner_hz)
-        rtf, sim, wall, cpu_rtf = lockstep_rtf(b, args.sim_s, args.attitude_controller, args.inner_hz)
-        print(f"  {b:7s} plant per period: median {med:4.0f} us, p99 {p99:5.0f} us | UDP lockstep vs scripted "
-              f"client: {rtf:5.1f}x real time ({sim:.1f} sim s in {wall:.2f} s wall), SITL CPU {cpu_rtf:5.1f}x")
+    profiles = ("px4-sih", "paper") if args.profile == "both" else (args.profile,)
+    for prof in profiles:
+        cfg = sim_config(prof, attitude_controller=args.attitude_controller, inner_hz=args.inner_hz)
+        print(f"sitl bench: profile {prof}, lockstep, 10 ms period, inner loop {cfg.inner_hz:g} Hz, "
+              f"{cfg.attitude_controller} attitude law, telemetry on both links")
+        for b in backends:
+            med, p99 = plant_cost_us(b, args.periods, args.attitude_controller, args.inner_hz, prof)
+            rtf, sim, wall, cpu_rtf = lockstep_rtf(b, args.sim_s, args.attitude_controller, args.inner_hz, prof)
+            print(f"  {b:7s} plant per period: median {med:4.0f} us, p99 {p99:5.0f} us | UDP lockstep vs "
+                  f"scripted client: {rtf:5.1f}x real time ({sim:.1f} sim s in {wall:.2f} s wall), "
+                  f"SITL CPU {cpu_rtf:5.1f}x")
     if args.derivatives:
         for hz in (100.0, 50.0):
             e = derivative_effect(hz)
