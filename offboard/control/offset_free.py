@@ -96,6 +96,8 @@ class OffsetFreeLaw:
         self._tau = p.lag_tau_s
         self._delay = p.delay_s
         self._h = p.h_s
+        self._dmax = p.disturbance_max_m_s2
+        self._cmax = p.drag_max_per_s
         self.reset()
 
     def reset(self, on_ground: bool = False) -> None:
@@ -238,7 +240,7 @@ class OffsetFreeLaw:
                     self._airborne = True
                 if self._airborne and not self._limited:
                     l2dt = self._l2 * dt
-                    dm = self.params.disturbance_max_m_s2
+                    dm = self._dmax
                     dx_ += l2dt * ex
                     dy_ += l2dt * ey
                     dz_ += l2dt * ez
@@ -248,7 +250,7 @@ class OffsetFreeLaw:
                     self._d = (dx_, dy_, dz_)
                     if self._gamma > 0.0:
                         c -= self._gamma * (vx * ex + vy * ey + vz * ez) * dt / (1.0 + vx * vx + vy * vy + vz * vz)
-                        cm = self.params.drag_max_per_s
+                        cm = self._cmax
                         c = 0.0 if c < 0.0 else (cm if c > cm else c)
                         self._c = c
                 l1dt = self._l1 * dt
