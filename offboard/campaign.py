@@ -11,10 +11,9 @@ RMSE mean / max, min clearance (worst over the group), total zone-violation time
 
 from __future__ import annotations
 
-import concurrent.futures as cf
+import dataclasses
 import itertools
 import json
-import multiprocessing
 import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -136,14 +135,16 @@ def sim_worker(spec: RunSpec) -> dict[str, Any]:
     out = result.report.to_dict()
     out["preset"] = spec.preset
     out["overrides"] = dict(spec.overrides)
+    # control steps whose no-fly-zone constraints the controller reported infeasible (the
+    # daemon's records over the whole flight; `offboard tune` requires none)
+    out["infeasible_steps"] = int(sum(1 for r in result.daemon_result.records if r.infeasible))
     return out
 
 
 def _failed_report(spec: RunSpec, exc: BaseException) -> dict[str, Any]:
-    return {"completed": False, "exit_reason": f"error: {type(exc).__name__}: {exc}",
-            "mission": spec.mission, "controller": spec.controller, "dynamics": spec.dynamics,
-            "profile": spec.profile, "seed": spec.seed, "preset": spec.preset,
-            "overrides": dict(spec.overrides)}
+    from offboard.engines import failed_report
+
+    return failed_report(spec, f"{type(exc).__name__}: {exc}")
 
 
 @dataclass
@@ -153,6 +154,71 @@ class CampaignResult:
     wall_time_s: float
     workers: int
     rows: list[dict[str, Any]] = field(default_factory=list)
+    #: "local" or "ray"
+    engine: str = "local"
+    #: runs taken from a `--resume`d store instead of run again
+    reused: int = 0
+
+
+#: The per-run results file in a campaign's --out: one JSON line per finished run, appended (and
+#: flushed to disk) as each run finishes, so a killed campaign loses no finished run.
+RUNS_FILE = "campaign-runs.jsonl"
+
+
+def spec_key(spec: RunSpec) -> str:
+    """The inputs a run's report depends on, as one JSON string: every RunSpec field, and for a
+    mission file the SHA-256 of its text (an edited file is a different run)."""
+    import hashlib
+
+    data = dataclasses.asdict(spec)
+    path = Path(spec.mission)
+    data["mission_sha256"] = (hashlib.sha256(path.read_bytes()).hexdigest()
+                              if path.is_file() else None)
+    return json.dumps(data, sort_keys=True, default=list)
+
+
+def is_engine_failure(report: Mapping[str, Any]) -> bool:
+    """A run that produced no report (it raised, or its worker died): `--resume` runs it again."""
+    return str(report.get("exit_reason", "")).startswith("error: ")
+
+
+class RunStore:
+    """`RUNS_FILE` in `out_dir`. `resume` False starts it empty; True reads the runs already
+    there (a torn last line from a kill is skipped) and `get(spec)` returns the report of a run
+    with the same inputs (`spec_key`), except runs that produced no report."""
+
+    def __init__(self, out_dir: str | Path, resume: bool = False) -> None:
+        self.path = Path(out_dir) / RUNS_FILE
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._done: dict[str, dict[str, Any]] = {}
+        if resume and self.path.exists():
+            for line in self.path.read_text().splitlines():
+                try:
+                    item = json.loads(line)
+                    key, report = item["key"], item["report"]
+                except (ValueError, KeyError, TypeError):
+                    continue
+                if is_engine_failure(report):
+                    self._done.pop(key, None)
+                else:
+                    self._done[key] = report
+        elif not resume:
+            self.path.write_text("")
+
+    def __len__(self) -> int:
+        return len(self._done)
+
+    def get(self, spec: RunSpec) -> dict[str, Any] | None:
+        return self._done.get(spec_key(spec))
+
+    def add(self, spec: RunSpec, report: Mapping[str, Any]) -> None:
+        key = spec_key(spec)
+        with self.path.open("a") as fh:
+            fh.write(json.dumps({"key": key, "report": report}) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        if not is_engine_failure(report):
+            self._done[key] = dict(report)
 
 
 def run_campaign(
@@ -162,33 +228,63 @@ def run_campaign(
     worker: Callable[[RunSpec], dict[str, Any]] = sim_worker,
     on_done: Callable[[int, int], None] | None = None,
     clock: Callable[[], float] | None = None,
+    engine: Any = "local",
+    address: str | None = None,
+    max_retries: int | None = None,
+    store: RunStore | None = None,
+    on_result: Callable[[RunSpec, dict[str, Any]], None] | None = None,
 ) -> CampaignResult:
-    """Run `specs` on `workers` processes (default: CPU count); reports come back in spec order.
+    """Run `specs` on an engine (`offboard.engines`: "local", a process pool of `workers`
+    processes, default the CPU count; "ray", Ray tasks, `address` as `--address`; or an engine
+    already entered); reports come back in spec order.
 
     A run that raises becomes a report with completed = False and the exception as exit_reason;
-    the campaign goes on."""
+    the campaign goes on. With a `store`, runs it already has are reused and not run again, and
+    every run is added to it as it finishes. `on_done(done, total)` counts the runs actually
+    run; `on_result(spec, report)` sees each of their reports as it arrives."""
     import time
 
+    from offboard.engines import DEFAULT_MAX_RETRIES, open_engine
+
     clock = clock or time.monotonic
-    workers = max(1, int(workers or os.cpu_count() or 1))
     t0 = clock()
     reports: list[dict[str, Any] | None] = [None] * len(specs)
+    todo: list[int] = []
+    for i, spec in enumerate(specs):
+        old = store.get(spec) if store is not None else None
+        if old is not None:
+            reports[i] = old
+        else:
+            todo.append(i)
+    reused = len(specs) - len(todo)
     done = 0
-    ctx = multiprocessing.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = {pool.submit(worker, spec): i for i, spec in enumerate(specs)}
-        for fut in cf.as_completed(futures):
-            i = futures[fut]
-            try:
-                reports[i] = fut.result()
-            except Exception as exc:  # noqa: BLE001 - one failed run must not end the campaign
-                reports[i] = _failed_report(specs[i], exc)
-            done += 1
-            if on_done:
-                on_done(done, len(specs))
+
+    def got(j: int, report: dict[str, Any]) -> None:
+        nonlocal done
+        i = todo[j]
+        reports[i] = report
+        if store is not None:
+            store.add(specs[i], report)
+        done += 1
+        if on_result:
+            on_result(specs[i], report)
+        if on_done:
+            on_done(done, len(todo))
+
+    todo_specs = [specs[i] for i in todo]
+    if isinstance(engine, str):
+        eng = open_engine(engine, workers, address,
+                          DEFAULT_MAX_RETRIES if max_retries is None else max_retries)
+        with eng:
+            if todo_specs:
+                eng.map(todo_specs, worker, got)
+    else:
+        eng = engine
+        if todo_specs:
+            eng.map(todo_specs, worker, got)
     final = [r for r in reports if r is not None]
     result = CampaignResult(specs=list(specs), reports=final, wall_time_s=clock() - t0,
-                            workers=workers)
+                            workers=eng.workers, engine=eng.name, reused=reused)
     result.rows = aggregate(zip(specs, final))
     return result
 
@@ -269,14 +365,117 @@ def campaign_tables(rows: Sequence[Mapping[str, Any]]) -> tuple[str, str]:
     return text_table(headers, cells), markdown_table(headers, cells)
 
 
+def flatten_report(report: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested values as dotted columns: {"latency_ms": {"p99": x}} -> {"latency_ms.p99": x},
+    lists by index ({"mae_axis_m": [a, b, c]} -> mae_axis_m.0 / .1 / .2); an empty mapping or
+    list gives no column."""
+    out: dict[str, Any] = {}
+    for key, value in report.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(flatten_report(value, name + "."))
+        elif isinstance(value, (list, tuple)):
+            out.update(flatten_report({str(i): v for i, v in enumerate(value)}, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def write_parquet(reports: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
+    """One row per run (column `run`: its index in the campaign), one column per flattened
+    report metric (`flatten_report`; a metric a run lacks is null). Needs pyarrow (extra
+    `cluster`)."""
+    from offboard.engines import require
+
+    pa = require("pyarrow", "campaign.parquet")
+    import pyarrow.parquet as pq
+
+    flat = [flatten_report(r) for r in reports]
+    names: dict[str, None] = {}
+    for row in flat:
+        names.update(dict.fromkeys(row))
+    columns: dict[str, Any] = {"run": pa.array(list(range(len(flat))), type=pa.int64())}
+    for name in names:
+        values = [row.get(name) for row in flat]
+        try:
+            columns[name] = pa.array(values)
+        except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError):  # mixed kinds: keep as text
+            columns[name] = pa.array([None if v is None else json.dumps(v) for v in values],
+                                     type=pa.string())
+    path = Path(path)
+    pq.write_table(pa.table(columns), path)
+    return path
+
+
+#: (report key, axis label) of the panels of campaign.png
+PLOT_METRICS: tuple[tuple[str, str], ...] = (
+    ("rmse_m", "RMSE [m]"),
+    ("rmse_ss_m", "steady-state RMSE (after 5 s) [m]"),
+    ("min_clearance_m", "min clearance to a zone [m]"),
+)
+
+
+def plot_campaign(reports: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
+    """campaign.png: per controller x mission, box plots (with every run as a dot) of RMSE,
+    steady-state RMSE and minimum clearance over the seeds. A group with no value of a metric
+    (e.g. clearance on a mission without zones) gets an empty slot. Needs matplotlib."""
+    from offboard.plots import _pyplot
+
+    plt = _pyplot()
+    groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    for r in reports:
+        groups.setdefault((str(r.get("controller")), str(r.get("mission"))), []).append(r)
+    labels = [f"{c}\n{m}" for c, m in groups]
+    fig, axes = plt.subplots(1, len(PLOT_METRICS), figsize=(4.5 * len(PLOT_METRICS)
+                                                             + 0.6 * len(groups), 4.2))
+    rng = np.random.default_rng(0)  # jitter of the dots only
+    for ax, (key, label) in zip(axes, PLOT_METRICS):
+        data = [[float(r[key]) for r in reps if r.get(key) is not None]
+                for reps in groups.values()]
+        pos = list(range(1, len(data) + 1))
+        present = [(p, d) for p, d in zip(pos, data) if d]
+        if present:
+            ax.boxplot([d for _, d in present], positions=[p for p, _ in present], widths=0.5,
+                       showfliers=False)
+            for p, d in present:
+                ax.plot(p + rng.uniform(-0.12, 0.12, len(d)), d, ".", color="tab:blue",
+                        alpha=0.5, markersize=4)
+        if key == "min_clearance_m":
+            ax.axhline(0.0, color="tab:red", linestyle="--", linewidth=1)
+        ax.set_xticks(pos)
+        ax.set_xticklabels(labels, fontsize=8)
+        ax.set_xlim(0.5, len(pos) + 0.5)
+        ax.set_ylabel(label)
+        ax.grid(True, axis="y", alpha=0.3)
+    n = max((len(v) for v in groups.values()), default=0)
+    fig.suptitle(f"campaign: distribution over seeds ({n} runs per group)")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def write_outputs(result: CampaignResult, out_dir: str | Path) -> dict[str, Path]:
-    """campaign.json (every report + rows), campaign.md (the table) in `out_dir`."""
+    """campaign.json (every report + rows), campaign.md (the table) in `out_dir`; and, when
+    their packages are installed, campaign.parquet (pyarrow) and campaign.png (matplotlib).
+    A missing package skips its file: `skipped` in the returned dict names why."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     _, md = campaign_tables(result.rows)
-    paths = {"json": out / "campaign.json", "markdown": out / "campaign.md"}
+    paths: dict[str, Any] = {"json": out / "campaign.json", "markdown": out / "campaign.md"}
     paths["json"].write_text(json.dumps({
-        "wall_time_s": result.wall_time_s, "workers": result.workers, "rows": result.rows,
-        "reports": result.reports}, indent=1) + "\n")
+        "wall_time_s": result.wall_time_s, "workers": result.workers, "engine": result.engine,
+        "reused": result.reused, "rows": result.rows, "reports": result.reports},
+        indent=1) + "\n")
     paths["markdown"].write_text(md + "\n")
+    skipped: list[str] = []
+    for key, name, fn in (("parquet", "campaign.parquet", write_parquet),
+                          ("png", "campaign.png", plot_campaign)):
+        try:
+            paths[key] = fn(result.reports, out / name)
+        except ConfigError as exc:
+            skipped.append(f"{name}: {exc}")
+    if skipped:
+        paths["skipped"] = skipped
     return paths

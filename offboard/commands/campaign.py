@@ -52,6 +52,20 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="inject a fault in every run (repeatable; the keys of `offboard sim "
                         "--fault` / `sitl --fault`, seeded by each run's seed), e.g. --fault "
                         "both.loss_pct=10")
+    p.add_argument("--engine", choices=("local", "ray"), default="local",
+                   help="where the runs execute: local (a process pool of --workers on this "
+                        "machine) or ray (one Ray task per run; extra 'cluster'); "
+                        "default: %(default)s")
+    p.add_argument("--address", default=None, metavar="auto|HOST:PORT|ray://HOST:PORT",
+                   help="with --engine ray: join this running Ray cluster (`ray start --head`; "
+                        "auto: the one on this machine); none: start a local cluster of "
+                        "--workers CPUs for this campaign")
+    p.add_argument("--retries", type=int, default=2, metavar="N",
+                   help="with --engine ray: re-run a task whose worker process died up to N "
+                        "times, then report the run failed; default: %(default)s")
+    p.add_argument("--resume", action="store_true",
+                   help="reuse the runs already in --out (campaign-runs.jsonl, written as each "
+                        "run finishes) whose inputs match, and run only the rest")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -79,17 +93,47 @@ def run(args) -> int:
                    grid=parse_grid(args.grid), preset=args.preset, dynamics=args.dynamics,
                    disturbances=not args.no_disturbances, duration_s=args.duration,
                    faults=args.fault, profile=args.profile)
-    bar = None if args.quiet else ProgressBar(len(specs), "campaign", unit="runs")
-    result = run_campaign(specs, workers=args.workers,
-                          on_done=(lambda d, n: bar.update(d)) if bar else None)
+    from offboard.campaign import RunStore
+
+    if args.address is not None and args.engine != "ray":
+        raise ConfigError("--address", "joins a Ray cluster, so it needs --engine ray",
+                          "add --engine ray, or drop --address")
+    store = RunStore(args.out, resume=args.resume)
+    n_reused = sum(1 for s in specs if store.get(s) is not None)
+    bar = (None if args.quiet or n_reused == len(specs)
+           else ProgressBar(len(specs) - n_reused, "campaign", unit="runs"))
+    failures = 0
+
+    def on_result(spec, report) -> None:
+        nonlocal failures
+        if not report.get("completed"):
+            failures += 1
+            if bar:
+                bar.label = f"campaign ({failures} failed)"
+
+    try:
+        result = run_campaign(specs, workers=args.workers, engine=args.engine,
+                              address=args.address, max_retries=args.retries, store=store,
+                              on_result=on_result,
+                              on_done=(lambda d, n: bar.update(d)) if bar else None)
+    except KeyboardInterrupt:
+        if bar:
+            bar.close()
+        print(f"offboard campaign: the {len(store)} finished runs are in {store.path}; "
+              "run the same command with --resume to finish the rest", file=sys.stderr)
+        raise
     if bar:
         bar.close()
     paths = write_outputs(result, args.out)
     text, _ = campaign_tables(result.rows)
     print(text)
     n_ok = sum(1 for r in result.reports if r.get("completed"))
-    print(f"\n{len(specs)} runs, {n_ok} completed, {result.wall_time_s:.1f} s wall on "
-          f"{result.workers} workers; {paths['json']}, {paths['markdown']}")
+    reused = f", {result.reused} reused from {store.path}" if result.reused else ""
+    files = ", ".join(str(paths[k]) for k in ("json", "markdown", "parquet", "png") if k in paths)
+    print(f"\n{len(specs)} runs, {n_ok} completed{reused}, {result.wall_time_s:.1f} s wall on "
+          f"{result.workers} workers ({result.engine} engine); {files}")
+    for why in paths.get("skipped", []):
+        print(f"  skipped {why}", file=sys.stderr)
     failed = [r for r in result.reports if not r.get("completed")]
     for r in failed[:5]:
         print(f"  not completed: {r.get('mission')} {r.get('controller')} seed {r.get('seed')}: "

@@ -14,3 +14,39 @@ def fake_worker(spec):
             "rmse_ss_m": spec.seed / 20.0, "min_clearance_m": 1.0 - spec.seed,
             "zone_violation_s": 0.5 if spec.seed > 1 else 0.0, "realtime_factor": 10.0,
             "max_abs_torque_nm": [0.1, 0.05 * spec.seed, 0.0], "pid": os.getpid()}
+
+
+def dies_once_worker(spec):
+    """Seed 1's first attempt kills its worker process (os._exit, no exception, no report)
+    after leaving a marker file at `spec.mission` holding its pid; every other run, and seed 1
+    once the marker exists, returns `fake_worker`'s report."""
+    from pathlib import Path
+
+    marker = Path(spec.mission)
+    if spec.seed == 1 and not marker.exists():
+        marker.write_text(str(os.getpid()))
+        os._exit(17)
+    return fake_worker(spec)
+
+
+def always_dies_worker(spec):
+    """Appends a line to `spec.mission` + ".attempts", then kills its worker process."""
+    with open(spec.mission + ".attempts", "a") as fh:
+        fh.write(f"{os.getpid()}\n")
+    os._exit(17)
+
+
+def mission_echo_worker(spec):
+    """The path the worker was given and the text it reads there."""
+    from pathlib import Path
+
+    return {"completed": True, "exit_reason": "completed", "mission": spec.mission,
+            "seed": spec.seed, "text": Path(spec.mission).read_text(), "pid": os.getpid()}
+
+
+def interrupting_worker(spec):
+    """`fake_worker`, but seed 2 raises KeyboardInterrupt (as a Ctrl-C would) while the
+    environment variable OFFBOARD_TEST_INTERRUPT is 1."""
+    if spec.seed == 2 and os.environ.get("OFFBOARD_TEST_INTERRUPT") == "1":
+        raise KeyboardInterrupt
+    return fake_worker(spec)
