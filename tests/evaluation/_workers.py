@@ -50,3 +50,12 @@ def interrupting_worker(spec):
     if spec.seed == 2 and os.environ.get("OFFBOARD_TEST_INTERRUPT") == "1":
         raise KeyboardInterrupt
     return fake_worker(spec)
+
+
+def param_worker(spec):
+    """A report from the overrides alone: rmse_ss_m = h_s, min_clearance_m = h_s - 0.5 (so the
+    smaller h_s, the better the objective, and below 0.5 the run is inside a zone)."""
+    h = dict(spec.overrides)["h_s"]
+    return {"completed": True, "exit_reason": "completed", "mission": spec.mission,
+            "controller": spec.controller, "seed": spec.seed, "rmse_ss_m": h + spec.seed * 1e-3,
+            "min_clearance_m": h - 0.5, "infeasible_steps": 0}
