@@ -67,8 +67,8 @@ def _biquad_coeffs(fs_hz: float, fc_hz: float) -> tuple[float, float, float, flo
     return b0, 2.0 * b0, b0, 2.0 * (ohm * ohm - 1.0) / c, (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c
 
 
-def _gain(d, a) -> float:
-    """PX4 computeDesaturationGain for actuator limits [0, 1] (`a` is modified by callers)."""
+def _gain(d, a, hi: float = 1.0) -> float:
+    """PX4 computeDesaturationGain for actuator limits [0, hi] (`a` is modified by callers)."""
     k_min = k_max = 0.0
     for i in range(4):
         di = d[i]
@@ -81,40 +81,22 @@ def _gain(d, a) -> float:
                 k_min = k
             if k > k_max:
                 k_max = k
-        if ai > 1.0:
-            k = (1.0 - ai) / di
-            if k < k_min:
-                k_min = k
-            if k > k_max:
-                k_max = k
-    return k_min + k_max
-
-
-def _gain_max(d, a, hi: float) -> float:
-    k_min = k_max = 0.0
-    for i in range(4):
-        di = d[i]
-        if -0.2 < di < 0.2:
-            continue
-        ai = a[i]
-        if ai < 0.0:
-            k = -ai / di
-            k_min = min(k_min, k)
-            k_max = max(k_max, k)
         if ai > hi:
             k = (hi - ai) / di
-            k_min = min(k_min, k)
-            k_max = max(k_max, k)
+            if k < k_min:
+                k_min = k
+            if k > k_max:
+                k_max = k
     return k_min + k_max
 
 
 def _desaturate(a: list, d, increase_only: bool = False, hi: float = 1.0) -> None:
-    g = _gain(d, a) if hi == 1.0 else _gain_max(d, a, hi)
+    g = _gain(d, a, hi)
     if increase_only and g < 0.0:
         return
     for i in range(4):
         a[i] += g * d[i]
-    g = 0.5 * (_gain(d, a) if hi == 1.0 else _gain_max(d, a, hi))
+    g = 0.5 * _gain(d, a, hi)
     for i in range(4):
         a[i] += g * d[i]
 

@@ -360,27 +360,27 @@ def _rms(xs: Sequence[float]) -> float:
     return math.sqrt(sum(x * x for x in xs) / len(xs)) if xs else float("nan")
 
 
-def _interp_q(ts, qs, t):
+def _bracket(ts, xs, t):
+    """(a, b, w): the samples around `t` and the weight of b (clamped at the ends: w 0)."""
     i = bisect_left(ts, t)
     if i <= 0:
-        return qs[0]
+        return xs[0], xs[0], 0.0
     if i >= len(ts):
-        return qs[-1]
-    a, b = qs[i - 1], qs[i]
+        return xs[-1], xs[-1], 0.0
+    return xs[i - 1], xs[i], (t - ts[i - 1]) / (ts[i] - ts[i - 1])
+
+
+def _interp_q(ts, qs, t):
+    a, b, w = _bracket(ts, qs, t)
+    if w == 0.0:
+        return a
     if a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3] < 0.0:
         b = (-b[0], -b[1], -b[2], -b[3])
-    w = (t - ts[i - 1]) / (ts[i] - ts[i - 1])
     return quat_normalize(tuple(x + w * (y - x) for x, y in zip(a, b)))
 
 
 def _interp_v(ts, vs, t):
-    i = bisect_left(ts, t)
-    if i <= 0:
-        return vs[0]
-    if i >= len(ts):
-        return vs[-1]
-    a, b = vs[i - 1], vs[i]
-    w = (t - ts[i - 1]) / (ts[i] - ts[i - 1])
+    a, b, w = _bracket(ts, vs, t)
     return tuple(x + w * (y - x) for x, y in zip(a, b))
 
 
