@@ -94,6 +94,16 @@ def hover_output(hover_thrust_norm: float, yaw_enu_rad: float = 0.0, valid: bool
                          Diagnostics(valid=valid, clearance_m=clearance_m))
 
 
+def invalid_output(hover_thrust_norm: float, zones, state: object, ref: object) -> ControlOutput:
+    """The answer to input a controller could not use: a level hover command flagged invalid,
+    with the clearance at the state's position when it can be computed (NaN otherwise)."""
+    try:
+        clearance = min_clearance(zones, state.p_enu_m)  # type: ignore[attr-defined]
+    except Exception:  # noqa: BLE001 - whatever the bad input is, this must not raise
+        clearance = math.nan
+    return hover_output(hover_thrust_norm, getattr(ref, "yaw_enu_rad", 0.0), False, clearance)
+
+
 class PredictiveController:
     """The paper's continuous predictive position controller with no-fly zones.
 
@@ -158,9 +168,4 @@ class PredictiveController:
             return ControlOutput(AttitudeTarget(out.q_enu_flu, out.thrust_norm),
                                  out.accel_enu_m_s2, diag)
         except Exception:  # noqa: BLE001 - the control loop must never see an exception
-            try:
-                clearance = min_clearance(self.zones, state.p_enu_m)
-            except Exception:  # noqa: BLE001
-                clearance = math.nan
-            return hover_output(self.hover_thrust_norm, getattr(ref, "yaw_enu_rad", 0.0), False,
-                                clearance)
+            return invalid_output(self.hover_thrust_norm, self.zones, state, ref)

@@ -514,7 +514,7 @@ class NMPCController:
 
     # -- one step -----------------------------------------------------------------------
     def update(self, state, ref):
-        from offboard.control.interface import ControlOutput, Diagnostics, hover_output
+        from offboard.control.interface import ControlOutput, Diagnostics, invalid_output
         from offboard.control.setpoint import attitude_from_thrust
         from offboard.control.types import AttitudeTarget
         from offboard.geometry import min_clearance
@@ -549,12 +549,7 @@ class NMPCController:
             return ControlOutput(AttitudeTarget(q, thrust), (float(u[0]), float(u[1]),
                                                              float(u[2])), diag)
         except Exception:  # noqa: BLE001 - the control loop must never see an exception
-            try:
-                clearance = min_clearance(self.zones, state.p_enu_m)
-            except Exception:  # noqa: BLE001
-                clearance = math.nan
-            return hover_output(self.hover_thrust_norm, getattr(ref, "yaw_enu_rad", 0.0), False,
-                                clearance)
+            return invalid_output(self.hover_thrust_norm, self.zones, state, ref)
 
     def _observe(self, t_s: float, p: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Advance the model state to this sample; update the disturbance estimate; return the
