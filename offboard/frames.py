@@ -42,6 +42,7 @@ GRAVITY_M_S2 = 9.80665
 # Vectors
 # ---------------------------------------------------------------------------------------------
 
+
 def enu_to_ned(v_enu: Sequence[float]) -> Vec3:
     """Vector (position, velocity, acceleration) from ENU to NED."""
     return (float(v_enu[1]), float(v_enu[0]), -float(v_enu[2]))
@@ -65,6 +66,7 @@ def frd_to_flu(v_frd: Sequence[float]) -> Vec3:
 # ---------------------------------------------------------------------------------------------
 # Quaternions [w, x, y, z]
 # ---------------------------------------------------------------------------------------------
+
 
 def quat_multiply(a: Sequence[float], b: Sequence[float]) -> Quat:
     """Hamilton product a * b (apply b first, then a)."""
@@ -196,6 +198,7 @@ def euler_zyx_to_rotmat(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Ma
 # Attitude between ENU/FLU (control) and NED/FRD (PX4)
 # ---------------------------------------------------------------------------------------------
 
+
 def q_ned_frd_from_q_enu_flu(q_enu_flu: Sequence[float]) -> Quat:
     """PX4 attitude (body FRD -> local NED) from the control attitude (body FLU -> ENU)."""
     return quat_normalize(quat_multiply(quat_multiply(Q_NED_ENU, q_enu_flu), Q_FLU_FRD))
@@ -209,6 +212,7 @@ def q_enu_flu_from_q_ned_frd(q_ned_frd: Sequence[float]) -> Quat:
 # ---------------------------------------------------------------------------------------------
 # Angles
 # ---------------------------------------------------------------------------------------------
+
 
 def wrap_pi(angle_rad: float) -> float:
     """Angle wrapped to [-pi, pi)."""
@@ -233,8 +237,9 @@ def rad_to_deg(rad: float) -> float:
     return rad * (180.0 / math.pi)
 
 
-def rotmat_elements_to_quat(m00: float, m01: float, m02: float, m10: float, m11: float,
-                            m12: float, m20: float, m21: float, m22: float) -> Quat:
+def rotmat_elements_to_quat(
+    m00: float, m01: float, m02: float, m10: float, m11: float, m12: float, m20: float, m21: float, m22: float
+) -> Quat:
     """`rotmat_to_quat` of R = [[m00, m01, m02], [m10, m11, m12], [m20, m21, m22]] given as nine
     floats (the control loop's form: no nested tuples). Same result: Shepperd's method, unit
     quaternion with w >= 0; ValueError for a non-finite or zero result."""

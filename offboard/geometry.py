@@ -52,11 +52,17 @@ def _vec(value: object, n: int, field_name: str) -> tuple[float, ...]:
     try:
         items = list(value)  # type: ignore[call-overload]
     except TypeError:
-        raise ConfigError(field_name, f"{value!r} is not a sequence of {n} numbers",
-                          f"give [{', '.join('x y z'.split()[:n])}] in metres") from None
+        raise ConfigError(
+            field_name,
+            f"{value!r} is not a sequence of {n} numbers",
+            f"give [{', '.join(['x', 'y', 'z'][:n])}] in metres",
+        ) from None
     if len(items) != n:
-        raise ConfigError(field_name, f"has {len(items)} components, expected {n}",
-                          f"give [{', '.join('x y z'.split()[:n])}] in metres")
+        raise ConfigError(
+            field_name,
+            f"has {len(items)} components, expected {n}",
+            f"give [{', '.join(['x', 'y', 'z'][:n])}] in metres",
+        )
     return tuple(_finite(v, f"{field_name}[{i}]") for i, v in enumerate(items))
 
 
@@ -72,8 +78,9 @@ def _check_z_range(z_min: object, z_max: object) -> tuple[float, float]:
     lo = _finite(z_min, "z_min_m")
     hi = _finite(z_max, "z_max_m")
     if not hi > lo:
-        raise ConfigError("z_max_m", f"{hi} is not above z_min_m = {lo}",
-                          "give z_max_m > z_min_m (ENU, metres up)")
+        raise ConfigError(
+            "z_max_m", f"{hi} is not above z_min_m = {lo}", "give z_max_m > z_min_m (ENU, metres up)"
+        )
     return lo, hi
 
 
@@ -118,14 +125,17 @@ def _segments_cross(a: Vec2, b: Vec2, c: Vec2, d: Vec2) -> bool:
         return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
 
     def on_seg(p: Vec2, q: Vec2, r: Vec2) -> bool:  # r collinear with pq: is it within?
-        return (min(p[0], q[0]) <= r[0] <= max(p[0], q[0])
-                and min(p[1], q[1]) <= r[1] <= max(p[1], q[1]))
+        return min(p[0], q[0]) <= r[0] <= max(p[0], q[0]) and min(p[1], q[1]) <= r[1] <= max(p[1], q[1])
 
     o1, o2, o3, o4 = orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b)
     if ((o1 > 0) != (o2 > 0)) and o1 != 0 and o2 != 0 and ((o3 > 0) != (o4 > 0)) and o3 != 0 and o4 != 0:
         return True
-    return ((o1 == 0 and on_seg(a, b, c)) or (o2 == 0 and on_seg(a, b, d))
-            or (o3 == 0 and on_seg(c, d, a)) or (o4 == 0 and on_seg(c, d, b)))
+    return (
+        (o1 == 0 and on_seg(a, b, c))
+        or (o2 == 0 and on_seg(a, b, d))
+        or (o3 == 0 and on_seg(c, d, a))
+        or (o4 == 0 and on_seg(c, d, b))
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,30 +149,40 @@ class PolygonZone:
     name: str = ""
     # Precomputed per edge: (ax, ay, by, dx, dy, 1/len^2, outward nx, ny). Not part of equality.
     _edges: tuple[tuple[float, float, float, float, float, float, float, float], ...] = field(
-        init=False, repr=False, compare=False, default=())
+        init=False, repr=False, compare=False, default=()
+    )
     # Convex polygons only (else ()): per edge its outward line (nx, ny, c), n^T p = c on it.
-    _lines: tuple[tuple[float, float, float], ...] = field(
-        init=False, repr=False, compare=False, default=())
+    _lines: tuple[tuple[float, float, float], ...] = field(init=False, repr=False, compare=False, default=())
 
     def __post_init__(self) -> None:
         try:
             raw = list(self.vertices_enu_m)
         except TypeError:
-            raise ConfigError("vertices_enu_m", f"{self.vertices_enu_m!r} is not a list of [x, y]",
-                              "give at least 3 [x, y] vertices in metres") from None
+            raise ConfigError(
+                "vertices_enu_m",
+                f"{self.vertices_enu_m!r} is not a list of [x, y]",
+                "give at least 3 [x, y] vertices in metres",
+            ) from None
         verts = tuple(_vec(v, 2, f"vertices_enu_m[{i}]") for i, v in enumerate(raw))
         if len(verts) >= 2 and verts[0] == verts[-1]:
-            raise ConfigError("vertices_enu_m", "the last vertex repeats the first",
-                              "list each vertex once; the polygon is closed automatically")
+            raise ConfigError(
+                "vertices_enu_m",
+                "the last vertex repeats the first",
+                "list each vertex once; the polygon is closed automatically",
+            )
         if len(verts) < 3:
-            raise ConfigError("vertices_enu_m", f"has {len(verts)} vertices",
-                              "give at least 3 [x, y] vertices in metres")
+            raise ConfigError(
+                "vertices_enu_m", f"has {len(verts)} vertices", "give at least 3 [x, y] vertices in metres"
+            )
         n = len(verts)
         for i in range(n):
             for j in range(i + 1, n):
                 if verts[i] == verts[j]:
-                    raise ConfigError(f"vertices_enu_m[{j}]", f"repeats vertex {i} {verts[i]}",
-                                      "remove the duplicate vertex")
+                    raise ConfigError(
+                        f"vertices_enu_m[{j}]",
+                        f"repeats vertex {i} {verts[i]}",
+                        "remove the duplicate vertex",
+                    )
         # simple polygon: non-adjacent edges must not touch
         for i in range(n):
             a, b = verts[i], verts[(i + 1) % n]
@@ -171,16 +191,19 @@ class PolygonZone:
                     continue
                 c, d = verts[j], verts[(j + 1) % n]
                 if _segments_cross(a, b, c, d):
-                    raise ConfigError("vertices_enu_m",
-                                      f"edge {i}-{(i + 1) % n} crosses edge {j}-{(j + 1) % n}",
-                                      "give a simple (non-self-intersecting) polygon")
+                    raise ConfigError(
+                        "vertices_enu_m",
+                        f"edge {i}-{(i + 1) % n} crosses edge {j}-{(j + 1) % n}",
+                        "give a simple (non-self-intersecting) polygon",
+                    )
         area2 = 0.0
         for i in range(n):
             a, b = verts[i], verts[(i + 1) % n]
             area2 += a[0] * b[1] - b[0] * a[1]
         if abs(area2) < 1e-12:
-            raise ConfigError("vertices_enu_m", "the polygon has zero area",
-                              "give vertices that enclose an area")
+            raise ConfigError(
+                "vertices_enu_m", "the polygon has zero area", "give vertices that enclose an area"
+            )
         ccw = area2 > 0.0
         edges = []
         for i in range(n):
@@ -191,9 +214,11 @@ class PolygonZone:
             nx, ny = (dy / ln, -dx / ln) if ccw else (-dy / ln, dx / ln)
             edges.append((a[0], a[1], b[1], dx, dy, 1.0 / (ln * ln), nx, ny))
         # convex (every turn the same way; the polygon is simple): the fast distance applies
-        turns = [(verts[(i + 1) % n][0] - verts[i][0]) * (verts[(i + 2) % n][1] - verts[i][1])
-                 - (verts[(i + 1) % n][1] - verts[i][1]) * (verts[(i + 2) % n][0] - verts[i][0])
-                 for i in range(n)]
+        turns = [
+            (verts[(i + 1) % n][0] - verts[i][0]) * (verts[(i + 2) % n][1] - verts[i][1])
+            - (verts[(i + 1) % n][1] - verts[i][1]) * (verts[(i + 2) % n][0] - verts[i][0])
+            for i in range(n)
+        ]
         convex = all(t >= 0.0 for t in turns) if ccw else all(t <= 0.0 for t in turns)
         lines = tuple((e[6], e[7], e[6] * e[0] + e[7] * e[1]) for e in edges) if convex else ()
         lo, hi = _check_z_range(self.z_min_m, self.z_max_m)
@@ -227,7 +252,7 @@ def _polygon_sdf2(zone: PolygonZone, x: float, y: float) -> tuple[float, float, 
             if e > emax:
                 emax = e
                 imax = i
-            i += 1
+            i += 1  # noqa: SIM113 -- per-step distance path: a counter costs less than enumerate's tuples
         if emax < 0.0:
             nx, ny, _ = lines[imax]
             return emax, nx, ny
@@ -254,7 +279,7 @@ def _polygon_sdf2(zone: PolygonZone, x: float, y: float) -> tuple[float, float, 
                     d2 = rx * rx + ry * ry
                     if d2 < best:
                         best, bx, by = d2, rx, ry
-                i += 1
+                i += 1  # noqa: SIM113 -- per-step distance path, as above
             dist = math.sqrt(best)
             return dist, bx / dist, by / dist
     best = math.inf
@@ -273,9 +298,8 @@ def _polygon_sdf2(zone: PolygonZone, x: float, y: float) -> tuple[float, float, 
         if d2 < best:
             best, bx, by, bnx, bny = d2, rx, ry, nx, ny
         # crossing-number test on the half-open edge [a, b)
-        if (ay > y) != (by_ > y):
-            if x < ax + (y - ay) * dx / dy:
-                inside = not inside
+        if (ay > y) != (by_ > y) and x < ax + (y - ay) * dx / dy:
+            inside = not inside
     dist = math.sqrt(best)
     if dist > 0.0:
         gx, gy = bx / dist, by / dist
@@ -285,8 +309,7 @@ def _polygon_sdf2(zone: PolygonZone, x: float, y: float) -> tuple[float, float, 
     return 0.0, bnx, bny
 
 
-def _combine(s_h: float, gx: float, gy: float, z: float, z_min: float, z_max: float
-             ) -> tuple[float, Vec3]:
+def _combine(s_h: float, gx: float, gy: float, z: float, z_min: float, z_max: float) -> tuple[float, Vec3]:
     """Exact SDF of the intersection of a vertical 'column' (horizontal SDF s_h with unit
     gradient (gx, gy)) and a height band [z_min, z_max]."""
     zc = 0.5 * (z_min + z_max)

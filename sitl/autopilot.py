@@ -37,26 +37,46 @@ import math
 from dataclasses import dataclass, field, replace
 
 from offboard.control.baselines.px4 import (
-    Px4AttitudeParams, Px4PositionParams, Px4PositionState, Px4RateState, attitude_from_thrust_dir,
-    px4_attitude_rate_sp, px4_rate_control, velocity_control,
+    Px4AttitudeParams,
+    Px4PositionParams,
+    Px4PositionState,
+    Px4RateState,
+    attitude_from_thrust_dir,
+    px4_attitude_rate_sp,
+    px4_rate_control,
+    velocity_control,
 )
 from offboard.control.types import VehicleState
 from offboard.errors import ConfigError
 from offboard.frames import (
-    Quat, Vec3, deg_to_rad, q_enu_flu_from_q_ned_frd, quat_normalize, quat_to_euler_zyx,
-    wrap_pi, yaw_enu_from_ned,
+    Quat,
+    Vec3,
+    deg_to_rad,
+    q_enu_flu_from_q_ned_frd,
+    quat_normalize,
+    quat_to_euler_zyx,
+    wrap_pi,
+    yaw_enu_from_ned,
 )
-from sitl.estimator import Estimator, EstimatorParams
-from sitl.faults import FaultConfig
-from sitl.px4_sih import Px4InnerParams, Px4RateLoop, allocate_quad_x, allocated_torque, rotor_wrench
 from sitl.disturbances import Wind, WindParams, thrust_disturbance_n, torque_disturbance_nm
 from sitl.dynamics import make_dynamics
+from sitl.estimator import Estimator, EstimatorParams
+from sitl.faults import FaultConfig
 from sitl.params import ParamStore
+from sitl.px4_sih import Px4InnerParams, Px4RateLoop, allocate_quad_x, allocated_torque, rotor_wrench
 from sitl.sensors import Gyro, GyroNoiseParams
 from sitl.vehicle import VehicleModel
 
 # --- PX4 mode encodings ---------------------------------------------------------------------
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 5, 6, 7
+MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = (
+    1,
+    2,
+    3,
+    4,
+    5,
+    6,
+    7,
+)
 SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4, 5, 6
 
 POSCTL = (MAIN_POSCTL, 0)
@@ -67,9 +87,17 @@ AUTO_LAND = (MAIN_AUTO, SUB_LAND)
 MANUAL_MODES = {(MAIN_MANUAL, 0), (MAIN_ALTCTL, 0), POSCTL, (MAIN_ACRO, 0), (MAIN_STABILIZED, 0)}
 SUPPORTED_MODES = MANUAL_MODES | {OFFBOARD, AUTO_LOITER, AUTO_TAKEOFF, AUTO_LAND}
 MODE_NAMES = {
-    (MAIN_MANUAL, 0): "Manual", (MAIN_ALTCTL, 0): "Altitude", POSCTL: "Position", (MAIN_ACRO, 0): "Acro",
-    (MAIN_STABILIZED, 0): "Stabilized", OFFBOARD: "Offboard", AUTO_LOITER: "Hold", AUTO_TAKEOFF: "Takeoff",
-    AUTO_LAND: "Land", (MAIN_AUTO, SUB_MISSION): "Mission", (MAIN_AUTO, SUB_RTL): "Return",
+    (MAIN_MANUAL, 0): "Manual",
+    (MAIN_ALTCTL, 0): "Altitude",
+    POSCTL: "Position",
+    (MAIN_ACRO, 0): "Acro",
+    (MAIN_STABILIZED, 0): "Stabilized",
+    OFFBOARD: "Offboard",
+    AUTO_LOITER: "Hold",
+    AUTO_TAKEOFF: "Takeoff",
+    AUTO_LAND: "Land",
+    (MAIN_AUTO, SUB_MISSION): "Mission",
+    (MAIN_AUTO, SUB_RTL): "Return",
     (MAIN_AUTO, SUB_READY): "Ready",
 }
 
@@ -99,9 +127,9 @@ class SimConfig:
     model: VehicleModel = field(default_factory=VehicleModel)
     dynamics: str = "jsbsim"
     inner_hz: float = 300.0
-    attitude_controller: str = "predictive"   # or "px4"
-    rho_s: float = 0.2                        # predictive inner horizon
-    setpoint_derivatives: str = "fd"          # "fd" (finite differences) or "zero"
+    attitude_controller: str = "predictive"  # or "px4"
+    rho_s: float = 0.2  # predictive inner horizon
+    setpoint_derivatives: str = "fd"  # "fd" (finite differences) or "zero"
     disturbances: bool = True
     gyro: GyroNoiseParams = field(default_factory=GyroNoiseParams)
     wind: WindParams | None = None
@@ -110,22 +138,30 @@ class SimConfig:
     land_detect_s: float = 2.0
     outer_hz: float = 100.0
     params: dict = field(default_factory=dict)
-    initial_yaw_ned_deg: float = 0.0          # PX4 SITL starts facing north
-    faults: FaultConfig | None = None         # sitl.faults: injected faults (None: none)
+    initial_yaw_ned_deg: float = 0.0  # PX4 SITL starts facing north
+    faults: FaultConfig | None = None  # sitl.faults: injected faults (None: none)
     estimator: EstimatorParams | None = None  # sitl.estimator: wire state delay/noise (None: truth)
     px4_inner: Px4InnerParams = field(default_factory=Px4InnerParams)  # rotor model + px4 controller
 
     def __post_init__(self) -> None:
         if self.attitude_controller not in ("predictive", "px4"):
-            raise ConfigError("--attitude-controller", f"unknown controller {self.attitude_controller!r}",
-                              "choose predictive or px4")
+            raise ConfigError(
+                "--attitude-controller",
+                f"unknown controller {self.attitude_controller!r}",
+                "choose predictive or px4",
+            )
         if self.setpoint_derivatives not in ("fd", "zero"):
-            raise ConfigError("--setpoint-derivatives", f"unknown estimator {self.setpoint_derivatives!r}",
-                              "choose fd or zero")
+            raise ConfigError(
+                "--setpoint-derivatives",
+                f"unknown estimator {self.setpoint_derivatives!r}",
+                "choose fd or zero",
+            )
         if not (math.isfinite(self.inner_hz) and self.inner_hz >= 250.0):
             raise ConfigError("--inner-hz", f"must be >= 250 Hz, got {self.inner_hz!r}", "the default is 300")
         if not (math.isfinite(self.rho_s) and self.rho_s > 0.0):
-            raise ConfigError("--rho-s", f"must be positive, got {self.rho_s!r}", "0.2 s is the tested default")
+            raise ConfigError(
+                "--rho-s", f"must be positive, got {self.rho_s!r}", "0.2 s is the tested default"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,8 +169,8 @@ class Setpoint:
     """An accepted SET_ATTITUDE_TARGET in the control frame."""
 
     t_s: float
-    q_enu_flu: Quat | None          # None: attitude ignored (rate control)
-    rates_flu_rad_s: Vec3 | None    # None: rates ignored
+    q_enu_flu: Quat | None  # None: attitude ignored (rate control)
+    rates_flu_rad_s: Vec3 | None  # None: rates ignored
     thrust_norm: float
     q_ned_frd_echo: Quat
     type_mask: int
@@ -143,7 +179,7 @@ class Setpoint:
 def load_attitude_law():
     """The predictive attitude law of the control core, or None if it is not importable."""
     try:
-        from offboard.control.attitude import AttitudeParams, attitude_step  # noqa: F401
+        from offboard.control.attitude import AttitudeParams, attitude_step
     except ImportError:
         return None
     return AttitudeParams, attitude_step
@@ -163,8 +199,9 @@ class Simulation:
         self.attitude_controller = "predictive" if law is not None else "px4"
         if law is not None:
             AttitudeParams, self._attitude_step = law
-            self._att_params = AttitudeParams(rho_s=cfg.rho_s, inertia_kg_m2=cfg.model.inertia_kg_m2,
-                                              torque_max_nm=cfg.model.torque_max_nm)
+            self._att_params = AttitudeParams(
+                rho_s=cfg.rho_s, inertia_kg_m2=cfg.model.inertia_kg_m2, torque_max_nm=cfg.model.torque_max_nm
+            )
         self.px4_att = Px4AttitudeParams()
         self._px4_loop = None
         if cfg.model.has_rotors:  # PX4's inner loop on the rotor model: its MC_ROLL_P / MC_PITCH_P too
@@ -395,13 +432,23 @@ class Simulation:
         if s.on_ground:
             self._hold_target = p
         else:
-            self._hold_target = (p[0] + v[0] * abs(v[0]) / 6.0, p[1] + v[1] * abs(v[1]) / 6.0,
-                                 p[2] + v[2] * abs(v[2]) / 4.0)
+            self._hold_target = (
+                p[0] + v[0] * abs(v[0]) / 6.0,
+                p[1] + v[1] * abs(v[1]) / 6.0,
+                p[2] + v[2] * abs(v[2]) / 4.0,
+            )
         self._hold_yaw = s.euler_rad[2]
 
     # ------------------------------------------------------------------ setpoints
-    def setpoint(self, q_ned_frd, thrust: float, type_mask: int, rates_frd, thrust_body=None,
-                 stamp_ms: int | None = None) -> str | None:
+    def setpoint(
+        self,
+        q_ned_frd,
+        thrust: float,
+        type_mask: int,
+        rates_frd,
+        thrust_body=None,
+        stamp_ms: int | None = None,
+    ) -> str | None:
         """Apply a SET_ATTITUDE_TARGET. Returns None if accepted, else why it was ignored
         (PX4 ignores such setpoints: they are not proof of life either)."""
         tm = int(type_mask)
@@ -426,7 +473,9 @@ class Simulation:
         if not att_ignored or not rates_ignored:
             r = [0.0, 0.0, 0.0]
             if rates_frd is not None:
-                for i, bit in enumerate((TM_BODY_ROLL_RATE_IGNORE, TM_BODY_PITCH_RATE_IGNORE, TM_BODY_YAW_RATE_IGNORE)):
+                for i, bit in enumerate(
+                    (TM_BODY_ROLL_RATE_IGNORE, TM_BODY_PITCH_RATE_IGNORE, TM_BODY_YAW_RATE_IGNORE)
+                ):
                     if not tm & bit:
                         if not math.isfinite(rates_frd[i]):
                             return "non-finite body rate"
@@ -502,8 +551,11 @@ class Simulation:
         if tau > 0.1:  # stale stream: hold, no derivatives
             return self._xi0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
         x0, r, a = self._xi0, self._xi_rate, self._xi_acc
-        xi = (x0[0] + r[0] * tau + 0.5 * a[0] * tau * tau, x0[1] + r[1] * tau + 0.5 * a[1] * tau * tau,
-              wrap_pi(x0[2] + r[2] * tau + 0.5 * a[2] * tau * tau))
+        xi = (
+            x0[0] + r[0] * tau + 0.5 * a[0] * tau * tau,
+            x0[1] + r[1] * tau + 0.5 * a[1] * tau * tau,
+            wrap_pi(x0[2] + r[2] * tau + 0.5 * a[2] * tau * tau),
+        )
         return xi, (r[0] + a[0] * tau, r[1] + a[1] * tau, r[2] + a[2] * tau), a
 
     # ------------------------------------------------------------------ time
@@ -541,7 +593,9 @@ class Simulation:
         if not s.on_ground and s.p_enu_m[2] > 0.1:
             self._was_airborne = True
         # land detector
-        if self.landed_state in (LANDED_IN_AIR, LANDED_LANDING) and (self._was_airborne or self.mode == AUTO_LAND):
+        if self.landed_state in (LANDED_IN_AIR, LANDED_LANDING) and (
+            self._was_airborne or self.mode == AUTO_LAND
+        ):
             resting = s.on_ground and abs(s.v_enu_m_s[2]) < 0.2
             if resting:
                 if self._ground_since_s is None:
@@ -605,16 +659,18 @@ class Simulation:
                 self._hold_target = (tx, ty, tz)
         else:
             vz = min(max(pp.z_p * (tz - pz), -pp.z_vel_max_dn_m_s), pp.z_vel_max_up_m_s)
-        att, _, self._pos_state = velocity_control(vs, (vx, vy, vz), (0.0, 0.0, 0.0), self._hold_yaw, pp,
-                                                   self._pos_state, dt)
+        att, _, self._pos_state = velocity_control(
+            vs, (vx, vy, vz), (0.0, 0.0, 0.0), self._hold_yaw, pp, self._pos_state, dt
+        )
         if mode == AUTO_LAND or mode in MANUAL_MODES:
             if s.on_ground:
                 self._touched_down = True
             if self._touched_down:
                 # ground contact while descending: cut thrust and stay down (PX4's land detector
                 # ramps the thrust to zero at "ground contact")
-                att = replace(att, q_enu_flu=attitude_from_thrust_dir((0.0, 0.0, 1.0), self._hold_yaw),
-                              thrust_norm=0.0)
+                att = replace(
+                    att, q_enu_flu=attitude_from_thrust_dir((0.0, 0.0, 1.0), self._hold_yaw), thrust_norm=0.0
+                )
         else:
             self._touched_down = False
         self._att_sp = att.q_enu_flu
@@ -625,13 +681,26 @@ class Simulation:
 
     def _position_params(self) -> Px4PositionParams:
         p = self.params
-        key = (p["MPC_THR_HOVER"], p["MPC_THR_MIN"], p["MPC_THR_MAX"], p["MPC_TILTMAX_AIR"], p["MPC_XY_VEL_MAX"],
-               p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"])
+        key = (
+            p["MPC_THR_HOVER"],
+            p["MPC_THR_MIN"],
+            p["MPC_THR_MAX"],
+            p["MPC_TILTMAX_AIR"],
+            p["MPC_XY_VEL_MAX"],
+            p["MPC_Z_VEL_MAX_UP"],
+            p["MPC_Z_VEL_MAX_DN"],
+        )
         if getattr(self, "_pp_key", None) != key:
             self._pp_key = key
-            self._pp = Px4PositionParams(thr_hover=key[0], thr_min=key[1], thr_max=key[2],
-                                         tilt_max_rad=deg_to_rad(key[3]), xy_vel_max_m_s=key[4],
-                                         z_vel_max_up_m_s=key[5], z_vel_max_dn_m_s=key[6])
+            self._pp = Px4PositionParams(
+                thr_hover=key[0],
+                thr_min=key[1],
+                thr_max=key[2],
+                tilt_max_rad=deg_to_rad(key[3]),
+                xy_vel_max_m_s=key[4],
+                z_vel_max_up_m_s=key[5],
+                z_vel_max_dn_m_s=key[6],
+            )
         return self._pp
 
     def _inner_step(self) -> None:
@@ -666,8 +735,11 @@ class Simulation:
                 a = 1.0 - math.exp(-dt / m.motor_tau_s)
                 self._f_act += (f_cmd - self._f_act) * a
                 ta = self._tau_act
-                self._tau_act = (ta[0] + (tau[0] - ta[0]) * a, ta[1] + (tau[1] - ta[1]) * a,
-                                 ta[2] + (tau[2] - ta[2]) * a)
+                self._tau_act = (
+                    ta[0] + (tau[0] - ta[0]) * a,
+                    ta[1] + (tau[1] - ta[1]) * a,
+                    ta[2] + (tau[2] - ta[2]) * a,
+                )
                 f, tq = self._f_act, self._tau_act
             else:
                 f, tq = f_cmd, tau
@@ -723,7 +795,9 @@ class Simulation:
         else:
             if self._rates_sp is None and self.attitude_controller == "predictive":
                 xi_d, xi_d_dot, xi_d_ddot = self._xi_reference()
-                tau = self._attitude_step(s.euler_rad, om, xi_d, xi_d_dot, xi_d_ddot, self._att_params).torque_flu_nm
+                tau = self._attitude_step(
+                    s.euler_rad, om, xi_d, xi_d_dot, xi_d_ddot, self._att_params
+                ).torque_flu_nm
                 tn = (tau[0] / per[0], tau[1] / per[1], tau[2] / per[2])
             else:
                 if self._rates_sp is not None:
@@ -750,8 +824,9 @@ class Simulation:
             return tuple(out.torque_flu_nm)
         else:
             rate_sp = px4_attitude_rate_sp(s.q_enu_flu, self._att_sp, self._yaw_rate_sp, self.px4_att)
-        tau, self._rate_state = px4_rate_control(om, rate_sp, m.inertia_kg_m2, m.torque_max_nm,
-                                                 self.px4_att, self._rate_state, dt)
+        tau, self._rate_state = px4_rate_control(
+            om, rate_sp, m.inertia_kg_m2, m.torque_max_nm, self.px4_att, self._rate_state, dt
+        )
         return tau
 
     # ------------------------------------------------------------------ public views

@@ -52,10 +52,14 @@ def _client(sitl_port: int, port_q, n_setpoints: int, result_q) -> None:
     addr = ("127.0.0.1", sitl_port)
 
     def sp(thrust: float) -> bytes:
-        return mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, thrust).pack(mav)
+        return mavlink.MAVLink_set_attitude_target_message(
+            0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, thrust
+        ).pack(mav)
 
     idle, climb, hover = sp(0.1), sp(0.55), sp(0.5)
-    s.sendto(mavlink.MAVLink_command_long_message(1, 1, 511, 0, MSGID_LPN, 10000, 0, 0, 0, 0, 0).pack(mav), addr)
+    s.sendto(
+        mavlink.MAVLink_command_long_message(1, 1, 511, 0, MSGID_LPN, 10000, 0, 0, 0, 0, 0).pack(mav), addr
+    )
     s.sendto(mavlink.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0).pack(mav), addr)
     arm = mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav)
     s.sendto(idle, addr)
@@ -72,18 +76,23 @@ def _client(sitl_port: int, port_q, n_setpoints: int, result_q) -> None:
                 s.sendto(arm, addr)
             if sent == 400:  # measured window starts when the flight is established
                 t_start = time.perf_counter()
-                ms_start = int.from_bytes(data[lpn:lpn + 4], "little")
+                ms_start = int.from_bytes(data[lpn : lpn + 4], "little")
             s.sendto(idle if sent < 150 else (climb if sent < 450 else hover), addr)
             sent += 1
-            ms_end = int.from_bytes(data[lpn:lpn + 4], "little")
+            ms_end = int.from_bytes(data[lpn : lpn + 4], "little")
         wall = time.perf_counter() - t_start
         result_q.put(((ms_end - ms_start) / 1000.0, wall))
-    except socket.timeout:
+    except TimeoutError:
         result_q.put(None)
 
 
-def lockstep_rtf(dynamics: str, sim_s: float, attitude_controller: str | None, inner_hz: float | None,
-                 profile: str = "paper") -> tuple[float, float, float, float]:
+def lockstep_rtf(
+    dynamics: str,
+    sim_s: float,
+    attitude_controller: str | None,
+    inner_hz: float | None,
+    profile: str = "paper",
+) -> tuple[float, float, float, float]:
     """(real-time factor, simulated s, wall s, SITL CPU real-time factor) of a lockstep run
     against the scripted client. The CPU factor is simulated time per CPU second of the SITL
     process over the whole run: what the plant would reach with a core to itself."""
@@ -93,10 +102,23 @@ def lockstep_rtf(dynamics: str, sim_s: float, attitude_controller: str | None, i
     ctx = mp.get_context("fork")
     port_q, result_q = ctx.Queue(), ctx.Queue()
     n = 400 + int(round(sim_s / 0.01))
-    sitl = Sitl(SitlConfig(sim=sim_config(profile, dynamics=dynamics, boot_s=0.0,
-                                          attitude_controller=attitude_controller, inner_hz=inner_hz),
-                           clock="lockstep", lockstep_timeout_s=2.0, offboard_port=0, gcs_port=0,
-                           offboard_remote_port=9, gcs_remote_port=9))
+    sitl = Sitl(
+        SitlConfig(
+            sim=sim_config(
+                profile,
+                dynamics=dynamics,
+                boot_s=0.0,
+                attitude_controller=attitude_controller,
+                inner_hz=inner_hz,
+            ),
+            clock="lockstep",
+            lockstep_timeout_s=2.0,
+            offboard_port=0,
+            gcs_port=0,
+            offboard_remote_port=9,
+            gcs_remote_port=9,
+        )
+    )
     sitl.start()
     proc = ctx.Process(target=_client, args=(sitl.offboard_port, port_q, n, result_q), daemon=True)
     proc.start()
@@ -119,8 +141,13 @@ def lockstep_rtf(dynamics: str, sim_s: float, attitude_controller: str | None, i
     return sim / wall, sim, wall, cpu_rtf
 
 
-def plant_cost_us(dynamics: str, periods: int, attitude_controller: str | None, inner_hz: float | None,
-                  profile: str = "paper") -> tuple[float, float]:
+def plant_cost_us(
+    dynamics: str,
+    periods: int,
+    attitude_controller: str | None,
+    inner_hz: float | None,
+    profile: str = "paper",
+) -> tuple[float, float]:
     """(median, p99) wall microseconds per control period, armed hover, telemetry sent."""
     from sitl.profiles import sim_config
     from sitl.server import Sitl, SitlConfig
@@ -128,9 +155,21 @@ def plant_cost_us(dynamics: str, periods: int, attitude_controller: str | None, 
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
     port = sink.getsockname()[1]
-    sitl = Sitl(SitlConfig(sim=sim_config(profile, dynamics=dynamics, boot_s=0.0,
-                                          attitude_controller=attitude_controller, inner_hz=inner_hz),
-                           offboard_port=0, gcs_port=0, offboard_remote_port=port, gcs_remote_port=port))
+    sitl = Sitl(
+        SitlConfig(
+            sim=sim_config(
+                profile,
+                dynamics=dynamics,
+                boot_s=0.0,
+                attitude_controller=attitude_controller,
+                inner_hz=inner_hz,
+            ),
+            offboard_port=0,
+            gcs_port=0,
+            offboard_remote_port=port,
+            gcs_remote_port=port,
+        )
+    )
     try:
         sitl.start()
         sitl.offboard.interval_s["LOCAL_POSITION_NED"] = 0.01
@@ -160,8 +199,11 @@ def derivative_effect(setpoint_hz: float = 100.0, seconds: float = 10.0) -> dict
     from sitl.sensors import NO_NOISE
 
     def ref(t):
-        return (0.3 * math.sin(math.pi * t), 0.2 * math.sin(0.6 * math.pi * t + 1.0),
-                0.5 * math.pi + 0.5 * math.sin(0.4 * math.pi * t))
+        return (
+            0.3 * math.sin(math.pi * t),
+            0.2 * math.sin(0.6 * math.pi * t + 1.0),
+            0.5 * math.pi + 0.5 * math.sin(0.4 * math.pi * t),
+        )
 
     out = {}
     for mode in ("fd", "zero"):
@@ -186,17 +228,28 @@ def derivative_effect(setpoint_hz: float = 100.0, seconds: float = 10.0) -> dict
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="sitl bench", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="sitl bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--dynamics", choices=("jsbsim", "rigid", "both"), default="both")
-    p.add_argument("--sim-s", type=float, default=20.0, help="simulated seconds measured per backend (default 20)")
+    p.add_argument(
+        "--sim-s", type=float, default=20.0, help="simulated seconds measured per backend (default 20)"
+    )
     p.add_argument("--periods", type=int, default=2000, help="periods timed in process (default 2000)")
-    p.add_argument("--profile", choices=("px4-sih", "paper", "both"), default="px4-sih",
-                   help="plant profile (sitl.profiles): px4-sih (default: PX4's SIH quad-X and inner "
-                        "loop at 400 Hz), paper (the paper's plant, predictive inner loop at 300 Hz) "
-                        "or both, one after the other")
-    p.add_argument("--attitude-controller", choices=("predictive", "px4"), default=None,
-                   help="inner loop; default: the profile's")
+    p.add_argument(
+        "--profile",
+        choices=("px4-sih", "paper", "both"),
+        default="px4-sih",
+        help="plant profile (sitl.profiles): px4-sih (default: PX4's SIH quad-X and inner "
+        "loop at 400 Hz), paper (the paper's plant, predictive inner loop at 300 Hz) "
+        "or both, one after the other",
+    )
+    p.add_argument(
+        "--attitude-controller",
+        choices=("predictive", "px4"),
+        default=None,
+        help="inner loop; default: the profile's",
+    )
     p.add_argument("--inner-hz", type=float, default=None, help="inner loop rate, Hz; default: the profile's")
     p.add_argument("--derivatives", action="store_true", help="also measure the setpoint-derivative effect")
     args = p.parse_args(argv)
@@ -207,17 +260,25 @@ def main(argv=None) -> int:
     profiles = ("px4-sih", "paper") if args.profile == "both" else (args.profile,)
     for prof in profiles:
         cfg = sim_config(prof, attitude_controller=args.attitude_controller, inner_hz=args.inner_hz)
-        print(f"sitl bench: profile {prof}, lockstep, 10 ms period, inner loop {cfg.inner_hz:g} Hz, "
-              f"{cfg.attitude_controller} attitude law, telemetry on both links")
+        print(
+            f"sitl bench: profile {prof}, lockstep, 10 ms period, inner loop {cfg.inner_hz:g} Hz, "
+            f"{cfg.attitude_controller} attitude law, telemetry on both links"
+        )
         for b in backends:
             med, p99 = plant_cost_us(b, args.periods, args.attitude_controller, args.inner_hz, prof)
-            rtf, sim, wall, cpu_rtf = lockstep_rtf(b, args.sim_s, args.attitude_controller, args.inner_hz, prof)
-            print(f"  {b:7s} plant per period: median {med:4.0f} us, p99 {p99:5.0f} us | UDP lockstep vs "
-                  f"scripted client: {rtf:5.1f}x real time ({sim:.1f} sim s in {wall:.2f} s wall), "
-                  f"SITL CPU {cpu_rtf:5.1f}x")
+            rtf, sim, wall, cpu_rtf = lockstep_rtf(
+                b, args.sim_s, args.attitude_controller, args.inner_hz, prof
+            )
+            print(
+                f"  {b:7s} plant per period: median {med:4.0f} us, p99 {p99:5.0f} us | UDP lockstep vs "
+                f"scripted client: {rtf:5.1f}x real time ({sim:.1f} sim s in {wall:.2f} s wall), "
+                f"SITL CPU {cpu_rtf:5.1f}x"
+            )
     if args.derivatives:
         for hz in (100.0, 50.0):
             e = derivative_effect(hz)
-            print(f"  setpoint derivatives at {hz:g} Hz setpoints: RMS attitude error "
-                  f"fd {e['fd']:.4f} rad, zero {e['zero']:.4f} rad ({e['zero'] / e['fd']:.0f}x)")
+            print(
+                f"  setpoint derivatives at {hz:g} Hz setpoints: RMS attitude error "
+                f"fd {e['fd']:.4f} rad, zero {e['zero']:.4f} rad ({e['zero'] / e['fd']:.0f}x)"
+            )
     return 0

@@ -25,9 +25,11 @@ def thrust_disturbance_n(t_s: float) -> float:
 
 
 def torque_disturbance_nm(t_s: float) -> Vec3:
-    return (0.002 * (math.sin(t_s) + math.sin(0.5 * t_s)),
-            0.002 * (math.cos(0.5 * t_s) - math.cos(0.8 * t_s)),
-            0.002 * (math.sin(t_s) * math.cos(0.8 * t_s)))
+    return (
+        0.002 * (math.sin(t_s) + math.sin(0.5 * t_s)),
+        0.002 * (math.cos(0.5 * t_s) - math.cos(0.8 * t_s)),
+        0.002 * (math.sin(t_s) * math.cos(0.8 * t_s)),
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,7 +54,11 @@ class Wind:
             s = p.gust_sigma_m_s * math.sqrt(1.0 - phi * phi)
             for i in range(3):
                 self._g[i] = phi * self._g[i] + self._rng.gauss(0.0, s)
-        return (p.mean_enu_m_s[0] + self._g[0], p.mean_enu_m_s[1] + self._g[1], p.mean_enu_m_s[2] + self._g[2])
+        return (
+            p.mean_enu_m_s[0] + self._g[0],
+            p.mean_enu_m_s[1] + self._g[1],
+            p.mean_enu_m_s[2] + self._g[2],
+        )
 
     def force_enu_n(self, v_enu: Vec3, dt_s: float) -> Vec3:
         """Linear drag on airspeed with this wind's own coefficient `drag_n_per_m_s` (N, ENU)."""

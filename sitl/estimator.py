@@ -24,11 +24,11 @@ from sitl.dynamics import PlantState
 
 @dataclass(frozen=True, slots=True)
 class EstimatorParams:
-    pos_vel_delay_s: float = 0.0   # position/velocity estimate delay, s
-    att_delay_s: float = 0.0       # attitude estimate delay, s
-    pos_noise_m: float = 0.0       # position noise, m (1 sigma per axis)
-    vel_noise_m_s: float = 0.0     # velocity noise, m/s (1 sigma per axis)
-    att_noise_rad: float = 0.0     # attitude noise, rad (1 sigma per Euler angle)
+    pos_vel_delay_s: float = 0.0  # position/velocity estimate delay, s
+    att_delay_s: float = 0.0  # attitude estimate delay, s
+    pos_noise_m: float = 0.0  # position noise, m (1 sigma per axis)
+    vel_noise_m_s: float = 0.0  # velocity noise, m/s (1 sigma per axis)
+    att_noise_rad: float = 0.0  # attitude noise, rad (1 sigma per Euler angle)
 
     def __post_init__(self) -> None:
         for name in ("pos_vel_delay_s", "att_delay_s", "pos_noise_m", "vel_noise_m_s", "att_noise_rad"):

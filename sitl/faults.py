@@ -60,8 +60,9 @@ class LinkFaults:
 
     @property
     def active(self) -> bool:
-        return bool(self.loss_pct or self.latency_s or self.jitter_s or self.duplicate_pct
-                    or self.reorder_pct)
+        return bool(
+            self.loss_pct or self.latency_s or self.jitter_s or self.duplicate_pct or self.reorder_pct
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,11 +89,17 @@ class FaultConfig:
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(name, f"{v!r} is not a simulated time >= 0", "give seconds since boot")
         if not (self.freeze_for_s > 0):
-            raise ConfigError("freeze_for_s", f"{self.freeze_for_s!r} is not a positive duration",
-                              "give seconds (inf = until the end)")
+            raise ConfigError(
+                "freeze_for_s",
+                f"{self.freeze_for_s!r} is not a positive duration",
+                "give seconds (inf = until the end)",
+            )
         if not (0.0 <= self.thrust_loss_fraction < 1.0):
-            raise ConfigError("thrust_loss_fraction", f"{self.thrust_loss_fraction!r} is not in [0, 1)",
-                              "e.g. 0.2 for a 20 % thrust loss")
+            raise ConfigError(
+                "thrust_loss_fraction",
+                f"{self.thrust_loss_fraction!r} is not in [0, 1)",
+                "e.g. 0.2 for a 20 % thrust loss",
+            )
         for name in ("gyro_bias_step_rad_s", "gust_enu_m_s"):
             v = getattr(self, name)
             if len(v) != 3 or not all(math.isfinite(x) for x in v):
@@ -204,12 +211,15 @@ def faults_from_mapping(table: dict, where: str = "[faults]") -> FaultConfig:
     for key, value in table.items():
         if key in ("both", "uplink", "downlink"):
             if not isinstance(value, dict):
-                raise ConfigError(f"{where}.{key}", "must be a table", f"keys: {', '.join(sorted(_LINK_KEYS))}")
+                raise ConfigError(
+                    f"{where}.{key}", "must be a table", f"keys: {', '.join(sorted(_LINK_KEYS))}"
+                )
             bad = sorted(set(value) - _LINK_KEYS)
             if bad:
-                raise ConfigError(f"{where}.{key}.{bad[0]}", "unknown key",
-                                  f"known: {', '.join(sorted(_LINK_KEYS))}")
-            for d in (("uplink", "downlink") if key == "both" else (key,)):
+                raise ConfigError(
+                    f"{where}.{key}.{bad[0]}", "unknown key", f"known: {', '.join(sorted(_LINK_KEYS))}"
+                )
+            for d in ("uplink", "downlink") if key == "both" else (key,):
                 for k, v in value.items():
                     if key == "both":
                         links[d].setdefault(k, v)
@@ -218,14 +228,19 @@ def faults_from_mapping(table: dict, where: str = "[faults]") -> FaultConfig:
         elif key in _TOP_KEYS:
             kw[key] = tuple(value) if isinstance(value, list) else value
         else:
-            raise ConfigError(f"{where}.{key}", "unknown key",
-                              f"known: both, uplink, downlink, {', '.join(sorted(_TOP_KEYS))}")
+            raise ConfigError(
+                f"{where}.{key}",
+                "unknown key",
+                f"known: both, uplink, downlink, {', '.join(sorted(_TOP_KEYS))}",
+            )
     # a direction's own keys beat `both`: re-apply them
     for d in ("uplink", "downlink"):
         own = table.get(d, {})
         links[d].update(own)
     try:
-        return FaultConfig(uplink=LinkFaults(**links["uplink"]), downlink=LinkFaults(**links["downlink"]), **kw)
+        return FaultConfig(
+            uplink=LinkFaults(**links["uplink"]), downlink=LinkFaults(**links["downlink"]), **kw
+        )
     except TypeError as exc:
         raise ConfigError(where, str(exc)) from None
 

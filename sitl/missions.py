@@ -79,20 +79,27 @@ UNSUPPORTED = 3
 POLY_INCLUSION, POLY_EXCLUSION, CIRCLE_INCLUSION, CIRCLE_EXCLUSION = 5001, 5002, 5003, 5004
 GLOBAL_FRAMES = {0, 3, 5, 6, 10, 11}
 
-_FMT = {cls.msgname: MessageFormat(cls) for cls in (
-    mavlink.MAVLink_mission_count_message, mavlink.MAVLink_mission_ack_message,
-    mavlink.MAVLink_mission_request_int_message, mavlink.MAVLink_mission_request_message,
-    mavlink.MAVLink_mission_item_int_message, mavlink.MAVLink_mission_item_message,
-    mavlink.MAVLink_mission_current_message)}
+_FMT = {
+    cls.msgname: MessageFormat(cls)
+    for cls in (
+        mavlink.MAVLink_mission_count_message,
+        mavlink.MAVLink_mission_ack_message,
+        mavlink.MAVLink_mission_request_int_message,
+        mavlink.MAVLink_mission_request_message,
+        mavlink.MAVLink_mission_item_int_message,
+        mavlink.MAVLink_mission_item_message,
+        mavlink.MAVLink_mission_current_message,
+    )
+}
 #: payload layouts in wire order, extensions newer than pymavlink 2.4 included
 _LAYOUT = {
-    "MISSION_COUNT": struct.Struct("<HBBBI"),         # count, ts, tc, mission_type, opaque_id
-    "MISSION_ACK": struct.Struct("<BBBBI"),           # ts, tc, type, mission_type, opaque_id
-    "MISSION_REQUEST_INT": struct.Struct("<HBBB"),    # seq, ts, tc, mission_type
+    "MISSION_COUNT": struct.Struct("<HBBBI"),  # count, ts, tc, mission_type, opaque_id
+    "MISSION_ACK": struct.Struct("<BBBBI"),  # ts, tc, type, mission_type, opaque_id
+    "MISSION_REQUEST_INT": struct.Struct("<HBBB"),  # seq, ts, tc, mission_type
     "MISSION_REQUEST": struct.Struct("<HBBB"),
     "MISSION_ITEM_INT": struct.Struct("<ffffiifHHBBBBBB"),
     "MISSION_ITEM": struct.Struct("<fffffffHHBBBBBB"),
-    "MISSION_CURRENT": struct.Struct("<HHBBIII"),     # seq, total, state, mode, 3 plan ids
+    "MISSION_CURRENT": struct.Struct("<HHBBIII"),  # seq, total, state, mode, 3 plan ids
 }
 
 
@@ -118,14 +125,26 @@ def plan_id(items: tuple[MissionItem, ...]) -> int:
         return 0
     crc = 0
     for it in items:
-        crc = zlib.crc32(struct.pack("<HHB4fiifB", it.seq, it.command, it.frame, *it.params,
-                                     it.x_e7, it.y_e7, it.z_m, it.mission_type), crc)
+        crc = zlib.crc32(
+            struct.pack(
+                "<HHB4fiifB",
+                it.seq,
+                it.command,
+                it.frame,
+                *it.params,
+                it.x_e7,
+                it.y_e7,
+                it.z_m,
+                it.mission_type,
+            ),
+            crc,
+        )
     return crc or 1
 
 
 @dataclass(slots=True)
 class _Transfer:
-    state: str = "idle"            # idle | sendlist | getlist
+    state: str = "idle"  # idle | sendlist | getlist
     mission_type: int = MISSION
     partner: tuple[int, int] = (0, 0)
     link: str = ""
@@ -172,10 +191,36 @@ class MissionServer:
         it = self.plans[t.mission_type][seq]
         cur = 1 if (t.mission_type == MISSION and seq == self.current_seq) else 0
         if self.int_mode:
-            return _reply("MISSION_ITEM_INT", *it.params, it.x_e7, it.y_e7, it.z_m, seq, it.command,
-                          t.partner[0], t.partner[1], it.frame, cur, it.autocontinue, t.mission_type)
-        return _reply("MISSION_ITEM", *it.params, it.x_e7 / 1e7, it.y_e7 / 1e7, it.z_m, seq, it.command,
-                      t.partner[0], t.partner[1], it.frame, cur, it.autocontinue, t.mission_type)
+            return _reply(
+                "MISSION_ITEM_INT",
+                *it.params,
+                it.x_e7,
+                it.y_e7,
+                it.z_m,
+                seq,
+                it.command,
+                t.partner[0],
+                t.partner[1],
+                it.frame,
+                cur,
+                it.autocontinue,
+                t.mission_type,
+            )
+        return _reply(
+            "MISSION_ITEM",
+            *it.params,
+            it.x_e7 / 1e7,
+            it.y_e7 / 1e7,
+            it.z_m,
+            seq,
+            it.command,
+            t.partner[0],
+            t.partner[1],
+            it.frame,
+            cur,
+            it.autocontinue,
+            t.mission_type,
+        )
 
     def _idle(self) -> None:
         self.t.state = "idle"
@@ -184,8 +229,16 @@ class MissionServer:
         """MISSION_CURRENT as PX4 sends it: total = mission count (UINT16_MAX when empty), the
         three plan ids."""
         n = len(self.plans[MISSION])
-        return _reply("MISSION_CURRENT", self.current_seq, n if n else 0xFFFF, 0, 0,
-                      self.ids[MISSION], self.ids[FENCE], self.ids[RALLY])
+        return _reply(
+            "MISSION_CURRENT",
+            self.current_seq,
+            n if n else 0xFFFF,
+            0,
+            0,
+            self.ids[MISSION],
+            self.ids[FENCE],
+            self.ids[RALLY],
+        )
 
     def _commit(self, mission_type: int, items: tuple[MissionItem, ...]) -> int:
         self.plans[mission_type] = items
@@ -207,9 +260,12 @@ class MissionServer:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         handler = {
             "MISSION_REQUEST_LIST": self._on_request_list,
-            "MISSION_REQUEST_INT": self._on_request, "MISSION_REQUEST": self._on_request,
-            "MISSION_ACK": self._on_ack, "MISSION_COUNT": self._on_count,
-            "MISSION_ITEM_INT": self._on_item, "MISSION_ITEM": self._on_item,
+            "MISSION_REQUEST_INT": self._on_request,
+            "MISSION_REQUEST": self._on_request,
+            "MISSION_ACK": self._on_ack,
+            "MISSION_COUNT": self._on_count,
+            "MISSION_ITEM_INT": self._on_item,
+            "MISSION_ITEM": self._on_item,
             "MISSION_CLEAR_ALL": self._on_clear,
         }.get(kind)
         return [] if handler is None else handler(msg, src, link, now_s)
@@ -221,12 +277,12 @@ class MissionServer:
             return [self._ack(src, ERROR, mtype)]
         if t.state == "sendlist" and t.seq == t.count:
             self._idle()  # all sent, the client's ACK was lost: a new list may start
-        if t.state != "idle" and not (t.state == "sendlist" and t.mission_type == mtype
-                                      and t.partner == src):
+        if t.state != "idle" and not (t.state == "sendlist" and t.mission_type == mtype and t.partner == src):
             self.notes.append("MISSION_REQUEST_LIST ignored: busy")
             return []
-        self.t = _Transfer("sendlist", mtype, src, link, 0, len(self.plans[mtype]),
-                           last_sent_s=now_s, last_recv_s=now_s)
+        self.t = _Transfer(
+            "sendlist", mtype, src, link, 0, len(self.plans[mtype]), last_sent_s=now_s, last_recv_s=now_s
+        )
         return [_reply("MISSION_COUNT", self.t.count, src[0], src[1], mtype, self.ids[mtype])]
 
     def _on_request(self, msg, src, link, now_s) -> list[Reply]:
@@ -373,7 +429,7 @@ def _fence_polygons_consistent(items: tuple[MissionItem, ...]) -> bool:
         it = items[i]
         if it.command in (POLY_INCLUSION, POLY_EXCLUSION):
             n = int(it.params[0])
-            group = items[i:i + n]
+            group = items[i : i + n]
             if len(group) != n or any(g.command != it.command or int(g.params[0]) != n for g in group):
                 return False
             i += n

@@ -33,9 +33,16 @@ DEFAULT_PROFILE = "px4-sih"
 #: PX4's SIH quad-X (sih_params.c defaults, airframe 10040); torque_max_nm is what a torque-based
 #: inner law is told: the torque at normalized command 1 (4 L T_max / sqrt(2), 4 Q_max).
 PX4_SIH_MODEL = VehicleModel(
-    mass_kg=1.0, inertia_kg_m2=(0.025, 0.025, 0.030), hover_thrust=0.5,
-    torque_max_nm=(0.8 * 2.0 ** 0.5, 0.8 * 2.0 ** 0.5, 0.4), motor_tau_s=0.05, gear_height_m=0.1,
-    drag_n_per_m_s=1.0, angular_damping_nm_per_rad_s=0.025, rotor_thrust_max_n=5.0, arm_length_m=0.2,
+    mass_kg=1.0,
+    inertia_kg_m2=(0.025, 0.025, 0.030),
+    hover_thrust=0.5,
+    torque_max_nm=(0.8 * 2.0**0.5, 0.8 * 2.0**0.5, 0.4),
+    motor_tau_s=0.05,
+    gear_height_m=0.1,
+    drag_n_per_m_s=1.0,
+    angular_damping_nm_per_rad_s=0.025,
+    rotor_thrust_max_n=5.0,
+    arm_length_m=0.2,
     rotor_yaw_torque_max_nm=0.1,
 )
 
@@ -48,8 +55,9 @@ PX4_SIH_MODEL = VehicleModel(
 #: 3.6-13.6 mm/s, roll/pitch/yaw 0.015-0.08 deg; taken as 1 mm, 10 mm/s and 0.001 rad (0.06 deg).
 #: (The record also shows a slow horizontal drift the attitude does not explain, 0.3-0.5 m/s^2 for
 #: ~10 s, most likely EKF2's tilt error: not modelled, see README "Calibration".)
-PX4_SIH_ESTIMATOR = EstimatorParams(pos_vel_delay_s=0.0, att_delay_s=0.0, pos_noise_m=0.001,
-                                    vel_noise_m_s=0.01, att_noise_rad=0.001)
+PX4_SIH_ESTIMATOR = EstimatorParams(
+    pos_vel_delay_s=0.0, att_delay_s=0.0, pos_noise_m=0.001, vel_noise_m_s=0.01, att_noise_rad=0.001
+)
 
 PX4_SIH_INNER_HZ = 400.0
 
@@ -57,9 +65,12 @@ PX4_SIH_INNER_HZ = 400.0
 def check_profile(name: str, flag: str = "--profile") -> str:
     """`name` if it is a known profile, else a ConfigError naming `flag`."""
     if name not in PROFILES:
-        raise ConfigError(flag, f"unknown plant profile {name!r}",
-                          f"choose one of {', '.join(PROFILES)} (px4-sih: PX4's SIH quad-X and inner loop, "
-                          "the default; paper: the paper's idealised plant)")
+        raise ConfigError(
+            flag,
+            f"unknown plant profile {name!r}",
+            f"choose one of {', '.join(PROFILES)} (px4-sih: PX4's SIH quad-X and inner loop, "
+            "the default; paper: the paper's idealised plant)",
+        )
     return name
 
 
@@ -68,8 +79,13 @@ def profile_defaults(name: str) -> dict:
     check_profile(name)
     if name == "paper":
         return {}
-    return {"model": PX4_SIH_MODEL, "inner_hz": PX4_SIH_INNER_HZ, "attitude_controller": "px4",
-            "disturbances": False, "estimator": PX4_SIH_ESTIMATOR}
+    return {
+        "model": PX4_SIH_MODEL,
+        "inner_hz": PX4_SIH_INNER_HZ,
+        "attitude_controller": "px4",
+        "disturbances": False,
+        "estimator": PX4_SIH_ESTIMATOR,
+    }
 
 
 def sim_config(name: str = DEFAULT_PROFILE, **overrides):

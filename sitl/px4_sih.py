@@ -30,11 +30,11 @@ from offboard.control.baselines.px4 import Px4AttitudeParams
 from offboard.frames import Vec3
 
 _DEG = math.pi / 180.0
-_K_RP = 1.0 / math.sqrt(2.0)   # PX4-normalised quad-X roll/pitch mix entry
+_K_RP = 1.0 / math.sqrt(2.0)  # PX4-normalised quad-X roll/pitch mix entry
 #: rotor sign tables, body FLU (PX4 numbering: 0 front-right, 1 rear-left, 2 front-left, 3 rear-right)
 ROLL_SIGNS = (-1.0, 1.0, 1.0, -1.0)
-PITCH_SIGNS_FLU = (-1.0, 1.0, -1.0, 1.0)   # FRD (+1, -1, +1, -1)
-YAW_SIGNS_FLU = (-1.0, -1.0, 1.0, 1.0)     # FRD (+1, +1, -1, -1)
+PITCH_SIGNS_FLU = (-1.0, 1.0, -1.0, 1.0)  # FRD (+1, -1, +1, -1)
+YAW_SIGNS_FLU = (-1.0, -1.0, 1.0, 1.0)  # FRD (+1, +1, -1, -1)
 MINIMUM_YAW_MARGIN = 0.15
 _SAT_EPS = 1e-6
 
@@ -50,13 +50,13 @@ class Px4InnerParams:
     PX4 default; 4.0 in 752ecd3d, and neither rc.mc_defaults nor airframe 10040 sets them) for
     the rotor model only, so the paper plant keeps its numbers."""
 
-    gyro_cutoff_hz: float = 40.0       # IMU_GYRO_CUTOFF
-    dgyro_cutoff_hz: float = 20.0      # IMU_DGYRO_CUTOFF
+    gyro_cutoff_hz: float = 40.0  # IMU_GYRO_CUTOFF
+    dgyro_cutoff_hz: float = 20.0  # IMU_DGYRO_CUTOFF
     yaw_torque_cutoff_hz: float = 2.0  # MC_YAW_TQ_CUTOFF
-    rate_ff: Vec3 = (0.0, 0.0, 0.0)    # MC_*RATE_FF
-    rate_k: Vec3 = (1.0, 1.0, 1.0)     # MC_*RATE_K
-    roll_p: float = 4.0                # MC_ROLL_P
-    pitch_p: float = 4.0               # MC_PITCH_P
+    rate_ff: Vec3 = (0.0, 0.0, 0.0)  # MC_*RATE_FF
+    rate_k: Vec3 = (1.0, 1.0, 1.0)  # MC_*RATE_K
+    roll_p: float = 4.0  # MC_ROLL_P
+    pitch_p: float = 4.0  # MC_PITCH_P
 
 
 def _biquad_coeffs(fs_hz: float, fc_hz: float) -> tuple[float, float, float, float, float]:
@@ -64,7 +64,13 @@ def _biquad_coeffs(fs_hz: float, fc_hz: float) -> tuple[float, float, float, flo
     ohm = math.tan(math.pi * fc_hz / fs_hz)
     c = 1.0 + 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm
     b0 = ohm * ohm / c
-    return b0, 2.0 * b0, b0, 2.0 * (ohm * ohm - 1.0) / c, (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c
+    return (
+        b0,
+        2.0 * b0,
+        b0,
+        2.0 * (ohm * ohm - 1.0) / c,
+        (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c,
+    )
 
 
 def _gain(d, a, hi: float = 1.0) -> float:
@@ -101,7 +107,7 @@ def _desaturate(a: list, d, increase_only: bool = False, hi: float = 1.0) -> Non
         a[i] += g * d[i]
 
 
-_THRUST_Z = (-1.0, -1.0, -1.0, -1.0)   # PX4's mix column for thrust_body z (= -thrust)
+_THRUST_Z = (-1.0, -1.0, -1.0, -1.0)  # PX4's mix column for thrust_body z (= -thrust)
 _ROLL_MIX = tuple(_K_RP * s for s in ROLL_SIGNS)
 _PITCH_MIX = tuple(_K_RP * s for s in PITCH_SIGNS_FLU)
 
@@ -110,7 +116,7 @@ def allocate_quad_x(thrust: float, roll: float, pitch: float, yaw: float) -> lis
     """Normalized thrust (0..1) and FLU normalized torques -> rotor commands in [0, 1]
     (PX4 sequential desaturation, MC_AIRMODE 0)."""
     a = [thrust + _ROLL_MIX[i] * roll + _PITCH_MIX[i] * pitch for i in range(4)]
-    _desaturate(a, _THRUST_Z, True)           # only reduce thrust
+    _desaturate(a, _THRUST_Z, True)  # only reduce thrust
     _desaturate(a, _ROLL_MIX)
     _desaturate(a, _PITCH_MIX)
     for i in range(4):
@@ -122,10 +128,18 @@ def allocate_quad_x(thrust: float, roll: float, pitch: float, yaw: float) -> lis
 
 def allocated_torque(u) -> Vec3:
     """The normalized FLU torque the rotor commands `u` achieve (PX4's allocated control)."""
-    r = (ROLL_SIGNS[0] * u[0] + ROLL_SIGNS[1] * u[1] + ROLL_SIGNS[2] * u[2] + ROLL_SIGNS[3] * u[3]) / (4.0 * _K_RP)
-    p = (PITCH_SIGNS_FLU[0] * u[0] + PITCH_SIGNS_FLU[1] * u[1] + PITCH_SIGNS_FLU[2] * u[2]
-         + PITCH_SIGNS_FLU[3] * u[3]) / (4.0 * _K_RP)
-    y = (YAW_SIGNS_FLU[0] * u[0] + YAW_SIGNS_FLU[1] * u[1] + YAW_SIGNS_FLU[2] * u[2] + YAW_SIGNS_FLU[3] * u[3]) / 4.0
+    r = (ROLL_SIGNS[0] * u[0] + ROLL_SIGNS[1] * u[1] + ROLL_SIGNS[2] * u[2] + ROLL_SIGNS[3] * u[3]) / (
+        4.0 * _K_RP
+    )
+    p = (
+        PITCH_SIGNS_FLU[0] * u[0]
+        + PITCH_SIGNS_FLU[1] * u[1]
+        + PITCH_SIGNS_FLU[2] * u[2]
+        + PITCH_SIGNS_FLU[3] * u[3]
+    ) / (4.0 * _K_RP)
+    y = (
+        YAW_SIGNS_FLU[0] * u[0] + YAW_SIGNS_FLU[1] * u[1] + YAW_SIGNS_FLU[2] * u[2] + YAW_SIGNS_FLU[3] * u[3]
+    ) / 4.0
     return (r, p, y)
 
 
@@ -133,8 +147,12 @@ def rotor_wrench(u, t_max_n: float, arm_m: float, q_max_nm: float) -> tuple[floa
     """SIH: rotor commands -> (collective thrust N, torque FLU N m)."""
     u0, u1, u2, u3 = u
     lt = arm_m * t_max_n
-    return (t_max_n * (u0 + u1 + u2 + u3), lt * (-u0 + u1 + u2 - u3), -lt * (u0 - u1 + u2 - u3),
-            -q_max_nm * (u0 + u1 - u2 - u3))
+    return (
+        t_max_n * (u0 + u1 + u2 + u3),
+        lt * (-u0 + u1 + u2 - u3),
+        -lt * (u0 - u1 + u2 - u3),
+        -q_max_nm * (u0 + u1 - u2 - u3),
+    )
 
 
 class Px4RateLoop:
@@ -167,7 +185,7 @@ class Px4RateLoop:
         self._prev_raw = None
 
     def _init_filters(self, om) -> None:
-        b0, b1, b2, a1, a2 = self._g
+        _b0, _b1, _b2, a1, a2 = self._g
         # steady-state delay element for input x: d = x / (1 + a1 + a2)
         self._gd = [[om[i] / (1.0 + a1 + a2)] * 2 for i in range(3)]
         self._dgd = [[0.0, 0.0] for _ in range(3)]

@@ -25,6 +25,7 @@ judge (exit 0 when it ran, 2 with a ConfigError for a missing or malformed recor
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 from bisect import bisect_left
@@ -34,10 +35,25 @@ from pathlib import Path
 
 from offboard.errors import ConfigError, OffboardError
 from offboard.frames import (
-    ned_to_enu, frd_to_flu, q_enu_flu_from_q_ned_frd, q_ned_frd_from_q_enu_flu, quat_normalize, quat_to_euler_zyx,
+    frd_to_flu,
+    ned_to_enu,
+    q_enu_flu_from_q_ned_frd,
+    q_ned_frd_from_q_enu_flu,
+    quat_normalize,
+    quat_to_euler_zyx,
 )
 
-SEGMENT_LABELS = ("roll+10", "level", "pitch+10", "roll-20", "yaw+45", "yaw0", "thrust+0.1", "thrust-0.1", "hold")
+SEGMENT_LABELS = (
+    "roll+10",
+    "level",
+    "pitch+10",
+    "roll-20",
+    "yaw+45",
+    "yaw0",
+    "thrust+0.1",
+    "thrust-0.1",
+    "hold",
+)
 TYPE_MASK_ATTITUDE_THRUST = 7  # body rates ignored, as the recording client sent
 REPLAY_ALTITUDE_M = 20.0
 WARMUP_S = 1.0
@@ -47,7 +63,7 @@ PX4_YAW_STEP_DEG = 45.0
 @dataclass(frozen=True, slots=True)
 class SegmentResult:
     label: str
-    t0_s: float                # PX4 boot time of the segment's first setpoint
+    t0_s: float  # PX4 boot time of the segment's first setpoint
     duration_s: float
     att_rms_deg: float
     vel_rms_m_s: float
@@ -62,8 +78,8 @@ class ReplayResult:
     segments: tuple[SegmentResult, ...]
     att_rms_deg: float
     vel_rms_m_s: float
-    yaw_peak_deg: float | None        # simulated peak NED yaw in the yaw+45 segment
-    px4_yaw_peak_deg: float | None    # the record's
+    yaw_peak_deg: float | None  # simulated peak NED yaw in the yaw+45 segment
+    px4_yaw_peak_deg: float | None  # the record's
     sim_steps: int = 0
     #: with keep_trace: (t_record_s, q_ned_frd, v_ned_m_s) of every inner step, else empty
     trace: tuple = field(default=(), repr=False)
@@ -78,7 +94,9 @@ class ReplayResult:
 
 
 # ------------------------------------------------------------------------------------- record
-def _bad(problem: str, fix: str = "give a record written like tests/sitl/data/px4-sih-response.json") -> ConfigError:
+def _bad(
+    problem: str, fix: str = "give a record written like tests/sitl/data/px4-sih-response.json"
+) -> ConfigError:
     return ConfigError("RECORD", problem, fix)
 
 
@@ -108,13 +126,15 @@ def check_record(data) -> dict:
             if not isinstance(row, list) or len(row) < width:
                 raise _bad(f"{key}[{i}] must be a list of at least {width} values")
             nums = row[:1] + row[2:width] if key == "sent" else row[:width]
-            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in nums):
+            if not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in nums
+            ):
                 raise _bad(f"{key}[{i}] has a non-numeric or non-finite value")
             if key == "sent" and not isinstance(row[1], str):
                 raise _bad(f"sent[{i}][1] must be the segment label (a string)")
         times = [r[0] for r in rows]
         # the sender's PX4-clock estimate jitters by a few ms (the record has 5 such steps back)
-        if any(b < a - 0.05 for a, b in zip(times, times[1:])):
+        if any(b < a - 0.05 for a, b in itertools.pairwise(times)):
             raise _bad(f"{key} times must not go back by more than 50 ms")
     if not any(r[1] in SEGMENT_LABELS for r in data["sent"]):
         raise _bad(f"no sent row carries a segment label ({', '.join(SEGMENT_LABELS)})")
@@ -147,8 +167,13 @@ def clock_offsets(record: dict, segs: list[tuple[str, float, float]]) -> list[fl
     found within 0.5 s (or a record without att_target) gets the previous segment's offset (0 at
     first)."""
     at = record.get("att_target") or []
-    ok = [r for r in at if isinstance(r, list) and len(r) >= 6
-          and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r[:6])]
+    ok = [
+        r
+        for r in at
+        if isinstance(r, list)
+        and len(r) >= 6
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r[:6])
+    ]
     sent = sorted(record["sent"], key=lambda r: r[0])
     first_row = {}
     for r in sent:
@@ -157,7 +182,7 @@ def clock_offsets(record: dict, segs: list[tuple[str, float, float]]) -> list[fl
     prev_q = None
     last = 0.0
     by_t0 = {round(r[0], 6): r for r in sent}
-    for label, t0, _t1 in segs:
+    for _label, t0, _t1 in segs:
         row = by_t0.get(round(t0, 6))
         off = last
         if row is not None and ok:
@@ -200,8 +225,15 @@ def _angle_deg(q1, q2) -> float:
 
 
 # ------------------------------------------------------------------------------------- replay
-def replay(record: dict, profile: str = "px4-sih", dynamics: str = "rigid", keep_trace: bool = False,
-           align_clock: bool = True, bias_window_s: float = 0.0, **overrides) -> ReplayResult:
+def replay(
+    record: dict,
+    profile: str = "px4-sih",
+    dynamics: str = "rigid",
+    keep_trace: bool = False,
+    align_clock: bool = True,
+    bias_window_s: float = 0.0,
+    **overrides,
+) -> ReplayResult:
     """Replay `record` on profile `profile` (sitl.profiles) with backend `dynamics`; overrides
     go to `sitl.profiles.sim_config`. Pure apart from the simulation itself.
 
@@ -231,8 +263,10 @@ def replay(record: dict, profile: str = "px4-sih", dynamics: str = "rigid", keep
     else:
         offs = [0.0] * len(segs)
     starts = [t0 for _, t0, _ in segs]
-    segs = [(label, t0 + offs[i], (segs[i + 1][1] + offs[i + 1]) if i + 1 < len(segs) else t1 + offs[i])
-            for i, (label, t0, t1) in enumerate(segs)]
+    segs = [
+        (label, t0 + offs[i], (segs[i + 1][1] + offs[i + 1]) if i + 1 < len(segs) else t1 + offs[i])
+        for i, (label, t0, t1) in enumerate(segs)
+    ]
     # every sent row on PX4's clock: a row takes its segment's offset (rows before the first
     # segment the first one's). PX4 received the rows in send order: a row that lands at or past
     # the start of the next segment (whose offset is smaller: the sender's clock estimate jumped,
@@ -253,8 +287,12 @@ def replay(record: dict, profile: str = "px4-sih", dynamics: str = "rigid", keep
         q_ned = quat_normalize(a[1:5])
         l = _interp_row(lpn, lpn_t, t)
         p_enu = ned_to_enu(l[1:4])
-        return ((p_enu[0], p_enu[1], REPLAY_ALTITUDE_M), ned_to_enu(l[4:7]), q_enu_flu_from_q_ned_frd(q_ned),
-                frd_to_flu(a[5:8]))
+        return (
+            (p_enu[0], p_enu[1], REPLAY_ALTITUDE_M),
+            ned_to_enu(l[4:7]),
+            q_enu_flu_from_q_ned_frd(q_ned),
+            frd_to_flu(a[5:8]),
+        )
 
     # arm in OFFBOARD the way the autopilot allows: a live stream, the mode, then the arm command
     first = sent[0]
@@ -323,17 +361,30 @@ def replay(record: dict, profile: str = "px4-sih", dynamics: str = "rigid", keep
         results.append(SegmentResult(label, t0, t1 - t0, _rms(ea), _rms(ev), len(ea), len(ev)))
         if label == "yaw+45":
             yaw_peak = max(math.degrees(quat_to_euler_zyx(q)[2]) for q in trace_q[i0:i1])
-            px4_yaw_peak = max(math.degrees(quat_to_euler_zyx(quat_normalize(r[1:5]))[2])
-                               for r in att if t0 <= r[0] <= t1)
-    return ReplayResult(profile, dynamics, tuple(results), _rms(all_att), _rms(all_vel), yaw_peak, px4_yaw_peak,
-                        steps, (tuple(trace_t), tuple(trace_q), tuple(trace_v)) if keep_trace else ())
+            px4_yaw_peak = max(
+                math.degrees(quat_to_euler_zyx(quat_normalize(r[1:5]))[2]) for r in att if t0 <= r[0] <= t1
+            )
+    return ReplayResult(
+        profile,
+        dynamics,
+        tuple(results),
+        _rms(all_att),
+        _rms(all_vel),
+        yaw_peak,
+        px4_yaw_peak,
+        steps,
+        (tuple(trace_t), tuple(trace_q), tuple(trace_v)) if keep_trace else (),
+    )
 
 
-def unexplained_accel_ned(att, att_t, lpn, lpn_t, ta: float, tb: float, kv_per_s: float) -> tuple[float, float]:
+def unexplained_accel_ned(
+    att, att_t, lpn, lpn_t, ta: float, tb: float, kv_per_s: float
+) -> tuple[float, float]:
     """The record's mean horizontal acceleration (NED N, E) over [ta, tb] that its own attitude
     (thrust along the body axis, holding the weight) and the plant's drag do not explain:
     (v(tb) - v(ta) - integral of (g tilt_h - kv v) dt) / (tb - ta)."""
     from offboard.frames import quat_rotate
+
     i0 = bisect_left(lpn_t, ta)
     i1 = bisect_left(lpn_t, tb)
     if i1 - i0 < 3:
@@ -386,17 +437,23 @@ def _interp_v(ts, vs, t):
 
 # ------------------------------------------------------------------------------------- report
 def format_report(r: ReplayResult) -> str:
-    lines = [f"replay on profile {r.profile}, dynamics {r.dynamics} ({r.sim_steps} inner steps); errors vs the "
-             "record, time-aligned: attitude = angle of the quaternion difference (deg), velocity = norm of the "
-             "3-D difference (m/s)",
-             f"{'segment':<12} {'t0 s':>8} {'dur s':>6} {'att RMS deg':>12} {'vel RMS m/s':>12}"]
+    lines = [
+        f"replay on profile {r.profile}, dynamics {r.dynamics} ({r.sim_steps} inner steps); errors vs the "
+        "record, time-aligned: attitude = angle of the quaternion difference (deg), velocity = norm of the "
+        "3-D difference (m/s)",
+        f"{'segment':<12} {'t0 s':>8} {'dur s':>6} {'att RMS deg':>12} {'vel RMS m/s':>12}",
+    ]
     for s in r.segments:
-        lines.append(f"{s.label:<12} {s.t0_s:8.3f} {s.duration_s:6.2f} {s.att_rms_deg:12.3f} {s.vel_rms_m_s:12.3f}")
+        lines.append(
+            f"{s.label:<12} {s.t0_s:8.3f} {s.duration_s:6.2f} {s.att_rms_deg:12.3f} {s.vel_rms_m_s:12.3f}"
+        )
     if r.yaw_peak_deg is not None:
         ratio = r.yaw_overshoot_ratio
-        lines.append(f"yaw+45 step: peak {r.yaw_peak_deg:.1f} deg (PX4 {r.px4_yaw_peak_deg:.1f} deg); overshoot "
-                     f"{r.yaw_peak_deg - PX4_YAW_STEP_DEG:+.1f} deg vs PX4 {r.px4_yaw_peak_deg - PX4_YAW_STEP_DEG:+.1f}"
-                     f" deg" + (f" ({100.0 * (ratio - 1.0):+.0f} %)" if ratio is not None else ""))
+        lines.append(
+            f"yaw+45 step: peak {r.yaw_peak_deg:.1f} deg (PX4 {r.px4_yaw_peak_deg:.1f} deg); overshoot "
+            f"{r.yaw_peak_deg - PX4_YAW_STEP_DEG:+.1f} deg vs PX4 {r.px4_yaw_peak_deg - PX4_YAW_STEP_DEG:+.1f}"
+            f" deg" + (f" ({100.0 * (ratio - 1.0):+.0f} %)" if ratio is not None else "")
+        )
     lines.append(f"attitude RMS error {r.att_rms_deg:.3f} deg, velocity RMS error {r.vel_rms_m_s:.3f} m/s")
     return "\n".join(lines)
 
@@ -405,19 +462,35 @@ def build_parser() -> argparse.ArgumentParser:
     from sitl.profiles import DEFAULT_PROFILE, PROFILES
 
     p = argparse.ArgumentParser(
-        prog="sitl replay", description="Replay a recorded PX4 SET_ATTITUDE_TARGET stream (e.g. "
+        prog="sitl replay",
+        description="Replay a recorded PX4 SET_ATTITUDE_TARGET stream (e.g. "
         "tests/sitl/data/px4-sih-response.json) on the SITL in lockstep and print, per labelled segment and "
         "overall, the RMS attitude error (deg, angle of the quaternion difference) and the RMS velocity error "
-        "(m/s, 3-D norm) against the record, and the yaw step's peak against PX4's. Exit 0 when it ran.")
-    p.add_argument("record", metavar="RECORD.json", help="the record (keys sent, att_q, lpn; times PX4 boot s)")
-    p.add_argument("--profile", default=DEFAULT_PROFILE, help=f"plant profile: {' or '.join(PROFILES)} "
-                   f"(default {DEFAULT_PROFILE})")
-    p.add_argument("--dynamics", choices=("jsbsim", "rigid"), default="rigid",
-                   help="plant backend (default rigid: faster; jsbsim gives the same within a few 0.01 deg)")
+        "(m/s, 3-D norm) against the record, and the yaw step's peak against PX4's. Exit 0 when it ran.",
+    )
+    p.add_argument(
+        "record", metavar="RECORD.json", help="the record (keys sent, att_q, lpn; times PX4 boot s)"
+    )
+    p.add_argument(
+        "--profile",
+        default=DEFAULT_PROFILE,
+        help=f"plant profile: {' or '.join(PROFILES)} (default {DEFAULT_PROFILE})",
+    )
+    p.add_argument(
+        "--dynamics",
+        choices=("jsbsim", "rigid"),
+        default="rigid",
+        help="plant backend (default rigid: faster; jsbsim gives the same within a few 0.01 deg)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the gyro and estimator noise (default 0)")
-    p.add_argument("--bias-window-s", type=float, default=0.0, metavar="S",
-                   help="start each segment with the record's unexplained horizontal acceleration over the S "
-                   "seconds before it, as a constant force (EKF2's tilt/velocity error; default 0: off)")
+    p.add_argument(
+        "--bias-window-s",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="start each segment with the record's unexplained horizontal acceleration over the S "
+        "seconds before it, as a constant force (EKF2's tilt/velocity error; default 0: off)",
+    )
     return p
 
 
@@ -428,9 +501,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         check_profile(args.profile)
         if not (math.isfinite(args.bias_window_s) and 0.0 <= args.bias_window_s <= 10.0):
-            raise ConfigError("--bias-window-s", f"must be in [0, 10] s, got {args.bias_window_s!r}", "0 disables it")
-        result = replay(load_record(args.record), args.profile, args.dynamics, seed=args.seed,
-                        bias_window_s=args.bias_window_s)
+            raise ConfigError(
+                "--bias-window-s", f"must be in [0, 10] s, got {args.bias_window_s!r}", "0 disables it"
+            )
+        result = replay(
+            load_record(args.record),
+            args.profile,
+            args.dynamics,
+            seed=args.seed,
+            bias_window_s=args.bias_window_s,
+        )
     except OffboardError as exc:
         print(f"sitl replay: error: {exc}", flush=True, file=__import__("sys").stderr)
         return exc.exit_code

@@ -18,15 +18,16 @@ Every draw comes from one seeded `numpy.random.Generator` (standard normals draw
 from __future__ import annotations
 
 import math
-import numpy as np
 from dataclasses import dataclass
+
+import numpy as np
 
 _DEG = math.pi / 180.0
 
 
 @dataclass(frozen=True, slots=True)
 class GyroNoiseParams:
-    arw_rad_s_sqrt_hz: float = 0.3 * _DEG / 60.0      # 0.3 deg/sqrt(h)
+    arw_rad_s_sqrt_hz: float = 0.3 * _DEG / 60.0  # 0.3 deg/sqrt(h)
     bias_instability_rad_s: float = 10.0 * _DEG / 3600.0
     bias_corr_time_s: float = 100.0
     const_bias_sigma_rad_s: float = 0.1 * _DEG

@@ -23,6 +23,7 @@ no setpoint has come for `lockstep_timeout_s` wall seconds, it advances on its o
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import select
@@ -35,12 +36,16 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from offboard.errors import ConfigError
 from offboard.frames import (
-    enu_to_ned, euler_zyx_to_quat, flu_to_frd, q_ned_frd_from_q_enu_flu, yaw_ned_from_enu,
+    enu_to_ned,
+    euler_zyx_to_quat,
+    flu_to_frd,
+    q_ned_frd_from_q_enu_flu,
+    yaw_ned_from_enu,
 )
 from sitl import autopilot as ap
 from sitl.autopilot import SimConfig, Simulation
-from sitl.params import SPECS, INDEX, decode_value, encode_value
 from sitl.faults import FaultyPipe
+from sitl.params import INDEX, SPECS, decode_value, encode_value
 from sitl.wire import FORMATS, Framer, crc_mcrf4xx
 
 log = logging.getLogger("sitl")
@@ -72,15 +77,33 @@ FLIGHT_SW_VERSION = 0x01110000
 
 #: default streams, Hz per simulated second (PX4 "onboard" on the offboard link, "normal" on GCS)
 ONBOARD_RATES = {
-    "HEARTBEAT": 1.0, "ATTITUDE": 100.0, "ATTITUDE_QUATERNION": 50.0, "LOCAL_POSITION_NED": 30.0,
-    "ODOMETRY": 30.0, "GLOBAL_POSITION_INT": 50.0, "SYS_STATUS": 5.0, "EXTENDED_SYS_STATE": 5.0,
-    "BATTERY_STATUS": 0.5, "HOME_POSITION": 0.5, "ATTITUDE_TARGET": 10.0, "VFR_HUD": 10.0,
+    "HEARTBEAT": 1.0,
+    "ATTITUDE": 100.0,
+    "ATTITUDE_QUATERNION": 50.0,
+    "LOCAL_POSITION_NED": 30.0,
+    "ODOMETRY": 30.0,
+    "GLOBAL_POSITION_INT": 50.0,
+    "SYS_STATUS": 5.0,
+    "EXTENDED_SYS_STATE": 5.0,
+    "BATTERY_STATUS": 0.5,
+    "HOME_POSITION": 0.5,
+    "ATTITUDE_TARGET": 10.0,
+    "VFR_HUD": 10.0,
     "GPS_RAW_INT": 8.0,
 }
 NORMAL_RATES = {
-    "HEARTBEAT": 1.0, "ATTITUDE": 50.0, "ATTITUDE_QUATERNION": 50.0, "ATTITUDE_TARGET": 50.0,
-    "GLOBAL_POSITION_INT": 50.0, "LOCAL_POSITION_NED": 50.0, "GPS_RAW_INT": 5.0, "VFR_HUD": 4.0,
-    "EXTENDED_SYS_STATE": 1.0, "SYS_STATUS": 1.0, "BATTERY_STATUS": 0.5, "HOME_POSITION": 0.5,
+    "HEARTBEAT": 1.0,
+    "ATTITUDE": 50.0,
+    "ATTITUDE_QUATERNION": 50.0,
+    "ATTITUDE_TARGET": 50.0,
+    "GLOBAL_POSITION_INT": 50.0,
+    "LOCAL_POSITION_NED": 50.0,
+    "GPS_RAW_INT": 5.0,
+    "VFR_HUD": 4.0,
+    "EXTENDED_SYS_STATE": 1.0,
+    "SYS_STATUS": 1.0,
+    "BATTERY_STATUS": 0.5,
+    "HOME_POSITION": 0.5,
 }
 STREAMABLE = set(ONBOARD_RATES) | set(NORMAL_RATES)
 
@@ -130,9 +153,12 @@ class SitlConfig:
             raise ConfigError("--speed", f"must be a positive factor, got {self.speed!r}", "1 = real time")
         steps = self.lockstep_period_s * self.sim.inner_hz
         if not (self.lockstep_period_s > 0 and abs(steps - round(steps)) < 1e-6 and round(steps) >= 1):
-            raise ConfigError("--lockstep-period-s",
-                              f"{self.lockstep_period_s!r} s is not a whole number of inner-loop steps "
-                              f"at {self.sim.inner_hz:g} Hz", "e.g. 0.01 s at 300 Hz (3 steps)")
+            raise ConfigError(
+                "--lockstep-period-s",
+                f"{self.lockstep_period_s!r} s is not a whole number of inner-loop steps "
+                f"at {self.sim.inner_hz:g} Hz",
+                "e.g. 0.01 s at 300 Hz (3 steps)",
+            )
         if not (self.lockstep_timeout_s > 0):
             raise ConfigError("--lockstep-timeout-s", "must be positive", "0.2 s is the default")
         for name in ("offboard_port", "offboard_remote_port", "gcs_port", "gcs_remote_port"):
@@ -146,8 +172,15 @@ class SitlConfig:
 
 
 class Link:
-    def __init__(self, name: str, sock: socket.socket, default_remote: tuple[str, int], sysid: int,
-                 rates: dict[str, float], signer=None) -> None:
+    def __init__(
+        self,
+        name: str,
+        sock: socket.socket,
+        default_remote: tuple[str, int],
+        sysid: int,
+        rates: dict[str, float],
+        signer=None,
+    ) -> None:
         self.name = name
         self.sock = sock
         self.port = sock.getsockname()[1]
@@ -171,7 +204,7 @@ class Link:
         self.client_ids: tuple[int, int] | None = None
         self.interval_s = {name: 1.0 / hz for name, hz in rates.items()}
         self.default_interval_s = dict(self.interval_s)
-        self.next_due = {name: 0.0 for name in rates}
+        self.next_due = dict.fromkeys(rates, 0.0)
         self.tx_count = 0
         self.landed_sent = None
         self._out: list[bytes] = []
@@ -248,7 +281,7 @@ class Sitl:
         self._mission_current_due_s = 0.0
 
     # ------------------------------------------------------------------ lifecycle
-    def start(self) -> "Sitl":
+    def start(self) -> Sitl:
         c = self.cfg
         i = c.instance
 
@@ -262,10 +295,17 @@ class Sitl:
             from offboard.link.signing import Signer, Verifier
 
             signers = [Signer(c.signing_key, link_id=0), Signer(c.signing_key, link_id=1)]
-        self.offboard = Link("offboard", off, (c.remote_host, port(c.offboard_remote_port, 14540)), c.sysid,
-                             ONBOARD_RATES, signers[0])
-        self.gcs = Link("gcs", gcs, (c.remote_host, port(c.gcs_remote_port, 14550)), c.sysid, NORMAL_RATES,
-                        signers[1])
+        self.offboard = Link(
+            "offboard",
+            off,
+            (c.remote_host, port(c.offboard_remote_port, 14540)),
+            c.sysid,
+            ONBOARD_RATES,
+            signers[0],
+        )
+        self.gcs = Link(
+            "gcs", gcs, (c.remote_host, port(c.gcs_remote_port, 14550)), c.sysid, NORMAL_RATES, signers[1]
+        )
         self.links = [self.offboard, self.gcs]
         if c.signing_key is not None:
             for link in self.links:
@@ -290,8 +330,11 @@ class Sitl:
             s.bind((self.cfg.bind_host, port))
         except OSError as exc:
             s.close()
-            raise ConfigError(flag, f"cannot bind UDP {self.cfg.bind_host}:{port}: {exc.strerror}",
-                              "another SITL or PX4 may be running; pick another port or 0 for a free one") from None
+            raise ConfigError(
+                flag,
+                f"cannot bind UDP {self.cfg.bind_host}:{port}: {exc.strerror}",
+                "another SITL or PX4 may be running; pick another port or 0 for a free one",
+            ) from None
         s.setblocking(False)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         return s
@@ -308,7 +351,7 @@ class Sitl:
         h = self.cfg.bind_host
         return f"SITL READY offboard={h}:{self.offboard_port} gcs={h}:{self.gcs_port} sysid={self.cfg.sysid}"
 
-    def start_thread(self) -> "Sitl":
+    def start_thread(self) -> Sitl:
         if not self.links:
             self.start()
         self._thread = threading.Thread(target=self.serve_forever, name="sitl", daemon=True)
@@ -320,14 +363,12 @@ class Sitl:
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5.0)
         for link in self.links:
-            try:
+            with contextlib.suppress(OSError):
                 link.sock.close()
-            except OSError:
-                pass
         if self.counters or self.sim.counters:
             log.warning("input counters: %s", {**self.counters, **self.sim.counters})
 
-    def __enter__(self) -> "Sitl":
+    def __enter__(self) -> Sitl:
         return self.start() if not self.links else self
 
     def __exit__(self, *exc) -> None:
@@ -498,8 +539,15 @@ class Sitl:
                 return False
         if link.remote is None:
             link.remote = addr
-        if len(data) > 12 and data[0] == 0xFD and data[7] == MSG_SET_ATTITUDE_TARGET and not data[8] and not data[9] \
-                and not data[2] and len(data) == 12 + data[1]:
+        if (
+            len(data) > 12
+            and data[0] == 0xFD
+            and data[7] == MSG_SET_ATTITUDE_TARGET
+            and not data[8]
+            and not data[9]
+            and not data[2]
+            and len(data) == 12 + data[1]
+        ):
             fast = self._fast_setpoint(link, data)
             if fast is not None:
                 return fast
@@ -538,13 +586,14 @@ class Sitl:
         plen = data[1]
         if plen > _SAT.struct.size:
             return None
-        crc = crc_mcrf4xx(data[1:10 + plen] + _SAT.crc_extra_byte)
+        crc = crc_mcrf4xx(data[1 : 10 + plen] + _SAT.crc_extra_byte)
         if crc != data[10 + plen] | (data[11 + plen] << 8):
             return None
         if data[5] == self.cfg.sysid and data[6] == 1:
             return False
         (stamp_ms, q0, q1, q2, q3, rr, pr, yr, thrust, ts, tc, tm) = _SAT.struct.unpack(
-            data[10:10 + plen] + bytes(_SAT.struct.size - plen))
+            data[10 : 10 + plen] + bytes(_SAT.struct.size - plen)
+        )
         if not self._for_us(ts, tc):
             self.count(f"{link.name}: SET_ATTITUDE_TARGET for another system")
             return False
@@ -574,9 +623,14 @@ class Sitl:
                 self.count(f"{link.name}: SET_ATTITUDE_TARGET for another system")
                 return False
             tb = getattr(msg, "thrust_body", None)
-            why = self.sim.setpoint(msg.q, msg.thrust, msg.type_mask,
-                                    (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), tb,
-                                    msg.time_boot_ms)
+            why = self.sim.setpoint(
+                msg.q,
+                msg.thrust,
+                msg.type_mask,
+                (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
+                tb,
+                msg.time_boot_ms,
+            )
             if why is not None:
                 self.count(f"setpoint ignored: {why}")
             return link is self.offboard
@@ -601,8 +655,11 @@ class Sitl:
             return False
         if mtype == "PING":
             if msg.target_system == 0:  # a request: answer as PX4 does, to the asker
-                link.send(link.framer.pack("PING", msg.time_usec, msg.seq, msg.get_srcSystem(),
-                                           msg.get_srcComponent()))
+                link.send(
+                    link.framer.pack(
+                        "PING", msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+                    )
+                )
             return False
         if mtype == "TIMESYNC":
             if msg.tc1 == 0:  # a request: answer with our (simulated) clock in ns
@@ -650,7 +707,11 @@ class Sitl:
 
     # ------------------------------------------------------------------ commands
     def _ack(self, link: Link, msg, command: int, result: int) -> None:
-        link.send(link.framer.pack("COMMAND_ACK", command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        link.send(
+            link.framer.pack(
+                "COMMAND_ACK", command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
 
     def _handle_command(self, link: Link, msg) -> None:
         ts, tc = msg.target_system, msg.target_component
@@ -669,7 +730,9 @@ class Sitl:
         sim = self.sim
         result = ap.RESULT_UNSUPPORTED
         if cmd == CMD_COMPONENT_ARM_DISARM:
-            result = sim.arm_disarm(p[0] > 0.5, int(round(p[1])) == ap.FORCE_MAGIC if math.isfinite(p[1]) else False)
+            result = sim.arm_disarm(
+                p[0] > 0.5, int(round(p[1])) == ap.FORCE_MAGIC if math.isfinite(p[1]) else False
+            )
         elif cmd == CMD_DO_SET_MODE:
             if all(math.isfinite(v) for v in p[:3]):
                 result = sim.set_mode(int(p[0]), int(p[1]), int(p[2]))
@@ -737,10 +800,23 @@ class Sitl:
         return ap.RESULT_ACCEPTED
 
     def _autopilot_version(self, link: Link) -> bytes:
-        uid = 0x5349544C00000000 | self.cfg.instance   # "SITL" + instance
+        uid = 0x5349544C00000000 | self.cfg.instance  # "SITL" + instance
         custom = bytes(8)
-        return link.framer.pack("AUTOPILOT_VERSION", CAPABILITIES, uid, FLIGHT_SW_VERSION, FLIGHT_SW_VERSION,
-                                0, 1, 0, 0, *custom, *custom, *custom, *bytes(18))
+        return link.framer.pack(
+            "AUTOPILOT_VERSION",
+            CAPABILITIES,
+            uid,
+            FLIGHT_SW_VERSION,
+            FLIGHT_SW_VERSION,
+            0,
+            1,
+            0,
+            0,
+            *custom,
+            *custom,
+            *custom,
+            *bytes(18),
+        )
 
     # ------------------------------------------------------------------ parameters
     def _send_param(self, link: Link, index: int) -> None:
@@ -753,13 +829,21 @@ class Sitl:
             if msg.param_index < len(SPECS):
                 self._send_param(link, msg.param_index)
             return
-        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+        name = (
+            msg.param_id.rstrip("\x00")
+            if isinstance(msg.param_id, str)
+            else msg.param_id.decode(errors="replace")
+        )
         i = INDEX.get(name)
         if i is not None:
             self._send_param(link, i)  # unknown names get no answer at all, as recorded
 
     def _param_set(self, link: Link, msg) -> None:
-        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+        name = (
+            msg.param_id.rstrip("\x00")
+            if isinstance(msg.param_id, str)
+            else msg.param_id.decode(errors="replace")
+        )
         i = INDEX.get(name)
         if i is None:
             self.count("PARAM_SET of an unknown parameter")
@@ -813,7 +897,7 @@ class Sitl:
             else:
                 self._statustext_id = self._statustext_id % 65535 + 1
                 sid = self._statustext_id
-                chunks = [raw[i:i + 50] for i in range(0, len(raw), 50)]
+                chunks = [raw[i : i + 50] for i in range(0, len(raw), 50)]
             for seq, chunk in enumerate(chunks):
                 for link in targets:
                     link.send(link.framer.pack("STATUSTEXT", sev, chunk, sid, seq))
@@ -870,36 +954,105 @@ class Sitl:
             return _P("LOCAL_POSITION_NED", ms, p[0], p[1], p[2], v[0], v[1], v[2])
         if name == "ATTITUDE_QUATERNION":
             q, _, _, _, om = self._cached()
-            return _P("ATTITUDE_QUATERNION", ms, q[0], q[1], q[2], q[3], om[0], om[1], om[2], 0.0, 0.0, 0.0, 0.0)
+            return _P(
+                "ATTITUDE_QUATERNION", ms, q[0], q[1], q[2], q[3], om[0], om[1], om[2], 0.0, 0.0, 0.0, 0.0
+            )
         if name == "ODOMETRY":
             q, _, p, v, om = self._cached()
             cov = (NAN,) * 21
-            return _P("ODOMETRY", int(t * 1e6), p[0], p[1], p[2], q[0], q[1], q[2], q[3], v[0], v[1], v[2],
-                           om[0], om[1], om[2], *cov, *cov, 1, 1, 0, 8, 100)
+            return _P(
+                "ODOMETRY",
+                int(t * 1e6),
+                p[0],
+                p[1],
+                p[2],
+                q[0],
+                q[1],
+                q[2],
+                q[3],
+                v[0],
+                v[1],
+                v[2],
+                om[0],
+                om[1],
+                om[2],
+                *cov,
+                *cov,
+                1,
+                1,
+                0,
+                8,
+                100,
+            )
         if name == "GLOBAL_POSITION_INT":
             lat, lon, alt = self._geo(s.p_enu_m)
             v = self._cached()[3]
             hdg = int(round(math.degrees(yaw_ned_from_enu(s.euler_rad[2])) * 100.0)) % 36000
-            return _P("GLOBAL_POSITION_INT", ms, lat, lon, int(round(alt * 1000)), int(round(s.p_enu_m[2] * 1000)),
-                           _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), hdg)
+            return _P(
+                "GLOBAL_POSITION_INT",
+                ms,
+                lat,
+                lon,
+                int(round(alt * 1000)),
+                int(round(s.p_enu_m[2] * 1000)),
+                _i16(v[0] * 100),
+                _i16(v[1] * 100),
+                _i16(v[2] * 100),
+                hdg,
+            )
         if name == "HEARTBEAT":
             return _P("HEARTBEAT", sim.custom_mode(), 2, 12, sim.base_mode(), sim.system_status(), 3)
         if name == "SYS_STATUS":
             v_mv, cur_ca, rem = self._battery()
-            return _P("SYS_STATUS", 50348079, 50413615, 320915519, 120, v_mv, cur_ca, 0, 0, 0, 0, 0, 0, rem, 0, 0, 1)
+            return _P(
+                "SYS_STATUS", 50348079, 50413615, 320915519, 120, v_mv, cur_ca, 0, 0, 0, 0, 0, 0, rem, 0, 0, 1
+            )
         if name == "EXTENDED_SYS_STATE":
             return _P("EXTENDED_SYS_STATE", 0, sim.landed_state)
         if name == "BATTERY_STATUS":
             v_mv, cur_ca, rem = self._battery()
             volts = (v_mv,) + (65535,) * 9
-            return _P("BATTERY_STATUS", int(self._consumed_mah), -1, 32767, *volts, cur_ca, 0, 1, 1, rem, 0,
-                           1, 0, 0, 0, 0, 0, 0)
+            return _P(
+                "BATTERY_STATUS",
+                int(self._consumed_mah),
+                -1,
+                32767,
+                *volts,
+                cur_ca,
+                0,
+                1,
+                1,
+                rem,
+                0,
+                1,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
         if name == "HOME_POSITION":
             lat, lon, alt = self._geo(sim.home_enu_m)
             h = enu_to_ned(sim.home_enu_m)
             tu = getattr(self, "_home_time_us", 0)
-            return _P("HOME_POSITION", lat, lon, int(round(alt * 1000)), h[0], h[1], h[2], 1.0, 0.0, 0.0, 0.0,
-                           0.0, 0.0, 0.0, tu)
+            return _P(
+                "HOME_POSITION",
+                lat,
+                lon,
+                int(round(alt * 1000)),
+                h[0],
+                h[1],
+                h[2],
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                tu,
+            )
         if name == "ATTITUDE_TARGET":
             sp = sim.last_setpoint
             if sim.mode == ap.OFFBOARD and sp is not None:
@@ -913,14 +1066,33 @@ class Sitl:
             v = s.v_enu_m_s
             hdg = int(round(math.degrees(yaw_ned_from_enu(s.euler_rad[2])))) % 360
             thr = int(round(sim._thrust_sp * 100)) if sim.armed else 0
-            return _P("VFR_HUD", 0.0, math.hypot(v[0], v[1]), self.cfg.home_alt_m + s.p_enu_m[2], v[2], hdg, thr)
+            return _P(
+                "VFR_HUD", 0.0, math.hypot(v[0], v[1]), self.cfg.home_alt_m + s.p_enu_m[2], v[2], hdg, thr
+            )
         if name == "GPS_RAW_INT":
             lat, lon, alt = self._geo(s.p_enu_m)
             v = s.v_enu_m_s
             vel = int(round(math.hypot(v[0], v[1]) * 100))
             cog = int(round(math.degrees(math.atan2(v[0], v[1])) * 100)) % 36000 if vel > 0 else 65535
-            return _P("GPS_RAW_INT", int(t * 1e6), lat, lon, int(round(alt * 1000)), 70, 110, min(vel, 65534), cog,
-                           3, 10, int(round(alt * 1000)), 900, 1780, 400, 0, 0)
+            return _P(
+                "GPS_RAW_INT",
+                int(t * 1e6),
+                lat,
+                lon,
+                int(round(alt * 1000)),
+                70,
+                110,
+                min(vel, 65534),
+                cog,
+                3,
+                10,
+                int(round(alt * 1000)),
+                900,
+                1780,
+                400,
+                0,
+                0,
+            )
         raise KeyError(name)
 
     def _battery(self) -> tuple[int, int, int]:
@@ -935,7 +1107,7 @@ def _lpn_time_ms(data: bytes) -> int | None:
     i, n = 0, len(data)
     while i + 10 <= n and data[i] == 0xFD:
         if data[i + 7] == 32 and not data[i + 8] and not data[i + 9]:
-            ms = int.from_bytes((data[i + 10:i + 14] + bytes(4))[:4], "little")
+            ms = int.from_bytes((data[i + 10 : i + 14] + bytes(4))[:4], "little")
             best = ms if best is None or ms > best else best
         i += 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
     return best
@@ -946,7 +1118,7 @@ def _setpoint_time_ms(data: bytes) -> int | None:
     i, n = 0, len(data)
     while i + 10 <= n and data[i] == 0xFD:
         if data[i + 7] == MSG_SET_ATTITUDE_TARGET and not data[i + 8] and not data[i + 9]:
-            return int.from_bytes((data[i + 10:i + 14] + bytes(4))[:4], "little")
+            return int.from_bytes((data[i + 10 : i + 14] + bytes(4))[:4], "little")
         i += 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
     return None
 

@@ -58,17 +58,29 @@ class VehicleModel:
         _vec3_positive("inertia_kg_m2", self.inertia_kg_m2)
         _vec3_positive("torque_max_nm", self.torque_max_nm)
         if not (isinstance(self.hover_thrust, (int, float)) and 0.0 < self.hover_thrust < 1.0):
-            raise ConfigError("hover_thrust", f"must be in (0, 1), got {self.hover_thrust!r}",
-                              "0.5 means the maximum thrust is twice the weight")
+            raise ConfigError(
+                "hover_thrust",
+                f"must be in (0, 1), got {self.hover_thrust!r}",
+                "0.5 means the maximum thrust is twice the weight",
+            )
         if not (isinstance(self.motor_tau_s, (int, float)) and 0.0 <= self.motor_tau_s < 1.0):
-            raise ConfigError("motor_tau_s", f"must be in [0, 1) s, got {self.motor_tau_s!r}",
-                              "use 0 for no motor lag, ~0.02-0.05 s for real motors")
+            raise ConfigError(
+                "motor_tau_s",
+                f"must be in [0, 1) s, got {self.motor_tau_s!r}",
+                "use 0 for no motor lag, ~0.02-0.05 s for real motors",
+            )
         _positive("gear_height_m", self.gear_height_m)
         _non_negative("drag_n_per_m_s", self.drag_n_per_m_s, "PX4 SIH uses 1.0 N/(m/s); 0 disables")
-        _non_negative("angular_damping_nm_per_rad_s", self.angular_damping_nm_per_rad_s,
-                      "PX4 SIH uses 0.025 N m/(rad/s); 0 disables")
-        _non_negative("rotor_thrust_max_n", self.rotor_thrust_max_n,
-                      "0 keeps the collective-thrust model; PX4 SIH uses 5 N per rotor")
+        _non_negative(
+            "angular_damping_nm_per_rad_s",
+            self.angular_damping_nm_per_rad_s,
+            "PX4 SIH uses 0.025 N m/(rad/s); 0 disables",
+        )
+        _non_negative(
+            "rotor_thrust_max_n",
+            self.rotor_thrust_max_n,
+            "0 keeps the collective-thrust model; PX4 SIH uses 5 N per rotor",
+        )
         _positive("arm_length_m", self.arm_length_m)
         _positive("rotor_yaw_torque_max_nm", self.rotor_yaw_torque_max_nm)
 
@@ -102,19 +114,30 @@ class VehicleModel:
 
 
 def _positive(name: str, value: object) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or value <= 0
+    ):
         raise ConfigError(name, f"must be a positive number, got {value!r}")
 
 
 def _non_negative(name: str, value: object, hint: str) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or value < 0
+    ):
         raise ConfigError(name, f"must be a number >= 0, got {value!r}", hint)
 
 
 def _vec3_positive(name: str, value: object) -> None:
     if not (isinstance(value, (tuple, list)) and len(value) == 3):
-        raise ConfigError(name, f"must be a list of 3 positive numbers, got {value!r}",
-                          "e.g. [0.029, 0.029, 0.055]")
+        raise ConfigError(
+            name, f"must be a list of 3 positive numbers, got {value!r}", "e.g. [0.029, 0.029, 0.055]"
+        )
     for v in value:
         _positive(name, v)
 
@@ -128,7 +151,9 @@ def load_vehicle_model(path: str | Path) -> VehicleModel:
     try:
         data = tomllib.loads(p.read_text())
     except FileNotFoundError:
-        raise ConfigError("--model", f"file {str(p)!r} not found", "give the path of a TOML model file") from None
+        raise ConfigError(
+            "--model", f"file {str(p)!r} not found", "give the path of a TOML model file"
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(str(p), f"is not valid TOML: {exc}") from None
     known = {f.name for f in fields(VehicleModel)}

@@ -30,7 +30,7 @@ def crc_mcrf4xx(data: bytes) -> int:
 class MessageFormat:
     """Packing data of one message type, taken from pymavlink's generated class."""
 
-    __slots__ = ("msgid", "crc_extra", "crc_extra_byte", "struct", "name")
+    __slots__ = ("crc_extra", "crc_extra_byte", "msgid", "name", "struct")
 
     def __init__(self, cls) -> None:
         self.msgid = cls.id
@@ -40,26 +40,40 @@ class MessageFormat:
         self.name = cls.msgname
 
 
-FORMATS = {cls.msgname: MessageFormat(cls) for cls in (
-    mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_attitude_message,
-    mavlink.MAVLink_attitude_quaternion_message, mavlink.MAVLink_local_position_ned_message,
-    mavlink.MAVLink_odometry_message, mavlink.MAVLink_global_position_int_message,
-    mavlink.MAVLink_sys_status_message, mavlink.MAVLink_extended_sys_state_message,
-    mavlink.MAVLink_battery_status_message, mavlink.MAVLink_vfr_hud_message,
-    mavlink.MAVLink_gps_raw_int_message, mavlink.MAVLink_home_position_message,
-    mavlink.MAVLink_attitude_target_message, mavlink.MAVLink_statustext_message,
-    mavlink.MAVLink_command_ack_message, mavlink.MAVLink_param_value_message,
-    mavlink.MAVLink_autopilot_version_message, mavlink.MAVLink_message_interval_message,
-    mavlink.MAVLink_mission_count_message,
-    mavlink.MAVLink_command_long_message, mavlink.MAVLink_set_attitude_target_message,
-    mavlink.MAVLink_ping_message, mavlink.MAVLink_timesync_message,
-)}
+FORMATS = {
+    cls.msgname: MessageFormat(cls)
+    for cls in (
+        mavlink.MAVLink_heartbeat_message,
+        mavlink.MAVLink_attitude_message,
+        mavlink.MAVLink_attitude_quaternion_message,
+        mavlink.MAVLink_local_position_ned_message,
+        mavlink.MAVLink_odometry_message,
+        mavlink.MAVLink_global_position_int_message,
+        mavlink.MAVLink_sys_status_message,
+        mavlink.MAVLink_extended_sys_state_message,
+        mavlink.MAVLink_battery_status_message,
+        mavlink.MAVLink_vfr_hud_message,
+        mavlink.MAVLink_gps_raw_int_message,
+        mavlink.MAVLink_home_position_message,
+        mavlink.MAVLink_attitude_target_message,
+        mavlink.MAVLink_statustext_message,
+        mavlink.MAVLink_command_ack_message,
+        mavlink.MAVLink_param_value_message,
+        mavlink.MAVLink_autopilot_version_message,
+        mavlink.MAVLink_message_interval_message,
+        mavlink.MAVLink_mission_count_message,
+        mavlink.MAVLink_command_long_message,
+        mavlink.MAVLink_set_attitude_target_message,
+        mavlink.MAVLink_ping_message,
+        mavlink.MAVLink_timesync_message,
+    )
+}
 
 
 class Framer:
     """MAVLink 2 frames from one system/component with its own sequence counter (one per link)."""
 
-    __slots__ = ("sysid", "compid", "seq", "signer")
+    __slots__ = ("compid", "seq", "signer", "sysid")
 
     def __init__(self, sysid: int, compid: int, signer=None) -> None:
         self.sysid = sysid
@@ -72,8 +86,20 @@ class Framer:
         payload = payload.rstrip(b"\x00") or b"\x00"
         msgid = fmt.msgid
         signer = self.signer
-        frame = _HDR.pack(0xFD, len(payload), 1 if signer is not None else 0, 0, self.seq, self.sysid,
-                          self.compid, msgid & 0xFFFF, msgid >> 16) + payload
+        frame = (
+            _HDR.pack(
+                0xFD,
+                len(payload),
+                1 if signer is not None else 0,
+                0,
+                self.seq,
+                self.sysid,
+                self.compid,
+                msgid & 0xFFFF,
+                msgid >> 16,
+            )
+            + payload
+        )
         self.seq = (self.seq + 1) & 0xFF
         c = _crc_hqx((frame[1:] + fmt.crc_extra_byte).translate(_REV8), 0xFFFF)
         frame = frame + bytes((_REV8[c >> 8], _REV8[c & 0xFF]))

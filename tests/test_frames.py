@@ -136,5 +136,4 @@ def test_quat_multiply_composes_rotations():
     for _ in range(100):
         a, b = _rand_quat(), _rand_quat()
         v = (RNG.gauss(0, 1), RNG.gauss(0, 1), RNG.gauss(0, 1))
-        assert _close(F.quat_rotate(F.quat_multiply(a, b), v),
-                      F.quat_rotate(a, F.quat_rotate(b, v)), 1e-12)
+        assert _close(F.quat_rotate(F.quat_multiply(a, b), v), F.quat_rotate(a, F.quat_rotate(b, v)), 1e-12)

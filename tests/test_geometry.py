@@ -9,6 +9,7 @@ plus hand-computed values.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -66,10 +67,9 @@ def star_polygon(draw):
     n = draw(st.integers(3, 9))
     cx = draw(st.floats(-5, 5))
     cy = draw(st.floats(-5, 5))
-    angs = sorted(draw(st.lists(st.floats(0, 2 * math.pi - 1e-3), min_size=n, max_size=n,
-                                unique=True)))
+    angs = sorted(draw(st.lists(st.floats(0, 2 * math.pi - 1e-3), min_size=n, max_size=n, unique=True)))
     # keep vertices well separated in angle so the polygon is not degenerate
-    gaps = [b - a for a, b in zip(angs, angs[1:])] + [angs[0] + 2 * math.pi - angs[-1]]
+    gaps = [b - a for a, b in itertools.pairwise(angs)] + [angs[0] + 2 * math.pi - angs[-1]]
     if min(gaps) < 0.05 or max(gaps) > math.pi - 0.05:  # star-shaped about (cx, cy): simple
         angs = [i * 2 * math.pi / n for i in range(n)]
     radii = draw(st.lists(st.floats(1, 8), min_size=n, max_size=n))
@@ -208,7 +208,9 @@ def test_polygon_gradient_points_from_nearest_surface_point(zone, p):
     d, g = signed_distance(zone, p)
     assert math.hypot(*g) == pytest.approx(1.0, abs=1e-12)
     foot = (p[0] - d * g[0], p[1] - d * g[1], p[2] - d * g[2])
-    assert ref_prism_sdf(zone.vertices_enu_m, zone.z_min_m, zone.z_max_m, foot) == pytest.approx(0.0, abs=1e-9)
+    assert ref_prism_sdf(zone.vertices_enu_m, zone.z_min_m, zone.z_max_m, foot) == pytest.approx(
+        0.0, abs=1e-9
+    )
 
 
 @settings(max_examples=150, deadline=None)
@@ -264,7 +266,8 @@ def test_self_intersection_message():
     with pytest.raises(ConfigError) as info:
         PolygonZone(((0, 0), (1, 1), (1, 0), (0, 1)), 0, 1)
     assert str(info.value) == (
-        "vertices_enu_m: edge 0-1 crosses edge 2-3 (give a simple (non-self-intersecting) polygon)")
+        "vertices_enu_m: edge 0-1 crosses edge 2-3 (give a simple (non-self-intersecting) polygon)"
+    )
 
 
 @st.composite
@@ -296,7 +299,9 @@ def test_convex_polygon_shortcut_matches_bruteforce(zone, p):
     assert d == pytest.approx(ref_prism_sdf(zone.vertices_enu_m, zone.z_min_m, zone.z_max_m, p), abs=1e-9)
     assert math.hypot(*g) == pytest.approx(1.0, abs=1e-12)
     foot = (p[0] - d * g[0], p[1] - d * g[1], p[2] - d * g[2])
-    assert ref_prism_sdf(zone.vertices_enu_m, zone.z_min_m, zone.z_max_m, foot) == pytest.approx(0.0, abs=1e-9)
+    assert ref_prism_sdf(zone.vertices_enu_m, zone.z_min_m, zone.z_max_m, foot) == pytest.approx(
+        0.0, abs=1e-9
+    )
 
 
 def test_nonconvex_polygon_has_no_shortcut():

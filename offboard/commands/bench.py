@@ -48,14 +48,16 @@ def _outer_stats(law, cases) -> Callable[[], dict]:
         outs = [law.step(s, r) for s, r in cases]
         n_active = [len(o.active) for o in outs]
         n_zone = [sum(1 for a in o.active if a.startswith("zone:")) for o in outs]
-        res = {"mean active constraints": sum(n_active) / len(n_active),
-               "states with >= 1 active": sum(1 for n in n_active if n) / len(n_active),
-               "mean active zone constraints": sum(n_zone) / len(n_zone)}
+        res = {
+            "mean active constraints": sum(n_active) / len(n_active),
+            "states with >= 1 active": sum(1 for n in n_active if n) / len(n_active),
+            "mean active zone constraints": sum(n_zone) / len(n_zone),
+        }
         for k in range(4):
-            res[f"states with {k} zone constraints active"] = (
-                sum(1 for n in n_zone if n == k) / len(n_zone))
-        res["states needing the tilt/zone slack stages"] = (
-            sum(1 for o in outs if o.tilt_relaxed or o.infeasible) / len(outs))
+            res[f"states with {k} zone constraints active"] = sum(1 for n in n_zone if n == k) / len(n_zone)
+        res["states needing the tilt/zone slack stages"] = sum(
+            1 for o in outs if o.tilt_relaxed or o.infeasible
+        ) / len(outs)
         return res
 
     return stats
@@ -114,8 +116,12 @@ def _outer4_case(seed: int):
         if min_clearance(zones, p) < 0.3:
             continue
         v = (rng.uniform(2.0, 8.0), rng.gauss(0.0, 0.5), rng.gauss(0.0, 0.5))
-        ref = Reference((12.0, rng.gauss(0.0, 1.0), 10.0 + rng.gauss(0.0, 1.0)), (0.0, 0.0, 0.0),
-                        (0.0, 0.0, 0.0), rng.uniform(-math.pi, math.pi))
+        ref = Reference(
+            (12.0, rng.gauss(0.0, 1.0), 10.0 + rng.gauss(0.0, 1.0)),
+            (0.0, 0.0, 0.0),
+            (0.0, 0.0, 0.0),
+            rng.uniform(-math.pi, math.pi),
+        )
         st = VehicleState(0.0, p, v)
         out = law.step(st, ref)
         if out.tilt_relaxed or out.infeasible:
@@ -123,12 +129,14 @@ def _outer4_case(seed: int):
         if sum(1 for a in out.active if a.startswith("zone:")) != 3:
             continue
         # every zone row violated by the (presaturated) demand
-        sat = presaturate(*out.accel_demand_enu_m_s2, params._t_min, params._t_max,
-                          params._tan_tilt, params.tilt_facets)
+        sat = presaturate(
+            *out.accel_demand_enu_m_s2, params._t_min, params._t_max, params._tan_tilt, params.tilt_facets
+        )
         viol = 0
         for z in zones:
-            nx, ny, nz, b, _ = zone_row(z, p, v, params.zone_mode, params.h_s,
-                                        params.barrier_omega_rad_s, params.zone_margin_m)
+            nx, ny, nz, b, _ = zone_row(
+                z, p, v, params.zone_mode, params.h_s, params.barrier_omega_rad_s, params.zone_margin_m
+            )
             if nx * sat[0] + ny * sat[1] + nz * sat[2] < b - 1e-9:
                 viol += 1
         if viol == 4:
@@ -194,27 +202,31 @@ def _update_case(seed: int):
         t, p, v, (rp, rv, ra) = samples[i % STATES_PER_CASE]
         t += period * (i // STATES_PER_CASE)
         counter[0] += 1
-        return (VehicleState(t, p, v, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
-                Reference(rp, rv, ra, 1.5707963, 0.0))
+        return (
+            VehicleState(t, p, v, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+            Reference(rp, rv, ra, 1.5707963, 0.0),
+        )
 
     def stats() -> dict:
         probe = PredictiveController(DEFAULT, zones)
         outs = [probe.update(*make_args(i)) for i in range(STATES_PER_CASE)]
         n_active = [len(o.diagnostics.active_constraints) for o in outs]
-        return {"mean active constraints": sum(n_active) / len(n_active),
-                "states with >= 1 active": sum(1 for n in n_active if n) / len(n_active)}
+        return {
+            "mean active constraints": sum(n_active) / len(n_active),
+            "states with >= 1 active": sum(1 for n in n_active if n) / len(n_active),
+        }
 
     return update, make_args, stats
 
 
 #: name -> (description, builder(seed) -> (step function, argument tuples, stats))
 CASES: dict[str, tuple[str, _Builder]] = {
-    "update": ("PredictiveController.update (default: offset-free law), 4 zones, GC ON, as the "
-               "daemon calls it", _update_case),
-    "outer": ("PositionLaw.step: 4 zones present + tilt/thrust limits + attitude setpoint",
-              _outer_case),
-    "outer4": ("PositionLaw.step: 4 zone rows violated by u*, 3 zones active at the solution",
-               _outer4_case),
+    "update": (
+        "PredictiveController.update (default: offset-free law), 4 zones, GC ON, as the daemon calls it",
+        _update_case,
+    ),
+    "outer": ("PositionLaw.step: 4 zones present + tilt/thrust limits + attitude setpoint", _outer_case),
+    "outer4": ("PositionLaw.step: 4 zone rows violated by u*, 3 zones active at the solution", _outer4_case),
     "inner": ("attitude_step, exact torque box", _inner_case),
 }
 
@@ -222,8 +234,13 @@ CASES: dict[str, tuple[str, _Builder]] = {
 GC_ON_CASES = frozenset({"update"})
 
 
-def time_steps(step: Callable[..., object], args: list[tuple] | Callable[[int], tuple], n: int,
-               progress: Callable[[int], None] | None = None, gc_on: bool = False) -> list[int]:
+def time_steps(
+    step: Callable[..., object],
+    args: list[tuple] | Callable[[int], tuple],
+    n: int,
+    progress: Callable[[int], None] | None = None,
+    gc_on: bool = False,
+) -> list[int]:
     """Per-call wall time in ns of step(*args[i % len(args)]) for n calls (after a warm-up of
     1 % of n, at least 10 calls); `args` may be a function of the call index that builds the
     arguments (outside the timed interval). Only the call is inside the timed interval; the
@@ -261,8 +278,7 @@ def percentile(sorted_ns: list[int], q: float) -> float:
     return float(sorted_ns[k])
 
 
-def run_cases(names: list[str], steps: int, seed: int, show_progress: bool = True
-              ) -> dict[str, dict]:
+def run_cases(names: list[str], steps: int, seed: int, show_progress: bool = True) -> dict[str, dict]:
     results = {}
     for name in names:
         desc, builder = CASES[name]
@@ -275,10 +291,16 @@ def run_cases(names: list[str], steps: int, seed: int, show_progress: bool = Tru
         ns = sorted(time_steps(step, args, steps, progress if show_progress else None, gc_on))
         if show_progress:
             print("\r" + " " * 40 + "\r", end="", file=sys.stderr, flush=True)
-        results[name] = {"description": desc, "median_us": percentile(ns, 50) / 1e3,
-                         "p99_us": percentile(ns, 99) / 1e3, "max_us": ns[-1] / 1e3,
-                         "steps": steps, "states": STATES_PER_CASE if callable(args) else len(args),
-                         "gc": "on" if gc_on else "off", **stats()}
+        results[name] = {
+            "description": desc,
+            "median_us": percentile(ns, 50) / 1e3,
+            "p99_us": percentile(ns, 99) / 1e3,
+            "max_us": ns[-1] / 1e3,
+            "steps": steps,
+            "states": STATES_PER_CASE if callable(args) else len(args),
+            "gc": "on" if gc_on else "off",
+            **stats(),
+        }
     return results
 
 
@@ -286,24 +308,33 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "bench",
         help="time the control core per step (median, p99)",
-        description=("Time the control core per step: (outer) the outer predictive position "
-                     "step with 4 no-fly zones present near the vehicle, tilt/thrust limits and "
-                     "the attitude setpoint; (outer4) the same on states where all 4 zone rows "
-                     "bind the demand and 3 zone constraints are active at the solution; "
-                     "(inner) the inner predictive attitude step with the exact torque box. "
-                     "Prints the median, 99th percentile and maximum in microseconds over "
-                     "--steps calls each (garbage collector off while timing) and how many "
-                     "constraints were active. Target in CPython: <= 20 us median for outer "
-                     "and inner."),
+        description=(
+            "Time the control core per step: (outer) the outer predictive position "
+            "step with 4 no-fly zones present near the vehicle, tilt/thrust limits and "
+            "the attitude setpoint; (outer4) the same on states where all 4 zone rows "
+            "bind the demand and 3 zone constraints are active at the solution; "
+            "(inner) the inner predictive attitude step with the exact torque box. "
+            "Prints the median, 99th percentile and maximum in microseconds over "
+            "--steps calls each (garbage collector off while timing) and how many "
+            "constraints were active. Target in CPython: <= 20 us median for outer "
+            "and inner."
+        ),
     )
-    p.add_argument("--steps", type=int, default=100_000,
-                   help="calls timed per case (default 100000; at least 1000)")
-    p.add_argument("--case", choices=sorted(CASES), action="append",
-                   help="only this case (repeatable; default: all)")
+    p.add_argument(
+        "--steps", type=int, default=100_000, help="calls timed per case (default 100000; at least 1000)"
+    )
+    p.add_argument(
+        "--case", choices=sorted(CASES), action="append", help="only this case (repeatable; default: all)"
+    )
     p.add_argument("--seed", type=int, default=1, help="seed of the generated states (default 1)")
-    p.add_argument("--no-progress", action="store_true",
-                   help="do not print progress to stderr (it is printed only to a terminal)")
-    from offboard.suite import add_suite_arguments  # closed-loop suite (offboard/suite.py)
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="do not print progress to stderr (it is printed only to a terminal)",
+    )
+    from offboard.evaluation.suite import (
+        add_suite_arguments,  # closed-loop suite (offboard/evaluation/suite.py)
+    )
 
     add_suite_arguments(p)
     p.set_defaults(func=run)
@@ -311,27 +342,34 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "suite", False):
-        from offboard.suite import run_from_args
+        from offboard.evaluation.suite import run_from_args
 
         return run_from_args(args)
     if args.steps < 1000:
         raise ConfigError("--steps", f"{args.steps} is too few", "give at least 1000 steps")
     names = args.case or list(CASES)
-    print(f"offboard bench: {args.steps} steps per case, Python {platform.python_version()} "
-          f"({platform.python_implementation()}), {platform.machine()}, {os.cpu_count()} CPUs, "
-          f"load average {os.getloadavg()[0]:.2f}; 'update' is the daemon's call "
-          "(PredictiveController.update on fresh records, garbage collector ON as in flight); "
-          "the other cases time the bare laws with the garbage collector off")
+    print(
+        f"offboard bench: {args.steps} steps per case, Python {platform.python_version()} "
+        f"({platform.python_implementation()}), {platform.machine()}, {os.cpu_count()} CPUs, "
+        f"load average {os.getloadavg()[0]:.2f}; 'update' is the daemon's call "
+        "(PredictiveController.update on fresh records, garbage collector ON as in flight); "
+        "the other cases time the bare laws with the garbage collector off"
+    )
     show = not args.no_progress and sys.stderr.isatty()
     res = run_cases(names, args.steps, args.seed, show_progress=show)
     print(f"{'case':<7} {'median us':>10} {'p99 us':>9} {'max us':>9} {'gc':>3}  what")
     for name in names:
         r = res[name]
-        print(f"{name:<7} {r['median_us']:10.2f} {r['p99_us']:9.2f} {r['max_us']:9.1f} {r['gc']:>3}  "
-              f"{r['description']}")
+        print(
+            f"{name:<7} {r['median_us']:10.2f} {r['p99_us']:9.2f} {r['max_us']:9.1f} {r['gc']:>3}  "
+            f"{r['description']}"
+        )
     for name in names:
-        extra = {k: v for k, v in res[name].items()
-                 if k not in ("description", "median_us", "p99_us", "max_us", "steps", "states", "gc")}
+        extra = {
+            k: v
+            for k, v in res[name].items()
+            if k not in ("description", "median_us", "p99_us", "max_us", "steps", "states", "gc")
+        }
         print(f"  {name}: distinct states cycled: {res[name]['states']}")
         for k, v in extra.items():
             print(f"  {name}: {k}: {v:.2f}")

@@ -32,18 +32,33 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
             "(m), estimated duration (s, take-off and landing excluded), peak reference speed "
             "(m/s) and acceleration (m/s^2), detours, and the minimum clearance (m) of the "
             "reference to every zone. Coordinates are printed in local ENU metres (x east, "
-            "y north, z up). Exit 0 if valid, 2 with the errors otherwise."),
+            "y north, z up). Exit 0 if valid, 2 with the errors otherwise."
+        ),
     )
-    p.add_argument("mission", help="mission file (.toml or .plan), bundled mission name, or "
-                                   "'autopilot': download the mission and fences from --connect")
-    p.add_argument("--connect", default=None, metavar="URL",
-                   help="with 'autopilot': where the autopilot is (as for offboard run); "
-                        "default: udpin://0.0.0.0:14540")
-    p.add_argument("--plot", metavar="OUT.png", type=Path,
-                   help="draw the route, reference and zones (top and side views); needs "
-                        "matplotlib (pip install 'offboard[plot]')")
-    p.add_argument("--export", metavar="OUT.toml", type=Path,
-                   help="also write the mission in the native TOML format (ENU), e.g. an imported .plan")
+    p.add_argument(
+        "mission",
+        help="mission file (.toml or .plan), bundled mission name, or "
+        "'autopilot': download the mission and fences from --connect",
+    )
+    p.add_argument(
+        "--connect",
+        default=None,
+        metavar="URL",
+        help="with 'autopilot': where the autopilot is (as for offboard run); default: udpin://0.0.0.0:14540",
+    )
+    p.add_argument(
+        "--plot",
+        metavar="OUT.png",
+        type=Path,
+        help="draw the route, reference and zones (top and side views); needs "
+        "matplotlib (pip install 'offboard[plot]')",
+    )
+    p.add_argument(
+        "--export",
+        metavar="OUT.toml",
+        type=Path,
+        help="also write the mission in the native TOML format (ENU), e.g. an imported .plan",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -63,32 +78,48 @@ def summarize(mission: Mission, out: TextIO) -> None:
     v_peak = max(math.sqrt(sum(c * c for c in r.v_enu_m_s)) for r in refs)
     a_peak = max(math.sqrt(sum(c * c for c in r.a_enu_m_s2)) for r in refs)
     w = out.write
-    w(f"mission '{mission.name}' ({mission.source}): {mission.kind}, file frame {mission.frame}, "
-      f"on_complete {mission.on_complete}\n")
-    w(f"  start {_fmt(mission.start_enu_m)} m ENU (the vehicle takes off to here), end "
-      f"{_fmt(mission.end_enu_m)} m\n")
+    w(
+        f"mission '{mission.name}' ({mission.source}): {mission.kind}, file frame {mission.frame}, "
+        f"on_complete {mission.on_complete}\n"
+    )
+    w(
+        f"  start {_fmt(mission.start_enu_m)} m ENU (the vehicle takes off to here), end "
+        f"{_fmt(mission.end_enu_m)} m\n"
+    )
     traj = mission.trajectory
     if mission.kind == "waypoints":
         n_legs = len(mission.waypoints) - 1
-        w(f"  legs: {n_legs} between {len(mission.waypoints)} waypoints "
-          f"({len(mission.path_enu_m) - 1} straight segments after routing)\n")
+        w(
+            f"  legs: {n_legs} between {len(mission.waypoints)} waypoints "
+            f"({len(mission.path_enu_m) - 1} straight segments after routing)\n"
+        )
     else:
         w("  legs: 1 (parametric reference)\n")
-    w(f"  length {traj.path_length_m:.1f} m, duration {mission.duration_s:.1f} s, peak speed "
-      f"{v_peak:.2f} m/s, peak acceleration {a_peak:.2f} m/s^2\n")
+    w(
+        f"  length {traj.path_length_m:.1f} m, duration {mission.duration_s:.1f} s, peak speed "
+        f"{v_peak:.2f} m/s, peak acceleration {a_peak:.2f} m/s^2\n"
+    )
     if mission.kind == "waypoints":
         if mission.detours:
             w(f"  detours: {len(mission.detours)}\n")
             for d in mission.detours:
-                w(f"    leg {d.leg} -> {d.leg + 1} around {', '.join(repr(z) for z in d.zones)}: "
-                  f"{len(d.points_enu_m)} point(s) inserted, +{d.added_length_m:.1f} m: "
-                  + " ".join(_fmt(p) for p in d.points_enu_m) + "\n")
+                w(
+                    f"    leg {d.leg} -> {d.leg + 1} around {', '.join(repr(z) for z in d.zones)}: "
+                    f"{len(d.points_enu_m)} point(s) inserted, +{d.added_length_m:.1f} m: "
+                    + " ".join(_fmt(p) for p in d.points_enu_m)
+                    + "\n"
+                )
         else:
-            w("  detours: none\n" if mission.route or not mission.zones else
-              "  detours: none (routing is off: route = false)\n")
+            w(
+                "  detours: none\n"
+                if mission.route or not mission.zones
+                else "  detours: none (routing is off: route = false)\n"
+            )
     if mission.zones:
-        w(f"  minimum clearance of the reference (margin {mission.margin_m:g} m"
-          f"{', routing off' if not mission.route else ''}):\n")
+        w(
+            f"  minimum clearance of the reference (margin {mission.margin_m:g} m"
+            f"{', routing off' if not mission.route else ''}):\n"
+        )
         for zone in mission.zones:
             d = min(signed_distance(zone, r.p_enu_m)[0] for r in refs)
             flag = "  INSIDE" if d < 0.0 else ""
@@ -119,14 +150,17 @@ def plot_mission(mission: Mission, path: Path) -> None:
         import matplotlib.pyplot as plt
         from matplotlib.patches import Circle, Polygon, Rectangle
     except ImportError:
-        raise ConfigError("--plot", "matplotlib is not installed",
-                          "pip install 'offboard[plot]', or leave out --plot") from None
+        raise ConfigError(
+            "--plot", "matplotlib is not installed", "pip install 'offboard[plot]', or leave out --plot"
+        ) from None
     n = max(2, int(math.ceil(mission.duration_s / 0.05)) + 1)
     refs = [mission.sample(mission.duration_s * i / (n - 1)) for i in range(n)]
     xs = [r.p_enu_m[0] for r in refs]
     ys = [r.p_enu_m[1] for r in refs]
     zs = [r.p_enu_m[2] for r in refs]
-    fig, (top, side_x, side_y) = plt.subplots(1, 3, figsize=(15, 5), gridspec_kw={"width_ratios": [1.2, 1, 1]})
+    fig, (top, side_x, side_y) = plt.subplots(
+        1, 3, figsize=(15, 5), gridspec_kw={"width_ratios": [1.2, 1, 1]}
+    )
     style = dict(facecolor="tab:red", alpha=0.25, edgecolor="tab:red")
     for zone in mission.zones:
         if isinstance(zone, SphereZone):
@@ -140,7 +174,12 @@ def plot_mission(mission: Mission, path: Path) -> None:
             if isinstance(zone, CylinderZone):
                 cx, cy = zone.center_enu_m
                 top.add_patch(Circle((cx, cy), zone.radius_m, **style))
-                x0, x1, y0, y1 = cx - zone.radius_m, cx + zone.radius_m, cy - zone.radius_m, cy + zone.radius_m
+                x0, x1, y0, y1 = (
+                    cx - zone.radius_m,
+                    cx + zone.radius_m,
+                    cy - zone.radius_m,
+                    cy + zone.radius_m,
+                )
                 label_at = (cx, cy)
             else:
                 top.add_patch(Polygon(zone.vertices_enu_m, closed=True, **style))
@@ -159,15 +198,30 @@ def plot_mission(mission: Mission, path: Path) -> None:
         side_x.plot(px, pz, "o--", color="0.5", lw=0.8, ms=3)
         side_y.plot(py, pz, "o--", color="0.5", lw=0.8, ms=3)
     for d in mission.detours:
-        top.plot([p[0] for p in d.points_enu_m], [p[1] for p in d.points_enu_m], "s", color="tab:orange",
-                 ms=5, label="detour points" if d is mission.detours[0] else None)
+        top.plot(
+            [p[0] for p in d.points_enu_m],
+            [p[1] for p in d.points_enu_m],
+            "s",
+            color="tab:orange",
+            ms=5,
+            label="detour points" if d is mission.detours[0] else None,
+        )
     top.plot(xs, ys, color="tab:blue", lw=1.5, label="reference")
     side_x.plot(xs, zs, color="tab:blue", lw=1.5)
     side_y.plot(ys, zs, color="tab:blue", lw=1.5)
     for ax in (top, side_x, side_y):
-        ax.plot(*([mission.start_enu_m[0], mission.start_enu_m[1]] if ax is top else
-                  [mission.start_enu_m[0] if ax is side_x else mission.start_enu_m[1],
-                   mission.start_enu_m[2]]), "g^", ms=8)
+        ax.plot(
+            *(
+                [mission.start_enu_m[0], mission.start_enu_m[1]]
+                if ax is top
+                else [
+                    mission.start_enu_m[0] if ax is side_x else mission.start_enu_m[1],
+                    mission.start_enu_m[2],
+                ]
+            ),
+            "g^",
+            ms=8,
+        )
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(True, lw=0.3)
     top.set(title=f"{mission.name}: top view", xlabel="x east (m)", ylabel="y north (m)")

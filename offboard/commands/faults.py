@@ -1,4 +1,4 @@
-"""`offboard faults`: run the fault matrix (`offboard.reliability`) and print it as a Markdown
+"""`offboard faults`: run the fault matrix (`offboard.robustness.reliability`) and print it as a Markdown
 table (fault, expected behaviour, measured result, pass); `offboard faults fuzz` fires random and
 mutated datagrams at both endpoints; `offboard faults soak` runs the long lockstep soak."""
 
@@ -18,25 +18,35 @@ row passes, 1 otherwise. Rows: """
 
 
 def add_parser(sub) -> None:
-    from offboard.reliability import ROWS
+    from offboard.robustness.reliability import ROWS
 
-    p = sub.add_parser("faults", help="fault matrix, fuzzing and soak of the daemon + SITL",
-                       description=HELP + ", ".join(ROWS), formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", nargs="?", default="matrix", choices=("matrix", "fuzz", "soak"),
-                   help="matrix (default), fuzz (random/mutated datagrams at both endpoints) or soak")
-    p.add_argument("--only", action="append", default=[], metavar="ROW",
-                   help="run only this matrix row (repeatable)")
-    p.add_argument("--count", type=int, default=100_000,
-                   help="fuzz: datagrams per endpoint (default 100000)")
+    p = sub.add_parser(
+        "faults",
+        help="fault matrix, fuzzing and soak of the daemon + SITL",
+        description=HELP + ", ".join(ROWS),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "what",
+        nargs="?",
+        default="matrix",
+        choices=("matrix", "fuzz", "soak"),
+        help="matrix (default), fuzz (random/mutated datagrams at both endpoints) or soak",
+    )
+    p.add_argument(
+        "--only", action="append", default=[], metavar="ROW", help="run only this matrix row (repeatable)"
+    )
+    p.add_argument("--count", type=int, default=100_000, help="fuzz: datagrams per endpoint (default 100000)")
     p.add_argument("--seed", type=int, default=0, help="fuzz/soak seed (default 0)")
-    p.add_argument("--sim-hours", type=float, default=1.0,
-                   help="soak: simulated flight time, hours (default 1)")
+    p.add_argument(
+        "--sim-hours", type=float, default=1.0, help="soak: simulated flight time, hours (default 1)"
+    )
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     if args.what == "fuzz":
-        from offboard.fuzz import fuzz_both
+        from offboard.robustness.fuzz import fuzz_both
 
         if args.count <= 0:
             raise ConfigError("--count", f"must be positive, got {args.count}")
@@ -47,7 +57,7 @@ def run(args) -> int:
         print(f"wall {time.perf_counter() - t0:.1f} s")
         return 0 if report.ok else 1
     if args.what == "soak":
-        from offboard.soak import run_soak
+        from offboard.robustness.soak import run_soak
 
         if not (args.sim_hours > 0):
             raise ConfigError("--sim-hours", f"must be positive, got {args.sim_hours}")
@@ -55,7 +65,7 @@ def run(args) -> int:
         for line in res.lines():
             print(line)
         return 0 if res.ok else 1
-    from offboard.reliability import ROWS, markdown
+    from offboard.robustness.reliability import ROWS, markdown
 
     names = args.only or list(ROWS)
     bad = [n for n in names if n not in ROWS]
@@ -66,7 +76,10 @@ def run(args) -> int:
         t0 = time.perf_counter()
         row = ROWS[n]()
         rows.append(row)
-        print(f"faults: {n}: {'PASS' if row.passed else 'FAIL'} ({time.perf_counter() - t0:.1f} s)",
-              file=sys.stderr, flush=True)
+        print(
+            f"faults: {n}: {'PASS' if row.passed else 'FAIL'} ({time.perf_counter() - t0:.1f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
     print(markdown(rows))
     return 0 if all(r.passed for r in rows) else 1

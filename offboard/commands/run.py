@@ -11,10 +11,10 @@ from pathlib import Path
 
 from offboard.daemon import DaemonOptions, run_mission
 from offboard.daemon.config import RunConfig, load_run_config
+from offboard.daemon.supervisor import BATTERY_ACTIONS
 from offboard.errors import DaemonCrash, FailsafeExit, OffboardError, OffboardProtocolError, PilotTakeover
 from offboard.link.address import DEFAULT_CONNECTION, parse_connection
 from offboard.link.protocol import ExitReason
-from offboard.supervisor import BATTERY_ACTIONS
 
 EPILOG = """\
 what it does:
@@ -61,84 +61,176 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description=(
             "Connect to a PX4-style autopilot over MAVLink and fly MISSION with the predictive\n"
             "position controller: take-off, the mission, then hold or land. Units: metres,\n"
-            "seconds, hertz, percent; positions are local ENU (the mission file may be NED)."),
+            "seconds, hertz, percent; positions are local ENU (the mission file may be NED)."
+        ),
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--connect", default=DEFAULT_CONNECTION, metavar="URL",
-                   help="where the autopilot is (see below); default: %(default)s")
-    p.add_argument("--mission", metavar="FILE",
-                   help="mission file (.toml or QGroundControl .plan), a bundled mission name "
-                        "(default, helix, lemniscate, hover_step, paper), or 'autopilot': the "
-                        "mission and fences uploaded to the autopilot (QGroundControl, MAVSDK, "
-                        "offboard upload); required unless --bench-latency")
-    p.add_argument("--arm", action="store_true",
-                   help="arm the vehicle (after OFFBOARD is engaged); without it the daemon "
-                        "waits for a pilot to arm")
-    p.add_argument("--sysid", type=int, default=None, metavar="N",
-                   help="MAVLink system id of the autopilot to fly (1-255); default: the first "
-                        "autopilot heard. Other systems are ignored and counted")
-    p.add_argument("--config", type=Path, default=None, metavar="FILE",
-                   help="TOML file with [controller] (preset, [controller.position] h_s, "
-                        "hover_thrust_norm, tilt_max_deg, ...), [failsafe] and [takeoff] "
-                        "tables; unknown keys are rejected")
-    p.add_argument("--log-dir", type=Path, default=None, metavar="DIR",
-                   help="write DIR/<UTC time>-<mission>/flight.csv (one row per control step), "
-                        "flight.tlog (all MAVLink traffic; MAVExplorer/MAVProxy open it) and "
-                        "events.log; default: no files")
-    p.add_argument("--telemetry-rate-hz", type=float, default=100.0, metavar="HZ",
-                   help="LOCAL_POSITION_NED / ATTITUDE_QUATERNION rate asked for with "
-                        "SET_MESSAGE_INTERVAL, = the control rate; default: %(default)s (about "
-                        "PX4's estimator output rate, far above the bandwidth of the default "
-                        "law: h = 0.8 s, w_n = 1.8 rad/s)")
-    p.add_argument("--state-source", choices=("local", "odometry"), default="local",
-                   help="state from LOCAL_POSITION_NED + ATTITUDE_QUATERNION (local) or "
-                        "ODOMETRY; default: %(default)s")
-    p.add_argument("--heartbeat-timeout-s", type=float, default=10.0, metavar="S",
-                   help="how long to wait for the autopilot's heartbeat, seconds; "
-                        "default: %(default)s")
-    p.add_argument("--telemetry-timeout-s", type=float, default=None, metavar="S",
-                   help="telemetry-loss failsafe: no valid state for this long (wall seconds) "
-                        "-> hold; default: 0.5 (or the config's failsafe.telemetry_timeout_s)")
-    p.add_argument("--battery-min-percent", type=float, default=None, metavar="PCT",
-                   help="low-battery failsafe threshold, percent (0 disables); default: 20")
-    p.add_argument("--battery-action", choices=BATTERY_ACTIONS, default=None,
-                   help="what the low-battery failsafe asks for; default: land")
-    p.add_argument("--resume-after-takeover", action="store_true",
-                   help="after a pilot takes over (mode change), pause instead of exiting: send "
-                        "no command, keep streaming setpoints (PX4 ignores them outside "
-                        "OFFBOARD; they let the pilot select OFFBOARD again) and resume the "
-                        "mission when OFFBOARD is selected again")
-    p.add_argument("--gcs-heartbeat", action="store_true",
-                   help="announce the daemon as a ground station (PX4 then sends STATUSTEXT; "
-                        "see below)")
-    p.add_argument("--no-params", action="store_true",
-                   help="do not read MPC_THR_HOVER / MPC_TILTMAX_AIR from the autopilot; use the "
-                        "config's values")
-    p.add_argument("--source-system", type=int, default=254, metavar="N",
-                   help="the daemon's own MAVLink system id; default: %(default)s")
-    p.add_argument("--source-component", type=int, default=191, metavar="N",
-                   help="the daemon's own component id (191 = onboard computer); "
-                        "default: %(default)s")
-    p.add_argument("--verbose", "-v", action="store_true",
-                   help="print every protocol event (phase changes, commands, ACKs) to stderr")
-    p.add_argument("--signing-key", metavar="FILE", default=None,
-                   help="MAVLink 2 signing: sign every message and accept only validly signed, "
-                        "non-replayed ones, with the key in FILE (32 raw bytes, 64 hex digits, or "
-                        "a passphrase line -> sha256 as pymavlink/MAVProxy do; UDP links only). "
-                        "FILE must be mode 0600; the key is never printed or logged")
-    p.add_argument("--controller", choices=("predictive", "nmpc"), default="predictive",
-                   help="position controller: predictive (the paper's law, configured by "
-                        "--config) or nmpc (the nonlinear-MPC baseline, CasADi; extra 'nmpc'; "
-                        "one solve per telemetry sample: the achieved rate is printed at the "
-                        "end); default: %(default)s")
-    p.add_argument("--bench-latency", action="store_true",
-                   help="instead of flying: measure telemetry-receipt -> setpoint-sent latency "
-                        "against a fake autopilot on loopback UDP and print p50/p99")
-    p.add_argument("--bench-rate-hz", type=float, default=250.0, metavar="HZ",
-                   help="telemetry rate of the latency benchmark; default: %(default)s")
-    p.add_argument("--bench-duration-s", type=float, default=10.0, metavar="S",
-                   help="length of the latency benchmark, seconds; default: %(default)s")
+    p.add_argument(
+        "--connect",
+        default=DEFAULT_CONNECTION,
+        metavar="URL",
+        help="where the autopilot is (see below); default: %(default)s",
+    )
+    p.add_argument(
+        "--mission",
+        metavar="FILE",
+        help="mission file (.toml or QGroundControl .plan), a bundled mission name "
+        "(default, helix, lemniscate, hover_step, paper), or 'autopilot': the "
+        "mission and fences uploaded to the autopilot (QGroundControl, MAVSDK, "
+        "offboard upload); required unless --bench-latency",
+    )
+    p.add_argument(
+        "--arm",
+        action="store_true",
+        help="arm the vehicle (after OFFBOARD is engaged); without it the daemon waits for a pilot to arm",
+    )
+    p.add_argument(
+        "--sysid",
+        type=int,
+        default=None,
+        metavar="N",
+        help="MAVLink system id of the autopilot to fly (1-255); default: the first "
+        "autopilot heard. Other systems are ignored and counted",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="TOML file with [controller] (preset, [controller.position] h_s, "
+        "hover_thrust_norm, tilt_max_deg, ...), [failsafe] and [takeoff] "
+        "tables; unknown keys are rejected",
+    )
+    p.add_argument(
+        "--log-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="write DIR/<UTC time>-<mission>/flight.csv (one row per control step), "
+        "flight.tlog (all MAVLink traffic; MAVExplorer/MAVProxy open it) and "
+        "events.log; default: no files",
+    )
+    p.add_argument(
+        "--telemetry-rate-hz",
+        type=float,
+        default=100.0,
+        metavar="HZ",
+        help="LOCAL_POSITION_NED / ATTITUDE_QUATERNION rate asked for with "
+        "SET_MESSAGE_INTERVAL, = the control rate; default: %(default)s (about "
+        "PX4's estimator output rate, far above the bandwidth of the default "
+        "law: h = 0.8 s, w_n = 1.8 rad/s)",
+    )
+    p.add_argument(
+        "--state-source",
+        choices=("local", "odometry"),
+        default="local",
+        help="state from LOCAL_POSITION_NED + ATTITUDE_QUATERNION (local) or ODOMETRY; default: %(default)s",
+    )
+    p.add_argument(
+        "--heartbeat-timeout-s",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="how long to wait for the autopilot's heartbeat, seconds; default: %(default)s",
+    )
+    p.add_argument(
+        "--telemetry-timeout-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="telemetry-loss failsafe: no valid state for this long (wall seconds) "
+        "-> hold; default: 0.5 (or the config's failsafe.telemetry_timeout_s)",
+    )
+    p.add_argument(
+        "--battery-min-percent",
+        type=float,
+        default=None,
+        metavar="PCT",
+        help="low-battery failsafe threshold, percent (0 disables); default: 20",
+    )
+    p.add_argument(
+        "--battery-action",
+        choices=BATTERY_ACTIONS,
+        default=None,
+        help="what the low-battery failsafe asks for; default: land",
+    )
+    p.add_argument(
+        "--resume-after-takeover",
+        action="store_true",
+        help="after a pilot takes over (mode change), pause instead of exiting: send "
+        "no command, keep streaming setpoints (PX4 ignores them outside "
+        "OFFBOARD; they let the pilot select OFFBOARD again) and resume the "
+        "mission when OFFBOARD is selected again",
+    )
+    p.add_argument(
+        "--gcs-heartbeat",
+        action="store_true",
+        help="announce the daemon as a ground station (PX4 then sends STATUSTEXT; see below)",
+    )
+    p.add_argument(
+        "--no-params",
+        action="store_true",
+        help="do not read MPC_THR_HOVER / MPC_TILTMAX_AIR from the autopilot; use the config's values",
+    )
+    p.add_argument(
+        "--source-system",
+        type=int,
+        default=254,
+        metavar="N",
+        help="the daemon's own MAVLink system id; default: %(default)s",
+    )
+    p.add_argument(
+        "--source-component",
+        type=int,
+        default=191,
+        metavar="N",
+        help="the daemon's own component id (191 = onboard computer); default: %(default)s",
+    )
+    p.add_argument(
+        "--verbose",
+        "-v",
+        action="store_true",
+        help="print every protocol event (phase changes, commands, ACKs) to stderr",
+    )
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        default=None,
+        help="MAVLink 2 signing: sign every message and accept only validly signed, "
+        "non-replayed ones, with the key in FILE (32 raw bytes, 64 hex digits, or "
+        "a passphrase line -> sha256 as pymavlink/MAVProxy do; UDP links only). "
+        "FILE must be mode 0600; the key is never printed or logged",
+    )
+    p.add_argument(
+        "--controller",
+        choices=("predictive", "nmpc"),
+        default="predictive",
+        help="position controller: predictive (the paper's law, configured by "
+        "--config) or nmpc (the nonlinear-MPC baseline, CasADi; extra 'nmpc'; "
+        "one solve per telemetry sample: the achieved rate is printed at the "
+        "end); default: %(default)s",
+    )
+    p.add_argument(
+        "--bench-latency",
+        action="store_true",
+        help="instead of flying: measure telemetry-receipt -> setpoint-sent latency "
+        "against a fake autopilot on loopback UDP and print p50/p99",
+    )
+    p.add_argument(
+        "--bench-rate-hz",
+        type=float,
+        default=250.0,
+        metavar="HZ",
+        help="telemetry rate of the latency benchmark; default: %(default)s",
+    )
+    p.add_argument(
+        "--bench-duration-s",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="length of the latency benchmark, seconds; default: %(default)s",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -151,18 +243,21 @@ def _check_args(args: argparse.Namespace) -> None:
     for name in ("source_system", "source_component"):
         value = getattr(args, name)
         if not 1 <= value <= 255:
-            raise ConfigError("--" + name.replace("_", "-"), f"{value} is out of range",
-                              "give 1-255")
+            raise ConfigError("--" + name.replace("_", "-"), f"{value} is out of range", "give 1-255")
     if not (args.telemetry_rate_hz > 0 and args.telemetry_rate_hz <= 1000):
-        raise ConfigError("--telemetry-rate-hz", f"{args.telemetry_rate_hz:g} is out of range",
-                          "give a rate in (0, 1000] Hz, e.g. 100")
+        raise ConfigError(
+            "--telemetry-rate-hz",
+            f"{args.telemetry_rate_hz:g} is out of range",
+            "give a rate in (0, 1000] Hz, e.g. 100",
+        )
     if not args.heartbeat_timeout_s > 0:
-        raise ConfigError("--heartbeat-timeout-s", f"{args.heartbeat_timeout_s:g} is not positive",
-                          "give seconds, e.g. 10")
+        raise ConfigError(
+            "--heartbeat-timeout-s", f"{args.heartbeat_timeout_s:g} is not positive", "give seconds, e.g. 10"
+        )
 
 
 def _run_dir(log_dir: Path, mission_name: str) -> Path:
-    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", mission_name) or "mission"
     path = log_dir / f"{stamp}-{safe}"
     n = 1
@@ -177,20 +272,30 @@ def run(args: argparse.Namespace) -> int:
 
     _check_args(args)
     if args.bench_latency:
-        from offboard.link.latency_bench import format_benchmark, run_latency_benchmark
+        from offboard.evaluation.latency import format_benchmark, run_latency_benchmark
+
         print(format_benchmark(run_latency_benchmark(args.bench_rate_hz, args.bench_duration_s)))
         return 0
     if not args.mission:
-        raise ConfigError("--mission", "is required", "give a mission file or a bundled name, "
-                          "e.g. --mission examples/missions/default.toml")
+        raise ConfigError(
+            "--mission",
+            "is required",
+            "give a mission file or a bundled name, e.g. --mission examples/missions/default.toml",
+        )
     from offboard.mission import load_mission
 
     spec = parse_connection(args.connect)
     cfg = load_run_config(args.config) if args.config else RunConfig()
     failsafe = cfg.failsafe
-    changes = {k: v for k, v in (("telemetry_timeout_s", args.telemetry_timeout_s),
-                                 ("battery_min_percent", args.battery_min_percent),
-                                 ("battery_action", args.battery_action)) if v is not None}
+    changes = {
+        k: v
+        for k, v in (
+            ("telemetry_timeout_s", args.telemetry_timeout_s),
+            ("battery_min_percent", args.battery_min_percent),
+            ("battery_action", args.battery_action),
+        )
+        if v is not None
+    }
     if changes:
         failsafe = replace(failsafe, **changes)
     from_autopilot = args.mission == "autopilot"
@@ -198,16 +303,26 @@ def run(args: argparse.Namespace) -> int:
     key = None
     if args.signing_key:
         from offboard.link.signing import load_key
+
         key = load_key(args.signing_key)
     log_dir = _run_dir(args.log_dir, mission.name if mission else "autopilot") if args.log_dir else None
     options = DaemonOptions(
-        arm=args.arm, sysid=args.sysid, source_system=args.source_system,
-        source_component=args.source_component, heartbeat_timeout_s=args.heartbeat_timeout_s,
-        telemetry_rate_hz=args.telemetry_rate_hz, state_source=args.state_source,
-        gcs_heartbeat=args.gcs_heartbeat, read_params=not args.no_params,
+        arm=args.arm,
+        sysid=args.sysid,
+        source_system=args.source_system,
+        source_component=args.source_component,
+        heartbeat_timeout_s=args.heartbeat_timeout_s,
+        telemetry_rate_hz=args.telemetry_rate_hz,
+        state_source=args.state_source,
+        gcs_heartbeat=args.gcs_heartbeat,
+        read_params=not args.no_params,
         resume_after_takeover=args.resume_after_takeover,
-        takeoff=cfg.takeoff, supervisor=failsafe, log_dir=log_dir, echo_events=args.verbose,
-        signing_key=key)
+        takeoff=cfg.takeoff,
+        supervisor=failsafe,
+        log_dir=log_dir,
+        echo_events=args.verbose,
+        signing_key=key,
+    )
     link = None
     autopilot_plan = None
     if from_autopilot:
@@ -217,8 +332,7 @@ def run(args: argparse.Namespace) -> int:
         from offboard.daemon.autopilot_plan import fetch_mission, wait_autopilot
         from offboard.daemon.runner import open_link
 
-        print(f"offboard run: mission from the autopilot via {spec}; waiting for it...",
-              file=sys.stderr)
+        print(f"offboard run: mission from the autopilot via {spec}; waiting for it...", file=sys.stderr)
         if log_dir is not None:
             log_dir.mkdir(parents=True, exist_ok=True)
         link = open_link(spec, options, log_dir / "flight.tlog" if log_dir else None)
@@ -230,16 +344,26 @@ def run(args: argparse.Namespace) -> int:
             raise
         options = replace(options, sysid=sysid)
         summarize(mission, sys.stdout)
-    print(f"offboard run: {mission.name!r} ({mission.duration_s:.1f} s, on completion "
-          f"{mission.on_complete}) via {spec}; waiting for the autopilot...", file=sys.stderr)
+    print(
+        f"offboard run: {mission.name!r} ({mission.duration_s:.1f} s, on completion "
+        f"{mission.on_complete}) via {spec}; waiting for the autopilot...",
+        file=sys.stderr,
+    )
     try:
         from offboard.daemon.controllers import run_controller_factory
 
-        factory = run_controller_factory(getattr(args, "controller", "predictive"),
-                                         cfg.controller, tuple(getattr(mission, "zones", ())))
-        result = run_mission(link if link is not None else spec, mission, options=options,
-                             controller_params=cfg.controller, controller_factory=factory,
-                             handle_signals=True, autopilot_plan=autopilot_plan)
+        factory = run_controller_factory(
+            getattr(args, "controller", "predictive"), cfg.controller, tuple(getattr(mission, "zones", ()))
+        )
+        result = run_mission(
+            link if link is not None else spec,
+            mission,
+            options=options,
+            controller_params=cfg.controller,
+            controller_factory=factory,
+            handle_signals=True,
+            autopilot_plan=autopilot_plan,
+        )
     except (OffboardError, KeyboardInterrupt):
         raise
     except Exception as exc:  # a bug: one line, the logs say the rest
@@ -247,15 +371,17 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if link is not None:
             link.close()
-    summary = (f"{result.exit_reason.value}: {result.detail}; flight {result.flight_time_s:.1f} s, "
-               f"{result.setpoints_sent} setpoints")
+    summary = (
+        f"{result.exit_reason.value}: {result.detail}; flight {result.flight_time_s:.1f} s, "
+        f"{result.setpoints_sent} setpoints"
+    )
     if result.latency.n:
-        summary += (f", latency p50 {result.latency.p50_us:.0f} us p99 "
-                    f"{result.latency.p99_us:.0f} us")
+        summary += f", latency p50 {result.latency.p50_us:.0f} us p99 {result.latency.p99_us:.0f} us"
     summary += f", telemetry rejected {sum(result.telemetry_rejected.values())}"
     if result.link_rejected:
         summary += ", ignored from other sources: " + ", ".join(
-            f"{k} {v}" for k, v in sorted(result.link_rejected.items()))
+            f"{k} {v}" for k, v in sorted(result.link_rejected.items())
+        )
     if getattr(args, "controller", "predictive") != "predictive":
         from offboard.daemon.controllers import control_rate_line
 

@@ -19,56 +19,107 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             "feasible only if every run completed with no infeasible control step and meets "
             "every --require rule. Prints the best parameters as the [controller] block of "
             "`offboard run --config` and a table of the top trials. The same --seed gives the "
-            "same search."),
+            "same search."
+        ),
     )
-    p.add_argument("missions", nargs="+", metavar="MISSION",
-                   help="bundled mission names or mission files")
-    p.add_argument("--param", action="append", default=[], metavar="NAME=LOW:HIGH[:log]",
-                   help="a parameter to search (repeatable), e.g. --param h_s=0.3:1.5 --param "
-                        "observer_bandwidth_rad_s=0:4 --param barrier_omega_rad_s=0.5:3; "
-                        "rho_s (the SITL's predictive attitude horizon) acts only with an "
-                        "inner loop of the paper's law (--profile paper)")
+    p.add_argument("missions", nargs="+", metavar="MISSION", help="bundled mission names or mission files")
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=LOW:HIGH[:log]",
+        help="a parameter to search (repeatable), e.g. --param h_s=0.3:1.5 --param "
+        "observer_bandwidth_rad_s=0:4 --param barrier_omega_rad_s=0.5:3; "
+        "rho_s (the SITL's predictive attitude horizon) acts only with an "
+        "inner loop of the paper's law (--profile paper)",
+    )
     p.add_argument("--trials", type=int, default=30, help="trials; default: %(default)s")
-    p.add_argument("--seeds", type=int, default=3, metavar="K",
-                   help="seeds 0..K-1 flown by every trial; default: %(default)s")
-    p.add_argument("--seed", type=int, default=0, metavar="S",
-                   help="the sampler's seed (same seed, same search); default: %(default)s")
-    p.add_argument("--objective", default="rmse_ss_m", metavar="METRIC",
-                   help="report metric to optimise (mean over the runs); default: %(default)s")
-    p.add_argument("--direction", choices=("minimize", "maximize"), default="minimize",
-                   help="default: %(default)s")
-    p.add_argument("--require", action="append", default=[], metavar="METRIC>=VALUE",
-                   help="hard constraint on every run (repeatable; >=, <=, >, <), e.g. "
-                        "--require min_clearance_m>=0")
-    p.add_argument("--preset", choices=("default", "idealised", "paper"), default=None,
-                   help="the preset the parameters start from; default: the one for --profile")
-    p.add_argument("--profile", choices=("px4-sih", "paper"), default=None,
-                   help="SITL plant profile; default: px4-sih")
-    p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
-                   help="cut each mission after this many simulated seconds")
-    p.add_argument("--engine", choices=("local", "ray"), default="local",
-                   help="where the runs execute (as `offboard campaign`); default: %(default)s")
-    p.add_argument("--address", default=None, metavar="auto|HOST:PORT|ray://HOST:PORT",
-                   help="with --engine ray: join this running Ray cluster")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                   help="worker processes (local engine, or a local Ray cluster); "
-                        "default: %(default)s")
-    p.add_argument("--no-baseline", action="store_true",
-                   help="do not fly the preset's defaults first for comparison")
+    p.add_argument(
+        "--seeds",
+        type=int,
+        default=3,
+        metavar="K",
+        help="seeds 0..K-1 flown by every trial; default: %(default)s",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        metavar="S",
+        help="the sampler's seed (same seed, same search); default: %(default)s",
+    )
+    p.add_argument(
+        "--objective",
+        default="rmse_ss_m",
+        metavar="METRIC",
+        help="report metric to optimise (mean over the runs); default: %(default)s",
+    )
+    p.add_argument(
+        "--direction", choices=("minimize", "maximize"), default="minimize", help="default: %(default)s"
+    )
+    p.add_argument(
+        "--require",
+        action="append",
+        default=[],
+        metavar="METRIC>=VALUE",
+        help="hard constraint on every run (repeatable; >=, <=, >, <), e.g. --require min_clearance_m>=0",
+    )
+    p.add_argument(
+        "--preset",
+        choices=("default", "idealised", "paper"),
+        default=None,
+        help="the preset the parameters start from; default: the one for --profile",
+    )
+    p.add_argument(
+        "--profile", choices=("px4-sih", "paper"), default=None, help="SITL plant profile; default: px4-sih"
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="cut each mission after this many simulated seconds",
+    )
+    p.add_argument(
+        "--engine",
+        choices=("local", "ray"),
+        default="local",
+        help="where the runs execute (as `offboard campaign`); default: %(default)s",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        metavar="auto|HOST:PORT|ray://HOST:PORT",
+        help="with --engine ray: join this running Ray cluster",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="worker processes (local engine, or a local Ray cluster); default: %(default)s",
+    )
+    p.add_argument(
+        "--no-baseline", action="store_true", help="do not fly the preset's defaults first for comparison"
+    )
     p.add_argument("--top", type=int, default=10, help="rows of the trials table")
-    p.add_argument("--out", type=Path, default=None, metavar="FILE.toml",
-                   help="also write the best [controller] block to this file")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="FILE.toml",
+        help="also write the best [controller] block to this file",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
 
 
 def run(args) -> int:
-    from offboard.engines import open_engine
     from offboard.errors import ConfigError
-    from offboard.report import text_table
-    from offboard.sim import ProgressBar
-    from offboard.tune import config_block, parse_param, parse_require, trials_table, tune
+    from offboard.evaluation.engines import open_engine
+    from offboard.evaluation.report import text_table
+    from offboard.evaluation.sim import ProgressBar
+    from offboard.evaluation.tune import config_block, parse_param, parse_require, trials_table, tune
 
     ranges = [parse_param(t) for t in args.param]
     requires = [parse_require(t) for t in args.require]
@@ -87,25 +138,39 @@ def run(args) -> int:
             bar.update(count)
 
     with open_engine(args.engine, args.workers, args.address) as engine:
-        result = tune(args.missions, ranges, trials=args.trials, seeds=range(args.seeds),
-                      engine=engine, seed=args.seed, objective=args.objective,
-                      direction=args.direction, requires=requires, preset=args.preset,
-                      profile=args.profile, duration_s=args.duration,
-                      baseline=not args.no_baseline, on_trial=on_trial)
+        result = tune(
+            args.missions,
+            ranges,
+            trials=args.trials,
+            seeds=range(args.seeds),
+            engine=engine,
+            seed=args.seed,
+            objective=args.objective,
+            direction=args.direction,
+            requires=requires,
+            preset=args.preset,
+            profile=args.profile,
+            duration_s=args.duration,
+            baseline=not args.no_baseline,
+            on_trial=on_trial,
+        )
     if bar:
         bar.close()
     headers, rows = trials_table(result, args.top)
     print(text_table(headers, rows))
     best = result.best
     if result.baseline is not None and result.baseline.objective is not None:
-        print(f"\ndefaults: {args.objective} mean {result.baseline.objective:.6g}"
-              + ("" if result.baseline.feasible else " (infeasible)"))
+        print(
+            f"\ndefaults: {args.objective} mean {result.baseline.objective:.6g}"
+            + ("" if result.baseline.feasible else " (infeasible)")
+        )
     if best is None:
-        print("\nno feasible trial: every parameter set violated a constraint "
-              "(see the table's last column)", file=sys.stderr)
+        print(
+            "\nno feasible trial: every parameter set violated a constraint (see the table's last column)",
+            file=sys.stderr,
+        )
         return 1
-    print(f"best: trial {best.number}, {args.objective} mean {best.objective:.6g} over "
-          f"{best.runs} runs\n")
+    print(f"best: trial {best.number}, {args.objective} mean {best.objective:.6g} over {best.runs} runs\n")
     block = config_block(result.preset, best.params)
     print(block, end="")
     if args.out is not None:

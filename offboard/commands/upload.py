@@ -18,16 +18,32 @@ from offboard.link.address import DEFAULT_CONNECTION
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
-        "upload", help="upload a mission and its no-fly zones to the autopilot (mission protocol)",
+        "upload",
+        help="upload a mission and its no-fly zones to the autopilot (mission protocol)",
         description=__doc__.split("\n\n", 1)[1].strip(),
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("mission", help="mission file (.toml or .plan) or bundled mission name")
-    p.add_argument("--connect", default=DEFAULT_CONNECTION, metavar="URL",
-                   help="where the autopilot is (as for offboard run); default: %(default)s")
-    p.add_argument("--sysid", type=int, default=None, metavar="N",
-                   help="system id of the autopilot; default: the first one heard")
-    p.add_argument("--heartbeat-timeout-s", type=float, default=10.0, metavar="S",
-                   help="how long to wait for the autopilot, seconds; default: %(default)s")
+    p.add_argument(
+        "--connect",
+        default=DEFAULT_CONNECTION,
+        metavar="URL",
+        help="where the autopilot is (as for offboard run); default: %(default)s",
+    )
+    p.add_argument(
+        "--sysid",
+        type=int,
+        default=None,
+        metavar="N",
+        help="system id of the autopilot; default: the first one heard",
+    )
+    p.add_argument(
+        "--heartbeat-timeout-s",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="how long to wait for the autopilot, seconds; default: %(default)s",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -44,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
         link.close()
     for w in warnings:
         print(f"  warning: {w}", file=sys.stderr)
-    print(f"offboard upload: '{mission.name}' to system {sysid}: mission id {mission_id}, "
-          f"fence id {fence_id}; {len(mission.zones)} zone(s)")
+    print(
+        f"offboard upload: '{mission.name}' to system {sysid}: mission id {mission_id}, "
+        f"fence id {fence_id}; {len(mission.zones)} zone(s)"
+    )
     return 0

@@ -43,11 +43,10 @@ Everything is plain-float Python (no numpy): it runs at 250-500 Hz inside the SI
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from offboard.errors import ConfigError
 from offboard.frames import Vec3
@@ -64,15 +63,18 @@ def _positive_vec3(value: object, field_name: str, unit: str) -> Vec3:
     try:
         items = [float(v) for v in value]  # type: ignore[union-attr]
     except (TypeError, ValueError):
-        raise ConfigError(field_name, f"{value!r} is not three numbers",
-                          f"give [x, y, z] in {unit}, each > 0") from None
+        raise ConfigError(
+            field_name, f"{value!r} is not three numbers", f"give [x, y, z] in {unit}, each > 0"
+        ) from None
     if len(items) != 3:
-        raise ConfigError(field_name, f"has {len(items)} components, expected 3",
-                          f"give [x, y, z] in {unit}, each > 0")
+        raise ConfigError(
+            field_name, f"has {len(items)} components, expected 3", f"give [x, y, z] in {unit}, each > 0"
+        )
     for i, v in enumerate(items):
         if not (math.isfinite(v) and v > 0.0):
-            raise ConfigError(f"{field_name}[{i}]", f"{v} is not a positive finite number",
-                              f"give a value > 0 in {unit}")
+            raise ConfigError(
+                f"{field_name}[{i}]", f"{v} is not a positive finite number", f"give a value > 0 in {unit}"
+            )
     return (items[0], items[1], items[2])
 
 
@@ -99,7 +101,9 @@ class AttitudeParams:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "rho_s", positive_float(self.rho_s, "rho_s", "s"))
-        object.__setattr__(self, "inertia_kg_m2", _positive_vec3(self.inertia_kg_m2, "inertia_kg_m2", "kg m^2"))
+        object.__setattr__(
+            self, "inertia_kg_m2", _positive_vec3(self.inertia_kg_m2, "inertia_kg_m2", "kg m^2")
+        )
         object.__setattr__(self, "torque_max_nm", _positive_vec3(self.torque_max_nm, "torque_max_nm", "N m"))
 
     @classmethod
@@ -134,9 +138,7 @@ _INVALID = AttitudeOutput(_ZERO, _ZERO, _NO_SAT, _ZERO, False, False)
 
 # Active-set patterns: per axis 0 = free, -1 = at lower bound, +1 = at upper bound.
 _PATTERNS = tuple(
-    (a, b, c)
-    for a in (0, -1, 1) for b in (0, -1, 1) for c in (0, -1, 1)
-    if (a, b, c) != (0, 0, 0)
+    (a, b, c) for a in (0, -1, 1) for b in (0, -1, 1) for c in (0, -1, 1) if (a, b, c) != (0, 0, 0)
 )
 
 
@@ -173,9 +175,11 @@ def _try_pattern(pat, tu, lo, hi, G, tol):
         d[i] = (b1 * a22 - a12 * b2) / det
         d[k] = (a11 * b2 - a12 * b1) / det
     tau = (tu[0] + d[0], tu[1] + d[1], tu[2] + d[2])
-    g = (G[0][0] * d[0] + G[0][1] * d[1] + G[0][2] * d[2],
-         G[1][0] * d[0] + G[1][1] * d[1] + G[1][2] * d[2],
-         G[2][0] * d[0] + G[2][1] * d[1] + G[2][2] * d[2])
+    g = (
+        G[0][0] * d[0] + G[0][1] * d[1] + G[0][2] * d[2],
+        G[1][0] * d[0] + G[1][1] * d[1] + G[1][2] * d[2],
+        G[2][0] * d[0] + G[2][1] * d[1] + G[2][2] * d[2],
+    )
     ok = True
     for i in range(3):
         s = pat[i]
@@ -194,8 +198,9 @@ def _try_pattern(pat, tu, lo, hi, G, tol):
     return tau, g, ok, cost
 
 
-def box_lsq(tu: Sequence[float], G: Sequence[Sequence[float]], lo: Sequence[float],
-            hi: Sequence[float]) -> tuple[Vec3, Vec3, tuple[int, int, int]]:
+def box_lsq(
+    tu: Sequence[float], G: Sequence[Sequence[float]], lo: Sequence[float], hi: Sequence[float]
+) -> tuple[Vec3, Vec3, tuple[int, int, int]]:
     """Exact minimiser of 1/2 (x - tu)^T G (x - tu) s.t. lo <= x <= hi (G 3x3 symmetric
     positive definite). Returns (x, multipliers >= 0, pattern) with pattern[i] in {-1, 0, 1}."""
     if lo[0] <= tu[0] <= hi[0] and lo[1] <= tu[1] <= hi[1] and lo[2] <= tu[2] <= hi[2]:
@@ -257,9 +262,14 @@ def box_lsq(tu: Sequence[float], G: Sequence[Sequence[float]], lo: Sequence[floa
     return (out[0], out[1], out[2]), (lam[0], lam[1], lam[2]), pat  # type: ignore[return-value]
 
 
-def attitude_step(xi_rad: Sequence[float], omega_flu_rad_s: Sequence[float],
-                  xi_d_rad: Sequence[float], xi_d_dot_rad_s: Sequence[float],
-                  xi_d_ddot_rad_s2: Sequence[float], params: AttitudeParams) -> AttitudeOutput:
+def attitude_step(
+    xi_rad: Sequence[float],
+    omega_flu_rad_s: Sequence[float],
+    xi_d_rad: Sequence[float],
+    xi_d_dot_rad_s: Sequence[float],
+    xi_d_ddot_rad_s2: Sequence[float],
+    params: AttitudeParams,
+) -> AttitudeOutput:
     """One step of the inner predictive attitude law with the exact torque box.
 
     `xi_rad` = (roll, pitch, yaw) ZYX Euler of q_enu_flu; `xi_d_*` the desired Euler angles and
@@ -323,9 +333,11 @@ def attitude_step(xi_rad: Sequence[float], omega_flu_rad_s: Sequence[float],
         m12 = t01 * t02 - cf * sf + t21 * t22
         m22 = t02 * t02 + sf * sf + t22 * t22
         ix, iy, iz = 1.0 / jx, 1.0 / jy, 1.0 / jz
-        G = ((m00 * ix * ix, m01 * ix * iy, m02 * ix * iz),
-             (m01 * ix * iy, m11 * iy * iy, m12 * iy * iz),
-             (m02 * ix * iz, m12 * iy * iz, m22 * iz * iz))
+        G = (
+            (m00 * ix * ix, m01 * ix * iy, m02 * ix * iz),
+            (m01 * ix * iy, m11 * iy * iy, m12 * iy * iz),
+            (m02 * ix * iz, m12 * iy * iz, m22 * iz * iz),
+        )
         tau, lam, pat = box_lsq(tu, G, (-mx, -my, -mz), (mx, my, mz))
         return AttitudeOutput(tau, tu, (pat[0] != 0, pat[1] != 0, pat[2] != 0), lam, guarded, True)
     except (ArithmeticError, TypeError, ValueError, IndexError, AttributeError):

@@ -35,8 +35,8 @@ import math
 from collections.abc import Iterable
 from typing import NamedTuple, Protocol, runtime_checkable
 
-from offboard.control.params import ControllerParams
 from offboard.control.offset_free import ObserverState, OffsetFreeLaw
+from offboard.control.params import ControllerParams
 from offboard.control.position import PositionLaw, PositionParams
 from offboard.control.setpoint import attitude_from_thrust
 from offboard.control.types import AttitudeTarget, Reference, VehicleState
@@ -85,13 +85,17 @@ class Controller(Protocol):
     def reset(self) -> None: ...
 
 
-def hover_output(hover_thrust_norm: float, yaw_enu_rad: float = 0.0, valid: bool = False,
-                 clearance_m: float = math.inf) -> ControlOutput:
+def hover_output(
+    hover_thrust_norm: float, yaw_enu_rad: float = 0.0, valid: bool = False, clearance_m: float = math.inf
+) -> ControlOutput:
     """Level attitude at hover thrust: the safe answer to unusable input."""
     yaw = yaw_enu_rad if isinstance(yaw_enu_rad, (int, float)) and math.isfinite(yaw_enu_rad) else 0.0
     q = attitude_from_thrust(0.0, 0.0, GRAVITY_M_S2, yaw)
-    return ControlOutput(AttitudeTarget(q, hover_thrust_norm), (0.0, 0.0, 0.0),
-                         Diagnostics(valid=valid, clearance_m=clearance_m))
+    return ControlOutput(
+        AttitudeTarget(q, hover_thrust_norm),
+        (0.0, 0.0, 0.0),
+        Diagnostics(valid=valid, clearance_m=clearance_m),
+    )
 
 
 def invalid_output(hover_thrust_norm: float, zones, state: object, ref: object) -> ControlOutput:
@@ -99,7 +103,7 @@ def invalid_output(hover_thrust_norm: float, zones, state: object, ref: object) 
     with the clearance at the state's position when it can be computed (NaN otherwise)."""
     try:
         clearance = min_clearance(zones, state.p_enu_m)  # type: ignore[attr-defined]
-    except Exception:  # noqa: BLE001 - whatever the bad input is, this must not raise
+    except Exception:
         clearance = math.nan
     return hover_output(hover_thrust_norm, getattr(ref, "yaw_enu_rad", 0.0), False, clearance)
 
@@ -114,13 +118,15 @@ class PredictiveController:
 
     def __init__(self, params: ControllerParams | PositionParams, zones: Iterable[Zone] = ()) -> None:
         self.position_params: PositionParams = (
-            params.position if isinstance(params, ControllerParams) else params)
+            params.position if isinstance(params, ControllerParams) else params
+        )
         if not isinstance(self.position_params, PositionParams):
             raise TypeError("params must be ControllerParams or PositionParams")
         self.zones: tuple[Zone, ...] = tuple(zones)
         pp = self.position_params
-        self.offset_free = (pp.lag_tau_s > 0.0 or pp.delay_s > 0.0
-                            or pp.observer_bandwidth_rad_s > 0.0 or pp.drag_per_s > 0.0)
+        self.offset_free = (
+            pp.lag_tau_s > 0.0 or pp.delay_s > 0.0 or pp.observer_bandwidth_rad_s > 0.0 or pp.drag_per_s > 0.0
+        )
         self._law = PositionLaw(pp, self.zones)  # zone constants, once
         self._of = OffsetFreeLaw(pp, self.zones) if self.offset_free else None
 
@@ -155,17 +161,34 @@ class PredictiveController:
             of = self._of
             if of is None:
                 out = self._law.step(state, ref)
-                diag = Diagnostics(out.active, out.multipliers, out.thrust_limited,
-                                   out.tilt_limited, out.tilt_relaxed, out.infeasible,
-                                   out.zone_slack_m_s2, out.clearance_m,
-                                   out.accel_demand_enu_m_s2, out.valid)
+                diag = Diagnostics(
+                    out.active,
+                    out.multipliers,
+                    out.thrust_limited,
+                    out.tilt_limited,
+                    out.tilt_relaxed,
+                    out.infeasible,
+                    out.zone_slack_m_s2,
+                    out.clearance_m,
+                    out.accel_demand_enu_m_s2,
+                    out.valid,
+                )
             else:
                 out, dist = of.step(state, ref)
-                diag = Diagnostics(out.active, out.multipliers, out.thrust_limited,
-                                   out.tilt_limited, out.tilt_relaxed, out.infeasible,
-                                   out.zone_slack_m_s2, out.clearance_m,
-                                   out.accel_demand_enu_m_s2, out.valid, dist, of._c)
-            return ControlOutput(AttitudeTarget(out.q_enu_flu, out.thrust_norm),
-                                 out.accel_enu_m_s2, diag)
-        except Exception:  # noqa: BLE001 - the control loop must never see an exception
+                diag = Diagnostics(
+                    out.active,
+                    out.multipliers,
+                    out.thrust_limited,
+                    out.tilt_limited,
+                    out.tilt_relaxed,
+                    out.infeasible,
+                    out.zone_slack_m_s2,
+                    out.clearance_m,
+                    out.accel_demand_enu_m_s2,
+                    out.valid,
+                    dist,
+                    of._c,
+                )
+            return ControlOutput(AttitudeTarget(out.q_enu_flu, out.thrust_norm), out.accel_enu_m_s2, diag)
+        except Exception:
             return invalid_output(self.hover_thrust_norm, self.zones, state, ref)

@@ -39,8 +39,9 @@ def tilt_rows(tilt_max_rad: float, n_facets: int) -> list[tuple[float, float, fl
     return rows
 
 
-def presaturate(ux: float, uy: float, uz: float, t_min: float, t_max: float,
-                tan_tilt: float, n_facets: int) -> tuple[float, float, float, bool, bool]:
+def presaturate(
+    ux: float, uy: float, uz: float, t_min: float, t_max: float, tan_tilt: float, n_facets: int
+) -> tuple[float, float, float, bool, bool]:
     """PX4-style limit of the demand: vertical priority, then horizontal by the thrust left
     and by the tilt limit (the same inscribed N-facet polygon as `tilt_rows`, so the result
     satisfies those rows). Returns (ux, uy, uz, thrust_limited, tilt_limited); t_min, t_max

@@ -52,7 +52,12 @@ import math
 from collections.abc import Iterable
 
 from offboard.control.position import (
-    PositionOutput, PositionParams, _compile_zones, _constrain, _invalid_yaw, _row_labels,
+    PositionOutput,
+    PositionParams,
+    _compile_zones,
+    _constrain,
+    _invalid_yaw,
+    _row_labels,
 )
 from offboard.control.types import Reference, VehicleState
 from offboard.geometry import Zone
@@ -69,10 +74,15 @@ _ZERO = (0.0, 0.0, 0.0)
 class ObserverState:
     """The observer's estimates (read-only views for logs and tests)."""
 
-    __slots__ = ("d_hat", "drag", "v_hat", "a_hat")
+    __slots__ = ("a_hat", "d_hat", "drag", "v_hat")
 
-    def __init__(self, d_hat: tuple[float, float, float], drag: float,
-                 v_hat: tuple[float, float, float], a_hat: tuple[float, float, float]) -> None:
+    def __init__(
+        self,
+        d_hat: tuple[float, float, float],
+        drag: float,
+        v_hat: tuple[float, float, float],
+        a_hat: tuple[float, float, float],
+    ) -> None:
         self.d_hat = d_hat
         self.drag = drag
         self.v_hat = v_hat
@@ -109,7 +119,7 @@ class OffsetFreeLaw:
         self._vh = (0.0, 0.0, 0.0)
         self._d = (0.0, 0.0, 0.0)
         self._c = self.params.drag_per_s
-        self._a = (0.0, 0.0, 0.0)        # achieved acceleration (delayed, lag-filtered command)
+        self._a = (0.0, 0.0, 0.0)  # achieved acceleration (delayed, lag-filtered command)
         self._ad_prev: tuple[float, float, float] | None = None
         self._jerk = (0.0, 0.0, 0.0)
         # setpoints sent: hist[0] is the one in force at t - delay, the rest are pending
@@ -190,8 +200,25 @@ class OffsetFreeLaw:
             pd, vd, ad = ref.p_enu_m, ref.v_enu_m_s, ref.a_enu_m_s2
             yaw = ref.yaw_enu_rad
             # one finiteness test for all inputs: a NaN or inf anywhere makes the sum non-finite
-            if not math.isfinite(t + px + py + pz + vx + vy + vz + yaw + pd[0] + pd[1] + pd[2]
-                                 + vd[0] + vd[1] + vd[2] + ad[0] + ad[1] + ad[2]):
+            if not math.isfinite(
+                t
+                + px
+                + py
+                + pz
+                + vx
+                + vy
+                + vz
+                + yaw
+                + pd[0]
+                + pd[1]
+                + pd[2]
+                + vd[0]
+                + vd[1]
+                + vd[2]
+                + ad[0]
+                + ad[1]
+                + ad[2]
+            ):
                 return _invalid_yaw(yaw, p), _ZERO
             return self._step(t, px, py, pz, vx, vy, vz, pd, vd, ad, yaw)
         except (ArithmeticError, TypeError, ValueError, IndexError, AttributeError):
@@ -249,7 +276,12 @@ class OffsetFreeLaw:
                     dz_ = dm if dz_ > dm else (-dm if dz_ < -dm else dz_)
                     self._d = (dx_, dy_, dz_)
                     if self._gamma > 0.0:
-                        c -= self._gamma * (vx * ex + vy * ey + vz * ez) * dt / (1.0 + vx * vx + vy * vy + vz * vz)
+                        c -= (
+                            self._gamma
+                            * (vx * ex + vy * ey + vz * ez)
+                            * dt
+                            / (1.0 + vx * vx + vy * vy + vz * vz)
+                        )
                         cm = self._cmax
                         c = 0.0 if c < 0.0 else (cm if c > cm else c)
                         self._c = c
@@ -304,7 +336,11 @@ class OffsetFreeLaw:
             rpx = pd[0] + vd[0] * s1 + ad[0] * s2 + jx * s3
             rpy = pd[1] + vd[1] * s1 + ad[1] * s2 + jy * s3
             rpz = pd[2] + vd[2] * s1 + ad[2] * s2 + jz * s3
-            rvx, rvy, rvz = vd[0] + ad[0] * s1 + jx * s2, vd[1] + ad[1] * s1 + jy * s2, vd[2] + ad[2] * s1 + jz * s2
+            rvx, rvy, rvz = (
+                vd[0] + ad[0] * s1 + jx * s2,
+                vd[1] + ad[1] * s1 + jy * s2,
+                vd[2] + ad[2] * s1 + jz * s2,
+            )
             rax, ray, raz = ad[0] + jx * s1, ad[1] + jy * s1, ad[2] + jz * s1
         else:
             qx, qy, qz = px, py, pz
@@ -327,8 +363,9 @@ class OffsetFreeLaw:
             ux = rax - Dx - k0 * ex - k1 * evx
             uy = ray - Dy - k0 * ey - k1 * evy
             uz = raz - Dz - k0 * ez - k1 * evz
-        out = _constrain(self.params, self._compiled, self._labels, qx, qy, qz, wx, wy, wz,
-                         ux, uy, uz, yaw, Dx, Dy, Dz)
+        out = _constrain(
+            self.params, self._compiled, self._labels, qx, qy, qz, wx, wy, wz, ux, uy, uz, yaw, Dx, Dy, Dz
+        )
         # ---- 4. remember what was sent (its effect is predicted from now on)
         self._limited = out[7] or out[8]  # thrust_limited, tilt_limited
         u = out[0]

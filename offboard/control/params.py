@@ -21,16 +21,17 @@ def build_dataclass(cls: type[T], data: Any, prefix: str = "") -> T:
     """Construct `cls` from `data`; unknown or missing keys are ConfigErrors naming the key."""
     where = prefix.rstrip(".") or cls.__name__
     if not isinstance(data, Mapping):
-        raise ConfigError(where, f"expected a table of settings, got {type(data).__name__}",
-                          "write it as a TOML table / dict of key = value")
+        raise ConfigError(
+            where,
+            f"expected a table of settings, got {type(data).__name__}",
+            "write it as a TOML table / dict of key = value",
+        )
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
     for key in data:
         if key not in fields:
-            raise ConfigError(f"{prefix}{key}", "unknown key",
-                              "known keys: " + ", ".join(sorted(fields)))
+            raise ConfigError(f"{prefix}{key}", "unknown key", "known keys: " + ", ".join(sorted(fields)))
     for name, f in fields.items():
-        if (name not in data and f.default is dataclasses.MISSING
-                and f.default_factory is dataclasses.MISSING):  # type: ignore[misc]
+        if name not in data and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:  # type: ignore[misc]
             raise ConfigError(f"{prefix}{name}", "missing", "add this key")
     try:
         return cls(**dict(data))
@@ -66,7 +67,7 @@ class ControllerParams:
     preset: str = "custom"
 
     @classmethod
-    def from_dict(cls, data: Any, prefix: str = "") -> "ControllerParams":
+    def from_dict(cls, data: Any, prefix: str = "") -> ControllerParams:
         """From a mapping like a TOML file::
 
             preset = "default"          # or "paper": the starting point
@@ -78,31 +79,35 @@ class ControllerParams:
         Unknown keys (at any level) are a ConfigError naming the dotted key."""
         where = prefix.rstrip(".") or "controller"
         if not isinstance(data, Mapping):
-            raise ConfigError(where, f"expected a table, got {type(data).__name__}",
-                              "write [position] / [attitude] tables")
+            raise ConfigError(
+                where, f"expected a table, got {type(data).__name__}", "write [position] / [attitude] tables"
+            )
         known = ("preset", "position", "attitude")
         for key in data:
             if key not in known:
                 raise ConfigError(f"{prefix}{key}", "unknown key", "known keys: " + ", ".join(known))
         name = data.get("preset", "default")
         if name not in PRESETS:
-            raise ConfigError(f"{prefix}preset", f"{name!r} is not a preset",
-                              "use one of: " + ", ".join(sorted(PRESETS)))
+            raise ConfigError(
+                f"{prefix}preset", f"{name!r} is not a preset", "use one of: " + ", ".join(sorted(PRESETS))
+            )
         base = PRESETS[name]
         pos = _override(base.position, data.get("position", {}), f"{prefix}position.")
         att = _override(base.attitude, data.get("attitude", {}), f"{prefix}attitude.")
-        return cls(pos, att, name if "position" not in data and "attitude" not in data else f"{name}+overrides")
+        return cls(
+            pos, att, name if "position" not in data and "attitude" not in data else f"{name}+overrides"
+        )
 
 
 def _override(base: Any, data: Any, prefix: str) -> Any:
     if not isinstance(data, Mapping):
-        raise ConfigError(prefix.rstrip("."), f"expected a table, got {type(data).__name__}",
-                          "write it as a TOML table")
+        raise ConfigError(
+            prefix.rstrip("."), f"expected a table, got {type(data).__name__}", "write it as a TOML table"
+        )
     current = {f.name: getattr(base, f.name) for f in dataclasses.fields(base) if f.init}
     for key in data:
         if key not in current:
-            raise ConfigError(f"{prefix}{key}", "unknown key",
-                              "known keys: " + ", ".join(sorted(current)))
+            raise ConfigError(f"{prefix}{key}", "unknown key", "known keys: " + ", ".join(sorted(current)))
     current.update(data)
     return build_dataclass(type(base), current, prefix)
 
@@ -125,8 +130,10 @@ def paper_zones():
     """The paper's two spherical no-fly zones (D = 5 m) as `SphereZone`s."""
     from offboard.geometry import SphereZone
 
-    return tuple(SphereZone(c, PAPER_ZONE_RADIUS_M, f"paper_obs{i + 1}")
-                 for i, c in enumerate(PAPER_ZONE_CENTERS_ENU_M))
+    return tuple(
+        SphereZone(c, PAPER_ZONE_RADIUS_M, f"paper_obs{i + 1}")
+        for i, c in enumerate(PAPER_ZONE_CENTERS_ENU_M)
+    )
 
 
 #: The paper's values (section 5): h = 0.1 s, rho = 1.1 s, |tau| <= 0.2 N m, one-step zones.
@@ -144,10 +151,19 @@ PAPER = ControllerParams(
 #: setpoint, 63 % at ~0.17 s and 90 % at ~0.335 s: a first-order lag tau = (0.335 - 0.17) / 1.3
 #: = 0.127 s after a 45 ms dead time).
 DEFAULT = ControllerParams(
-    PositionParams(h_s=0.35, zone_mode="barrier", barrier_omega_rad_s=1.0,
-                   barrier_braking_m_s2=4.0, barrier_omega_max_rad_s=4.0, zone_margin_m=0.2,
-                   lag_tau_s=0.13, delay_s=0.045, observer_bandwidth_rad_s=4.0,
-                   drag_per_s=0.5, drag_adapt=20.0),
+    PositionParams(
+        h_s=0.35,
+        zone_mode="barrier",
+        barrier_omega_rad_s=1.0,
+        barrier_braking_m_s2=4.0,
+        barrier_omega_max_rad_s=4.0,
+        zone_margin_m=0.2,
+        lag_tau_s=0.13,
+        delay_s=0.045,
+        observer_bandwidth_rad_s=4.0,
+        drag_per_s=0.5,
+        drag_adapt=20.0,
+    ),
     AttitudeParams(rho_s=0.2, inertia_kg_m2=DEFAULT_INERTIA_KG_M2, torque_max_nm=PAPER_TORQUE_MAX_NM),
     "default",
 )

@@ -34,12 +34,11 @@ Pure: no clocks, no I/O; time-independent (the reference carries the time).
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import partial
+from typing import NamedTuple
 
 from offboard.control.attitude import positive_float
 from offboard.control.limits import tilt_rows
@@ -49,8 +48,7 @@ from offboard.control.types import Reference, VehicleState
 from offboard.control.zones import ZONE_MODES, zone_row
 from offboard.errors import ConfigError
 from offboard.frames import GRAVITY_M_S2, Quat, Vec3
-from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone
-from offboard.geometry import _polygon_sdf2
+from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone, _polygon_sdf2
 
 _TILT_SLACK_W = 100.0
 _ZONE_SLACK_W = 1000.0
@@ -125,55 +123,87 @@ class PositionParams:
         s(self, "h_s", positive_float(self.h_s, "h_s", "s"))
         th = positive_float(self.hover_thrust_norm, "hover_thrust_norm", "normalized thrust (0..1)")
         if th >= 1.0:
-            raise ConfigError("hover_thrust_norm", f"{th} is not below 1",
-                              "give PX4's MPC_THR_HOVER, e.g. 0.5")
+            raise ConfigError(
+                "hover_thrust_norm", f"{th} is not below 1", "give PX4's MPC_THR_HOVER, e.g. 0.5"
+            )
         s(self, "hover_thrust_norm", th)
         tmin = positive_float(self.thrust_min_norm, "thrust_min_norm", "normalized thrust (0..1)")
         tmax = positive_float(self.thrust_max_norm, "thrust_max_norm", "normalized thrust (0..1)")
         if tmax > 1.0:
             raise ConfigError("thrust_max_norm", f"{tmax} is above 1", "give a value in (0, 1]")
         if not tmin < th < tmax:
-            raise ConfigError("hover_thrust_norm", f"{th} is not between thrust_min_norm = {tmin} "
-                              f"and thrust_max_norm = {tmax}",
-                              "the vehicle must be able to hover inside the thrust range")
+            raise ConfigError(
+                "hover_thrust_norm",
+                f"{th} is not between thrust_min_norm = {tmin} and thrust_max_norm = {tmax}",
+                "the vehicle must be able to hover inside the thrust range",
+            )
         s(self, "thrust_min_norm", tmin)
         s(self, "thrust_max_norm", tmax)
         tilt = positive_float(self.tilt_max_deg, "tilt_max_deg", "deg")
         if tilt >= 90.0:
-            raise ConfigError("tilt_max_deg", f"{tilt} is not below 90", "give a tilt in (0, 90) deg, e.g. 45")
+            raise ConfigError(
+                "tilt_max_deg", f"{tilt} is not below 90", "give a tilt in (0, 90) deg, e.g. 45"
+            )
         s(self, "tilt_max_deg", tilt)
         if self.zone_mode not in ZONE_MODES:
-            raise ConfigError("zone_mode", f"{self.zone_mode!r} is not a zone mode",
-                              "use one of: " + ", ".join(ZONE_MODES))
-        s(self, "barrier_omega_rad_s", positive_float(self.barrier_omega_rad_s, "barrier_omega_rad_s", "rad/s"))
+            raise ConfigError(
+                "zone_mode", f"{self.zone_mode!r} is not a zone mode", "use one of: " + ", ".join(ZONE_MODES)
+            )
+        s(
+            self,
+            "barrier_omega_rad_s",
+            positive_float(self.barrier_omega_rad_s, "barrier_omega_rad_s", "rad/s"),
+        )
         try:
             margin = float(self.zone_margin_m)
         except (TypeError, ValueError):
-            raise ConfigError("zone_margin_m", f"{self.zone_margin_m!r} is not a number", "give metres >= 0") from None
+            raise ConfigError(
+                "zone_margin_m", f"{self.zone_margin_m!r} is not a number", "give metres >= 0"
+            ) from None
         if not (math.isfinite(margin) and margin >= 0.0):
             raise ConfigError("zone_margin_m", f"{margin} is not a finite number >= 0", "give metres >= 0")
         s(self, "zone_margin_m", margin)
-        if not (isinstance(self.tilt_facets, int) and not isinstance(self.tilt_facets, bool)
-                and 4 <= self.tilt_facets <= 64):
-            raise ConfigError("tilt_facets", f"{self.tilt_facets!r} is not an integer in 4..64",
-                              "give e.g. 8")
-        for name, unit in (("barrier_braking_m_s2", "m/s^2"), ("lag_tau_s", "s"), ("delay_s", "s"),
-                           ("observer_bandwidth_rad_s", "rad/s"), ("drag_per_s", "1/s"),
-                           ("drag_adapt", "1/m^2")):
+        if not (
+            isinstance(self.tilt_facets, int)
+            and not isinstance(self.tilt_facets, bool)
+            and 4 <= self.tilt_facets <= 64
+        ):
+            raise ConfigError(
+                "tilt_facets", f"{self.tilt_facets!r} is not an integer in 4..64", "give e.g. 8"
+            )
+        for name, unit in (
+            ("barrier_braking_m_s2", "m/s^2"),
+            ("lag_tau_s", "s"),
+            ("delay_s", "s"),
+            ("observer_bandwidth_rad_s", "rad/s"),
+            ("drag_per_s", "1/s"),
+            ("drag_adapt", "1/m^2"),
+        ):
             s(self, name, _nonneg(getattr(self, name), name, unit))
-        for name, unit in (("barrier_omega_max_rad_s", "rad/s"), ("disturbance_max_m_s2", "m/s^2"),
-                           ("drag_max_per_s", "1/s")):
+        for name, unit in (
+            ("barrier_omega_max_rad_s", "rad/s"),
+            ("disturbance_max_m_s2", "m/s^2"),
+            ("drag_max_per_s", "1/s"),
+        ):
             s(self, name, positive_float(getattr(self, name), name, unit))
         if self.barrier_omega_max_rad_s < self.barrier_omega_rad_s:
-            raise ConfigError("barrier_omega_max_rad_s", f"{self.barrier_omega_max_rad_s} is below "
-                              f"barrier_omega_rad_s = {self.barrier_omega_rad_s}",
-                              "the fastest rate must be at least the base rate")
+            raise ConfigError(
+                "barrier_omega_max_rad_s",
+                f"{self.barrier_omega_max_rad_s} is below barrier_omega_rad_s = {self.barrier_omega_rad_s}",
+                "the fastest rate must be at least the base rate",
+            )
         if self.drag_per_s > self.drag_max_per_s:
-            raise ConfigError("drag_per_s", f"{self.drag_per_s} is above drag_max_per_s = "
-                              f"{self.drag_max_per_s}", "raise drag_max_per_s or lower drag_per_s")
+            raise ConfigError(
+                "drag_per_s",
+                f"{self.drag_per_s} is above drag_max_per_s = {self.drag_max_per_s}",
+                "raise drag_max_per_s or lower drag_per_s",
+            )
         if self.delay_s > 0.5:
-            raise ConfigError("delay_s", f"{self.delay_s} s is not a control-loop delay",
-                              "give the telemetry-to-actuation delay in seconds, e.g. 0.05")
+            raise ConfigError(
+                "delay_s",
+                f"{self.delay_s} s is not a control-loop delay",
+                "give the telemetry-to-actuation delay in seconds, e.g. 0.05",
+            )
         s(self, "_barrier_brake", math.e * self.barrier_braking_m_s2)
         g = GRAVITY_M_S2
         s(self, "_t_min", g * tmin / th)
@@ -256,11 +286,21 @@ def _compile_zones(zones: Sequence[Zone], params: PositionParams) -> tuple[tuple
             out.append((0, label, ox, oy, oz, zone.radius_m, D, D * D))
         elif type(zone) is CylinderZone:
             cx, cy = zone.center_enu_m
-            out.append((1, label, cx, cy, zone.radius_m, 0.5 * (zone.z_min_m + zone.z_max_m),
-                        0.5 * (zone.z_max_m - zone.z_min_m)))
+            out.append(
+                (
+                    1,
+                    label,
+                    cx,
+                    cy,
+                    zone.radius_m,
+                    0.5 * (zone.z_min_m + zone.z_max_m),
+                    0.5 * (zone.z_max_m - zone.z_min_m),
+                )
+            )
         elif type(zone) is PolygonZone:
-            out.append((2, label, zone, 0.5 * (zone.z_min_m + zone.z_max_m),
-                        0.5 * (zone.z_max_m - zone.z_min_m)))
+            out.append(
+                (2, label, zone, 0.5 * (zone.z_min_m + zone.z_max_m), 0.5 * (zone.z_max_m - zone.z_min_m))
+            )
         else:
             raise TypeError(f"not a zone: {zone!r}")
     return tuple(out)
@@ -272,7 +312,7 @@ class PositionLaw:
     labels computed here instead of at every step (the daemon's and the simulations' path).
     Stateless between steps (no warm start): every step is a pure function of its input."""
 
-    __slots__ = ("params", "zones", "step")
+    __slots__ = ("params", "step", "zones")
 
     def __init__(self, params: PositionParams, zones: Sequence[Zone] = ()) -> None:
         self.params = params
@@ -281,7 +321,8 @@ class PositionLaw:
         #: step(state, ref) -> PositionOutput: one step of the outer law (see `position_step`),
         #: never raises; a partial, so that a call costs one Python frame
         self.step: Callable[[VehicleState, Reference], PositionOutput] = partial(
-            _position_step, params, compiled, _row_labels(compiled, params))
+            _position_step, params, compiled, _row_labels(compiled, params)
+        )
 
 
 def _row_labels(compiled: tuple[tuple, ...], params: PositionParams) -> tuple[str, ...]:
@@ -289,8 +330,9 @@ def _row_labels(compiled: tuple[tuple, ...], params: PositionParams) -> tuple[st
     return tuple(c[1] for c in compiled) + ("thrust_min",) + ("tilt",) * params.tilt_facets
 
 
-def position_step(state: VehicleState, ref: Reference, params: PositionParams,
-                  zones: Sequence[Zone] = ()) -> PositionOutput:
+def position_step(
+    state: VehicleState, ref: Reference, params: PositionParams, zones: Sequence[Zone] = ()
+) -> PositionOutput:
     """One step of the outer law: u* (eq. 20), limits and zones projected exactly, and the
     attitude/thrust setpoint. Never raises. (Loops that keep the same params and zones use
     `PositionLaw`, which prepares the zone constants once.)"""
@@ -310,14 +352,23 @@ def _invalid_yaw(yaw: object, params: PositionParams) -> PositionOutput:
     """Level hover at the hover thrust, heading `yaw` if usable: the answer to bad input."""
     yaw = yaw if isinstance(yaw, float) and math.isfinite(yaw) else 0.0
     g = GRAVITY_M_S2
-    return PositionOutput((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, g),
-                          attitude_from_thrust(0.0, 0.0, g, yaw), params.hover_thrust_norm,
-                          valid=False)
+    return PositionOutput(
+        (0.0, 0.0, 0.0),
+        (0.0, 0.0, 0.0),
+        (0.0, 0.0, g),
+        attitude_from_thrust(0.0, 0.0, g, yaw),
+        params.hover_thrust_norm,
+        valid=False,
+    )
 
 
-def _position_step(params: PositionParams, compiled: tuple[tuple, ...],
-                   row_labels: tuple[str, ...], state: VehicleState, ref: Reference
-                   ) -> PositionOutput:
+def _position_step(
+    params: PositionParams,
+    compiled: tuple[tuple, ...],
+    row_labels: tuple[str, ...],
+    state: VehicleState,
+    ref: Reference,
+) -> PositionOutput:
     """The outer step on prepared zones (`PositionLaw.step` is this function with the first
     three arguments bound). Never raises: bad input gives `_invalid`'s hover command."""
     try:
@@ -333,16 +384,31 @@ def _position_step(params: PositionParams, compiled: tuple[tuple, ...],
         yaw = ref.yaw_enu_rad
         if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(uz) and math.isfinite(yaw)):
             return _invalid(ref, params)
-        return _constrain(params, compiled, row_labels, px, py, pz, vx, vy, vz, ux, uy, uz, yaw,
-                          0.0, 0.0, 0.0)
+        return _constrain(
+            params, compiled, row_labels, px, py, pz, vx, vy, vz, ux, uy, uz, yaw, 0.0, 0.0, 0.0
+        )
     except (ArithmeticError, TypeError, ValueError, IndexError, AttributeError):
         return _invalid(ref, params)
 
 
-def _constrain(params: PositionParams, compiled: tuple[tuple, ...], row_labels: tuple[str, ...],
-               px: float, py: float, pz: float, vx: float, vy: float, vz: float,
-               ux: float, uy: float, uz: float, yaw: float,
-               dx: float, dy: float, dz: float) -> PositionOutput:
+def _constrain(
+    params: PositionParams,
+    compiled: tuple[tuple, ...],
+    row_labels: tuple[str, ...],
+    px: float,
+    py: float,
+    pz: float,
+    vx: float,
+    vy: float,
+    vz: float,
+    ux: float,
+    uy: float,
+    uz: float,
+    yaw: float,
+    dx: float,
+    dy: float,
+    dz: float,
+) -> PositionOutput:
     """Limits and zones applied to the demand u* = (ux, uy, uz) at position p and velocity v,
     exactly (see the module docstring), and the attitude/thrust setpoint.
 
@@ -475,8 +541,7 @@ def _constrain(params: PositionParams, compiled: tuple[tuple, ...], row_labels: 
                     w2 = omega * omega
                 b = -2.0 * omega * nv - w2 * (dd - margin)
             else:  # one_step mode
-                nx, ny, nz, b, d = zone_row(c[2], (px, py, pz), (vx, vy, vz), "one_step", h, omega,
-                                            margin)
+                nx, ny, nz, b, d = zone_row(c[2], (px, py, pz), (vx, vy, vz), "one_step", h, omega, margin)
                 dd = d + margin
             b -= nx * dx + ny * dy + nz * dz  # the known acceleration d acts on the vehicle too
             s = nx * sx + ny * sy + nz * sz - b
@@ -496,9 +561,25 @@ def _constrain(params: PositionParams, compiled: tuple[tuple, ...], row_labels: 
             tx, ty, tz = sx, sy, sz + g
             q = attitude_from_thrust(tx, ty, tz, yaw)
             t_norm = params.hover_thrust_norm * math.sqrt(tx * tx + ty * ty + tz * tz) / g
-            return _new_output(PositionOutput, (x, demand, (tx, ty, tz), q, t_norm, (), (),
-                                                thrust_limited, tilt_limited, False, False, 0.0,
-                                                clearance, True))
+            return _new_output(
+                PositionOutput,
+                (
+                    x,
+                    demand,
+                    (tx, ty, tz),
+                    q,
+                    t_norm,
+                    (),
+                    (),
+                    thrust_limited,
+                    tilt_limited,
+                    False,
+                    False,
+                    0.0,
+                    clearance,
+                    True,
+                ),
+            )
 
         # 3. one zone row violated most: the dual method's first step puts u on that row,
         # x = u_sat + t n (t = -slack / |n|^2 > 0, the multiplier). If x meets every other row and
@@ -533,9 +614,25 @@ def _constrain(params: PositionParams, compiled: tuple[tuple, ...], row_labels: 
             tx, ty = x0, x1
             q = attitude_from_thrust(tx, ty, tz, yaw)
             t_norm = params.hover_thrust_norm * math.sqrt(tx * tx + ty * ty + tz * tz) / g
-            return _new_output(PositionOutput, (x, demand, (tx, ty, tz), q, t_norm,
-                                                (row_labels[iworst],), (t,), thrust_limited,
-                                                tilt_limited, False, False, 0.0, clearance, True))
+            return _new_output(
+                PositionOutput,
+                (
+                    x,
+                    demand,
+                    (tx, ty, tz),
+                    q,
+                    t_norm,
+                    (row_labels[iworst],),
+                    (t,),
+                    thrust_limited,
+                    tilt_limited,
+                    False,
+                    False,
+                    0.0,
+                    clearance,
+                    True,
+                ),
+            )
 
         # 4. the general exact projection
         ra += params._limit_a
@@ -624,8 +721,24 @@ def _constrain(params: PositionParams, compiled: tuple[tuple, ...], row_labels: 
         tx, ty, tz = u[0], u[1], u[2] + g
         q = attitude_from_thrust(tx, ty, tz, yaw)
         t_norm = params.hover_thrust_norm * math.sqrt(tx * tx + ty * ty + tz * tz) / g
-        return _new_output(PositionOutput, (u, demand, (tx, ty, tz), q, t_norm, labels, mults,
-                                            thrust_limited, tilt_limited, tilt_relaxed, infeasible,
-                                            zone_slack, clearance, True))
+        return _new_output(
+            PositionOutput,
+            (
+                u,
+                demand,
+                (tx, ty, tz),
+                q,
+                t_norm,
+                labels,
+                mults,
+                thrust_limited,
+                tilt_limited,
+                tilt_relaxed,
+                infeasible,
+                zone_slack,
+                clearance,
+                True,
+            ),
+        )
     except (ArithmeticError, TypeError, ValueError, IndexError, AttributeError):
         return _invalid_yaw(yaw, params)

@@ -23,11 +23,9 @@ constraint violation); the solver does not normalise them.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import math
 from collections.abc import Sequence
-
+from typing import NamedTuple
 
 #: feasibility tolerance on a_i^T x - b_i (units of x)
 FEAS_TOL = 1e-9
@@ -77,8 +75,7 @@ def _solve_gram(cols: list[Sequence[float]], v: Sequence[float], n: int) -> list
             g[j][i] = s
     if q == 2:
         det = g[0][0] * g[1][1] - g[0][1] * g[0][1]
-        return [(rhs[0] * g[1][1] - g[0][1] * rhs[1]) / det,
-                (g[0][0] * rhs[1] - g[0][1] * rhs[0]) / det]
+        return [(rhs[0] * g[1][1] - g[0][1] * rhs[1]) / det, (g[0][0] * rhs[1] - g[0][1] * rhs[0]) / det]
     # Gaussian elimination with partial pivoting (q <= 5)
     for c in range(q):
         piv = max(range(c, q), key=lambda i: abs(g[i][c]))
@@ -103,10 +100,17 @@ def _solve_gram(cols: list[Sequence[float]], v: Sequence[float], n: int) -> list
     return out
 
 
-def project(x0: Sequence[float], rows_a: Sequence[Sequence[float]], rows_b: Sequence[float],
-            ball_c: Sequence[float] | None = None, ball_r: float = math.inf,
-            max_cuts: int = 4, max_iter: int = 60, exact_ball: bool = True,
-            lazy_cone: tuple[int, float, float] | None = None) -> QPResult:
+def project(
+    x0: Sequence[float],
+    rows_a: Sequence[Sequence[float]],
+    rows_b: Sequence[float],
+    ball_c: Sequence[float] | None = None,
+    ball_r: float = math.inf,
+    max_cuts: int = 4,
+    max_iter: int = 60,
+    exact_ball: bool = True,
+    lazy_cone: tuple[int, float, float] | None = None,
+) -> QPResult:
     """Project x0 onto {x : a_i^T x >= b_i} (and the ball |x[:3] + ball_c| <= ball_r).
 
     With `exact_ball=False` a solution still outside the ball after `max_cuts` cuts is brought
@@ -127,17 +131,42 @@ def project(x0: Sequence[float], rows_a: Sequence[Sequence[float]], rows_b: Sequ
             k, lc, lg = len(rows_a), 0.0, 0.0
         else:
             k, lc, lg = lazy_cone
-        return project3(float(x0[0]), float(x0[1]), float(x0[2]), list(rows_a), list(rows_b),
-                        k, lc, lg, ball_c, ball_r, max_cuts, max_iter, exact_ball)
+        return project3(
+            float(x0[0]),
+            float(x0[1]),
+            float(x0[2]),
+            list(rows_a),
+            list(rows_b),
+            k,
+            lc,
+            lg,
+            ball_c,
+            ball_r,
+            max_cuts,
+            max_iter,
+            exact_ball,
+        )
     return _project_n(x0, rows_a, rows_b, ball_c, ball_r, max_cuts, max_iter, exact_ball)
 
 
 _new_result = tuple.__new__
 
 
-def project3(x: float, y: float, z: float, A: list, B: list, k: int, lazy_c: float,
-             lazy_g: float, ball_c: Sequence[float] | None, ball_r: float, max_cuts: int = 4,
-             max_iter: int = 60, exact_ball: bool = True) -> QPResult:
+def project3(
+    x: float,
+    y: float,
+    z: float,
+    A: list,
+    B: list,
+    k: int,
+    lazy_c: float,
+    lazy_g: float,
+    ball_c: Sequence[float] | None,
+    ball_r: float,
+    max_cuts: int = 4,
+    max_iter: int = 60,
+    exact_ball: bool = True,
+) -> QPResult:
     """`project` for 3 variables, unrolled (the outer loop's hot path): the same Goldfarb-Idnani
     dual active-set method, with the active set of at most 3 rows solved in closed form (1 row:
     scalar; 2 rows: 2x2 normal equations; 3 rows: the inverse by cross products, primal
@@ -205,8 +234,7 @@ def project3(x: float, y: float, z: float, A: list, B: list, k: int, lazy_c: flo
                 if s < worst_v:
                     worst_v = s
             if worst_v < -1e-7:
-                return _new_result(QPResult, ((x, y, z), tuple(active), tuple(lam), False,
-                                              iterations, False))
+                return _new_result(QPResult, ((x, y, z), tuple(active), tuple(lam), False, iterations, False))
             break
         a0, a1, a2 = A[p]
         bp = B[p]
@@ -250,10 +278,14 @@ def project3(x: float, y: float, z: float, A: list, B: list, k: int, lazy_c: flo
                     # dependent active normals (they span a plane only): the 3-variable dual
                     # step is undefined; report infeasible so the caller's slack stage (an
                     # extra variable, always well posed) solves it
-                    return _new_result(QPResult, ((x, y, z), tuple(active), tuple(lam), False,
-                                                  iterations, False))
-                r = ((a0 * u0 + a1 * u1 + a2 * u2) / det, (a0 * v0 + a1 * v1 + a2 * v2) / det,
-                     (a0 * t0 + a1 * t1_ + a2 * t2_) / det)
+                    return _new_result(
+                        QPResult, ((x, y, z), tuple(active), tuple(lam), False, iterations, False)
+                    )
+                r = (
+                    (a0 * u0 + a1 * u1 + a2 * u2) / det,
+                    (a0 * v0 + a1 * v1 + a2 * v2) / det,
+                    (a0 * t0 + a1 * t1_ + a2 * t2_) / det,
+                )
                 w0 = w1 = w2 = 0.0
             wa = w0 * a0 + w1 * a1 + w2 * a2
             s_p = a0 * x + a1 * y + a2 * z - bp
@@ -268,8 +300,7 @@ def project3(x: float, y: float, z: float, A: list, B: list, k: int, lazy_c: flo
                         t2 = t
                         kdrop = idx
             if t1 == math.inf and t2 == math.inf:
-                return _new_result(QPResult, ((x, y, z), tuple(active), tuple(lam), False,
-                                              iterations, False))
+                return _new_result(QPResult, ((x, y, z), tuple(active), tuple(lam), False, iterations, False))
             t = t1 if t1 <= t2 else t2
             if t1 != math.inf:
                 x += t * w0
@@ -295,19 +326,21 @@ def project3(x: float, y: float, z: float, A: list, B: list, k: int, lazy_c: flo
             hxy = math.hypot(tx, ty)
             f = math.sqrt(max(ball_r * ball_r - tz * tz, 0.0)) / hxy if hxy > 0.0 else 0.0
             lam_out = tuple(v if v > 0.0 else 0.0 for v in lam)
-            return _new_result(QPResult, ((tx * f - bcx, ty * f - bcy, tz - bcz), tuple(active),
-                                          lam_out, True, iterations, True))
+            return _new_result(
+                QPResult,
+                ((tx * f - bcx, ty * f - bcy, tz - bcz), tuple(active), lam_out, True, iterations, True),
+            )
         for i in active:
             if i >= m0:  # a tangent cut is active: put the point on the sphere itself
-                x, y, z = _polish_on_ball((x0, y0, z0), (x, y, z), A, B, active, m0,
-                                          (bcx, bcy, bcz), ball_r)
+                x, y, z = _polish_on_ball((x0, y0, z0), (x, y, z), A, B, active, m0, (bcx, bcy, bcz), ball_r)
                 break
     lam_out = tuple(v if v > 0.0 else 0.0 for v in lam)
     return _new_result(QPResult, ((x, y, z), tuple(active), lam_out, True, iterations, False))
 
 
-def _polish_on_ball(x0: tuple, x: tuple, A: list, B: list, active: list, m0: int,
-                    c: tuple, r: float) -> tuple:
+def _polish_on_ball(
+    x0: tuple, x: tuple, A: list, B: list, active: list, m0: int, c: tuple, r: float
+) -> tuple:
     """The exact projection for the final active set when a ball cut is in it.
 
     Tangent cuts are an outer approximation: the dual loop stops once x is within
@@ -384,9 +417,16 @@ def _polish_on_ball(x0: tuple, x: tuple, A: list, B: list, active: list, m0: int
     return cand
 
 
-def _project_n(x0: Sequence[float], rows_a: Sequence[Sequence[float]], rows_b: Sequence[float],
-               ball_c: Sequence[float] | None, ball_r: float, max_cuts: int, max_iter: int,
-               exact_ball: bool) -> QPResult:
+def _project_n(
+    x0: Sequence[float],
+    rows_a: Sequence[Sequence[float]],
+    rows_b: Sequence[float],
+    ball_c: Sequence[float] | None,
+    ball_r: float,
+    max_cuts: int,
+    max_iter: int,
+    exact_ball: bool,
+) -> QPResult:
     """`project` for any number of variables (the fallback stages use 4 and 5)."""
     n = len(x0)
     x = [float(v) for v in x0]
@@ -494,8 +534,14 @@ def _project_n(x0: Sequence[float], rows_a: Sequence[Sequence[float]], rows_b: S
     return QPResult(tuple(x), tuple(active), lam_out, True, iterations)
 
 
-def _ball_search(x0: Sequence[float], rows_a: Sequence[Sequence[float]], rows_b: Sequence[float],
-                 c: Sequence[float], R: float, max_iter: int) -> QPResult:
+def _ball_search(
+    x0: Sequence[float],
+    rows_a: Sequence[Sequence[float]],
+    rows_b: Sequence[float],
+    c: Sequence[float],
+    R: float,
+    max_iter: int,
+) -> QPResult:
     """Exact solution when the ball is active and the cuts have not converged: for a ball
     multiplier mu >= 0, x(mu) = argmin 1/2|x - x0|^2 + mu/2 |x[:3] + c|^2 over the polyhedron
     is a projection in the scaled variable y = D x, D = diag(sqrt(1+mu) I3, I); |x(mu)[:3] + c|
@@ -518,11 +564,11 @@ def _ball_search(x0: Sequence[float], rows_a: Sequence[Sequence[float]], rows_b:
         return x, r, dist - R
 
     lo, hi = 0.0, 1.0
-    x_lo, r_lo, f_lo = solve(lo)
+    _x_lo, _r_lo, f_lo = solve(lo)
     x_hi, r_hi, f_hi = solve(hi)
     doublings = 0
     while f_hi > 0.0 and doublings < 40:
-        lo, x_lo, r_lo, f_lo = hi, x_hi, r_hi, f_hi
+        lo, f_lo = hi, f_hi
         hi *= 4.0
         x_hi, r_hi, f_hi = solve(hi)
         doublings += 1
@@ -554,5 +600,6 @@ def _ball_search(x0: Sequence[float], rows_a: Sequence[Sequence[float]], rows_b:
         a = rows_a[j]
         na = math.sqrt(sum((a[k] / s if k < 3 else a[k]) ** 2 for k in range(n)))
         lams.append(lam_y / na)
-    return QPResult(tuple(x), tuple(r.active) + (m0,), tuple(lams) + (mu * R,), r.feasible,
-                    r.iterations, False)
+    return QPResult(
+        tuple(x), tuple(r.active) + (m0,), tuple(lams) + (mu * R,), r.feasible, r.iterations, False
+    )

@@ -39,9 +39,15 @@ ZONE_MODES = ("barrier", "one_step")
 _TINY = 1e-9
 
 
-def zone_row(zone: Zone, p: tuple[float, float, float], v: tuple[float, float, float],
-             mode: str, h_s: float, omega: float, margin_m: float
-             ) -> tuple[float, float, float, float, float]:
+def zone_row(
+    zone: Zone,
+    p: tuple[float, float, float],
+    v: tuple[float, float, float],
+    mode: str,
+    h_s: float,
+    omega: float,
+    margin_m: float,
+) -> tuple[float, float, float, float, float]:
     """(nx, ny, nz, b, d_m) for one zone: n^T u >= b, and the zone's current signed distance d_m
     (at p, including the margin)."""
     px, py, pz = p
@@ -76,4 +82,4 @@ def zone_row(zone: Zone, p: tuple[float, float, float], v: tuple[float, float, f
     return nx, ny, nz, b, d
 
 
-__all__ = ["ZONE_MODES", "zone_row", "SphereZone", "CylinderZone", "PolygonZone"]
+__all__ = ["ZONE_MODES", "CylinderZone", "PolygonZone", "SphereZone", "zone_row"]

@@ -14,5 +14,4 @@ from offboard.daemon.core import Daemon, DaemonOptions, Result, Stats
 from offboard.daemon.plan import FlightPlan, TakeoffSettings
 from offboard.daemon.runner import run_mission
 
-__all__ = ["Daemon", "DaemonOptions", "FlightPlan", "Result", "Stats", "TakeoffSettings",
-           "run_mission"]
+__all__ = ["Daemon", "DaemonOptions", "FlightPlan", "Result", "Stats", "TakeoffSettings", "run_mission"]

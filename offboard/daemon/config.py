@@ -6,7 +6,7 @@
     h_s = 0.8
     hover_thrust_norm = 0.5 # used when the autopilot's MPC_THR_HOVER cannot be read
 
-    [failsafe]              # offboard.supervisor.SupervisorConfig
+    [failsafe]              # offboard.daemon.supervisor.SupervisorConfig
     telemetry_timeout_s = 0.5
     battery_min_percent = 20.0
     battery_action = "land" # land | return | hold | none
@@ -30,8 +30,8 @@ from typing import Any
 
 from offboard.control.params import ControllerParams, build_dataclass
 from offboard.daemon.plan import TakeoffSettings
+from offboard.daemon.supervisor import SupervisorConfig
 from offboard.errors import ConfigError
-from offboard.supervisor import SupervisorConfig
 
 _CONTROL_KEYS = ("preset", "position", "attitude")
 _TABLES = ("controller", "failsafe", "takeoff")
@@ -50,14 +50,21 @@ def run_config_from_dict(data: Mapping[str, Any], source: str = "config") -> Run
     flat_control = {k: data[k] for k in _CONTROL_KEYS if k in data}
     for key in data:
         if key not in _TABLES and key not in _CONTROL_KEYS:
-            raise ConfigError(f"{source}: {key}", "unknown key",
-                              "known keys: " + ", ".join(_TABLES + _CONTROL_KEYS))
+            raise ConfigError(
+                f"{source}: {key}", "unknown key", "known keys: " + ", ".join(_TABLES + _CONTROL_KEYS)
+            )
     if flat_control and "controller" in data:
-        raise ConfigError(f"{source}: controller", "given twice (a [controller] table and "
-                          "top-level " + ", ".join(flat_control) + ")", "keep one of them")
+        raise ConfigError(
+            f"{source}: controller",
+            "given twice (a [controller] table and top-level " + ", ".join(flat_control) + ")",
+            "keep one of them",
+        )
     control_data = data.get("controller", flat_control or None)
-    controller = (ControllerParams.from_dict(control_data, f"{source}: controller.")
-                  if control_data is not None else None)
+    controller = (
+        ControllerParams.from_dict(control_data, f"{source}: controller.")
+        if control_data is not None
+        else None
+    )
     failsafe = build_dataclass(SupervisorConfig, data.get("failsafe", {}), f"{source}: failsafe.")
     takeoff = build_dataclass(TakeoffSettings, data.get("takeoff", {}), f"{source}: takeoff.")
     return RunConfig(controller, failsafe, takeoff)
@@ -68,8 +75,7 @@ def load_run_config(path: str | Path) -> RunConfig:
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
     except OSError as exc:
-        raise ConfigError(str(path), f"cannot be read: {exc.strerror}",
-                          "check the --config path") from None
+        raise ConfigError(str(path), f"cannot be read: {exc.strerror}", "check the --config path") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(str(path), f"is not valid TOML: {exc}", "fix the syntax") from None
     return run_config_from_dict(data, str(path))

@@ -16,8 +16,9 @@ from offboard.control.params import DEFAULT, ControllerParams
 from offboard.control.position import PositionParams
 
 
-def position_params_with_autopilot(params: ControllerParams | PositionParams | None,
-                                   autopilot: dict[str, float]) -> tuple[PositionParams, list[str]]:
+def position_params_with_autopilot(
+    params: ControllerParams | PositionParams | None, autopilot: dict[str, float]
+) -> tuple[PositionParams, list[str]]:
     """The position-loop parameters to fly with, and a line per autopilot value applied or not."""
     if params is None:
         params = DEFAULT
@@ -30,9 +31,11 @@ def position_params_with_autopilot(params: ControllerParams | PositionParams | N
             changes["hover_thrust_norm"] = float(hover)
             notes.append(f"hover thrust {hover:g} from MPC_THR_HOVER")
         else:
-            notes.append(f"MPC_THR_HOVER = {hover:g} is outside the thrust range "
-                         f"({pos.thrust_min_norm:g}, {pos.thrust_max_norm:g}); keeping "
-                         f"{pos.hover_thrust_norm:g}")
+            notes.append(
+                f"MPC_THR_HOVER = {hover:g} is outside the thrust range "
+                f"({pos.thrust_min_norm:g}, {pos.thrust_max_norm:g}); keeping "
+                f"{pos.hover_thrust_norm:g}"
+            )
     tilt = autopilot.get("MPC_TILTMAX_AIR")
     if tilt is not None:
         if math.isfinite(tilt) and 0.0 < tilt < 90.0 and tilt < pos.tilt_max_deg:
@@ -45,8 +48,8 @@ def position_params_with_autopilot(params: ControllerParams | PositionParams | N
     return pos, notes
 
 
-def build_predictive_controller(params: ControllerParams | PositionParams | None,
-                                autopilot: dict[str, float], mission: Any
-                                ) -> tuple[PredictiveController, list[str]]:
+def build_predictive_controller(
+    params: ControllerParams | PositionParams | None, autopilot: dict[str, float], mission: Any
+) -> tuple[PredictiveController, list[str]]:
     pos, notes = position_params_with_autopilot(params, autopilot)
     return PredictiveController(pos, getattr(mission, "zones", ())), notes

@@ -24,8 +24,9 @@ def run_controller_factory(name: str, controller_params: Any, zones: tuple):
     if name == "predictive":
         return None
     if name != "nmpc":
-        raise ConfigError("--controller", f"unknown controller {name!r}",
-                          "choose from " + ", ".join(RUN_CONTROLLERS))
+        raise ConfigError(
+            "--controller", f"unknown controller {name!r}", "choose from " + ", ".join(RUN_CONTROLLERS)
+        )
     from offboard.control.baselines.nmpc import NMPCController, NMPCParams, require_casadi
     from offboard.daemon.control import position_params_with_autopilot
 
@@ -45,10 +46,11 @@ def control_rate_line(result: Any, telemetry_rate_hz: float) -> str:
     if not st.n:
         return "controller: no control steps"
     sustain = 1e6 / st.p50_us if st.p50_us > 0 else math.inf
-    line = (f"controller step p50 {st.p50_us:.0f} us p99 {st.p99_us:.0f} us (sustains "
-            f"~{sustain:.0f} Hz)")
+    line = f"controller step p50 {st.p50_us:.0f} us p99 {st.p99_us:.0f} us (sustains ~{sustain:.0f} Hz)"
     if result.flight_time_s > 0 and result.setpoints_sent:
         achieved = min(st.n, result.setpoints_sent) / result.flight_time_s
-        line += (f", achieved {achieved:.0f} Hz over the {result.flight_time_s:.1f} s flight "
-                 f"(telemetry asked at {telemetry_rate_hz:g} Hz)")
+        line += (
+            f", achieved {achieved:.0f} Hz over the {result.flight_time_s:.1f} s flight "
+            f"(telemetry asked at {telemetry_rate_hz:g} Hz)"
+        )
     return line

@@ -25,15 +25,16 @@ from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from offboard import frames
 from offboard.control.interface import PredictiveController
 from offboard.control.types import Reference, VehicleState
 from offboard.daemon.fence_update import fence_change
+from offboard.daemon.flightlog import EventLog, FlightLog, StatusLine, StepRecord
 from offboard.daemon.plan import FlightPlan, TakeoffSettings
+from offboard.daemon.supervisor import Failsafe, Supervisor, SupervisorConfig
 from offboard.errors import HeartbeatTimeout
-from offboard.flightlog import EventLog, FlightLog, StatusLine, StepRecord
 from offboard.link import messages, px4
 from offboard.link.messages import MAVLinkMessage
 from offboard.link.mission_protocol import MissionTransferConfig, TransferResult, current_plan_ids
@@ -41,7 +42,6 @@ from offboard.link.plan_watch import PlanWatcher
 from offboard.link.protocol import ExitReason, OffboardProtocol, Phase, ProtocolConfig, VehicleStatus
 from offboard.link.telemetry import TelemetryDecoder
 from offboard.link.transport import Link
-from offboard.supervisor import Failsafe, Supervisor, SupervisorConfig
 
 #: Parameters read from the autopilot, and what each one sets.
 AUTOPILOT_PARAMS = ("MPC_THR_HOVER", "MPC_TILTMAX_AIR", "COM_OF_LOSS_T")
@@ -55,8 +55,14 @@ HANDLED_MESSAGE_IDS = frozenset({0, 1, 22, 31, 32, 77, 147, 253, 331})
 #: ... and, when the plan came from the autopilot (live fence updates): MISSION_CURRENT and the
 #: mission-protocol messages of a fence download
 PLAN_MESSAGE_IDS = frozenset({42, 44, 73, 39, 51, 40, 47})
-PLAN_MESSAGES = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_INT",
-                 "MISSION_REQUEST", "MISSION_ACK")
+PLAN_MESSAGES = (
+    "MISSION_COUNT",
+    "MISSION_ITEM_INT",
+    "MISSION_ITEM",
+    "MISSION_REQUEST_INT",
+    "MISSION_REQUEST",
+    "MISSION_ACK",
+)
 
 #: latency / processing / controller-step statistics are over the last this many steps (a
 #: bounded window, so memory stays flat on long flights: ~17 min at 100 Hz)
@@ -144,16 +150,20 @@ class Result:
     link_rejected: dict[str, int] = field(default_factory=dict)
 
 
-def _control_fields(out: Any) -> tuple[Any, tuple[float, float, float], tuple[str, ...],
-                                        float, bool]:
+def _control_fields(out: Any) -> tuple[Any, tuple[float, float, float], tuple[str, ...], float, bool]:
     """(AttitudeTarget, u_enu_m_s2, active constraint labels, clearance_m, infeasible) of a
     `ControlOutput` (offboard.control.interface). An output flagged invalid is an error."""
     diag = out.diagnostics
     if not diag.valid:
         raise ValueError("the controller reported unusable input (diagnostics.valid = False)")
     u = out.accel_enu_m_s2
-    return (out.target, (float(u[0]), float(u[1]), float(u[2])),
-            tuple(diag.active_constraints), float(diag.clearance_m), bool(diag.infeasible))
+    return (
+        out.target,
+        (float(u[0]), float(u[1]), float(u[2])),
+        tuple(diag.active_constraints),
+        float(diag.clearance_m),
+        bool(diag.infeasible),
+    )
 
 
 _NO_OBSERVER = (math.nan, math.nan, math.nan, math.nan)
@@ -181,10 +191,17 @@ class Daemon:
     from the vehicle's position (`offboard.daemon.fence_update`); a vehicle inside a new zone
     holds (exit 5). A new mission is refused with a log line."""
 
-    def __init__(self, link: Link, mission: Any, controller: Any = None,
-                 options: DaemonOptions = DaemonOptions(), controller_params: Any = None,
-                 controller_factory: Callable[[dict[str, float]], Any] | None = None,
-                 tlog_path: Path | None = None, autopilot_plan: Any = None) -> None:
+    def __init__(
+        self,
+        link: Link,
+        mission: Any,
+        controller: Any = None,
+        options: DaemonOptions = DaemonOptions(),
+        controller_params: Any = None,
+        controller_factory: Callable[[dict[str, float]], Any] | None = None,
+        tlog_path: Path | None = None,
+        autopilot_plan: Any = None,
+    ) -> None:
         self.link = link
         self.mission = mission
         self.autopilot_plan = autopilot_plan
@@ -226,8 +243,7 @@ class Daemon:
         self._last_clearance = math.nan
         log_dir = options.log_dir
         self.flight_log = FlightLog(log_dir / "flight.csv") if log_dir else None
-        self.events = EventLog(log_dir / "events.log" if log_dir else None,
-                               echo=None)
+        self.events = EventLog(log_dir / "events.log" if log_dir else None, echo=None)
         self._echo_events = options.echo_events
         self.status = StatusLine(enabled=options.status_line)
         self.status_text: list[str] = []
@@ -244,8 +260,7 @@ class Daemon:
                 self._loop()
         except Exception as exc:
             # a bug, not a user mistake: leave the reason as the last line of the events log
-            self.events.write(self.link.now() - self._t0,
-                              f"exit: crashed: {type(exc).__name__}: {exc}")
+            self.events.write(self.link.now() - self._t0, f"exit: crashed: {type(exc).__name__}: {exc}")
             raise
         finally:
             gc.unfreeze()
@@ -303,10 +318,11 @@ class Daemon:
                 if msg.get_type() != "HEARTBEAT":
                     continue
                 sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
-                is_autopilot = (msg.autopilot != px4.MAV_AUTOPILOT_INVALID
-                                and compid == px4.MAV_COMP_ID_AUTOPILOT1
-                                and msg.type not in (px4.MAV_TYPE_GCS,
-                                                     px4.MAV_TYPE_ONBOARD_CONTROLLER))
+                is_autopilot = (
+                    msg.autopilot != px4.MAV_AUTOPILOT_INVALID
+                    and compid == px4.MAV_COMP_ID_AUTOPILOT1
+                    and msg.type not in (px4.MAV_TYPE_GCS, px4.MAV_TYPE_ONBOARD_CONTROLLER)
+                )
                 if not is_autopilot:
                     continue
                 if self.opt.sysid is not None and sysid != self.opt.sysid:
@@ -316,35 +332,53 @@ class Daemon:
                 self.target_system = sysid
                 self.link.set_target(sysid)
                 self._first_heartbeat = (msg, _t)
-                self._event(self.link.now(), f"autopilot heartbeat from system {sysid} "
-                            f"(autopilot type {msg.autopilot})")
+                self._event(
+                    self.link.now(),
+                    f"autopilot heartbeat from system {sysid} (autopilot type {msg.autopilot})",
+                )
                 return True
-        hint = ("is PX4 running and sending to this address? PX4 SITL sends its offboard link "
-                "to UDP 14540; `sitl` does too")
+        hint = (
+            "is PX4 running and sending to this address? PX4 SITL sends its offboard link "
+            "to UDP 14540; `sitl` does too"
+        )
         if heard:
-            hint = (f"heard autopilot(s) {sorted(heard)} but --sysid {self.opt.sysid} was asked; "
-                    "drop --sysid or give the right one")
-        raise HeartbeatTimeout(f"no autopilot HEARTBEAT (compid 1, autopilot != INVALID) within "
-                               f"{self.opt.heartbeat_timeout_s:g} s ({hint})")
+            hint = (
+                f"heard autopilot(s) {sorted(heard)} but --sysid {self.opt.sysid} was asked; "
+                "drop --sysid or give the right one"
+            )
+        raise HeartbeatTimeout(
+            f"no autopilot HEARTBEAT (compid 1, autopilot != INVALID) within "
+            f"{self.opt.heartbeat_timeout_s:g} s ({hint})"
+        )
 
     def _protocol_config(self) -> ProtocolConfig:
         base = self.opt.protocol
-        streams = ((px4.MSG_ID_ODOMETRY,) if self.opt.state_source == "odometry" else
-                   (px4.MSG_ID_LOCAL_POSITION_NED, px4.MSG_ID_ATTITUDE_QUATERNION))
-        return replace(base, target_system=self.target_system, arm=self.opt.arm,
-                       resume_after_takeover=self.opt.resume_after_takeover,
-                       gcs_heartbeat=self.opt.gcs_heartbeat,
-                       telemetry_rate_hz=self.opt.telemetry_rate_hz,
-                       stream_messages=streams,
-                       params=AUTOPILOT_PARAMS if self.opt.read_params else ())
+        streams = (
+            (px4.MSG_ID_ODOMETRY,)
+            if self.opt.state_source == "odometry"
+            else (px4.MSG_ID_LOCAL_POSITION_NED, px4.MSG_ID_ATTITUDE_QUATERNION)
+        )
+        return replace(
+            base,
+            target_system=self.target_system,
+            arm=self.opt.arm,
+            resume_after_takeover=self.opt.resume_after_takeover,
+            gcs_heartbeat=self.opt.gcs_heartbeat,
+            telemetry_rate_hz=self.opt.telemetry_rate_hz,
+            stream_messages=streams,
+            params=AUTOPILOT_PARAMS if self.opt.read_params else (),
+        )
 
     def _loop(self) -> None:
         proto = self.proto = OffboardProtocol(self._protocol_config())
         set_filter = getattr(self.link, "set_message_filter", None)
         ap = self.autopilot_plan
         if ap is not None:
-            self.plan_watch = PlanWatcher(ap.mission_id, ap.fence_id, MissionTransferConfig(
-                self.target_system, px4.MAV_COMP_ID_AUTOPILOT1))
+            self.plan_watch = PlanWatcher(
+                ap.mission_id,
+                ap.fence_id,
+                MissionTransferConfig(self.target_system, px4.MAV_COMP_ID_AUTOPILOT1),
+            )
         if set_filter is not None:
             set_filter(HANDLED_MESSAGE_IDS | (PLAN_MESSAGE_IDS if ap is not None else frozenset()))
         # Everything loaded so far (numpy, scipy, pymavlink, the mission) is long-lived: move it
@@ -372,8 +406,9 @@ class Daemon:
                 self._take_fence(now)
             self._after_setup_check(now)
             self._supervise(now)
-            if self._stop.is_set() or (self.opt.max_wall_s is not None
-                                       and now - self._t0 > self.opt.max_wall_s):
+            if self._stop.is_set() or (
+                self.opt.max_wall_s is not None and now - self._t0 > self.opt.max_wall_s
+            ):
                 self._stop.clear()
                 self._send(proto.interrupt(now))
             self._drain_events()
@@ -390,11 +425,16 @@ class Daemon:
                 self._first_state_wait_since = now
             elif now - self._first_state_wait_since > self.opt.first_state_timeout_s:
                 c = self.decoder.counters
-                self._failsafe(Failsafe(
-                    ExitReason.TELEMETRY_LOST, "none",
-                    f"no valid state sample within {self.opt.first_state_timeout_s:g} s of setup "
-                    f"(accepted {c.accepted}, rejected {c.rejected}); is the autopilot sending "
-                    "LOCAL_POSITION_NED and ATTITUDE_QUATERNION (or ODOMETRY)?"), now)
+                self._failsafe(
+                    Failsafe(
+                        ExitReason.TELEMETRY_LOST,
+                        "none",
+                        f"no valid state sample within {self.opt.first_state_timeout_s:g} s of setup "
+                        f"(accepted {c.accepted}, rejected {c.rejected}); is the autopilot sending "
+                        "LOCAL_POSITION_NED and ATTITUDE_QUATERNION (or ODOMETRY)?",
+                    ),
+                    now,
+                )
 
     def _build_controller(self, now: float) -> None:
         assert self.proto is not None
@@ -405,8 +445,8 @@ class Daemon:
             self.controller = self.controller_factory(values)
         else:
             from offboard.daemon.control import build_predictive_controller
-            self.controller, notes = build_predictive_controller(self.controller_params, values,
-                                                                 self.mission)
+
+            self.controller, notes = build_predictive_controller(self.controller_params, values, self.mission)
             for note in notes:
                 self._event(now, note)
         self._event(now, "controller ready")
@@ -437,29 +477,45 @@ class Daemon:
         if handler is not None:
             try:
                 handler(self, msg, t_recv)
-            except (ArithmeticError, AttributeError, TypeError, ValueError, KeyError,
-                    IndexError, struct.error) as exc:
+            except (
+                ArithmeticError,
+                AttributeError,
+                TypeError,
+                ValueError,
+                KeyError,
+                IndexError,
+                struct.error,
+            ) as exc:
                 # A malformed message must never stop the control loop: count it, log the first.
                 self.handler_errors += 1
                 if self.handler_errors == 1:
-                    self._event(t_recv, f"ignored a malformed {msg.get_type()}: "
-                                        f"{type(exc).__name__}: {exc}")
+                    self._event(t_recv, f"ignored a malformed {msg.get_type()}: {type(exc).__name__}: {exc}")
 
     def _on_heartbeat(self, msg: MAVLinkMessage, t_recv: float) -> None:
         assert self.proto is not None
         self.supervisor.heartbeat_received(t_recv)
         status = VehicleStatus.from_heartbeat(msg.base_mode, msg.custom_mode, msg.system_status)
-        if (self.proto.engaged and not self.proto.done and not status.armed
-                and status.mode != px4.MODE_OFFBOARD
-                and status.system_status in (px4.MAV_STATE_UNINIT, px4.MAV_STATE_BOOT)):
+        if (
+            self.proto.engaged
+            and not self.proto.done
+            and not status.armed
+            and status.mode != px4.MODE_OFFBOARD
+            and status.system_status in (px4.MAV_STATE_UNINIT, px4.MAV_STATE_BOOT)
+        ):
             # A booting autopilot (disarmed, not in OFFBOARD, status UNINIT/BOOT) after we had
             # engaged OFFBOARD: it restarted. (PX4 also reports UNINIT in OFFBOARD without a
             # setpoint stream, hence the mode test.) Never command a fresh autopilot on our own:
             # report it and stop (no mode request).
-            self._failsafe(Failsafe(ExitReason.AUTOPILOT_RESTARTED, "none",
-                                    f"the autopilot restarted (HEARTBEAT system_status "
-                                    f"{status.system_status} = booting); restart the daemon for a "
-                                    "fresh offboard entry"), t_recv)
+            self._failsafe(
+                Failsafe(
+                    ExitReason.AUTOPILOT_RESTARTED,
+                    "none",
+                    f"the autopilot restarted (HEARTBEAT system_status "
+                    f"{status.system_status} = booting); restart the daemon for a "
+                    "fresh offboard entry",
+                ),
+                t_recv,
+            )
             return
         before = self.proto.phase
         self._send(self.proto.on_heartbeat(status, t_recv))
@@ -489,14 +545,18 @@ class Daemon:
 
     def _on_attitude_quaternion(self, msg: MAVLinkMessage, t_recv: float) -> None:
         if self.opt.state_source == "local":
-            self.decoder.attitude_quaternion(msg.time_boot_ms, (msg.q1, msg.q2, msg.q3, msg.q4),
-                                             (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+            self.decoder.attitude_quaternion(
+                msg.time_boot_ms,
+                (msg.q1, msg.q2, msg.q3, msg.q4),
+                (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
+            )
 
     def _on_local_position_ned(self, msg: MAVLinkMessage, t_recv: float) -> None:
         if self.opt.state_source != "local":
             return
-        state = self.decoder.local_position_ned(msg.time_boot_ms, (msg.x, msg.y, msg.z),
-                                                (msg.vx, msg.vy, msg.vz))
+        state = self.decoder.local_position_ned(
+            msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
+        )
         self._check_clock_reset(t_recv)
         if state is not None:
             self._on_state(state, t_recv)
@@ -506,30 +566,43 @@ class Daemon:
         if reset is None:
             return
         old_s, new_s = reset
-        self._event(t_recv, f"autopilot clock went back from {old_s:.3f} s to {new_s:.3f} s "
-                    "(autopilot restart, or a bad sample)")
+        self._event(
+            t_recv,
+            f"autopilot clock went back from {old_s:.3f} s to {new_s:.3f} s "
+            "(autopilot restart, or a bad sample)",
+        )
         assert self.proto is not None
         if self.proto.engaged and not self.proto.done:
-            self._failsafe(Failsafe(ExitReason.AUTOPILOT_RESTARTED, "none",
-                                    f"the autopilot's clock went back from {old_s:.3f} s to "
-                                    f"{new_s:.3f} s; restart the daemon for a fresh offboard "
-                                    "entry"), t_recv)
+            self._failsafe(
+                Failsafe(
+                    ExitReason.AUTOPILOT_RESTARTED,
+                    "none",
+                    f"the autopilot's clock went back from {old_s:.3f} s to "
+                    f"{new_s:.3f} s; restart the daemon for a fresh offboard "
+                    "entry",
+                ),
+                t_recv,
+            )
 
     def _on_odometry(self, msg: MAVLinkMessage, t_recv: float) -> None:
         if self.opt.state_source != "odometry":
             return
-        state = self.decoder.odometry(msg.time_usec, msg.frame_id, msg.child_frame_id,
-                                      (msg.x, msg.y, msg.z), tuple(msg.q),
-                                      (msg.vx, msg.vy, msg.vz),
-                                      (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+        state = self.decoder.odometry(
+            msg.time_usec,
+            msg.frame_id,
+            msg.child_frame_id,
+            (msg.x, msg.y, msg.z),
+            tuple(msg.q),
+            (msg.vx, msg.vy, msg.vz),
+            (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
+        )
         self._check_clock_reset(t_recv)
         if state is not None:
             self._on_state(state, t_recv)
 
     def _on_battery(self, msg: MAVLinkMessage, t_recv: float) -> None:
         assert self.proto is not None
-        fs = self.supervisor.battery(float(msg.battery_remaining), t_recv,
-                                     self.proto.phase is Phase.FLYING)
+        fs = self.supervisor.battery(float(msg.battery_remaining), t_recv, self.proto.phase is Phase.FLYING)
         if fs is not None:
             self._failsafe(fs, t_recv)
 
@@ -539,7 +612,7 @@ class Daemon:
         self.status_text.append(text)
         self._event(t_recv, f"autopilot says (severity {msg.severity}): {text}")
 
-    _handlers: dict[str, Callable[[Daemon, MAVLinkMessage, float], None]] = {
+    _handlers: ClassVar[dict[str, Callable[[Daemon, MAVLinkMessage, float], None]]] = {
         "HEARTBEAT": _on_heartbeat,
         "COMMAND_ACK": _on_command_ack,
         "PARAM_VALUE": _on_param_value,
@@ -599,8 +672,15 @@ class Daemon:
         yaw = frames.quat_to_euler_zyx(st.q_enu_flu)[2] if st is not None else 0.0
         nxt = self._next_waypoint()
         t_c = time.perf_counter()
-        ch = fence_change(self.autopilot_plan, fence.items, fence.opaque_id, self.mission,
-                          st.p_enu_m if st is not None else None, yaw, nxt)
+        ch = fence_change(
+            self.autopilot_plan,
+            fence.items,
+            fence.opaque_id,
+            self.mission,
+            st.p_enu_m if st is not None else None,
+            yaw,
+            nxt,
+        )
         took_s = time.perf_counter() - t_c
         self.fence_updates.append((fence.opaque_id, took_s))
         self._event(now, ch.summary())
@@ -609,9 +689,15 @@ class Daemon:
         if self.controller is not None:
             set_zones = getattr(self.controller, "set_zones", None)
             if set_zones is None:
-                self._failsafe(Failsafe(ExitReason.CONTROLLER_ERROR, "hold",
-                                        f"{type(self.controller).__name__} cannot take new no-fly "
-                                        f"zones in flight (fence {fence.opaque_id})"), now)
+                self._failsafe(
+                    Failsafe(
+                        ExitReason.CONTROLLER_ERROR,
+                        "hold",
+                        f"{type(self.controller).__name__} cannot take new no-fly "
+                        f"zones in flight (fence {fence.opaque_id})",
+                    ),
+                    now,
+                )
                 return
             set_zones(ch.zones)  # the law keeps out of the new zones from the next step on
         if ch.failsafe is not None:
@@ -628,11 +714,13 @@ class Daemon:
         self._resume_mission_s = 0.0
         where = "from the vehicle's position" if joined else "from the mission's start"
         if self.plan is not None and st is not None:
-            self.plan = FlightPlan(ch.mission.trajectory, st.p_enu_m, yaw, st.t_s,
-                                   self.opt.takeoff)
+            self.plan = FlightPlan(ch.mission.trajectory, st.p_enu_m, yaw, st.t_s, self.opt.takeoff)
         n_left = len(ch.mission.waypoints) - (1 if joined else 0)
-        self._event(now, f"re-planned {where} in {took_s * 1e3:.1f} ms: {n_left} waypoint(s), "
-                    f"{ch.mission.duration_s:.2f} s, {len(ch.mission.detours)} detour(s)")
+        self._event(
+            now,
+            f"re-planned {where} in {took_s * 1e3:.1f} ms: {n_left} waypoint(s), "
+            f"{ch.mission.duration_s:.2f} s, {len(ch.mission.detours)} detour(s)",
+        )
 
     # -- the control step ------------------------------------------------------------------
     def _on_state(self, state: VehicleState, t_recv: float) -> None:
@@ -656,8 +744,14 @@ class Daemon:
         if flying:
             if self.plan is None:
                 yaw0 = frames.quat_to_euler_zyx(state.q_enu_flu)[2]
-                self.plan = FlightPlan(self.mission.trajectory, state.p_enu_m, yaw0, state.t_s,
-                                       self.opt.takeoff, mission_start_s=self._resume_mission_s)
+                self.plan = FlightPlan(
+                    self.mission.trajectory,
+                    state.p_enu_m,
+                    yaw0,
+                    state.t_s,
+                    self.opt.takeoff,
+                    mission_start_s=self._resume_mission_s,
+                )
                 if self._flight_t0_s is None:
                     self._flight_t0_s = state.t_s
                 # a new flight: the offset-free law's observer starts from its priors, and holds
@@ -667,17 +761,22 @@ class Daemon:
                     self.controller.reset(on_ground=self.opt.arm and self._resume_mission_s == 0.0)
                 elif reset is not None:
                     reset()
-                self._event(t_recv, f"flight starts at t = {state.t_s:.3f} s: take-off "
-                            f"{self.plan.takeoff_end_s - state.t_s:.2f} s, mission "
-                            f"{self.plan.end_s - self.plan.takeoff_end_s:.2f} s")
+                self._event(
+                    t_recv,
+                    f"flight starts at t = {state.t_s:.3f} s: take-off "
+                    f"{self.plan.takeoff_end_s - state.t_s:.2f} s, mission "
+                    f"{self.plan.end_s - self.plan.takeoff_end_s:.2f} s",
+                )
             ref = self.plan.reference(state.t_s)
-            plan_phase = "takeoff" if self.plan.in_takeoff(state.t_s) else (
-                "hold" if self.plan.done(state.t_s) else "mission")
+            plan_phase = (
+                "takeoff"
+                if self.plan.in_takeoff(state.t_s)
+                else ("hold" if self.plan.done(state.t_s) else "mission")
+            )
             waypoint = self.plan.waypoint_index(state.t_s)
         else:
             ref = Reference(state.p_enu_m, yaw_enu_rad=frames.quat_to_euler_zyx(state.q_enu_flu)[2])
-            plan_phase = "prearm" if not armed else (
-                "paused" if phase is Phase.PAUSED else "hold")
+            plan_phase = "prearm" if not armed else ("paused" if phase is Phase.PAUSED else "hold")
             waypoint = 0
         if flying or armed:
             t_c = time.perf_counter()
@@ -690,8 +789,9 @@ class Daemon:
                 if not math.isfinite(thrust):
                     raise ValueError(f"thrust {thrust} is not finite")
             except Exception as exc:  # never crash the control loop: hold and report
-                self._failsafe(Failsafe(ExitReason.CONTROLLER_ERROR, "hold",
-                                        f"{type(exc).__name__}: {exc}"), t_recv)
+                self._failsafe(
+                    Failsafe(ExitReason.CONTROLLER_ERROR, "hold", f"{type(exc).__name__}: {exc}"), t_recv
+                )
                 return
             step_s = time.perf_counter() - t_c
             self._steps.append(step_s)
@@ -714,23 +814,39 @@ class Daemon:
         err = math.dist(state.p_enu_m, ref.p_enu_m)
         self._last_err, self._last_clearance, self._last_ref = err, clearance, ref
         rec = StepRecord(
-            state.t_s, t_recv - self._t0, phase.value, plan_phase, waypoint,
-            *state.p_enu_m, *state.v_enu_m_s, *state.q_enu_flu,
-            *ref.p_enu_m, *ref.v_enu_m_s, *ref.a_enu_m_s2, ref.yaw_enu_rad,
-            *u, *q_ned_frd, thrust, err, clearance, ";".join(active), int(infeasible),
-            latency * 1e6, step_s * 1e6, *obs)
+            state.t_s,
+            t_recv - self._t0,
+            phase.value,
+            plan_phase,
+            waypoint,
+            *state.p_enu_m,
+            *state.v_enu_m_s,
+            *state.q_enu_flu,
+            *ref.p_enu_m,
+            *ref.v_enu_m_s,
+            *ref.a_enu_m_s2,
+            ref.yaw_enu_rad,
+            *u,
+            *q_ned_frd,
+            thrust,
+            err,
+            clearance,
+            ";".join(active),
+            int(infeasible),
+            latency * 1e6,
+            step_s * 1e6,
+            *obs,
+        )
         if self.flight_log is not None:
             self.flight_log.write(rec)
         if self.opt.keep_records:
             self._records.append(rec)
         if proto.phase is Phase.FLYING and self.plan is not None:
-            fs = self.supervisor.check_control(state.t_s, infeasible,
-                                               self._geofence_breach(state.p_enu_m))
+            fs = self.supervisor.check_control(state.t_s, infeasible, self._geofence_breach(state.p_enu_m))
             if fs is not None:
                 self._failsafe(fs, t_sent)
             elif self.plan.done(state.t_s):
-                self._send(proto.finish(str(getattr(self.mission, "on_complete", "hold")),
-                                        t_sent))
+                self._send(proto.finish(str(getattr(self.mission, "on_complete", "hold")), t_sent))
 
     def _geofence_breach(self, p_enu_m: tuple[float, float, float]) -> str | None:
         fence = getattr(self.mission, "geofence", None)

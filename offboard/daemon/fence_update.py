@@ -26,6 +26,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from offboard.daemon.supervisor import Failsafe
 from offboard.errors import MissionError
 from offboard.frames import Vec3
 from offboard.geometry import Zone, signed_distance
@@ -34,7 +35,6 @@ from offboard.link.protocol import ExitReason
 from offboard.mission.items import spec_from_items
 from offboard.mission.loader import assemble
 from offboard.mission.model import Geofence, Mission, Waypoint
-from offboard.supervisor import Failsafe
 
 #: the join waypoint's label in errors (it is no item of the uploaded mission)
 JOIN_ITEM = "the vehicle's position"
@@ -58,8 +58,11 @@ class FenceChange:
     def summary(self) -> str:
         def names(v: tuple[str, ...]) -> str:
             return ", ".join(v) if v else "none"
-        return (f"fence {self.fence_id} in force: {len(self.zones)} no-fly zone(s), added "
-                f"{names(self.added)}, removed {names(self.removed)}")
+
+        return (
+            f"fence {self.fence_id} in force: {len(self.zones)} no-fly zone(s), added "
+            f"{names(self.added)}, removed {names(self.removed)}"
+        )
 
 
 def _shape(zone: Zone) -> Zone:
@@ -70,9 +73,15 @@ def _labels(zones: Sequence[Zone]) -> tuple[str, ...]:
     return tuple(z.name or f"zone {i}" for i, z in enumerate(zones))
 
 
-def fence_change(plan, fence_items: Sequence[MissionItem], fence_id: int, mission: Mission,
-                 p_enu_m: Vec3 | None, yaw_enu_rad: float, next_waypoint: int | None
-                 ) -> FenceChange:
+def fence_change(
+    plan,
+    fence_items: Sequence[MissionItem],
+    fence_id: int,
+    mission: Mission,
+    p_enu_m: Vec3 | None,
+    yaw_enu_rad: float,
+    next_waypoint: int | None,
+) -> FenceChange:
     """`plan`: the `AutopilotPlan` the flight started from (its mission items and home);
     `mission`: the mission being flown (its zones are the current constraint set);
     `next_waypoint`: 0-based index (into the mission's waypoints) of the waypoint being flown
@@ -82,8 +91,15 @@ def fence_change(plan, fence_items: Sequence[MissionItem], fence_id: int, missio
     try:
         spec = spec_from_items(plan.mission, fence_items, plan.rally, plan.home, source)
     except MissionError as exc:
-        return FenceChange(fence_id, tuple(mission.zones), mission.geofence, (), (), None, Failsafe(
-            ExitReason.REROUTE_FAILED, "hold", f"the new fence is unusable: {exc}"))
+        return FenceChange(
+            fence_id,
+            tuple(mission.zones),
+            mission.geofence,
+            (),
+            (),
+            None,
+            Failsafe(ExitReason.REROUTE_FAILED, "hold", f"the new fence is unusable: {exc}"),
+        )
     zones = tuple(spec.zones)
     old = {_shape(z) for z in mission.zones}
     new = {_shape(z) for z in zones}
@@ -97,11 +113,16 @@ def fence_change(plan, fence_items: Sequence[MissionItem], fence_id: int, missio
         d = signed_distance(zone, p_enu_m)[0]
         if d < 0.0:
             name = zone.name or f"zone {i}"
-            return result(None, Failsafe(
-                ExitReason.INSIDE_ZONE, "hold",
-                f"the vehicle at ({p_enu_m[0]:.2f}, {p_enu_m[1]:.2f}, {p_enu_m[2]:.2f}) m ENU is "
-                f"{-d:.2f} m inside no-fly zone {name} of fence {fence_id}, uploaded during the "
-                "flight: holding rather than crossing it"))
+            return result(
+                None,
+                Failsafe(
+                    ExitReason.INSIDE_ZONE,
+                    "hold",
+                    f"the vehicle at ({p_enu_m[0]:.2f}, {p_enu_m[1]:.2f}, {p_enu_m[2]:.2f}) m ENU is "
+                    f"{-d:.2f} m inside no-fly zone {name} of fence {fence_id}, uploaded during the "
+                    "flight: holding rather than crossing it",
+                ),
+            )
     if next_waypoint is None or not spec.waypoints:
         return result(None, None)
     notes: list[str] = []
@@ -113,12 +134,20 @@ def fence_change(plan, fence_items: Sequence[MissionItem], fence_id: int, missio
         clearance = min((signed_distance(z, p_enu_m)[0] for z in zones), default=math.inf)
         if spec.route and clearance < spec.margin_m:
             spec.margin_m = 0.5 * clearance
-            notes.append(f"the vehicle is {clearance:.2f} m from the nearest zone: the rest is "
-                         f"routed with margin_m {spec.margin_m:.2f} m")
+            notes.append(
+                f"the vehicle is {clearance:.2f} m from the nearest zone: the rest is "
+                f"routed with margin_m {spec.margin_m:.2f} m"
+            )
     try:
         replanned = assemble(spec, source, mission.limits)
     except MissionError as exc:
-        return result(None, Failsafe(ExitReason.REROUTE_FAILED, "hold",
-                                     f"no route for the rest of the mission with the new fence: "
-                                     f"{exc}"), tuple(notes))
+        return result(
+            None,
+            Failsafe(
+                ExitReason.REROUTE_FAILED,
+                "hold",
+                f"no route for the rest of the mission with the new fence: {exc}",
+            ),
+            tuple(notes),
+        )
     return result(replanned, None, tuple(notes))

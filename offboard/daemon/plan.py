@@ -35,8 +35,7 @@ class TakeoffSettings:
         for name in ("climb_speed_m_s", "horizontal_speed_m_s", "min_segment_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ConfigError(name, f"{value!r} is not a positive number",
-                                  "give a value > 0")
+                raise ConfigError(name, f"{value!r} is not a positive number", "give a value > 0")
 
 
 def quintic(x: float) -> tuple[float, float, float]:
@@ -46,9 +45,11 @@ def quintic(x: float) -> tuple[float, float, float]:
     if x >= 1.0:
         return 1.0, 0.0, 0.0
     x2 = x * x
-    return (x2 * x * (10.0 - 15.0 * x + 6.0 * x2),
-            30.0 * x2 * (1.0 - x) * (1.0 - x),
-            60.0 * x - 180.0 * x2 + 120.0 * x2 * x)
+    return (
+        x2 * x * (10.0 - 15.0 * x + 6.0 * x2),
+        30.0 * x2 * (1.0 - x) * (1.0 - x),
+        60.0 * x - 180.0 * x2 + 120.0 * x2 * x,
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,9 +66,15 @@ class FlightPlan:
     """Take-off segments followed by `trajectory` (anything with `duration_s`, `sample(t_s)`,
     `start_enu_m` or `sample(0)`, and optionally `waypoint_index(t_s)`)."""
 
-    def __init__(self, trajectory: Any, p0_enu_m: Vec3, yaw0_enu_rad: float, t0_s: float,
-                 settings: TakeoffSettings = TakeoffSettings(), mission_start_s: float = 0.0
-                 ) -> None:
+    def __init__(
+        self,
+        trajectory: Any,
+        p0_enu_m: Vec3,
+        yaw0_enu_rad: float,
+        t0_s: float,
+        settings: TakeoffSettings = TakeoffSettings(),
+        mission_start_s: float = 0.0,
+    ) -> None:
         self.trajectory = trajectory
         self.t0_s = t0_s
         #: mission time the plan joins the mission at (> 0 when resuming after a pause)
@@ -92,8 +99,7 @@ class FlightPlan:
         if horizontal >= settings.skip_below_m:
             dur = max(settings.min_segment_s, 1.875 * horizontal / settings.horizontal_speed_m_s)
             y_from = yaw_start if yaw_done else yaw0_enu_rad
-            self.segments.append(_Segment(t, dur, p, start, y_from,
-                                          0.0 if yaw_done else yaw_delta))
+            self.segments.append(_Segment(t, dur, p, start, y_from, 0.0 if yaw_done else yaw_delta))
             t += dur
         self.takeoff_end_s = t
         self.end_s = t + max(0.0, float(trajectory.duration_s) - self.mission_start_s)

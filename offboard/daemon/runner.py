@@ -12,23 +12,36 @@ from offboard.link.address import ConnectionSpec, parse_connection
 from offboard.link.transport import Link, MavlinkTransport
 
 
-def open_link(connection: str | ConnectionSpec, options: DaemonOptions,
-              tlog_path: Path | None) -> MavlinkTransport:
+def open_link(
+    connection: str | ConnectionSpec, options: DaemonOptions, tlog_path: Path | None
+) -> MavlinkTransport:
     """The daemon's transport: locked to the autopilot's address once it is found (datagrams
     from any other source are dropped and counted), signing everything and requiring valid
     signatures when `options.signing_key` is set (offboard.link.signing)."""
     from offboard.link.signing import secure_transport
 
     spec = parse_connection(connection) if isinstance(connection, str) else connection
-    return secure_transport(spec, options.signing_key, source_system=options.source_system,
-                            source_component=options.source_component, tlog_path=tlog_path,
-                            connect_timeout_s=options.heartbeat_timeout_s)
+    return secure_transport(
+        spec,
+        options.signing_key,
+        source_system=options.source_system,
+        source_component=options.source_component,
+        tlog_path=tlog_path,
+        connect_timeout_s=options.heartbeat_timeout_s,
+    )
 
 
-def run_mission(connection: str | ConnectionSpec | Link, mission: Any, controller: Any = None,
-                options: DaemonOptions = DaemonOptions(), controller_params: Any = None,
-                controller_factory: Any = None, handle_signals: bool = False,
-                on_daemon: Any = None, autopilot_plan: Any = None) -> Result:
+def run_mission(
+    connection: str | ConnectionSpec | Link,
+    mission: Any,
+    controller: Any = None,
+    options: DaemonOptions = DaemonOptions(),
+    controller_params: Any = None,
+    controller_factory: Any = None,
+    handle_signals: bool = False,
+    on_daemon: Any = None,
+    autopilot_plan: Any = None,
+) -> Result:
     """Fly `mission` over `connection` (a connection string, a `ConnectionSpec`, or an open
     `Link`, which is then left open). `controller`: any object with
     `update(state, ref) -> ControlOutput`; None builds `PredictiveController` from
@@ -46,9 +59,16 @@ def run_mission(connection: str | ConnectionSpec | Link, mission: Any, controlle
     link = open_link(connection, options, tlog) if own_link else connection
     previous: dict[int, Any] = {}
     try:
-        daemon = Daemon(link, mission, controller, options, controller_params=controller_params,
-                        controller_factory=controller_factory,
-                        tlog_path=tlog if own_link else None, autopilot_plan=autopilot_plan)
+        daemon = Daemon(
+            link,
+            mission,
+            controller,
+            options,
+            controller_params=controller_params,
+            controller_factory=controller_factory,
+            tlog_path=tlog if own_link else None,
+            autopilot_plan=autopilot_plan,
+        )
         if on_daemon is not None:
             on_daemon(daemon)
         if handle_signals and threading.current_thread() is threading.main_thread():
@@ -59,6 +79,7 @@ def run_mission(connection: str | ConnectionSpec | Link, mission: Any, controlle
                 if len(signals_seen) > 1:
                     raise KeyboardInterrupt  # a second Ctrl-C: leave now, without the hold
                 daemon.request_stop()
+
             for sig in (signal.SIGINT, signal.SIGTERM):
                 previous[sig] = signal.signal(sig, on_signal)
         return daemon.run()

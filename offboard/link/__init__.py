@@ -6,6 +6,6 @@
 * `px4`: PX4 modes, commands, results, type_mask bits, parameter decoding;
 * `messages`: builders of the messages the daemon sends;
 * `telemetry`: NED/FRD telemetry -> `VehicleState` (ENU/FLU) with rejection counters;
-* `protocol`: the PX4 offboard protocol as a pure state machine;
-* `latency_bench`: the telemetry -> setpoint latency benchmark.
+* `protocol`: the PX4 offboard protocol as a pure state machine (the latency benchmark lives in
+  `offboard.evaluation.latency`).
 """

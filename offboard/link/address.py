@@ -29,8 +29,21 @@ DEFAULT_SERIAL_BAUD = 57600
 
 #: Baud rates a POSIX tty accepts (termios constants exist for these).
 SERIAL_BAUDS = (
-    9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600,
-    1000000, 1152000, 1500000, 2000000, 3000000,
+    9600,
+    19200,
+    38400,
+    57600,
+    115200,
+    230400,
+    460800,
+    500000,
+    576000,
+    921600,
+    1000000,
+    1152000,
+    1500000,
+    2000000,
+    3000000,
 )
 
 _KINDS = ("udpin", "udpout", "tcp", "tcpin", "serial")
@@ -68,8 +81,11 @@ def _parse_port(text: str, port_text: str, listening: bool) -> int:
         raise _error(text, f"port {port_text!r} is not a number", "give a port 1-65535") from None
     low = 0 if listening else 1
     if not low <= port <= 65535:
-        raise _error(text, f"port {port} is out of range",
-                     "give a port 1-65535" + (" (0 = any free port)" if listening else ""))
+        raise _error(
+            text,
+            f"port {port} is out of range",
+            "give a port 1-65535" + (" (0 = any free port)" if listening else ""),
+        )
     return port
 
 
@@ -96,11 +112,15 @@ def _serial(text: str, device: str, baud_text: str | None) -> ConnectionSpec:
         try:
             baud = int(baud_text)
         except ValueError:
-            raise _error(text, f"baud rate {baud_text!r} is not a number",
-                         f"use one of {', '.join(map(str, SERIAL_BAUDS))}") from None
+            raise _error(
+                text,
+                f"baud rate {baud_text!r} is not a number",
+                f"use one of {', '.join(map(str, SERIAL_BAUDS))}",
+            ) from None
         if baud not in SERIAL_BAUDS:
-            raise _error(text, f"baud rate {baud} is not supported",
-                         f"use one of {', '.join(map(str, SERIAL_BAUDS))}")
+            raise _error(
+                text, f"baud rate {baud} is not supported", f"use one of {', '.join(map(str, SERIAL_BAUDS))}"
+            )
     return ConnectionSpec(kind="serial", device=device, baud=baud)
 
 
@@ -116,8 +136,14 @@ def parse_connection(text: str) -> ConnectionSpec:
             # serial:///dev/ttyACM0:921600 -> rest = /dev/ttyACM0:921600 ; serial://COM3:57600
             device, baud = rest.rsplit(":", 1) if ":" in rest else (rest, None)
             return _serial(text, device, baud)
-        kind = {"udp": "udpin", "udpin": "udpin", "udpout": "udpout", "tcp": "tcp",
-                "tcpout": "tcp", "tcpin": "tcpin"}.get(scheme)
+        kind = {
+            "udp": "udpin",
+            "udpin": "udpin",
+            "udpout": "udpout",
+            "tcp": "tcp",
+            "tcpout": "tcp",
+            "tcpin": "tcpin",
+        }.get(scheme)
         if kind is None:
             raise _error(text, f"unknown scheme {scheme!r}")
         return _host_port(text, rest, kind)
@@ -126,8 +152,9 @@ def parse_connection(text: str) -> ConnectionSpec:
         return _serial(text, device, baud if comma else None)
     if ":" in s:
         scheme, rest = s.split(":", 1)
-        kind = {"udp": "udpin", "udpin": "udpin", "udpout": "udpout", "tcp": "tcp",
-                "tcpin": "tcpin"}.get(scheme.lower())
+        kind = {"udp": "udpin", "udpin": "udpin", "udpout": "udpout", "tcp": "tcp", "tcpin": "tcpin"}.get(
+            scheme.lower()
+        )
         if kind is None:
             raise _error(text, f"unknown scheme {scheme!r}")
         return _host_port(text, rest, kind)

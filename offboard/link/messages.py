@@ -27,11 +27,13 @@ def heartbeat(gcs: bool = False) -> mavlink2.MAVLink_heartbeat_message:
     )
 
 
-def command_long(target_system: int, target_component: int, command: int, confirmation: int,
-                 params: Sequence[float]) -> mavlink2.MAVLink_command_long_message:
+def command_long(
+    target_system: int, target_component: int, command: int, confirmation: int, params: Sequence[float]
+) -> mavlink2.MAVLink_command_long_message:
     p = [float(x) for x in params] + [0.0] * (7 - len(params))
     return mavlink2.MAVLink_command_long_message(
-        target_system, target_component, command, confirmation, *p[:7])
+        target_system, target_component, command, confirmation, *p[:7]
+    )
 
 
 def set_mode_params(mode: px4.Px4Mode, armed: bool) -> tuple[float, float, float]:
@@ -46,23 +48,34 @@ def set_message_interval_params(message_id: int, rate_hz: float) -> tuple[float,
     return (float(message_id), float(round(1e6 / rate_hz)))
 
 
-def set_attitude_target(time_boot_ms: int, target_system: int, target_component: int,
-                        q_ned_frd: Sequence[float], thrust_norm: float
-                        ) -> mavlink2.MAVLink_set_attitude_target_message:
+def set_attitude_target(
+    time_boot_ms: int,
+    target_system: int,
+    target_component: int,
+    q_ned_frd: Sequence[float],
+    thrust_norm: float,
+) -> mavlink2.MAVLink_set_attitude_target_message:
     """Attitude (body FRD -> local NED, [w, x, y, z]) + normalized thrust; body rates ignored."""
     return mavlink2.MAVLink_set_attitude_target_message(
-        time_boot_ms & 0xFFFFFFFF, target_system, target_component,
+        time_boot_ms & 0xFFFFFFFF,
+        target_system,
+        target_component,
         px4.TYPE_MASK_ATTITUDE_THRUST,
         [float(q_ned_frd[0]), float(q_ned_frd[1]), float(q_ned_frd[2]), float(q_ned_frd[3])],
-        0.0, 0.0, 0.0, float(thrust_norm),
+        0.0,
+        0.0,
+        0.0,
+        float(thrust_norm),
     )
 
 
-def param_request_read(target_system: int, target_component: int, name: str
-                       ) -> mavlink2.MAVLink_param_request_read_message:
+def param_request_read(
+    target_system: int, target_component: int, name: str
+) -> mavlink2.MAVLink_param_request_read_message:
     """Read one parameter by name (param_index -1)."""
     return mavlink2.MAVLink_param_request_read_message(
-        target_system, target_component, name.encode("ascii"), -1)
+        target_system, target_component, name.encode("ascii"), -1
+    )
 
 
 def param_name(param_id: bytes | str) -> str:

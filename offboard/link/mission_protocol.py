@@ -52,8 +52,11 @@ from offboard.link.messages import MAVLinkMessage
 MISSION_TYPE_MISSION = 0
 MISSION_TYPE_FENCE = 1
 MISSION_TYPE_RALLY = 2
-MISSION_TYPE_NAMES = {MISSION_TYPE_MISSION: "mission", MISSION_TYPE_FENCE: "fence",
-                      MISSION_TYPE_RALLY: "rally"}
+MISSION_TYPE_NAMES = {
+    MISSION_TYPE_MISSION: "mission",
+    MISSION_TYPE_FENCE: "fence",
+    MISSION_TYPE_RALLY: "rally",
+}
 
 MAV_MISSION_ACCEPTED = 0
 MAV_MISSION_UNSUPPORTED = 3
@@ -62,15 +65,23 @@ MAV_MISSION_OPERATION_CANCELLED = 15
 #: MAV_MISSION_RESULT -> (name, what it means / what to do)
 MISSION_RESULTS: dict[int, tuple[str, str]] = {
     0: ("ACCEPTED", "accepted"),
-    1: ("ERROR", "the autopilot reported a generic error (another transfer in progress, or "
-                 "its storage failed); retry, and check its messages"),
-    2: ("UNSUPPORTED_FRAME", "an item uses a coordinate frame the autopilot does not accept; "
-                             "use global frames (MAV_FRAME_GLOBAL_INT / _RELATIVE_ALT_INT)"),
+    1: (
+        "ERROR",
+        "the autopilot reported a generic error (another transfer in progress, or "
+        "its storage failed); retry, and check its messages",
+    ),
+    2: (
+        "UNSUPPORTED_FRAME",
+        "an item uses a coordinate frame the autopilot does not accept; "
+        "use global frames (MAV_FRAME_GLOBAL_INT / _RELATIVE_ALT_INT)",
+    ),
     3: ("UNSUPPORTED", "an item's command is not supported by the autopilot"),
-    4: ("NO_SPACE", "the plan has more items than the autopilot can store (PX4: 64 fence "
-                    "items, 8 rally points); simplify it"),
-    5: ("INVALID", "an item or its parameters are invalid (e.g. a fence polygon with a wrong "
-                   "vertex count)"),
+    4: (
+        "NO_SPACE",
+        "the plan has more items than the autopilot can store (PX4: 64 fence "
+        "items, 8 rally points); simplify it",
+    ),
+    5: ("INVALID", "an item or its parameters are invalid (e.g. a fence polygon with a wrong vertex count)"),
     6: ("INVALID_PARAM1", "param1 of an item is invalid"),
     7: ("INVALID_PARAM2", "param2 of an item is invalid"),
     8: ("INVALID_PARAM3", "param3 of an item is invalid"),
@@ -93,9 +104,9 @@ def extension_u32(msg: MAVLinkMessage, offset: int, count: int = 1) -> tuple[int
     the payload is shorter (MAVLink 2 trims trailing zeros; extensions absent = 0)."""
     buf = bytes(msg.get_msgbuf())
     if buf and buf[0] == 0xFD:
-        payload = buf[10:10 + buf[1]]
+        payload = buf[10 : 10 + buf[1]]
     elif buf and buf[0] == 0xFE:
-        payload = buf[6:6 + buf[1]]
+        payload = buf[6 : 6 + buf[1]]
     else:
         payload = b""
     need = offset + 4 * count
@@ -153,23 +164,56 @@ class MissionItem:
         legacy = msg.get_type() == "MISSION_ITEM"
         x = int(round(msg.x * 1e7)) if legacy else int(msg.x)
         y = int(round(msg.y * 1e7)) if legacy else int(msg.y)
-        return cls(int(msg.seq), int(msg.frame), int(msg.command),
-                   (float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4)),
-                   x, y, float(msg.z), int(getattr(msg, "mission_type", 0) or 0),
-                   int(msg.current), int(msg.autocontinue))
+        return cls(
+            int(msg.seq),
+            int(msg.frame),
+            int(msg.command),
+            (float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4)),
+            x,
+            y,
+            float(msg.z),
+            int(getattr(msg, "mission_type", 0) or 0),
+            int(msg.current),
+            int(msg.autocontinue),
+        )
 
-    def to_message(self, target_system: int, target_component: int, legacy: bool = False
-                   ) -> MAVLinkMessage:
+    def to_message(self, target_system: int, target_component: int, legacy: bool = False) -> MAVLinkMessage:
         p = self.params
         if legacy:
             return mavlink2.MAVLink_mission_item_message(
-                target_system, target_component, self.seq, self.frame, self.command, self.current,
-                self.autocontinue, p[0], p[1], p[2], p[3], self.x_e7 / 1e7, self.y_e7 / 1e7,
-                self.z_m, self.mission_type)
+                target_system,
+                target_component,
+                self.seq,
+                self.frame,
+                self.command,
+                self.current,
+                self.autocontinue,
+                p[0],
+                p[1],
+                p[2],
+                p[3],
+                self.x_e7 / 1e7,
+                self.y_e7 / 1e7,
+                self.z_m,
+                self.mission_type,
+            )
         return mavlink2.MAVLink_mission_item_int_message(
-            target_system, target_component, self.seq, self.frame, self.command, self.current,
-            self.autocontinue, p[0], p[1], p[2], p[3], self.x_e7, self.y_e7, self.z_m,
-            self.mission_type)
+            target_system,
+            target_component,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            p[0],
+            p[1],
+            p[2],
+            p[3],
+            self.x_e7,
+            self.y_e7,
+            self.z_m,
+            self.mission_type,
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -255,12 +299,13 @@ class MissionClient:
         self._start(_Transfer(Op.DOWNLOAD, mission_type))
         return self._send_request_list(now_s)
 
-    def upload(self, mission_type: int, items: list[MissionItem], now_s: float
-               ) -> list[MAVLinkMessage]:
+    def upload(self, mission_type: int, items: list[MissionItem], now_s: float) -> list[MAVLinkMessage]:
         for i, it in enumerate(items):
             if it.seq != i or it.mission_type != mission_type:
-                raise ValueError(f"item {i}: seq {it.seq} / mission_type {it.mission_type} "
-                                 f"do not match position {i} / type {mission_type}")
+                raise ValueError(
+                    f"item {i}: seq {it.seq} / mission_type {it.mission_type} "
+                    f"do not match position {i} / type {mission_type}"
+                )
         self._start(_Transfer(Op.UPLOAD, mission_type, list(items)))
         return self._send_count(now_s)
 
@@ -269,8 +314,7 @@ class MissionClient:
         return self._send_clear(now_s)
 
     # -- sending -----------------------------------------------------------------------------
-    def _out(self, t: _Transfer, msg: MAVLinkMessage, now_s: float, timeout_s: float
-             ) -> list[MAVLinkMessage]:
+    def _out(self, t: _Transfer, msg: MAVLinkMessage, now_s: float, timeout_s: float) -> list[MAVLinkMessage]:
         t.sent_at_s = now_s
         t.timeout_s = timeout_s
         self.stats.messages_sent += 1
@@ -282,30 +326,44 @@ class MissionClient:
     def _send_request_list(self, now_s: float) -> list[MAVLinkMessage]:
         t = self._t
         assert t is not None
-        return self._out(t, mavlink2.MAVLink_mission_request_list_message(
-            *self._ids(), t.mission_type), now_s, self.cfg.ack_timeout_s)
+        return self._out(
+            t,
+            mavlink2.MAVLink_mission_request_list_message(*self._ids(), t.mission_type),
+            now_s,
+            self.cfg.ack_timeout_s,
+        )
 
     def _send_count(self, now_s: float) -> list[MAVLinkMessage]:
         t = self._t
         assert t is not None
-        return self._out(t, mavlink2.MAVLink_mission_count_message(
-            *self._ids(), len(t.items), t.mission_type), now_s, self.cfg.ack_timeout_s)
+        return self._out(
+            t,
+            mavlink2.MAVLink_mission_count_message(*self._ids(), len(t.items), t.mission_type),
+            now_s,
+            self.cfg.ack_timeout_s,
+        )
 
     def _send_clear(self, now_s: float) -> list[MAVLinkMessage]:
         t = self._t
         assert t is not None
-        return self._out(t, mavlink2.MAVLink_mission_clear_all_message(
-            *self._ids(), t.mission_type), now_s, self.cfg.ack_timeout_s)
+        return self._out(
+            t,
+            mavlink2.MAVLink_mission_clear_all_message(*self._ids(), t.mission_type),
+            now_s,
+            self.cfg.ack_timeout_s,
+        )
 
     def _send_item_request(self, now_s: float) -> list[MAVLinkMessage]:
         t = self._t
         assert t is not None and t.count is not None
         seq = min(s for s in range(t.count) if s not in t.received)
         t.requested_seq = seq
-        cls = (mavlink2.MAVLink_mission_request_message if t.legacy
-               else mavlink2.MAVLink_mission_request_int_message)
-        return self._out(t, cls(*self._ids(), seq, t.mission_type), now_s,
-                         self.cfg.item_timeout_s)
+        cls = (
+            mavlink2.MAVLink_mission_request_message
+            if t.legacy
+            else mavlink2.MAVLink_mission_request_int_message
+        )
+        return self._out(t, cls(*self._ids(), seq, t.mission_type), now_s, self.cfg.item_timeout_s)
 
     def _send_ack(self, t: _Transfer, result: int) -> MAVLinkMessage:
         self.stats.messages_sent += 1
@@ -318,11 +376,15 @@ class MissionClient:
     def _succeed(self, now_s: float) -> None:
         t = self._t
         assert t is not None
-        items = (tuple(t.received[s] for s in range(t.count or 0)) if t.op is Op.DOWNLOAD
-                 else tuple(t.items))
+        items = tuple(t.received[s] for s in range(t.count or 0)) if t.op is Op.DOWNLOAD else tuple(t.items)
         self.result = TransferResult(t.op, t.mission_type, items, t.opaque_id, t.retries_total)
-        self.events.append((now_s, f"{self._what(t)}: {len(items)} item(s), id {t.opaque_id}"
-                                   + (f", {t.retries_total} re-send(s)" if t.retries_total else "")))
+        self.events.append(
+            (
+                now_s,
+                f"{self._what(t)}: {len(items)} item(s), id {t.opaque_id}"
+                + (f", {t.retries_total} re-send(s)" if t.retries_total else ""),
+            )
+        )
         self._t = None
 
     def _fail(self, problem: str, now_s: float, result: str = "") -> None:
@@ -344,8 +406,18 @@ class MissionClient:
             return []
         kind = msg.get_type()
         mtype = int(getattr(msg, "mission_type", 0) or 0)
-        if kind in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_INT",
-                    "MISSION_REQUEST", "MISSION_ACK") and mtype != t.mission_type:
+        if (
+            kind
+            in (
+                "MISSION_COUNT",
+                "MISSION_ITEM_INT",
+                "MISSION_ITEM",
+                "MISSION_REQUEST_INT",
+                "MISSION_REQUEST",
+                "MISSION_ACK",
+            )
+            and mtype != t.mission_type
+        ):
             self.stats.ignored += 1
             return []
         if kind == "MISSION_ACK":
@@ -390,8 +462,7 @@ class MissionClient:
             return []  # an item ahead of the one we asked for: keep waiting for that one
         return self._send_item_request(now_s)
 
-    def _on_request(self, t: _Transfer, seq: int, legacy: bool, now_s: float
-                    ) -> list[MAVLinkMessage]:
+    def _on_request(self, t: _Transfer, seq: int, legacy: bool, now_s: float) -> list[MAVLinkMessage]:
         if not 0 <= seq < len(t.items):
             self._fail(f"the autopilot asked for item {seq} of {len(t.items)}", now_s)
             return [self._send_ack(t, 1)]
@@ -401,13 +472,13 @@ class MissionClient:
         msg = item.to_message(*self._ids(), legacy=legacy)
         return self._out(t, msg, now_s, self.cfg.ack_timeout_s)
 
-    def _on_ack(self, t: _Transfer, code: int, msg: MAVLinkMessage, now_s: float
-                ) -> list[MAVLinkMessage]:
+    def _on_ack(self, t: _Transfer, code: int, msg: MAVLinkMessage, now_s: float) -> list[MAVLinkMessage]:
         if t.op is Op.DOWNLOAD:
             if code == MAV_MISSION_UNSUPPORTED and t.count is not None and not t.legacy:
                 t.legacy = True
-                self.events.append((now_s, f"{self._what(t)}: MISSION_REQUEST_INT not "
-                                           "supported, using MISSION_REQUEST"))
+                self.events.append(
+                    (now_s, f"{self._what(t)}: MISSION_REQUEST_INT not supported, using MISSION_REQUEST")
+                )
                 return self._send_item_request(now_s)
             self._fail_result(code, now_s)
             return []
@@ -429,8 +500,7 @@ class MissionClient:
         t.retries_in_row += 1
         t.retries_total += 1
         if t.op is Op.DOWNLOAD:
-            return self._send_request_list(now_s) if t.count is None else \
-                self._send_item_request(now_s)
+            return self._send_request_list(now_s) if t.count is None else self._send_item_request(now_s)
         if t.op is Op.CLEAR:
             return self._send_clear(now_s)
         if not t.got_request:
@@ -442,26 +512,36 @@ class MissionClient:
         n = self.cfg.max_retries + 1
         if t.op is Op.DOWNLOAD:
             if t.count is None:
-                self._fail(f"no MISSION_COUNT after {n} MISSION_REQUEST_LIST "
-                           f"({self.cfg.ack_timeout_s:g} s each): is the autopilot answering "
-                           "the mission protocol on this link?", now_s)
+                self._fail(
+                    f"no MISSION_COUNT after {n} MISSION_REQUEST_LIST "
+                    f"({self.cfg.ack_timeout_s:g} s each): is the autopilot answering "
+                    "the mission protocol on this link?",
+                    now_s,
+                )
                 return []
             missing = [s for s in range(t.count) if s not in t.received]
             shown = ", ".join(map(str, missing[:8])) + (", ..." if len(missing) > 8 else "")
             out = [self._send_ack(t, MAV_MISSION_OPERATION_CANCELLED)]
-            self._fail(f"partial list: {len(t.received)} of {t.count} items received; item "
-                       f"{t.requested_seq} unanswered after {n} requests "
-                       f"({self.cfg.item_timeout_s:g} s each; missing seq {shown})", now_s)
+            self._fail(
+                f"partial list: {len(t.received)} of {t.count} items received; item "
+                f"{t.requested_seq} unanswered after {n} requests "
+                f"({self.cfg.item_timeout_s:g} s each; missing seq {shown})",
+                now_s,
+            )
             return out
         if t.op is Op.CLEAR:
             self._fail(f"no MISSION_ACK to MISSION_CLEAR_ALL after {n} tries", now_s)
             return []
         if not t.got_request:
-            self._fail(f"no MISSION_REQUEST after {n} MISSION_COUNT ({self.cfg.ack_timeout_s:g}"
-                       " s each)", now_s)
+            self._fail(
+                f"no MISSION_REQUEST after {n} MISSION_COUNT ({self.cfg.ack_timeout_s:g} s each)", now_s
+            )
         else:
-            self._fail(f"the autopilot stopped asking for items and sent no MISSION_ACK "
-                       f"within {n * self.cfg.ack_timeout_s:g} s", now_s)
+            self._fail(
+                f"the autopilot stopped asking for items and sent no MISSION_ACK "
+                f"within {n * self.cfg.ack_timeout_s:g} s",
+                now_s,
+            )
         return []
 
     def next_deadline_s(self) -> float | None:

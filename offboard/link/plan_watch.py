@@ -26,23 +26,28 @@ same values as the plan's MISSION_COUNT.opaque_id). The rules:
 from __future__ import annotations
 
 from offboard.link.messages import MAVLinkMessage
-from offboard.link.mission_protocol import (MISSION_TYPE_FENCE, MissionClient,
-                                            MissionTransferConfig, TransferResult)
+from offboard.link.mission_protocol import (
+    MISSION_TYPE_FENCE,
+    MissionClient,
+    MissionTransferConfig,
+    TransferResult,
+)
 
 
 class PlanWatcher:
     """`mission_id` / `fence_id`: the ids of the plan the caller flies (its download's
     MISSION_COUNT.opaque_id). `events`: (now_s, text) lines for the log; the caller drains it."""
 
-    def __init__(self, mission_id: int, fence_id: int,
-                 config: MissionTransferConfig = MissionTransferConfig()) -> None:
+    def __init__(
+        self, mission_id: int, fence_id: int, config: MissionTransferConfig = MissionTransferConfig()
+    ) -> None:
         self.mission_id = mission_id
         self.fence_id = fence_id
         self.client = MissionClient(config)
         self.events: list[tuple[float, str]] = []
         self.downloads_started = 0
-        self._wanted_fence_id: int | None = None   # announced, not held, not being fetched
-        self._fetching_id: int | None = None        # the announced id the running download is for
+        self._wanted_fence_id: int | None = None  # announced, not held, not being fetched
+        self._fetching_id: int | None = None  # the announced id the running download is for
         self._refused_mission_id: int | None = None
         self._ready: TransferResult | None = None
 
@@ -50,15 +55,19 @@ class PlanWatcher:
     def busy(self) -> bool:
         return self.client.busy
 
-    def on_mission_current(self, mission_id: int, fence_id: int, now_s: float
-                           ) -> list[MAVLinkMessage]:
+    def on_mission_current(self, mission_id: int, fence_id: int, now_s: float) -> list[MAVLinkMessage]:
         """The plan ids of one MISSION_CURRENT."""
         if mission_id != self.mission_id:
             if mission_id != self._refused_mission_id:
                 self._refused_mission_id = mission_id
-                self.events.append((now_s, f"mission changed on the autopilot (id {self.mission_id}"
-                                           f" -> {mission_id}) during the flight: refused, the "
-                                           "flight continues on the plan it started with"))
+                self.events.append(
+                    (
+                        now_s,
+                        f"mission changed on the autopilot (id {self.mission_id}"
+                        f" -> {mission_id}) during the flight: refused, the "
+                        "flight continues on the plan it started with",
+                    )
+                )
         else:
             self._refused_mission_id = None
         if fence_id == self.fence_id or fence_id == self._fetching_id:
@@ -74,8 +83,9 @@ class PlanWatcher:
         self._wanted_fence_id = None
         self._fetching_id = fence_id
         self.downloads_started += 1
-        self.events.append((now_s, f"fence changed on the autopilot (id {self.fence_id} -> "
-                                   f"{fence_id}): downloading it"))
+        self.events.append(
+            (now_s, f"fence changed on the autopilot (id {self.fence_id} -> {fence_id}): downloading it")
+        )
         return self.client.download(MISSION_TYPE_FENCE, now_s)
 
     def on_message(self, msg: MAVLinkMessage, now_s: float) -> list[MAVLinkMessage]:
@@ -100,17 +110,24 @@ class PlanWatcher:
         c.events.clear()
         announced, self._fetching_id = self._fetching_id, None
         if c.error is not None:
-            self.events.append((now_s, f"fence download failed ({c.error}); the previous fence "
-                                       "stays in force, retried at the next MISSION_CURRENT"))
+            self.events.append(
+                (
+                    now_s,
+                    f"fence download failed ({c.error}); the previous fence "
+                    "stays in force, retried at the next MISSION_CURRENT",
+                )
+            )
         elif c.result is not None:
             got = c.result.opaque_id or (announced if announced is not None else 0)
             if got == self.fence_id:
-                self.events.append((now_s, f"downloaded fence has id {got}, the one already in "
-                                           "force: nothing to change"))
+                self.events.append(
+                    (now_s, f"downloaded fence has id {got}, the one already in force: nothing to change")
+                )
             else:
                 self.fence_id = got
-                self._ready = TransferResult(c.result.op, c.result.mission_type, c.result.items,
-                                             got, c.result.retries)
+                self._ready = TransferResult(
+                    c.result.op, c.result.mission_type, c.result.items, got, c.result.retries
+                )
         wanted = self._wanted_fence_id
         if wanted is not None and wanted != self.fence_id:
             out = out + self._start(wanted, now_s)

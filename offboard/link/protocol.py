@@ -121,8 +121,11 @@ class VehicleStatus:
 
     @classmethod
     def from_heartbeat(cls, base_mode: int, custom_mode: int, system_status: int) -> VehicleStatus:
-        return cls(bool(base_mode & px4.MAV_MODE_FLAG_SAFETY_ARMED),
-                   px4.Px4Mode.from_custom_mode(custom_mode), int(system_status))
+        return cls(
+            bool(base_mode & px4.MAV_MODE_FLAG_SAFETY_ARMED),
+            px4.Px4Mode.from_custom_mode(custom_mode),
+            int(system_status),
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,8 +138,7 @@ class ProtocolConfig:
     gcs_heartbeat: bool = False
     heartbeat_period_s: float = 1.0
     telemetry_rate_hz: float = 100.0
-    stream_messages: tuple[int, ...] = (px4.MSG_ID_LOCAL_POSITION_NED,
-                                        px4.MSG_ID_ATTITUDE_QUATERNION)
+    stream_messages: tuple[int, ...] = (px4.MSG_ID_LOCAL_POSITION_NED, px4.MSG_ID_ATTITUDE_QUATERNION)
     params: tuple[str, ...] = ("MPC_THR_HOVER", "MPC_TILTMAX_AIR", "COM_OF_LOSS_T")
     param_timeout_s: float = 1.0
     param_attempts: int = 2
@@ -238,9 +240,14 @@ class OffboardProtocol:
         self._log(now_s, f"exit: {reason.value}" + (f": {detail}" if detail else ""))
         self._set_phase(Phase.DONE, now_s)
 
-    def _command(self, label: str, command: int, params: Sequence[float],
-                 on_result: Callable[[bool, str, float], list[MAVLinkMessage]],
-                 now_s: float) -> list[MAVLinkMessage]:
+    def _command(
+        self,
+        label: str,
+        command: int,
+        params: Sequence[float],
+        on_result: Callable[[bool, str, float], list[MAVLinkMessage]],
+        now_s: float,
+    ) -> list[MAVLinkMessage]:
         cmd = _Command(label, command, tuple(params), on_result)
         if self._pending is not None:
             self._queue.append(cmd)
@@ -256,8 +263,11 @@ class OffboardProtocol:
         cmd.retry_at_s = None
         self.stats.commands_sent += 1
         self._log(now_s, f"send {cmd.label} (transmission {cmd.transmissions})")
-        return [messages.command_long(self.cfg.target_system, self.cfg.target_component,
-                                      cmd.command, confirmation, cmd.params)]
+        return [
+            messages.command_long(
+                self.cfg.target_system, self.cfg.target_component, cmd.command, confirmation, cmd.params
+            )
+        ]
 
     def _command_done(self, ok: bool, result: str, now_s: float) -> list[MAVLinkMessage]:
         cmd = self._pending
@@ -281,7 +291,9 @@ class OffboardProtocol:
                 f"SET_MESSAGE_INTERVAL({msg_id}, {self.cfg.telemetry_rate_hz:g} Hz)",
                 px4.MAV_CMD_SET_MESSAGE_INTERVAL,
                 messages.set_message_interval_params(msg_id, self.cfg.telemetry_rate_hz),
-                self._on_interval_result, now_s)
+                self._on_interval_result,
+                now_s,
+            )
         for name in self.cfg.params:
             read = _ParamRead(name)
             self._params[name] = read
@@ -291,18 +303,17 @@ class OffboardProtocol:
     def _send_param_read(self, read: _ParamRead, now_s: float) -> list[MAVLinkMessage]:
         read.attempts += 1
         read.sent_at_s = now_s
-        return [messages.param_request_read(self.cfg.target_system, self.cfg.target_component,
-                                            read.name)]
+        return [messages.param_request_read(self.cfg.target_system, self.cfg.target_component, read.name)]
 
     def _on_interval_result(self, ok: bool, result: str, now_s: float) -> list[MAVLinkMessage]:
         if not ok:
-            self._log(now_s, f"stream rate request not accepted ({result}); "
-                             "using the autopilot's default rate")
+            self._log(
+                now_s, f"stream rate request not accepted ({result}); using the autopilot's default rate"
+            )
         return self._check_setup_done(now_s)
 
     def _check_setup_done(self, now_s: float) -> list[MAVLinkMessage]:
-        if self.phase is Phase.SETUP and self._pending is None and not self._queue \
-                and not self._params:
+        if self.phase is Phase.SETUP and self._pending is None and not self._queue and not self._params:
             self._set_phase(Phase.WAIT_STATE, now_s)
         return []
 
@@ -319,18 +330,26 @@ class OffboardProtocol:
             self.engaged = True
             self._log(now_s, "OFFBOARD engaged")
             return self._after_offboard(now_s)
-        if self.engaged and phase in (Phase.ARMING, Phase.WAIT_ARMED, Phase.FLYING) \
-                and status.mode != px4.MODE_OFFBOARD:
+        if (
+            self.engaged
+            and phase in (Phase.ARMING, Phase.WAIT_ARMED, Phase.FLYING)
+            and status.mode != px4.MODE_OFFBOARD
+        ):
             if self.cfg.resume_after_takeover and phase is Phase.FLYING:
                 self._pending = None
                 self._queue.clear()
-                self._log(now_s, f"mode changed to {status.mode.name} by someone else: paused, "
-                                 "no commands; select OFFBOARD to resume")
+                self._log(
+                    now_s,
+                    f"mode changed to {status.mode.name} by someone else: paused, "
+                    "no commands; select OFFBOARD to resume",
+                )
                 self._set_phase(Phase.PAUSED, now_s)
                 return []
-            self._finish(ExitReason.PILOT_TAKEOVER,
-                         f"mode changed to {status.mode.name} by someone else; "
-                         "stopped commanding", now_s)
+            self._finish(
+                ExitReason.PILOT_TAKEOVER,
+                f"mode changed to {status.mode.name} by someone else; stopped commanding",
+                now_s,
+            )
             return []
         if phase is Phase.PAUSED:
             if not status.armed:
@@ -384,8 +403,7 @@ class OffboardProtocol:
             self._set_phase(Phase.STREAM, now_s)
         return []
 
-    def setpoint_sent(self, msg: MAVLinkMessage, t_s: float, now_s: float
-                      ) -> list[MAVLinkMessage]:
+    def setpoint_sent(self, msg: MAVLinkMessage, t_s: float, now_s: float) -> list[MAVLinkMessage]:
         """The caller sent setpoint `msg`, computed for the sample at vehicle time `t_s`."""
         self._last_setpoint = msg
         self._last_setpoint_s = now_s
@@ -396,15 +414,21 @@ class OffboardProtocol:
             if t_s - self._stream_start_t_s >= self.cfg.stream_before_offboard_s:
                 self._set_phase(Phase.REQUEST_OFFBOARD, now_s)
                 return self._command(
-                    "DO_SET_MODE OFFBOARD", px4.MAV_CMD_DO_SET_MODE,
+                    "DO_SET_MODE OFFBOARD",
+                    px4.MAV_CMD_DO_SET_MODE,
                     messages.set_mode_params(px4.MODE_OFFBOARD, self._armed()),
-                    self._on_offboard_result, now_s)
+                    self._on_offboard_result,
+                    now_s,
+                )
         return []
 
     def _on_offboard_result(self, ok: bool, result: str, now_s: float) -> list[MAVLinkMessage]:
         if not ok:
-            self._finish(ExitReason.COMMAND_FAILED, f"DO_SET_MODE OFFBOARD: {result}"
-                         " (is the setpoint stream reaching PX4?)", now_s)
+            self._finish(
+                ExitReason.COMMAND_FAILED,
+                f"DO_SET_MODE OFFBOARD: {result} (is the setpoint stream reaching PX4?)",
+                now_s,
+            )
             return []
         if self.status is not None and self.status.mode == px4.MODE_OFFBOARD:
             # Already in OFFBOARD (we re-asked): engaged at once.
@@ -420,16 +444,24 @@ class OffboardProtocol:
             return []
         if self.cfg.arm:
             self._set_phase(Phase.ARMING, now_s)
-            return self._command("COMPONENT_ARM_DISARM arm", px4.MAV_CMD_COMPONENT_ARM_DISARM,
-                                 (1.0,), self._on_arm_result, now_s)
+            return self._command(
+                "COMPONENT_ARM_DISARM arm",
+                px4.MAV_CMD_COMPONENT_ARM_DISARM,
+                (1.0,),
+                self._on_arm_result,
+                now_s,
+            )
         self._set_phase(Phase.WAIT_ARMED, now_s)
         self._log(now_s, "waiting for a pilot to arm (run with --arm to arm automatically)")
         return []
 
     def _on_arm_result(self, ok: bool, result: str, now_s: float) -> list[MAVLinkMessage]:
         if not ok:
-            self._finish(ExitReason.COMMAND_FAILED, f"arming: {result}"
-                         " (check PX4's preflight checks, e.g. in QGroundControl)", now_s)
+            self._finish(
+                ExitReason.COMMAND_FAILED,
+                f"arming: {result} (check PX4's preflight checks, e.g. in QGroundControl)",
+                now_s,
+            )
             return []
         self._armed_command_accepted = True
         if self._armed():
@@ -445,16 +477,25 @@ class OffboardProtocol:
         mode = px4.MODE_LAND if on_complete == "land" else px4.MODE_HOLD
         self._finish_mode = mode
         self._set_phase(Phase.FINISHING, now_s)
-        return self._command(f"DO_SET_MODE {mode.name}", px4.MAV_CMD_DO_SET_MODE,
-                             messages.set_mode_params(mode, True), self._on_finish_result, now_s)
+        return self._command(
+            f"DO_SET_MODE {mode.name}",
+            px4.MAV_CMD_DO_SET_MODE,
+            messages.set_mode_params(mode, True),
+            self._on_finish_result,
+            now_s,
+        )
 
     def _on_finish_result(self, ok: bool, result: str, now_s: float) -> list[MAVLinkMessage]:
         self.streaming = False
         mode = self._finish_mode
         assert mode is not None
         if not ok:
-            self._finish(ExitReason.COMMAND_FAILED, f"DO_SET_MODE {mode.name}: {result}; "
-                         "setpoints stopped, PX4's offboard-loss failsafe takes over", now_s)
+            self._finish(
+                ExitReason.COMMAND_FAILED,
+                f"DO_SET_MODE {mode.name}: {result}; "
+                "setpoints stopped, PX4's offboard-loss failsafe takes over",
+                now_s,
+            )
             return []
         if mode == px4.MODE_LAND:
             if not self._armed():
@@ -465,15 +506,13 @@ class OffboardProtocol:
         self._finish(ExitReason.COMPLETED, "holding (AUTO.LOITER)", now_s)
         return []
 
-    def failsafe(self, reason: ExitReason, action: str, detail: str, now_s: float
-                 ) -> list[MAVLinkMessage]:
+    def failsafe(self, reason: ExitReason, action: str, detail: str, now_s: float) -> list[MAVLinkMessage]:
         """Stop streaming at once and ask PX4 for `action` (hold | land | return | none)."""
         if self.phase in (Phase.DONE, Phase.FAILSAFE):
             return []
         self.streaming = False
         self._log(now_s, f"failsafe: {reason.value}: {detail}; action {action}")
-        if not self.engaged or action == "none" or self.phase in (Phase.WAIT_DISARM,
-                                                                   Phase.PAUSED):
+        if not self.engaged or action == "none" or self.phase in (Phase.WAIT_DISARM, Phase.PAUSED):
             # (paused: someone else has the vehicle; never send it a mode)
             self._finish(reason, detail, now_s)
             return []
@@ -483,9 +522,13 @@ class OffboardProtocol:
         self._failsafe_reason = reason
         self.exit_detail = detail
         self._set_phase(Phase.FAILSAFE, now_s)
-        return self._command(f"DO_SET_MODE {mode.name}", px4.MAV_CMD_DO_SET_MODE,
-                             messages.set_mode_params(mode, self._armed()),
-                             self._on_failsafe_result, now_s)
+        return self._command(
+            f"DO_SET_MODE {mode.name}",
+            px4.MAV_CMD_DO_SET_MODE,
+            messages.set_mode_params(mode, self._armed()),
+            self._on_failsafe_result,
+            now_s,
+        )
 
     def _on_failsafe_result(self, ok: bool, result: str, now_s: float) -> list[MAVLinkMessage]:
         reason = self._failsafe_reason
@@ -501,12 +544,15 @@ class OffboardProtocol:
         if self.phase in (Phase.DONE, Phase.FAILSAFE):
             return []
         if self.phase is Phase.WAIT_DISARM:
-            self._finish(ExitReason.INTERRUPTED, "stopped while landing (PX4 keeps landing)",
-                         now_s)
+            self._finish(ExitReason.INTERRUPTED, "stopped while landing (PX4 keeps landing)", now_s)
             return []
         if self.phase is Phase.PAUSED:
-            self._finish(ExitReason.INTERRUPTED, "stopped while paused (the vehicle stays in "
-                         f"{self.status.mode.name if self.status else 'its mode'})", now_s)
+            self._finish(
+                ExitReason.INTERRUPTED,
+                "stopped while paused (the vehicle stays in "
+                f"{self.status.mode.name if self.status else 'its mode'})",
+                now_s,
+            )
             return []
         return self.failsafe(ExitReason.INTERRUPTED, "hold", "stopped by a signal", now_s)
 
@@ -527,8 +573,10 @@ class OffboardProtocol:
                     out += self._send_command(cmd, now_s)
                 else:
                     out += self._command_done(
-                        False, f"no COMMAND_ACK after {cmd.attempts} attempts "
-                               f"({self.cfg.ack_timeout_s:g} s each)", now_s)
+                        False,
+                        f"no COMMAND_ACK after {cmd.attempts} attempts ({self.cfg.ack_timeout_s:g} s each)",
+                        now_s,
+                    )
         for read in list(self._params.values()):
             if now_s - read.sent_at_s >= self.cfg.param_timeout_s - _EPS_S:
                 if read.attempts < self.cfg.param_attempts:
@@ -536,31 +584,48 @@ class OffboardProtocol:
                 else:
                     del self._params[read.name]
                     self.params_missing.append(read.name)
-                    self._log(now_s, f"param {read.name}: no answer after {read.attempts} "
-                                     f"requests, using the config value")
+                    self._log(
+                        now_s,
+                        f"param {read.name}: no answer after {read.attempts} "
+                        f"requests, using the config value",
+                    )
                     out += self._check_setup_done(now_s)
         if self.done:
             return out
         since = now_s - self._phase_since_s
         if self.phase is Phase.CONFIRM_OFFBOARD and since >= self.cfg.mode_confirm_timeout_s:
             mode = self.status.mode.name if self.status else "no heartbeat"
-            self._finish(ExitReason.COMMAND_FAILED, "DO_SET_MODE OFFBOARD was accepted but the "
-                         f"heartbeat still shows {mode} after {self.cfg.mode_confirm_timeout_s:g} s",
-                         now_s)
+            self._finish(
+                ExitReason.COMMAND_FAILED,
+                "DO_SET_MODE OFFBOARD was accepted but the "
+                f"heartbeat still shows {mode} after {self.cfg.mode_confirm_timeout_s:g} s",
+                now_s,
+            )
             return out
         if self.phase is Phase.WAIT_ARMED:
-            limit = (self.cfg.arm_confirm_timeout_s if self._armed_command_accepted
-                     else self.cfg.arm_wait_timeout_s)
+            limit = (
+                self.cfg.arm_confirm_timeout_s
+                if self._armed_command_accepted
+                else self.cfg.arm_wait_timeout_s
+            )
             if limit is not None and since >= limit:
-                self._finish(ExitReason.COMMAND_FAILED,
-                             f"the vehicle was not armed within {limit:g} s", now_s)
+                self._finish(
+                    ExitReason.COMMAND_FAILED, f"the vehicle was not armed within {limit:g} s", now_s
+                )
                 return out
         if self.phase is Phase.WAIT_DISARM and since >= self.cfg.land_timeout_s:
-            self._finish(ExitReason.COMMAND_FAILED, f"no disarm within {self.cfg.land_timeout_s:g}"
-                         " s of asking for AUTO.LAND", now_s)
+            self._finish(
+                ExitReason.COMMAND_FAILED,
+                f"no disarm within {self.cfg.land_timeout_s:g} s of asking for AUTO.LAND",
+                now_s,
+            )
             return out
-        if self.streaming and self._last_setpoint is not None and self._last_setpoint_s is not None \
-                and now_s - self._last_setpoint_s >= self.cfg.watchdog_period_s - _EPS_S:
+        if (
+            self.streaming
+            and self._last_setpoint is not None
+            and self._last_setpoint_s is not None
+            and now_s - self._last_setpoint_s >= self.cfg.watchdog_period_s - _EPS_S
+        ):
             self._last_setpoint_s = now_s
             self.stats.watchdog_resends += 1
             out.append(self._last_setpoint)
@@ -581,8 +646,11 @@ class OffboardProtocol:
         if self._next_heartbeat_s is not None:
             times.append(self._next_heartbeat_s)
         if self._pending is not None:
-            times.append(self._pending.retry_at_s if self._pending.retry_at_s is not None
-                         else self._pending.sent_at_s + self.cfg.ack_timeout_s)
+            times.append(
+                self._pending.retry_at_s
+                if self._pending.retry_at_s is not None
+                else self._pending.sent_at_s + self.cfg.ack_timeout_s
+            )
         times += [r.sent_at_s + self.cfg.param_timeout_s for r in self._params.values()]
         if self.streaming and self._last_setpoint_s is not None:
             times.append(self._last_setpoint_s + self.cfg.watchdog_period_s)

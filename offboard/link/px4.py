@@ -26,12 +26,21 @@ SUB_AUTO_RTL = 5
 SUB_AUTO_LAND = 6
 
 _MAIN_NAMES = {
-    MAIN_MANUAL: "MANUAL", MAIN_ALTCTL: "ALTCTL", MAIN_POSCTL: "POSCTL", MAIN_AUTO: "AUTO",
-    MAIN_ACRO: "ACRO", MAIN_OFFBOARD: "OFFBOARD", MAIN_STABILIZED: "STABILIZED",
+    MAIN_MANUAL: "MANUAL",
+    MAIN_ALTCTL: "ALTCTL",
+    MAIN_POSCTL: "POSCTL",
+    MAIN_AUTO: "AUTO",
+    MAIN_ACRO: "ACRO",
+    MAIN_OFFBOARD: "OFFBOARD",
+    MAIN_STABILIZED: "STABILIZED",
 }
 _AUTO_SUB_NAMES = {
-    SUB_AUTO_READY: "READY", SUB_AUTO_TAKEOFF: "TAKEOFF", SUB_AUTO_LOITER: "LOITER",
-    SUB_AUTO_MISSION: "MISSION", SUB_AUTO_RTL: "RTL", SUB_AUTO_LAND: "LAND",
+    SUB_AUTO_READY: "READY",
+    SUB_AUTO_TAKEOFF: "TAKEOFF",
+    SUB_AUTO_LOITER: "LOITER",
+    SUB_AUTO_MISSION: "MISSION",
+    SUB_AUTO_RTL: "RTL",
+    SUB_AUTO_LAND: "LAND",
 }
 
 # --- HEARTBEAT fields ------------------------------------------------------------------------
@@ -62,8 +71,13 @@ MAV_RESULT_IN_PROGRESS = 5
 MAV_RESULT_CANCELLED = 6
 
 RESULT_NAMES = {
-    0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
-    5: "IN_PROGRESS", 6: "CANCELLED",
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+    6: "CANCELLED",
 }
 COMMAND_NAMES = {
     MAV_CMD_DO_SET_MODE: "DO_SET_MODE",
@@ -142,8 +156,12 @@ def decode_param_value(value: float, param_type: int) -> float:
         return float(value)
     raw = struct.pack("<f", value)
     fmt = {
-        MAV_PARAM_TYPE_UINT8: "<B3x", MAV_PARAM_TYPE_INT8: "<b3x", MAV_PARAM_TYPE_UINT16: "<H2x",
-        MAV_PARAM_TYPE_INT16: "<h2x", MAV_PARAM_TYPE_UINT32: "<I", MAV_PARAM_TYPE_INT32: "<i",
+        MAV_PARAM_TYPE_UINT8: "<B3x",
+        MAV_PARAM_TYPE_INT8: "<b3x",
+        MAV_PARAM_TYPE_UINT16: "<H2x",
+        MAV_PARAM_TYPE_INT16: "<h2x",
+        MAV_PARAM_TYPE_UINT32: "<I",
+        MAV_PARAM_TYPE_INT32: "<i",
     }.get(param_type)
     if fmt is None:
         return float(value)

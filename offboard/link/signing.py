@@ -58,7 +58,9 @@ class SigningKey:
 def key_from_passphrase(passphrase: str) -> SigningKey:
     """sha256 of the passphrase (UTF-8), as pymavlink / MAVProxy derive it."""
     if not passphrase:
-        raise ConfigError("--signing-key", "the passphrase is empty", "put a passphrase or a 32-byte key in the file")
+        raise ConfigError(
+            "--signing-key", "the passphrase is empty", "put a passphrase or a 32-byte key in the file"
+        )
     return SigningKey(hashlib.sha256(passphrase.encode("utf-8")).digest(), "passphrase")
 
 
@@ -70,11 +72,15 @@ def load_key(path: str | Path, check_mode: bool = True) -> SigningKey:
         st = p.stat()
         data = p.read_bytes()
     except OSError as exc:
-        raise ConfigError("--signing-key", f"cannot read {p}: {exc.strerror}",
-                          "give a file holding the key or a passphrase") from None
+        raise ConfigError(
+            "--signing-key", f"cannot read {p}: {exc.strerror}", "give a file holding the key or a passphrase"
+        ) from None
     if check_mode and os.name == "posix" and st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-        raise ConfigError("--signing-key", f"{p} is accessible by group or others (mode "
-                          f"{stat.S_IMODE(st.st_mode):04o})", f"chmod 600 {p}")
+        raise ConfigError(
+            "--signing-key",
+            f"{p} is accessible by group or others (mode {stat.S_IMODE(st.st_mode):04o})",
+            f"chmod 600 {p}",
+        )
     text = data.strip()
     if len(text) == 64 and all(c in b"0123456789abcdefABCDEF" for c in text):
         return SigningKey(bytes.fromhex(text.decode()), str(p))
@@ -177,7 +183,7 @@ class Verifier:
             if flen is None:
                 self._count("unframed bytes")
                 break
-            frame = data[i:i + flen]
+            frame = data[i : i + flen]
             why = self.check(frame)
             if why is None:
                 self.accepted += 1
@@ -208,8 +214,11 @@ def _secure_transport_class():
             if key is not None:
                 if not self._datagrams:
                     self.close()
-                    raise ConfigError("--signing-key", f"signing is supported on UDP links only, not {spec.kind}",
-                                      "use udpin:// or udpout://")
+                    raise ConfigError(
+                        "--signing-key",
+                        f"signing is supported on UDP links only, not {spec.kind}",
+                        "use udpin:// or udpout://",
+                    )
                 s = self.mav.signing
                 s.secret_key = key.secret
                 s.link_id = link_id & 0xFF

@@ -40,7 +40,7 @@ CLOCK_RESET_S = 2.0
 @dataclass(slots=True)
 class TelemetryCounters:
     accepted: int = 0
-    rejected: dict[str, int] = field(default_factory=lambda: {r: 0 for r in REJECT_REASONS})
+    rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REJECT_REASONS, 0))
 
     @property
     def rejected_total(self) -> int:
@@ -49,10 +49,7 @@ class TelemetryCounters:
 
 def _finite(*values: float) -> bool:
     isfinite = math.isfinite
-    for v in values:  # a loop, not all(generator): this runs for every state sample
-        if not isfinite(v):
-            return False
-    return True
+    return all(isfinite(v) for v in values)
 
 
 class TelemetryDecoder:
@@ -91,8 +88,12 @@ class TelemetryDecoder:
     def _reject(self, reason: str) -> None:
         self.counters.rejected[reason] += 1
 
-    def attitude_quaternion(self, time_boot_ms: int, q_ned_frd: tuple[float, float, float, float],
-                            rates_frd_rad_s: tuple[float, float, float]) -> bool:
+    def attitude_quaternion(
+        self,
+        time_boot_ms: int,
+        q_ned_frd: tuple[float, float, float, float],
+        rates_frd_rad_s: tuple[float, float, float],
+    ) -> bool:
         """ATTITUDE_QUATERNION (q1..q4 = w,x,y,z, body FRD -> NED). True if accepted."""
         t_s = time_boot_ms / 1000.0
         if not _finite(*q_ned_frd, *rates_frd_rad_s):
@@ -112,8 +113,9 @@ class TelemetryDecoder:
         self._omega_flu = frames.frd_to_flu(rates_frd_rad_s)
         return True
 
-    def local_position_ned(self, time_boot_ms: int, p_ned_m: tuple[float, float, float],
-                           v_ned_m_s: tuple[float, float, float]) -> VehicleState | None:
+    def local_position_ned(
+        self, time_boot_ms: int, p_ned_m: tuple[float, float, float], v_ned_m_s: tuple[float, float, float]
+    ) -> VehicleState | None:
         """LOCAL_POSITION_NED -> a state with the latest attitude, or None (rejected)."""
         t_s = time_boot_ms / 1000.0
         if not _finite(*p_ned_m, *v_ned_m_s):
@@ -141,10 +143,16 @@ class TelemetryDecoder:
         self.latest = state
         return state
 
-    def odometry(self, time_usec: int, frame_id: int, child_frame_id: int,
-                 p_m: tuple[float, float, float], q_ned_frd: tuple[float, float, float, float],
-                 v_m_s: tuple[float, float, float],
-                 rates_frd_rad_s: tuple[float, float, float]) -> VehicleState | None:
+    def odometry(
+        self,
+        time_usec: int,
+        frame_id: int,
+        child_frame_id: int,
+        p_m: tuple[float, float, float],
+        q_ned_frd: tuple[float, float, float, float],
+        v_m_s: tuple[float, float, float],
+        rates_frd_rad_s: tuple[float, float, float],
+    ) -> VehicleState | None:
         """ODOMETRY -> state. Position must be in LOCAL_NED (or LOCAL_FRD, taken as NED);
         velocity is in `child_frame_id`: BODY_FRD (PX4's choice) is rotated into NED."""
         t_s = time_usec / 1e6

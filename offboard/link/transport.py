@@ -45,7 +45,7 @@ class _FastDecode:
     `_crc`, `_header`); a frame whose checksum does not match returns None and takes
     pymavlink's path (which rejects it). Types with char fields are not handled here."""
 
-    __slots__ = ("cls", "size", "unpack", "crc_extra", "plan", "msgid")
+    __slots__ = ("cls", "crc_extra", "msgid", "plan", "size", "unpack")
 
     def __init__(self, cls: type) -> None:
         self.cls = cls
@@ -60,30 +60,35 @@ class _FastDecode:
     def __call__(self, frame: bytes) -> MAVLinkMessage | None:
         plen = frame[1]
         crc = frame[10 + plen] | (frame[11 + plen] << 8)
-        if mavlink2.x25crc(frame[1:10 + plen] + self.crc_extra).crc != crc:
+        if mavlink2.x25crc(frame[1 : 10 + plen] + self.crc_extra).crc != crc:
             return None
         size = self.size
-        pl = frame[10:10 + plen]
+        pl = frame[10 : 10 + plen]
         if plen < size:
             pl = pl + bytes(size - plen)
         elif plen > size:
             pl = pl[:size]
         t = self.unpack(pl)
-        m = self.cls(*[t[i] if n == 0 else list(t[i:i + n]) for i, n in self.plan])
+        m = self.cls(*[t[i] if n == 0 else list(t[i : i + n]) for i, n in self.plan])
         m._signed = False
         buf = bytearray(frame)
         m._msgbuf = buf
         m._payload = buf[6:-2]
         m._crc = crc
-        m._header = mavlink2.MAVLink_header(self.msgid, frame[2], frame[3], plen, frame[4], frame[5],
-                                            frame[6])
+        m._header = mavlink2.MAVLink_header(
+            self.msgid, frame[2], frame[3], plen, frame[4], frame[5], frame[6]
+        )
         return m
 
 
 def _fast_decoders() -> dict[int, _FastDecode]:
     out = {}
-    for cls in (mavlink2.MAVLink_local_position_ned_message, mavlink2.MAVLink_attitude_quaternion_message,
-                mavlink2.MAVLink_odometry_message, mavlink2.MAVLink_heartbeat_message):
+    for cls in (
+        mavlink2.MAVLink_local_position_ned_message,
+        mavlink2.MAVLink_attitude_quaternion_message,
+        mavlink2.MAVLink_odometry_message,
+        mavlink2.MAVLink_heartbeat_message,
+    ):
         if "char" not in cls.fieldtypes and "s" not in cls.unpacker.format:
             out[cls.id] = _FastDecode(cls)
     return out
@@ -109,11 +114,9 @@ class Link(Protocol):
         """The link's monotonic clock, seconds."""
         ...
 
-    def set_target(self, system_id: int) -> None:
-        ...
+    def set_target(self, system_id: int) -> None: ...
 
-    def close(self) -> None:
-        ...
+    def close(self) -> None: ...
 
 
 class _Endpoint(Protocol):
@@ -127,7 +130,8 @@ def _bind_error(spec: ConnectionSpec, exc: OSError) -> LinkError:
     if exc.errno == errno.EADDRINUSE:
         return LinkError(
             f"cannot listen on {spec.host}:{spec.port}: the port is in use (QGroundControl, "
-            "MAVProxy or another offboard program may hold it; stop it or pick another port)")
+            "MAVProxy or another offboard program may hold it; stop it or pick another port)"
+        )
     return LinkError(f"cannot listen on {spec.host}:{spec.port}: {exc.strerror}")
 
 
@@ -217,8 +221,9 @@ def _tcp_client(spec: ConnectionSpec, timeout_s: float) -> _Stream:
     try:
         sock = socket.create_connection((spec.host, spec.port), timeout=timeout_s)
     except OSError as exc:
-        raise LinkError(f"cannot connect to {spec}: {exc.strerror or exc} (is the autopilot "
-                        "listening there?)") from None
+        raise LinkError(
+            f"cannot connect to {spec}: {exc.strerror or exc} (is the autopilot listening there?)"
+        ) from None
     return _Stream(sock)
 
 
@@ -246,8 +251,10 @@ class _Serial:
         try:
             self.fd = os.open(spec.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         except OSError as exc:
-            raise LinkError(f"cannot open {spec.device}: {exc.strerror} (check the device name "
-                            "and that you may use it, e.g. the dialout group)") from None
+            raise LinkError(
+                f"cannot open {spec.device}: {exc.strerror} (check the device name "
+                "and that you may use it, e.g. the dialout group)"
+            ) from None
         try:
             attrs = termios.tcgetattr(self.fd)
             speed = getattr(termios, f"B{spec.baud}")
@@ -292,10 +299,15 @@ class MavlinkTransport:
     """A `Link` over a real endpoint. `clock` (default `time.perf_counter`) stamps receipts and
     sends; `tlog_path` records all traffic."""
 
-    def __init__(self, spec: ConnectionSpec, source_system: int = 254,
-                 source_component: int = 191, tlog_path: str | Path | None = None,
-                 clock: Callable[[], float] = time.perf_counter,
-                 connect_timeout_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        spec: ConnectionSpec,
+        source_system: int = 254,
+        source_component: int = 191,
+        tlog_path: str | Path | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+        connect_timeout_s: float = 10.0,
+    ) -> None:
         self.spec = spec
         self.clock = clock
         if spec.kind == "udpin":
@@ -375,7 +387,7 @@ class MavlinkTransport:
                 break
             if i + flen > n:
                 break
-            frames.append((msgid, sysid, data[i:i + flen]))
+            frames.append((msgid, sysid, data[i : i + flen]))
             i += flen
         return frames, data[i:]
 
@@ -389,8 +401,9 @@ class MavlinkTransport:
         elif self._target is None:
             self._dest = addr
 
-    def _parse_datagram(self, data: bytes, addr: object, t_recv: float,
-                        out: list[tuple[MAVLinkMessage, float]]) -> None:
+    def _parse_datagram(
+        self, data: bytes, addr: object, t_recv: float, out: list[tuple[MAVLinkMessage, float]]
+    ) -> None:
         accept = self._accept
         # pymavlink checks signatures in decode when a key is set: the fast path is for
         # unsigned links only
@@ -414,8 +427,9 @@ class MavlinkTransport:
         if rest:
             self._parse_stream(rest, addr, t_recv, out)
 
-    def _parse_stream(self, data: bytes, addr: object, t_recv: float,
-                      out: list[tuple[MAVLinkMessage, float]]) -> None:
+    def _parse_stream(
+        self, data: bytes, addr: object, t_recv: float, out: list[tuple[MAVLinkMessage, float]]
+    ) -> None:
         try:
             msgs = self.mav.parse_buffer(data) or []
         except mavlink2.MAVError:

@@ -47,14 +47,22 @@ MAV_FRAME_GLOBAL = 0
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 MAV_FRAME_GLOBAL_INT = 5
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-GLOBAL_FRAMES = (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL_INT,
-                 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
-_NAV_POSITION = {MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_LOITER_TIME,
-                 MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF}
+GLOBAL_FRAMES = (
+    MAV_FRAME_GLOBAL,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    MAV_FRAME_GLOBAL_INT,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+)
+_NAV_POSITION = {
+    MAV_CMD_NAV_WAYPOINT,
+    MAV_CMD_NAV_LOITER_UNLIM,
+    MAV_CMD_NAV_LOITER_TIME,
+    MAV_CMD_NAV_LAND,
+    MAV_CMD_NAV_TAKEOFF,
+}
 
 
-def project_ne(lat_deg: float, lon_deg: float, ref_lat_deg: float, ref_lon_deg: float
-               ) -> tuple[float, float]:
+def project_ne(lat_deg: float, lon_deg: float, ref_lat_deg: float, ref_lon_deg: float) -> tuple[float, float]:
     """(north_m, east_m) of a point relative to the reference: PX4's azimuthal equidistant
     projection on a sphere of radius `EARTH_RADIUS_M` (lib/geo MapProjection::project)."""
     lat, lon = math.radians(lat_deg), math.radians(lon_deg)
@@ -70,8 +78,9 @@ def project_ne(lat_deg: float, lon_deg: float, ref_lat_deg: float, ref_lon_deg: 
     return north, east
 
 
-def unproject_ne(north_m: float, east_m: float, ref_lat_deg: float, ref_lon_deg: float
-                 ) -> tuple[float, float]:
+def unproject_ne(
+    north_m: float, east_m: float, ref_lat_deg: float, ref_lon_deg: float
+) -> tuple[float, float]:
     """(lat_deg, lon_deg) of a local point: the inverse of `project_ne` (PX4's
     MapProjection::reproject)."""
     x, y = north_m / EARTH_RADIUS_M, east_m / EARTH_RADIUS_M
@@ -100,8 +109,9 @@ class Home:
         return e + self.origin_enu_m[0], n + self.origin_enu_m[1]
 
     def geodetic(self, x_enu_m: float, y_enu_m: float) -> tuple[float, float]:
-        return unproject_ne(y_enu_m - self.origin_enu_m[1], x_enu_m - self.origin_enu_m[0],
-                            self.lat_deg, self.lon_deg)
+        return unproject_ne(
+            y_enu_m - self.origin_enu_m[1], x_enu_m - self.origin_enu_m[0], self.lat_deg, self.lon_deg
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,8 +134,9 @@ def _num(source: str, value: float | None, item: str) -> float:
     return float(value)
 
 
-def add_mission_items(spec: MissionSpec, items: Sequence[PlanItem], home: Home, source: str,
-                      list_item: str) -> None:
+def add_mission_items(
+    spec: MissionSpec, items: Sequence[PlanItem], home: Home, source: str, list_item: str
+) -> None:
     """Append the waypoints of `items` to `spec` (sets on_complete, adds warnings).
     `list_item` names the whole list (for "empty mission")."""
     speed: float | None = None
@@ -159,12 +170,18 @@ def add_mission_items(spec: MissionSpec, items: Sequence[PlanItem], home: Home, 
             spec.waypoint_items.append(item)
             spec.on_complete = "land"
             ended = f"{item} (RETURN_TO_LAUNCH)"
-            spec.warnings.append(f"{item}: return to launch flies home at the current altitude "
-                                 f"({z:.1f} m) and lands (PX4 would first climb to RTL_RETURN_ALT)")
+            spec.warnings.append(
+                f"{item}: return to launch flies home at the current altitude "
+                f"({z:.1f} m) and lands (PX4 would first climb to RTL_RETURN_ALT)"
+            )
             continue
         if cmd not in _NAV_POSITION:
-            raise MissionError(source, f"{item}.command", f"MAV_CMD {cmd} is not supported (use "
-                               "waypoint 16, loiter 17/19, land 21, takeoff 22, change speed 178)")
+            raise MissionError(
+                source,
+                f"{item}.command",
+                f"MAV_CMD {cmd} is not supported (use "
+                "waypoint 16, loiter 17/19, land 21, takeoff 22, change speed 178)",
+            )
         frame = it.frame
         lat, lon = params[4], params[5]
         if cmd == MAV_CMD_NAV_LAND:
@@ -189,9 +206,13 @@ def add_mission_items(spec: MissionSpec, items: Sequence[PlanItem], home: Home, 
         elif frame in (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT):
             z = alt - home.alt_amsl_m + oz
         else:
-            raise MissionError(source, f"{item}.frame", f"frame {frame!r} is not supported (use "
-                               "altitude relative to home (3) or AMSL (0); terrain-following "
-                               "altitudes need terrain data this planner does not have)")
+            raise MissionError(
+                source,
+                f"{item}.frame",
+                f"frame {frame!r} is not supported (use "
+                "altitude relative to home (3) or AMSL (0); terrain-following "
+                "altitudes need terrain data this planner does not have)",
+            )
         if cmd == MAV_CMD_NAV_TAKEOFF:
             if spec.waypoints:
                 raise MissionError(source, item, "takeoff must be the first navigation item")
@@ -214,8 +235,12 @@ def add_mission_items(spec: MissionSpec, items: Sequence[PlanItem], home: Home, 
         if spec.waypoints and math.dist(pos, spec.waypoints[-1].position_enu_m) < 1e-6:
             # QGC often repeats a point (takeoff then a waypoint above it): merge, keep the hold
             last = spec.waypoints[-1]
-            spec.waypoints[-1] = Waypoint(last.position_enu_m, last.speed_m_s, last.hold_s + hold,
-                                          yaw if yaw is not None else last.yaw_enu_rad)
+            spec.waypoints[-1] = Waypoint(
+                last.position_enu_m,
+                last.speed_m_s,
+                last.hold_s + hold,
+                yaw if yaw is not None else last.yaw_enu_rad,
+            )
             continue
         spec.waypoints.append(Waypoint(pos, None if cmd == MAV_CMD_NAV_TAKEOFF else speed, hold, yaw))
         spec.waypoint_items.append(item)
@@ -247,13 +272,19 @@ def add_fence_shapes(spec: MissionSpec, shapes: Sequence[FenceShape], home: Home
                 if not sh.radius_m > 0.0:
                     raise MissionError(source, sh.item, f"circle radius {sh.radius_m:g} m must be positive")
                 x, y = home.local(*sh.center_deg)
-                zone: CylinderZone | PolygonZone = CylinderZone((x, y), sh.radius_m, *ALL_ALTITUDES_M, sh.item)
+                zone: CylinderZone | PolygonZone = CylinderZone(
+                    (x, y), sh.radius_m, *ALL_ALTITUDES_M, sh.item
+                )
             else:
                 if len(sh.vertices_deg) < 3:
-                    raise MissionError(source, sh.item, f"a fence polygon needs at least 3 "
-                                       f"vertices, this one has {len(sh.vertices_deg)}")
-                zone = PolygonZone(tuple(home.local(la, lo) for la, lo in sh.vertices_deg),
-                                   *ALL_ALTITUDES_M, sh.item)
+                    raise MissionError(
+                        source,
+                        sh.item,
+                        f"a fence polygon needs at least 3 vertices, this one has {len(sh.vertices_deg)}",
+                    )
+                zone = PolygonZone(
+                    tuple(home.local(la, lo) for la, lo in sh.vertices_deg), *ALL_ALTITUDES_M, sh.item
+                )
         except ConfigError as exc:
             raise MissionError(source, sh.item, exc.problem) from None
         if sh.inclusion:
@@ -263,9 +294,11 @@ def add_fence_shapes(spec: MissionSpec, shapes: Sequence[FenceShape], home: Home
             spec.zone_items.append(sh.item)
     if inclusion:
         prev = spec.geofence
-        spec.geofence = Geofence(prev.max_distance_m if prev else None,
-                                 prev.max_altitude_m if prev else None,
-                                 (prev.inclusion if prev else ()) + tuple(inclusion))
+        spec.geofence = Geofence(
+            prev.max_distance_m if prev else None,
+            prev.max_altitude_m if prev else None,
+            (prev.inclusion if prev else ()) + tuple(inclusion),
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -289,8 +322,7 @@ def wire_plan_items(items: Sequence, plan: str = "mission") -> list[PlanItem]:
         lat = it.x_e7 / 1e7 if glob else float(it.x_e7)
         lon = it.y_e7 / 1e7 if glob else float(it.y_e7)
         params = tuple(_nan_none(p) for p in it.params) + (lat, lon, _nan_none(it.z_m))
-        out.append(PlanItem(label, it.command, it.frame, params,
-                            tuple(f"{label}.{n}" for n in _WIRE_PARAMS)))
+        out.append(PlanItem(label, it.command, it.frame, params, tuple(f"{label}.{n}" for n in _WIRE_PARAMS)))
     return out
 
 
@@ -304,42 +336,74 @@ def fence_items_to_shapes(items: Sequence, source: str) -> list[FenceShape]:
         it = items[i]
         label = f"fence[seq={it.seq}]"
         if it.frame not in GLOBAL_FRAMES:
-            raise MissionError(source, f"{label}.frame", f"frame {it.frame} is not a global frame "
-                               "(fence items need latitude/longitude)")
+            raise MissionError(
+                source,
+                f"{label}.frame",
+                f"frame {it.frame} is not a global frame (fence items need latitude/longitude)",
+            )
         if it.command in (FENCE_CIRCLE_INCLUSION, FENCE_CIRCLE_EXCLUSION):
-            shapes.append(FenceShape(label, it.command == FENCE_CIRCLE_INCLUSION,
-                                     (it.x_e7 / 1e7, it.y_e7 / 1e7), float(it.params[0])))
+            shapes.append(
+                FenceShape(
+                    label,
+                    it.command == FENCE_CIRCLE_INCLUSION,
+                    (it.x_e7 / 1e7, it.y_e7 / 1e7),
+                    float(it.params[0]),
+                )
+            )
             i += 1
             continue
         if it.command not in (FENCE_POLYGON_INCLUSION, FENCE_POLYGON_EXCLUSION):
-            raise MissionError(source, f"{label}.command", f"MAV_CMD {it.command} is not a fence "
-                               "item (use 5001-5004: polygon vertices and circles)")
+            raise MissionError(
+                source,
+                f"{label}.command",
+                f"MAV_CMD {it.command} is not a fence item (use 5001-5004: polygon vertices and circles)",
+            )
         n = it.params[0]
         if not (math.isfinite(n) and n == int(n) and n >= 3):
-            raise MissionError(source, f"{label}.param1", f"a fence polygon with {n:g} vertices: "
-                               "a polygon needs at least 3 (param1 = vertex count)")
-        group = items[i:i + int(n)]
+            raise MissionError(
+                source,
+                f"{label}.param1",
+                f"a fence polygon with {n:g} vertices: a polygon needs at least 3 (param1 = vertex count)",
+            )
+        group = items[i : i + int(n)]
         bad = [g for g in group if g.command != it.command or g.params[0] != n]
         if len(group) < n or bad:
             where = f"fence[seq={bad[0].seq}]" if bad else label
-            raise MissionError(source, where, f"polygon starting at {label} announces {int(n)} "
-                               f"vertices but only {len(group) - len(bad)} follow")
-        shapes.append(FenceShape(label, it.command == FENCE_POLYGON_INCLUSION,
-                                 vertices_deg=tuple((g.x_e7 / 1e7, g.y_e7 / 1e7) for g in group)))
+            raise MissionError(
+                source,
+                where,
+                f"polygon starting at {label} announces {int(n)} "
+                f"vertices but only {len(group) - len(bad)} follow",
+            )
+        shapes.append(
+            FenceShape(
+                label,
+                it.command == FENCE_POLYGON_INCLUSION,
+                vertices_deg=tuple((g.x_e7 / 1e7, g.y_e7 / 1e7) for g in group),
+            )
+        )
         i += int(n)
     return shapes
 
 
-def spec_from_items(mission_items: Sequence, fence_items: Sequence, rally_items: Sequence,
-                    home: Home, source: str, name: str = "autopilot") -> MissionSpec:
+def spec_from_items(
+    mission_items: Sequence,
+    fence_items: Sequence,
+    rally_items: Sequence,
+    home: Home,
+    source: str,
+    name: str = "autopilot",
+) -> MissionSpec:
     """The `MissionSpec` of a downloaded plan (then `loader.assemble` validates and routes it,
     exactly as for a file)."""
     spec = MissionSpec(name=name, frame="geodetic")
     add_mission_items(spec, wire_plan_items(mission_items), home, source, "mission")
     add_fence_shapes(spec, fence_items_to_shapes(fence_items, source), home, source)
     if rally_items:
-        spec.warnings.append(f"rally: {len(rally_items)} rally point(s) kept by the autopilot "
-                             "(its return uses them; the daemon does not fly them)")
+        spec.warnings.append(
+            f"rally: {len(rally_items)} rally point(s) kept by the autopilot "
+            "(its return uses them; the daemon does not fly them)"
+        )
     return spec
 
 
@@ -347,8 +411,16 @@ def spec_from_items(mission_items: Sequence, fence_items: Sequence, rally_items:
 # The reverse: a mission as items (offboard upload)
 # ---------------------------------------------------------------------------------------------
 
-def _item(seq: int, mission_type: int, command: int, params, lat_lon: tuple[float, float] | None,
-          z_m: float, frame: int = MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+
+def _item(
+    seq: int,
+    mission_type: int,
+    command: int,
+    params,
+    lat_lon: tuple[float, float] | None,
+    z_m: float,
+    frame: int = MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+):
     from offboard.link.mission_protocol import MissionItem
 
     x = y = 0
@@ -377,8 +449,10 @@ def mission_to_items(mission: Mission, home: Home) -> tuple[list, list, list[str
         wps = list(mission.waypoints)
     else:
         wps = [Waypoint(mission.start_enu_m)]
-        warnings.append(f"the {mission.kind} reference is parametric: only its start point is "
-                        "uploaded (as the take-off); fly the file to fly the trajectory")
+        warnings.append(
+            f"the {mission.kind} reference is parametric: only its start point is "
+            "uploaded (as the take-off); fly the file to fly the trajectory"
+        )
     add(MAV_CMD_DO_CHANGE_SPEED, (1.0, mission.speed_m_s, -1.0, 0.0))
     speed = mission.speed_m_s
 
@@ -388,15 +462,20 @@ def mission_to_items(mission: Mission, home: Home) -> tuple[list, list, list[str
     w0 = wps[0]
     add(MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, yaw_deg(w0)), w0.position_enu_m, w0.position_enu_m[2] - oz)
     if w0.hold_s > 0.0:
-        add(MAV_CMD_NAV_WAYPOINT, (w0.hold_s, 0.0, 0.0, yaw_deg(w0)), w0.position_enu_m,
-            w0.position_enu_m[2] - oz)
+        add(
+            MAV_CMD_NAV_WAYPOINT,
+            (w0.hold_s, 0.0, 0.0, yaw_deg(w0)),
+            w0.position_enu_m,
+            w0.position_enu_m[2] - oz,
+        )
     for w in wps[1:]:
         s = w.speed_m_s if w.speed_m_s is not None else mission.speed_m_s
         if s != speed:
             add(MAV_CMD_DO_CHANGE_SPEED, (1.0, s, -1.0, 0.0))
             speed = s
-        add(MAV_CMD_NAV_WAYPOINT, (w.hold_s, 0.0, 0.0, yaw_deg(w)), w.position_enu_m,
-            w.position_enu_m[2] - oz)
+        add(
+            MAV_CMD_NAV_WAYPOINT, (w.hold_s, 0.0, 0.0, yaw_deg(w)), w.position_enu_m, w.position_enu_m[2] - oz
+        )
     if mission.on_complete == "land":
         last = wps[-1].position_enu_m
         add(MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, None), last, 0.0)
@@ -404,22 +483,41 @@ def mission_to_items(mission: Mission, home: Home) -> tuple[list, list, list[str
     f_items: list = []
 
     def fence(command, param1, p_xy):
-        f_items.append(_item(len(f_items), 1, command, (param1, 0.0, 0.0, 0.0),
-                             home.geodetic(p_xy[0], p_xy[1]), 0.0, MAV_FRAME_GLOBAL_INT))
+        f_items.append(
+            _item(
+                len(f_items),
+                1,
+                command,
+                (param1, 0.0, 0.0, 0.0),
+                home.geodetic(p_xy[0], p_xy[1]),
+                0.0,
+                MAV_FRAME_GLOBAL_INT,
+            )
+        )
 
     def area(zone, inclusion: bool):
         if isinstance(zone, SphereZone):
-            warnings.append(f"zone '{zone.name}': a sphere becomes a circle of its radius "
-                            f"{zone.radius_m:g} m at all altitudes (its widest cross-section)")
-            fence(FENCE_CIRCLE_INCLUSION if inclusion else FENCE_CIRCLE_EXCLUSION, zone.radius_m,
-                  zone.center_enu_m[:2])
+            warnings.append(
+                f"zone '{zone.name}': a sphere becomes a circle of its radius "
+                f"{zone.radius_m:g} m at all altitudes (its widest cross-section)"
+            )
+            fence(
+                FENCE_CIRCLE_INCLUSION if inclusion else FENCE_CIRCLE_EXCLUSION,
+                zone.radius_m,
+                zone.center_enu_m[:2],
+            )
             return
         if (zone.z_min_m, zone.z_max_m) != ALL_ALTITUDES_M:
-            warnings.append(f"zone '{zone.name}': its height band {zone.z_min_m:g}..{zone.z_max_m:g} "
-                            "m is dropped (fence areas cover all altitudes)")
+            warnings.append(
+                f"zone '{zone.name}': its height band {zone.z_min_m:g}..{zone.z_max_m:g} "
+                "m is dropped (fence areas cover all altitudes)"
+            )
         if isinstance(zone, CylinderZone):
-            fence(FENCE_CIRCLE_INCLUSION if inclusion else FENCE_CIRCLE_EXCLUSION, zone.radius_m,
-                  zone.center_enu_m)
+            fence(
+                FENCE_CIRCLE_INCLUSION if inclusion else FENCE_CIRCLE_EXCLUSION,
+                zone.radius_m,
+                zone.center_enu_m,
+            )
         else:
             cmd = FENCE_POLYGON_INCLUSION if inclusion else FENCE_POLYGON_EXCLUSION
             for v in zone.vertices_enu_m:
@@ -434,6 +532,8 @@ def mission_to_items(mission: Mission, home: Home) -> tuple[list, list, list[str
         if g.max_distance_m is not None:
             fence(FENCE_CIRCLE_INCLUSION, g.max_distance_m, (0.0, 0.0))
         if g.max_altitude_m is not None:
-            warnings.append(f"geofence.max_altitude_m = {g.max_altitude_m:g} has no fence item "
-                            "(set PX4's GF_MAX_VER_DIST instead)")
+            warnings.append(
+                f"geofence.max_altitude_m = {g.max_altitude_m:g} has no fence item "
+                "(set PX4's GF_MAX_VER_DIST instead)"
+            )
     return m_items, f_items, warnings

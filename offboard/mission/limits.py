@@ -48,19 +48,31 @@ class VehicleLimits:
     max_duration_s: float = 3600.0
 
     def __post_init__(self) -> None:
-        for name in ("max_speed_m_s", "plan_accel_m_s2", "plan_jerk_m_s3", "max_climb_m_s",
-                     "max_descent_m_s", "max_yaw_rate_deg_s", "max_range_m", "max_duration_s"):
+        for name in (
+            "max_speed_m_s",
+            "plan_accel_m_s2",
+            "plan_jerk_m_s3",
+            "max_climb_m_s",
+            "max_descent_m_s",
+            "max_yaw_rate_deg_s",
+            "max_range_m",
+            "max_duration_s",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
                 raise ConfigError(name, f"{value!r} is not a positive number", "give a value > 0")
         if not (0.0 < self.max_tilt_deg < 90.0):
-            raise ConfigError("max_tilt_deg", f"{self.max_tilt_deg!r} is not in (0, 90)",
-                              "give a tilt in degrees, e.g. 45 (PX4 MPC_TILTMAX_AIR)")
+            raise ConfigError(
+                "max_tilt_deg",
+                f"{self.max_tilt_deg!r} is not in (0, 90)",
+                "give a tilt in degrees, e.g. 45 (PX4 MPC_TILTMAX_AIR)",
+            )
         if self.plan_accel_m_s2 > self.max_accel_m_s2:
-            raise ConfigError("plan_accel_m_s2",
-                              f"{self.plan_accel_m_s2} exceeds the tilt-limited "
-                              f"{self.max_accel_m_s2:.2f} m/s^2",
-                              "lower it or raise max_tilt_deg")
+            raise ConfigError(
+                "plan_accel_m_s2",
+                f"{self.plan_accel_m_s2} exceeds the tilt-limited {self.max_accel_m_s2:.2f} m/s^2",
+                "lower it or raise max_tilt_deg",
+            )
 
     @property
     def max_accel_m_s2(self) -> float:

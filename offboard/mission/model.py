@@ -55,14 +55,15 @@ class Geofence:
         """None when `p_enu_m` is inside the fence, else a sentence saying which limit it breaks."""
         dist = math.hypot(p_enu_m[0], p_enu_m[1])
         if self.max_distance_m is not None and dist > self.max_distance_m:
-            return (f"{dist:.1f} m from the origin, beyond geofence.max_distance_m = "
-                    f"{self.max_distance_m:g}")
+            return f"{dist:.1f} m from the origin, beyond geofence.max_distance_m = {self.max_distance_m:g}"
         if self.max_altitude_m is not None and p_enu_m[2] > self.max_altitude_m:
             return f"{p_enu_m[2]:.1f} m up, above geofence.max_altitude_m = {self.max_altitude_m:g}"
         if self.inclusion:
             # horizontal test: the inclusion areas of a plan have no height
-            if not any(signed_distance(z, (p_enu_m[0], p_enu_m[1], 0.5 * (z.z_min_m + z.z_max_m)))[0]
-                       <= 0.0 for z in self.inclusion):
+            if not any(
+                signed_distance(z, (p_enu_m[0], p_enu_m[1], 0.5 * (z.z_min_m + z.z_max_m)))[0] <= 0.0
+                for z in self.inclusion
+            ):
                 return "outside every geofence inclusion area"
         return None
 

@@ -75,8 +75,7 @@ class _Parametric:
         h2 = d1[0] * d1[0] + d1[1] * d1[1]
         if h2 < 1e-18:
             return 0.0, 0.0
-        return (math.atan2(d1[1], d1[0]),
-                tau_dot * (d1[0] * d2[1] - d1[1] * d2[0]) / h2)
+        return (math.atan2(d1[1], d1[0]), tau_dot * (d1[0] * d2[1] - d1[1] * d2[0]) / h2)
 
     def sample(self, t_s: float) -> Reference:
         """Reference at mission time `t_s` (s)."""
@@ -114,8 +113,16 @@ class HelixTrajectory(_Parametric):
 
     kind = "helix"
 
-    def __init__(self, center_enu_m: Vec3, radius_m: float, speed_m_s: float, climb_m_s: float,
-                 duration_s: float, ramp_s: float = 0.0, yaw_enu_rad: float | None = None) -> None:
+    def __init__(
+        self,
+        center_enu_m: Vec3,
+        radius_m: float,
+        speed_m_s: float,
+        climb_m_s: float,
+        duration_s: float,
+        ramp_s: float = 0.0,
+        yaw_enu_rad: float | None = None,
+    ) -> None:
         self.center_enu_m = tuple(map(float, center_enu_m))
         self.radius_m = float(radius_m)
         self.speed_m_s = float(speed_m_s)
@@ -128,9 +135,11 @@ class HelixTrajectory(_Parametric):
         r, w, c = self.radius_m, self.omega_rad_s, self.climb_m_s
         th = w * tau
         co, si = math.cos(th), math.sin(th)
-        return ((cx + r * co, cy + r * si, cz + c * tau),
-                (-r * w * si, r * w * co, c),
-                (-r * w * w * co, -r * w * w * si, 0.0))
+        return (
+            (cx + r * co, cy + r * si, cz + c * tau),
+            (-r * w * si, r * w * co, c),
+            (-r * w * w * co, -r * w * w * si, 0.0),
+        )
 
 
 class LemniscateTrajectory(_Parametric):
@@ -139,8 +148,15 @@ class LemniscateTrajectory(_Parametric):
 
     kind = "lemniscate"
 
-    def __init__(self, center_enu_m: Vec3, radius_m: float, speed_m_s: float, duration_s: float,
-                 ramp_s: float = 0.0, yaw_enu_rad: float | None = None) -> None:
+    def __init__(
+        self,
+        center_enu_m: Vec3,
+        radius_m: float,
+        speed_m_s: float,
+        duration_s: float,
+        ramp_s: float = 0.0,
+        yaw_enu_rad: float | None = None,
+    ) -> None:
         self.center_enu_m = tuple(map(float, center_enu_m))
         self.radius_m = float(radius_m)
         self.speed_m_s = float(speed_m_s)
@@ -153,9 +169,11 @@ class LemniscateTrajectory(_Parametric):
         th = w * tau
         c1, s1 = math.cos(th), math.sin(th)
         c2, s2 = math.cos(2.0 * th), math.sin(2.0 * th)
-        return ((cx + a * c1, cy + 0.5 * a * s2, cz),
-                (-a * w * s1, a * w * c2, 0.0),
-                (-a * w * w * c1, -2.0 * a * w * w * s2, 0.0))
+        return (
+            (cx + a * c1, cy + 0.5 * a * s2, cz),
+            (-a * w * s1, a * w * c2, 0.0),
+            (-a * w * w * c1, -2.0 * a * w * w * s2, 0.0),
+        )
 
 
 class LineTrajectory(_Parametric):
@@ -163,8 +181,14 @@ class LineTrajectory(_Parametric):
 
     kind = "line"
 
-    def __init__(self, start_enu_m: Vec3, velocity_enu_m_s: Vec3, duration_s: float,
-                 ramp_s: float = 0.0, yaw_enu_rad: float | None = None) -> None:
+    def __init__(
+        self,
+        start_enu_m: Vec3,
+        velocity_enu_m_s: Vec3,
+        duration_s: float,
+        ramp_s: float = 0.0,
+        yaw_enu_rad: float | None = None,
+    ) -> None:
         self.origin_enu_m = tuple(map(float, start_enu_m))
         self.velocity_enu_m_s = tuple(map(float, velocity_enu_m_s))
         super().__init__(duration_s, ramp_s, yaw_enu_rad)
@@ -182,15 +206,23 @@ class StepTrajectory:
     kind = "step"
     waypoint_count = 2
 
-    def __init__(self, start_enu_m: Vec3, step_enu_m: Vec3, step_at_s: float, duration_s: float,
-                 yaw_enu_rad: float | None = None) -> None:
+    def __init__(
+        self,
+        start_enu_m: Vec3,
+        step_enu_m: Vec3,
+        step_at_s: float,
+        duration_s: float,
+        yaw_enu_rad: float | None = None,
+    ) -> None:
         if not 0.0 <= step_at_s < duration_s:
             raise ValueError("the step must come before the end")
         self.start_enu_m: Vec3 = tuple(map(float, start_enu_m))  # type: ignore[assignment]
         self.step_enu_m: Vec3 = tuple(map(float, step_enu_m))  # type: ignore[assignment]
-        self.end_enu_m: Vec3 = (self.start_enu_m[0] + self.step_enu_m[0],
-                                self.start_enu_m[1] + self.step_enu_m[1],
-                                self.start_enu_m[2] + self.step_enu_m[2])
+        self.end_enu_m: Vec3 = (
+            self.start_enu_m[0] + self.step_enu_m[0],
+            self.start_enu_m[1] + self.step_enu_m[1],
+            self.start_enu_m[2] + self.step_enu_m[2],
+        )
         self.step_at_s = float(step_at_s)
         self.duration_s = float(duration_s)
         yaw = wrap_pi(yaw_enu_rad) if yaw_enu_rad is not None else 0.0

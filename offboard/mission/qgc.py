@@ -35,11 +35,26 @@ from typing import Any
 
 from offboard.errors import MissionError
 from offboard.mission.items import (  # noqa: F401  (re-exported: the .plan importer's names)
-    EARTH_RADIUS_M, MAV_CMD_DO_CHANGE_SPEED, MAV_CMD_DO_FIRST, MAV_CMD_NAV_LAND,
-    MAV_CMD_NAV_LOITER_TIME, MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_RETURN_TO_LAUNCH,
-    MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT,
-    MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, FenceShape, Home, PlanItem,
-    add_fence_shapes, add_mission_items, project_ne)
+    EARTH_RADIUS_M,
+    MAV_CMD_DO_CHANGE_SPEED,
+    MAV_CMD_DO_FIRST,
+    MAV_CMD_NAV_LAND,
+    MAV_CMD_NAV_LOITER_TIME,
+    MAV_CMD_NAV_LOITER_UNLIM,
+    MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    MAV_CMD_NAV_TAKEOFF,
+    MAV_CMD_NAV_WAYPOINT,
+    MAV_FRAME_GLOBAL,
+    MAV_FRAME_GLOBAL_INT,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    FenceShape,
+    Home,
+    PlanItem,
+    add_fence_shapes,
+    add_mission_items,
+    project_ne,
+)
 from offboard.mission.loader import MAX_MAGNITUDE, MissionSpec
 
 
@@ -65,8 +80,9 @@ def _param(params: Sequence[Any], i: int, source: str, item: str) -> float | Non
     if math.isinf(x):
         raise MissionError(source, f"{item}.params[{i}]", f"{v!r} is not finite")
     if abs(x) > MAX_MAGNITUDE:
-        raise MissionError(source, f"{item}.params[{i}]", f"{x:g} is implausibly large "
-                           f"(|value| <= {MAX_MAGNITUDE:g})")
+        raise MissionError(
+            source, f"{item}.params[{i}]", f"{x:g} is implausibly large (|value| <= {MAX_MAGNITUDE:g})"
+        )
     return x if math.isfinite(x) else None
 
 
@@ -75,24 +91,32 @@ def parse_plan(text: str, source: str) -> MissionSpec:
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise MissionError(source, "", f"not valid JSON: {exc.msg} at line {exc.lineno} column "
-                           f"{exc.colno}") from None
+        raise MissionError(
+            source, "", f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
+        ) from None
     if not isinstance(doc, Mapping):
         raise MissionError(source, "", "a plan must be a JSON object")
     if doc.get("fileType") != "Plan":
-        raise MissionError(source, "fileType", f"{doc.get('fileType')!r} is not \"Plan\" (save "
-                           "the mission from QGroundControl's Plan view)")
+        raise MissionError(
+            source,
+            "fileType",
+            f'{doc.get("fileType")!r} is not "Plan" (save the mission from QGroundControl\'s Plan view)',
+        )
     mission = doc.get("mission")
     if not isinstance(mission, Mapping):
         raise MissionError(source, "mission", "missing or not an object")
     home = mission.get("plannedHomePosition")
     if not isinstance(home, list) or len(home) != 3:
-        raise MissionError(source, "mission.plannedHomePosition",
-                           "expected [latitude_deg, longitude_deg, altitude_amsl_m]")
+        raise MissionError(
+            source, "mission.plannedHomePosition", "expected [latitude_deg, longitude_deg, altitude_amsl_m]"
+        )
     h_lat, h_lon, h_alt = (_num(source, v, f"mission.plannedHomePosition[{i}]") for i, v in enumerate(home))
     if not (-90.0 <= h_lat <= 90.0 and -180.0 <= h_lon <= 180.0):
-        raise MissionError(source, "mission.plannedHomePosition", f"({h_lat}, {h_lon}) is not a "
-                           "latitude/longitude in degrees")
+        raise MissionError(
+            source,
+            "mission.plannedHomePosition",
+            f"({h_lat}, {h_lon}) is not a latitude/longitude in degrees",
+        )
     spec = MissionSpec(name=source.rsplit("/", 1)[-1].rsplit(".", 1)[0], frame="geodetic")
     if "hoverSpeed" in mission:
         speed = _num(source, mission["hoverSpeed"], "mission.hoverSpeed")
@@ -110,10 +134,14 @@ def parse_plan(text: str, source: str) -> MissionSpec:
             raise MissionError(source, item, "not an object")
         kind = it.get("type")
         if kind == "ComplexItem":
-            raise MissionError(source, item, f"complex item {it.get('complexItemType', '?')!r} is not "
-                               "supported (only simple items: waypoints, takeoff, land, loiter, speed)")
+            raise MissionError(
+                source,
+                item,
+                f"complex item {it.get('complexItemType', '?')!r} is not "
+                "supported (only simple items: waypoints, takeoff, land, loiter, speed)",
+            )
         if kind != "SimpleItem":
-            raise MissionError(source, f"{item}.type", f"{kind!r} is not \"SimpleItem\"")
+            raise MissionError(source, f"{item}.type", f'{kind!r} is not "SimpleItem"')
         cmd = it.get("command")
         if isinstance(cmd, bool) or not isinstance(cmd, int):
             raise MissionError(source, f"{item}.command", f"expected a MAV_CMD number, got {cmd!r}")
@@ -123,8 +151,15 @@ def parse_plan(text: str, source: str) -> MissionSpec:
         ignored = cmd >= MAV_CMD_DO_FIRST and cmd != MAV_CMD_DO_CHANGE_SPEED
         values = tuple(None if ignored else _param(params, i, source, item) for i in range(7))
         frame = it.get("frame")
-        plan_items.append(PlanItem(item, cmd, frame if isinstance(frame, int) else None, values,
-                                   tuple(f"{item}.params[{i}]" for i in range(7))))
+        plan_items.append(
+            PlanItem(
+                item,
+                cmd,
+                frame if isinstance(frame, int) else None,
+                values,
+                tuple(f"{item}.params[{i}]" for i in range(7)),
+            )
+        )
     add_mission_items(spec, plan_items, home, source, "mission.items")
 
     fence = doc.get("geoFence", {})
@@ -138,15 +173,21 @@ def parse_plan(text: str, source: str) -> MissionSpec:
         for i, e in enumerate(entries):
             item = f"geoFence.{key}[{i}]"
             if not isinstance(e, Mapping) or not isinstance(e.get("inclusion"), bool):
-                raise MissionError(source, item, "expected an object with \"inclusion\": true/false")
+                raise MissionError(source, item, 'expected an object with "inclusion": true/false')
             if key == "circles":
                 circ = e.get("circle")
-                if not isinstance(circ, Mapping) or not isinstance(circ.get("center"), list) \
-                        or len(circ["center"]) != 2:
-                    raise MissionError(source, f"{item}.circle", "expected {\"center\": [lat, lon], "
-                                       "\"radius\": metres}")
-                center = (_num(source, circ["center"][0], f"{item}.circle.center[0]"),
-                          _num(source, circ["center"][1], f"{item}.circle.center[1]"))
+                if (
+                    not isinstance(circ, Mapping)
+                    or not isinstance(circ.get("center"), list)
+                    or len(circ["center"]) != 2
+                ):
+                    raise MissionError(
+                        source, f"{item}.circle", 'expected {"center": [lat, lon], "radius": metres}'
+                    )
+                center = (
+                    _num(source, circ["center"][0], f"{item}.circle.center[0]"),
+                    _num(source, circ["center"][1], f"{item}.circle.center[1]"),
+                )
                 r = _num(source, circ.get("radius"), f"{item}.circle.radius")
                 if r <= 0.0:
                     raise MissionError(source, f"{item}.circle.radius", f"{r:g} m must be positive")
@@ -159,8 +200,12 @@ def parse_plan(text: str, source: str) -> MissionSpec:
                 for k, v in enumerate(poly):
                     if not isinstance(v, list) or len(v) != 2:
                         raise MissionError(source, f"{item}.polygon[{k}]", "expected [lat, lon]")
-                    verts.append((_num(source, v[0], f"{item}.polygon[{k}][0]"),
-                                  _num(source, v[1], f"{item}.polygon[{k}][1]")))
+                    verts.append(
+                        (
+                            _num(source, v[0], f"{item}.polygon[{k}][0]"),
+                            _num(source, v[1], f"{item}.polygon[{k}][1]"),
+                        )
+                    )
                 shapes.append(FenceShape(item, e["inclusion"], vertices_deg=tuple(verts)))
     add_fence_shapes(spec, shapes, home, source)
     rally = doc.get("rallyPoints", {})

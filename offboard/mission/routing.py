@@ -73,8 +73,14 @@ class Detour:
 # 3-D clearance of a segment (branch and bound on the 1-Lipschitz signed distance)
 # ---------------------------------------------------------------------------------------------
 
-def segment_clearance(a: Sequence[float], b: Sequence[float], zones: Sequence[Zone],
-                      tol_m: float = 0.005, target_m: float | None = None) -> float:
+
+def segment_clearance(
+    a: Sequence[float],
+    b: Sequence[float],
+    zones: Sequence[Zone],
+    tol_m: float = 0.005,
+    target_m: float | None = None,
+) -> float:
     """Lower bound (within `tol_m`) of the smallest signed distance from the segment a-b to
     `zones`. With `target_m` it answers "is the segment clear of target_m?" and stops early: the
     result is < target_m when some point of the segment is closer than target_m, and >= target_m
@@ -116,6 +122,7 @@ def segment_clearance(a: Sequence[float], b: Sequence[float], zones: Sequence[Zo
 # 2-D footprints
 # ---------------------------------------------------------------------------------------------
 
+
 def _point_seg_dist2(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
     dx, dy = bx - ax, by - ay
     l2 = dx * dx + dy * dy
@@ -140,7 +147,7 @@ def _segs_intersect(a: Vec2, b: Vec2, c: Vec2, d: Vec2) -> bool:
 
 
 class _Disc:
-    __slots__ = ("cx", "cy", "rad", "name", "box")
+    __slots__ = ("box", "cx", "cy", "name", "rad")
 
     def __init__(self, cx: float, cy: float, rad: float, name: str) -> None:
         self.cx, self.cy, self.rad, self.name = cx, cy, rad, name
@@ -154,9 +161,13 @@ class _Disc:
 
     def nodes(self) -> list[Vec2]:
         rr = self.rad / math.cos(math.pi / _DISC_NODES) * _GROW
-        return [(self.cx + rr * math.cos(2.0 * math.pi * (k + 0.5) / _DISC_NODES),
-                 self.cy + rr * math.sin(2.0 * math.pi * (k + 0.5) / _DISC_NODES))
-                for k in range(_DISC_NODES)]
+        return [
+            (
+                self.cx + rr * math.cos(2.0 * math.pi * (k + 0.5) / _DISC_NODES),
+                self.cy + rr * math.sin(2.0 * math.pi * (k + 0.5) / _DISC_NODES),
+            )
+            for k in range(_DISC_NODES)
+        ]
 
 
 def _convex_hull(points: Sequence[Vec2]) -> list[Vec2]:
@@ -184,8 +195,10 @@ def _arc_nodes(v: Vec2, n_in: Vec2, n_out: Vec2, r: float) -> list[Vec2]:
     k = max(1, math.ceil(turn / _MAX_ARC_STEP - 1e-9))
     step = turn / k
     rr = r / math.cos(0.5 * step) * _GROW
-    return [(v[0] + rr * math.cos(a0 + (j + 0.5) * step), v[1] + rr * math.sin(a0 + (j + 0.5) * step))
-            for j in range(k)]
+    return [
+        (v[0] + rr * math.cos(a0 + (j + 0.5) * step), v[1] + rr * math.sin(a0 + (j + 0.5) * step))
+        for j in range(k)
+    ]
 
 
 def _outward_normal_ccw(a: Vec2, b: Vec2) -> Vec2:
@@ -195,11 +208,13 @@ def _outward_normal_ccw(a: Vec2, b: Vec2) -> Vec2:
 
 
 class _Poly:
-    __slots__ = ("verts", "r", "name", "box", "_edges")
+    __slots__ = ("_edges", "box", "name", "r", "verts")
 
     def __init__(self, verts: Sequence[Vec2], r: float, name: str) -> None:
-        area2 = sum(verts[i][0] * verts[(i + 1) % len(verts)][1]
-                    - verts[(i + 1) % len(verts)][0] * verts[i][1] for i in range(len(verts)))
+        area2 = sum(
+            verts[i][0] * verts[(i + 1) % len(verts)][1] - verts[(i + 1) % len(verts)][0] * verts[i][1]
+            for i in range(len(verts))
+        )
         self.verts = list(verts) if area2 > 0 else list(reversed(verts))
         self.r, self.name = r, name
         xs = [v[0] for v in verts]
@@ -228,9 +243,11 @@ class _Poly:
         for c, d in self._edges:
             if _segs_intersect(a, b, c, d):
                 return False
-            if (_point_seg_dist2(c[0], c[1], a[0], a[1], b[0], b[1]) < lim
-                    or _point_seg_dist2(a[0], a[1], c[0], c[1], d[0], d[1]) < lim
-                    or _point_seg_dist2(b[0], b[1], c[0], c[1], d[0], d[1]) < lim):
+            if (
+                _point_seg_dist2(c[0], c[1], a[0], a[1], b[0], b[1]) < lim
+                or _point_seg_dist2(a[0], a[1], c[0], c[1], d[0], d[1]) < lim
+                or _point_seg_dist2(b[0], b[1], c[0], c[1], d[0], d[1]) < lim
+            ):
                 return False
         return True
 
@@ -239,8 +256,12 @@ class _Poly:
         hull = _convex_hull(self.verts)
         m = len(hull)
         for i in range(m):
-            out += _arc_nodes(hull[i], _outward_normal_ccw(hull[i - 1], hull[i]),
-                              _outward_normal_ccw(hull[i], hull[(i + 1) % m]), self.r)
+            out += _arc_nodes(
+                hull[i],
+                _outward_normal_ccw(hull[i - 1], hull[i]),
+                _outward_normal_ccw(hull[i], hull[(i + 1) % m]),
+                self.r,
+            )
         hull_set = set(hull)
         n = len(self.verts)
         for i in range(n):  # convex corners inside pockets (for ends that lie in a pocket)
@@ -348,8 +369,7 @@ def _plan_25d(a: Vec3, b: Vec3, zones: Sequence[Zone], r: float) -> list[Vec3] |
     return pts
 
 
-def route_leg(a: Vec3, b: Vec3, zones: Sequence[Zone], margin_m: float, allowance_m: float
-              ) -> list[Vec3]:
+def route_leg(a: Vec3, b: Vec3, zones: Sequence[Zone], margin_m: float, allowance_m: float) -> list[Vec3]:
     """Points from a to b (inclusive) whose polyline keeps >= margin_m from every zone.
     Raises NoPathError."""
     a, b = tuple(map(float, a)), tuple(map(float, b))  # type: ignore[assignment]
@@ -377,13 +397,17 @@ def route_leg(a: Vec3, b: Vec3, zones: Sequence[Zone], margin_m: float, allowanc
     sideways = _route_sideways(a, b, zones, margin_m, radii)
     if sideways is not None:
         return sideways
-    blocking = [zone.name or f"zones[{i}]" for i, zone in enumerate(zones)
-                if segment_clearance(a, b, [zone], target_m=margin_m) < margin_m]
+    blocking = [
+        zone.name or f"zones[{i}]"
+        for i, zone in enumerate(zones)
+        if segment_clearance(a, b, [zone], target_m=margin_m) < margin_m
+    ]
     raise NoPathError(blocking)
 
 
-def _route_sideways(a: Vec3, b: Vec3, zones: Sequence[Zone], margin_m: float,
-                    radii: Sequence[float]) -> list[Vec3] | None:
+def _route_sideways(
+    a: Vec3, b: Vec3, zones: Sequence[Zone], margin_m: float, radii: Sequence[float]
+) -> list[Vec3] | None:
     """Last resort for a (nearly) vertical leg through a zone: fly level to a point beside the
     footprints, climb or descend there, fly level to the goal. Shortest such path, or None."""
     best: list[Vec3] | None = None
@@ -412,8 +436,9 @@ def _route_sideways(a: Vec3, b: Vec3, zones: Sequence[Zone], margin_m: float,
     return None
 
 
-def route(points: Sequence[Vec3], zones: Sequence[Zone], margin_m: float, allowance_m: float
-          ) -> tuple[list[list[Vec3]], list[Detour]]:
+def route(
+    points: Sequence[Vec3], zones: Sequence[Zone], margin_m: float, allowance_m: float
+) -> tuple[list[list[Vec3]], list[Detour]]:
     """Route every leg of `points`. Returns, per leg, its points (both ends included) and the
     detours. Raises NoPathError with `.leg` set to the leg index."""
     legs: list[list[Vec3]] = []
@@ -429,8 +454,11 @@ def route(points: Sequence[Vec3], zones: Sequence[Zone], margin_m: float, allowa
         if len(pts) > 2:
             direct = math.dist(a, b)
             flown = sum(math.dist(pts[i], pts[i + 1]) for i in range(len(pts) - 1))
-            names = tuple(zone.name or f"zones[{i}]" for i, zone in enumerate(zones)
-                          if segment_clearance(a, b, [zone], target_m=margin_m) < margin_m)
+            names = tuple(
+                zone.name or f"zones[{i}]"
+                for i, zone in enumerate(zones)
+                if segment_clearance(a, b, [zone], target_m=margin_m) < margin_m
+            )
             detours.append(Detour(k, names, tuple(pts[1:-1]), flown - direct))
     return legs, detours
 

@@ -53,8 +53,11 @@ def smoothstep5(x: float) -> tuple[float, float, float]:
     if x >= 1.0:
         return 1.0, 0.0, 0.0
     x2 = x * x
-    return (x2 * x * (10.0 - 15.0 * x + 6.0 * x2), 30.0 * x2 * (1.0 - x) * (1.0 - x),
-            60.0 * x - 180.0 * x2 + 120.0 * x2 * x)
+    return (
+        x2 * x * (10.0 - 15.0 * x + 6.0 * x2),
+        30.0 * x2 * (1.0 - x) * (1.0 - x),
+        60.0 * x - 180.0 * x2 + 120.0 * x2 * x,
+    )
 
 
 def _integral_s(x: float) -> float:
@@ -77,13 +80,12 @@ class LegProfile:
         return 2.0 * self.accel_time_s + self.cruise_time_s
 
     @staticmethod
-    def plan(length_m: float, speed_m_s: float, accel_m_s2: float, jerk_m_s3: float
-             ) -> "LegProfile":
+    def plan(length_m: float, speed_m_s: float, accel_m_s2: float, jerk_m_s3: float) -> LegProfile:
         """The fastest profile with cruise <= speed, |a| <= accel and |jerk| <= jerk."""
         if not (length_m > 0.0 and speed_m_s > 0.0 and accel_m_s2 > 0.0 and jerk_m_s3 > 0.0):
             raise ValueError("length, speed, acceleration and jerk must be positive")
-        a_coef = _S1_PEAK / accel_m_s2          # T_a >= a_coef * v       (acceleration)
-        b_coef = _S2_PEAK / jerk_m_s3           # T_a >= sqrt(b_coef * v) (jerk)
+        a_coef = _S1_PEAK / accel_m_s2  # T_a >= a_coef * v       (acceleration)
+        b_coef = _S2_PEAK / jerk_m_s3  # T_a >= sqrt(b_coef * v) (jerk)
         # the speed-up and slow-down together cover v * T_a <= length
         v = min(speed_m_s, math.sqrt(length_m / a_coef), (length_m * length_m / b_coef) ** (1 / 3))
         ta = max(a_coef * v, math.sqrt(b_coef * v))
@@ -140,16 +142,25 @@ class WaypointTrajectory:
 
     kind = "waypoints"
 
-    def __init__(self, vertices: Sequence[PathVertex], leg_speeds_m_s: Sequence[float],
-                 leg_waypoints: Sequence[int], corner_caps_m: Sequence[float], *,
-                 accel_m_s2: float, jerk_m_s3: float, max_climb_m_s: float,
-                 max_descent_m_s: float, yaw_rate_rad_s: float, waypoint_count: int,
-                 initial_yaw_enu_rad: float | None = None) -> None:
+    def __init__(
+        self,
+        vertices: Sequence[PathVertex],
+        leg_speeds_m_s: Sequence[float],
+        leg_waypoints: Sequence[int],
+        corner_caps_m: Sequence[float],
+        *,
+        accel_m_s2: float,
+        jerk_m_s3: float,
+        max_climb_m_s: float,
+        max_descent_m_s: float,
+        yaw_rate_rad_s: float,
+        waypoint_count: int,
+        initial_yaw_enu_rad: float | None = None,
+    ) -> None:
         if not vertices:
             raise ValueError("a waypoint trajectory needs at least one vertex")
         n_legs = len(vertices) - 1
-        if not (len(leg_speeds_m_s) == n_legs == len(leg_waypoints)
-                and len(corner_caps_m) == len(vertices)):
+        if not (len(leg_speeds_m_s) == n_legs == len(leg_waypoints) and len(corner_caps_m) == len(vertices)):
             raise ValueError("one speed and waypoint per leg, one corner cap per vertex")
         self.vertices = tuple(vertices)
         self.waypoint_count = int(waypoint_count)
@@ -220,12 +231,18 @@ class WaypointTrajectory:
                 need = _S1_PEAK * abs(d_psi) / yaw_rate
                 hold = float(vertices[i].hold_s)
                 # the heading may turn from mid-cruise of the previous leg to mid-cruise of the next
-                room = (p_prev.accel_time_s + 0.5 * p_prev.cruise_time_s
-                        + p_next.accel_time_s + 0.5 * p_next.cruise_time_s + hold)
+                room = (
+                    p_prev.accel_time_s
+                    + 0.5 * p_prev.cruise_time_s
+                    + p_next.accel_time_s
+                    + 0.5 * p_next.cruise_time_s
+                    + hold
+                )
                 overlap = 0.0
                 if hold <= 0.0 and corner_caps_m[i] > 0.0:
-                    overlap = self._corner_overlap(p_prev, dirs[i - 1], p_next, dirs[i],
-                                                   float(corner_caps_m[i]), accel, need - room)
+                    overlap = self._corner_overlap(
+                        p_prev, dirs[i - 1], p_next, dirs[i], float(corner_caps_m[i]), accel, need - room
+                    )
                 dwell = max(0.0, need - (room - overlap))
                 end_prev = starts[i - 1] + p_prev.duration_s
                 t_next = end_prev - overlap + hold + dwell
@@ -247,10 +264,22 @@ class WaypointTrajectory:
         self._leg_wp = tuple(int(w) for w in leg_waypoints)
         # flat tuples for the hot path
         self._legs = tuple(
-            (starts[k], p.duration_s, p.length_m, p.cruise_m_s, p.accel_time_s, p.cruise_time_s,
-             vertices[k].p_enu_m[0], vertices[k].p_enu_m[1], vertices[k].p_enu_m[2],
-             dirs[k][0], dirs[k][1], dirs[k][2])
-            for k, p in enumerate(profiles))
+            (
+                starts[k],
+                p.duration_s,
+                p.length_m,
+                p.cruise_m_s,
+                p.accel_time_s,
+                p.cruise_time_s,
+                vertices[k].p_enu_m[0],
+                vertices[k].p_enu_m[1],
+                vertices[k].p_enu_m[2],
+                dirs[k][0],
+                dirs[k][1],
+                dirs[k][2],
+            )
+            for k, p in enumerate(profiles)
+        )
         self._yaw_t0 = tuple(w[0] for w in yaw_windows)
         self._yaw_win = tuple(yaw_windows)
         self.initial_yaw_enu_rad = wrap_pi(psi_init)
@@ -261,8 +290,15 @@ class WaypointTrajectory:
 
     # ------------------------------------------------------------------------------------
     @staticmethod
-    def _corner_overlap(p_prev: LegProfile, d_prev: Vec3, p_next: LegProfile, d_next: Vec3,
-                        cap_m: float, accel: float, yaw_short_s: float) -> float:
+    def _corner_overlap(
+        p_prev: LegProfile,
+        d_prev: Vec3,
+        p_next: LegProfile,
+        d_next: Vec3,
+        cap_m: float,
+        accel: float,
+        yaw_short_s: float,
+    ) -> float:
         """Largest overlap (s) of the slow-down of `p_prev` with the speed-up of `p_next` that
         keeps speed, acceleration, corner deviation and the yaw window within bounds
         (`yaw_short_s` > 0: the heading change needs that much more time than the corner
@@ -306,8 +342,7 @@ class WaypointTrajectory:
                 ax = a1 * d_prev[0] + a2 * d_next[0]
                 ay = a1 * d_prev[1] + a2 * d_next[1]
                 az = a1 * d_prev[2] + a2 * d_next[2]
-                if vx * vx + vy * vy + vz * vz > v_cap * v_cap or \
-                        ax * ax + ay * ay + az * az > a_cap * a_cap:
+                if vx * vx + vy * vy + vz * vz > v_cap * v_cap or ax * ax + ay * ay + az * az > a_cap * a_cap:
                     ok = False
                     break
             if ok:
@@ -369,8 +404,9 @@ class WaypointTrajectory:
         return self._leg_wp[k] + 1
 
 
-def _profile(tau: float, total: float, length: float, v: float, ta: float, tc: float
-             ) -> tuple[float, float, float]:
+def _profile(
+    tau: float, total: float, length: float, v: float, ta: float, tc: float
+) -> tuple[float, float, float]:
     """Inline copy of `LegProfile.at` on plain floats (the hot path)."""
     if tau <= 0.0:
         return 0.0, 0.0, 0.0
@@ -379,13 +415,17 @@ def _profile(tau: float, total: float, length: float, v: float, ta: float, tc: f
     if tau < ta:
         x = tau / ta
         x2 = x * x
-        return (v * ta * x2 * x2 * (2.5 - 3.0 * x + x2),
-                v * x2 * x * (10.0 - 15.0 * x + 6.0 * x2),
-                v / ta * 30.0 * x2 * (1.0 - x) * (1.0 - x))
+        return (
+            v * ta * x2 * x2 * (2.5 - 3.0 * x + x2),
+            v * x2 * x * (10.0 - 15.0 * x + 6.0 * x2),
+            v / ta * 30.0 * x2 * (1.0 - x) * (1.0 - x),
+        )
     if tau <= ta + tc:
         return 0.5 * v * ta + v * (tau - ta), v, 0.0
     x = (total - tau) / ta
     x2 = x * x
-    return (length - v * ta * x2 * x2 * (2.5 - 3.0 * x + x2),
-            v * x2 * x * (10.0 - 15.0 * x + 6.0 * x2),
-            -v / ta * 30.0 * x2 * (1.0 - x) * (1.0 - x))
+    return (
+        length - v * ta * x2 * x2 * (2.5 - 3.0 * x + x2),
+        v * x2 * x * (10.0 - 15.0 * x + 6.0 * x2),
+        -v / ta * 30.0 * x2 * (1.0 - x) * (1.0 - x),
+    )

@@ -24,9 +24,14 @@ def _s(text: str) -> str:
 
 def mission_to_toml(mission: Mission) -> str:
     """The mission as native TOML text in ENU."""
-    out = [f"name = {_s(mission.name)}", 'frame = "enu"', f"on_complete = {_s(mission.on_complete)}",
-           f"route = {'true' if mission.route else 'false'}", f"margin_m = {_f(mission.margin_m)}",
-           f"corner_cut_m = {_f(mission.corner_cut_m)}"]
+    out = [
+        f"name = {_s(mission.name)}",
+        'frame = "enu"',
+        f"on_complete = {_s(mission.on_complete)}",
+        f"route = {'true' if mission.route else 'false'}",
+        f"margin_m = {_f(mission.margin_m)}",
+        f"corner_cut_m = {_f(mission.corner_cut_m)}",
+    ]
     if mission.waypoints:
         out.append(f"speed_m_s = {_f(mission.speed_m_s)}")
     if mission.accel_m_s2 is not None:
@@ -42,8 +47,12 @@ def mission_to_toml(mission: Mission) -> str:
     t = mission.trajectory_spec
     if t is not None:
         out += ["", "[trajectory]", f"kind = {_s(t['kind'])}"]
-        names = {"center_enu_m": "center_m", "start_enu_m": "start_m",
-                 "velocity_enu_m_s": "velocity_m_s", "step_enu_m": "step_m"}
+        names = {
+            "center_enu_m": "center_m",
+            "start_enu_m": "start_m",
+            "velocity_enu_m_s": "velocity_m_s",
+            "step_enu_m": "step_m",
+        }
         for key, value in t.items():
             if key == "kind":
                 continue
@@ -58,12 +67,18 @@ def mission_to_toml(mission: Mission) -> str:
         if isinstance(z, SphereZone):
             out += ['kind = "sphere"', f"center_m = {_v(z.center_enu_m)}", f"radius_m = {_f(z.radius_m)}"]
         elif isinstance(z, CylinderZone):
-            out += ['kind = "cylinder"', f"center_m = {_v(z.center_enu_m)}",
-                    f"radius_m = {_f(z.radius_m)}", f"z_range_m = {_v((z.z_min_m, z.z_max_m))}"]
+            out += [
+                'kind = "cylinder"',
+                f"center_m = {_v(z.center_enu_m)}",
+                f"radius_m = {_f(z.radius_m)}",
+                f"z_range_m = {_v((z.z_min_m, z.z_max_m))}",
+            ]
         elif isinstance(z, PolygonZone):
-            out += ['kind = "polygon"',
-                    "vertices_m = [" + ", ".join(_v(v) for v in z.vertices_enu_m) + "]",
-                    f"z_range_m = {_v((z.z_min_m, z.z_max_m))}"]
+            out += [
+                'kind = "polygon"',
+                "vertices_m = [" + ", ".join(_v(v) for v in z.vertices_enu_m) + "]",
+                f"z_range_m = {_v((z.z_min_m, z.z_max_m))}",
+            ]
     g = mission.geofence
     if g is not None:
         out += ["", "[geofence]"]
@@ -73,9 +88,18 @@ def mission_to_toml(mission: Mission) -> str:
             out.append(f"max_altitude_m = {_f(g.max_altitude_m)}")
         for area in g.inclusion:
             if isinstance(area, CylinderZone):
-                out += ["", "[[geofence.circles]]", f"name = {_s(area.name)}", f"center_m = {_v(area.center_enu_m)}",
-                        f"radius_m = {_f(area.radius_m)}"]
+                out += [
+                    "",
+                    "[[geofence.circles]]",
+                    f"name = {_s(area.name)}",
+                    f"center_m = {_v(area.center_enu_m)}",
+                    f"radius_m = {_f(area.radius_m)}",
+                ]
             else:
-                out += ["", "[[geofence.polygons]]", f"name = {_s(area.name)}",
-                        "vertices_m = [" + ", ".join(_v(v) for v in area.vertices_enu_m) + "]"]
+                out += [
+                    "",
+                    "[[geofence.polygons]]",
+                    f"name = {_s(area.name)}",
+                    "vertices_m = [" + ", ".join(_v(v) for v in area.vertices_enu_m) + "]",
+                ]
     return "\n".join(out) + "\n"

@@ -45,8 +45,17 @@ class Dynamics(Protocol):
     def reset(self, p_enu_m: Vec3 = (0.0, 0.0, 0.0), yaw_enu_rad: float = 0.0) -> None:
         """Put the vehicle at rest at `p_enu_m` (z = 0: landed), level, heading `yaw_enu_rad`."""
 
-    def step(self, thrust_n: float, tx: float, ty: float, tz: float, dt_s: float,
-             fx: float = 0.0, fy: float = 0.0, fz: float = 0.0) -> None:
+    def step(
+        self,
+        thrust_n: float,
+        tx: float,
+        ty: float,
+        tz: float,
+        dt_s: float,
+        fx: float = 0.0,
+        fy: float = 0.0,
+        fz: float = 0.0,
+    ) -> None:
         """Advance `dt_s` with thrust, FLU torque (tx, ty, tz) and ENU world force held."""
 
     def set_state(self, p_enu_m: Vec3, v_enu_m_s: Vec3, q_enu_flu: Quat, omega_flu_rad_s: Vec3) -> None:

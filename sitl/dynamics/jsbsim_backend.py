@@ -15,6 +15,7 @@ up = height above ground of the CG minus the landed rest height (so z = 0 when l
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import shutil
@@ -39,12 +40,30 @@ EARTH_RADIUS_M = 6378137.0
 #: ~7.6 us here, so sub-stepping would double the plant's cost).
 _RECT_EULER = 1
 SUBSTEPS = 1
-_INPUTS = ("thrust-n", "torque-x-frd-nm", "torque-y-frd-nm", "torque-z-frd-nm",
-           "force-n-ned-n", "force-e-ned-n", "force-d-ned-n")
-_OUTPUTS = ("position/from-start-neu-n-ft", "position/from-start-neu-e-ft", "position/h-agl-ft",
-            "velocities/v-north-fps", "velocities/v-east-fps", "velocities/v-down-fps",
-            "attitude/phi-rad", "attitude/theta-rad", "attitude/psi-rad",
-            "velocities/p-rad_sec", "velocities/q-rad_sec", "velocities/r-rad_sec", "forces/fbz-gear-lbs")
+_INPUTS = (
+    "thrust-n",
+    "torque-x-frd-nm",
+    "torque-y-frd-nm",
+    "torque-z-frd-nm",
+    "force-n-ned-n",
+    "force-e-ned-n",
+    "force-d-ned-n",
+)
+_OUTPUTS = (
+    "position/from-start-neu-n-ft",
+    "position/from-start-neu-e-ft",
+    "position/h-agl-ft",
+    "velocities/v-north-fps",
+    "velocities/v-east-fps",
+    "velocities/v-down-fps",
+    "attitude/phi-rad",
+    "attitude/theta-rad",
+    "attitude/psi-rad",
+    "velocities/p-rad_sec",
+    "velocities/q-rad_sec",
+    "velocities/r-rad_sec",
+    "forces/fbz-gear-lbs",
+)
 _FOOT_SPRING_N_M = 500.0
 _FOOT_DAMPING_N_S_M = 30.0
 _FOOT_OFFSET_M = 0.15
@@ -56,12 +75,12 @@ def _contacts_xml(model: VehicleModel) -> str:
         out.append(
             f'    <contact type="STRUCTURE" name="FOOT_{name}">\n'
             f'      <location unit="M"> <x> {x * _FOOT_OFFSET_M} </x> <y> {y * _FOOT_OFFSET_M} </y>'
-            f' <z> {-model.gear_height_m} </z> </location>\n'
-            f'      <static_friction> 1.0 </static_friction>\n'
-            f'      <dynamic_friction> 0.8 </dynamic_friction>\n'
+            f" <z> {-model.gear_height_m} </z> </location>\n"
+            f"      <static_friction> 1.0 </static_friction>\n"
+            f"      <dynamic_friction> 0.8 </dynamic_friction>\n"
             f'      <spring_coeff unit="N/M"> {_FOOT_SPRING_N_M} </spring_coeff>\n'
             f'      <damping_coeff unit="N/M/SEC"> {_FOOT_DAMPING_N_S_M} </damping_coeff>\n'
-            f'    </contact>'
+            f"    </contact>"
         )
     return "\n".join(out)
 
@@ -70,18 +89,25 @@ def aircraft_xml(model: VehicleModel) -> str:
     """The shipped quadrotor XML with this model's mass, inertia and feet filled in."""
     text = resources.files("sitl.dynamics").joinpath("aircraft/quadrotor/quadrotor.xml").read_text()
     jx, jy, jz = model.inertia_kg_m2
-    return (text.replace("@IXX@", repr(jx)).replace("@IYY@", repr(jy)).replace("@IZZ@", repr(jz))
-            .replace("@MASS@", repr(model.mass_kg)).replace("@CONTACTS@", _contacts_xml(model)))
+    return (
+        text.replace("@IXX@", repr(jx))
+        .replace("@IYY@", repr(jy))
+        .replace("@IZZ@", repr(jz))
+        .replace("@MASS@", repr(model.mass_kg))
+        .replace("@CONTACTS@", _contacts_xml(model))
+    )
 
 
 def _planet_xml() -> str:
     r_ft = EARTH_RADIUS_M / FT
-    gm = GRAVITY_M_S2 * EARTH_RADIUS_M ** 2 / FT ** 3
-    return (f'<planet name="flat non-rotating">'
-            f'<semimajor_axis unit="FT">{r_ft!r}</semimajor_axis>'
-            f'<semiminor_axis unit="FT">{r_ft!r}</semiminor_axis>'
-            f'<rotation_rate unit="RAD/SEC">0</rotation_rate><J2>0</J2>'
-            f'<GM unit="FT3/SEC2">{gm!r}</GM></planet>')
+    gm = GRAVITY_M_S2 * EARTH_RADIUS_M**2 / FT**3
+    return (
+        f'<planet name="flat non-rotating">'
+        f'<semimajor_axis unit="FT">{r_ft!r}</semimajor_axis>'
+        f'<semiminor_axis unit="FT">{r_ft!r}</semiminor_axis>'
+        f'<rotation_rate unit="RAD/SEC">0</rotation_rate><J2>0</J2>'
+        f'<GM unit="FT3/SEC2">{gm!r}</GM></planet>'
+    )
 
 
 class JsbsimDynamics:
@@ -121,7 +147,12 @@ class JsbsimDynamics:
 
     def _set_integrators(self) -> None:
         f = self._fdm
-        for kind in ("rate/rotational", "rate/translational", "position/rotational", "position/translational"):
+        for kind in (
+            "rate/rotational",
+            "rate/translational",
+            "position/rotational",
+            "position/translational",
+        ):
             f["simulation/integrator/" + kind] = _RECT_EULER
 
     def reset(self, p_enu_m: Vec3 = (0.0, 0.0, 0.0), yaw_enu_rad: float = 0.0) -> None:
@@ -155,8 +186,15 @@ class JsbsimDynamics:
             f["ic/vn-fps"] = float(v_enu_m_s[1]) / FT
             f["ic/ve-fps"] = float(v_enu_m_s[0]) / FT
             f["ic/vd-fps"] = -float(v_enu_m_s[2]) / FT
-        for name in ("thrust-n", "torque-x-frd-nm", "torque-y-frd-nm", "torque-z-frd-nm",
-                     "force-n-ned-n", "force-e-ned-n", "force-d-ned-n"):
+        for name in (
+            "thrust-n",
+            "torque-x-frd-nm",
+            "torque-y-frd-nm",
+            "torque-z-frd-nm",
+            "force-n-ned-n",
+            "force-e-ned-n",
+            "force-d-ned-n",
+        ):
             f["fcs/" + name] = 0.0
         f.reset_to_initial_conditions(0)
         f.set_dt(self.dt_s / SUBSTEPS)
@@ -167,11 +205,24 @@ class JsbsimDynamics:
         self.t_s = 0.0
         self._last_in = [None] * len(_INPUTS)
         self._start_ne_ft = (f["position/from-start-neu-n-ft"], f["position/from-start-neu-e-ft"])
-        self._v0_ned_fps = (f["velocities/v-north-fps"], f["velocities/v-east-fps"], f["velocities/v-down-fps"])
+        self._v0_ned_fps = (
+            f["velocities/v-north-fps"],
+            f["velocities/v-east-fps"],
+            f["velocities/v-down-fps"],
+        )
         self._h_agl_m = f["position/h-agl-ft"] * FT
 
-    def step(self, thrust_n: float, tx: float, ty: float, tz: float, dt_s: float,
-             fx: float = 0.0, fy: float = 0.0, fz: float = 0.0) -> None:
+    def step(
+        self,
+        thrust_n: float,
+        tx: float,
+        ty: float,
+        tz: float,
+        dt_s: float,
+        fx: float = 0.0,
+        fy: float = 0.0,
+        fz: float = 0.0,
+    ) -> None:
         f = self._fdm
         if dt_s != self.dt_s:
             self.dt_s = dt_s
@@ -210,14 +261,19 @@ class JsbsimDynamics:
         eul = (phi, -theta, yaw)
         qe = euler_zyx_to_quat(phi, -theta, yaw)
         on_ground = fz_gear_lbf < -1e-3  # any foot pushing up (STRUCTURE contacts have no WOW)
-        return PlantState(self.t_s, (self._origin_en[0] + e, self._origin_en[1] + n, u),
-                          (ve * FT, vn * FT, -vd * FT), qe, eul, (p, -q, -r), on_ground)
+        return PlantState(
+            self.t_s,
+            (self._origin_en[0] + e, self._origin_en[1] + n, u),
+            (ve * FT, vn * FT, -vd * FT),
+            qe,
+            eul,
+            (p, -q, -r),
+            on_ground,
+        )
 
     def close(self) -> None:
         shutil.rmtree(self._root, ignore_errors=True)
 
     def __del__(self) -> None:
-        try:
+        with contextlib.suppress(Exception):
             self.close()
-        except Exception:
-            pass

@@ -36,8 +36,20 @@ class RigidBodyDynamics:
 
     def reset(self, p_enu_m: Vec3 = (0.0, 0.0, 0.0), yaw_enu_rad: float = 0.0) -> None:
         self.t_s = 0.0
-        self._x = [float(p_enu_m[0]), float(p_enu_m[1]), float(p_enu_m[2]),
-                   0.0, 0.0, 0.0, 0.0, 0.0, float(yaw_enu_rad), 0.0, 0.0, 0.0]
+        self._x = [
+            float(p_enu_m[0]),
+            float(p_enu_m[1]),
+            float(p_enu_m[2]),
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            float(yaw_enu_rad),
+            0.0,
+            0.0,
+            0.0,
+        ]
         self._landed = p_enu_m[2] <= 0.0
         if self._landed:
             self._x[2] = 0.0
@@ -45,9 +57,20 @@ class RigidBodyDynamics:
     def set_state(self, p_enu_m: Vec3, v_enu_m_s: Vec3, q_enu_flu, omega_flu_rad_s: Vec3) -> None:
         """Put the vehicle in this state (airborne if z > 0; at z <= 0 it is landed at rest)."""
         phi, theta, psi = quat_to_euler_zyx(q_enu_flu)
-        self._x = [float(p_enu_m[0]), float(p_enu_m[1]), float(p_enu_m[2]),
-                   float(v_enu_m_s[0]), float(v_enu_m_s[1]), float(v_enu_m_s[2]), phi, theta, psi,
-                   float(omega_flu_rad_s[0]), float(omega_flu_rad_s[1]), float(omega_flu_rad_s[2])]
+        self._x = [
+            float(p_enu_m[0]),
+            float(p_enu_m[1]),
+            float(p_enu_m[2]),
+            float(v_enu_m_s[0]),
+            float(v_enu_m_s[1]),
+            float(v_enu_m_s[2]),
+            phi,
+            theta,
+            psi,
+            float(omega_flu_rad_s[0]),
+            float(omega_flu_rad_s[1]),
+            float(omega_flu_rad_s[2]),
+        ]
         self._landed = p_enu_m[2] <= 0.0
         if self._landed:
             self._x[2:6] = [0.0, 0.0, 0.0, 0.0]
@@ -76,8 +99,17 @@ class RigidBodyDynamics:
         dr = ((jx - jy) * p * q + tz) / jz
         return (x[3], x[4], x[5], ax, ay, az, dphi, dtheta, dpsi, dp, dq, dr)
 
-    def step(self, thrust_n: float, tx: float, ty: float, tz: float, dt_s: float,
-             fx: float = 0.0, fy: float = 0.0, fz: float = 0.0) -> None:
+    def step(
+        self,
+        thrust_n: float,
+        tx: float,
+        ty: float,
+        tz: float,
+        dt_s: float,
+        fx: float = 0.0,
+        fy: float = 0.0,
+        fz: float = 0.0,
+    ) -> None:
         x = self._x
         if self._landed:
             # resting: lift off only when the net vertical force is upward
@@ -113,5 +145,12 @@ class RigidBodyDynamics:
     def state(self) -> PlantState:
         x = self._x
         q = euler_zyx_to_quat(x[6], x[7], x[8])
-        return PlantState(self.t_s, (x[0], x[1], x[2]), (x[3], x[4], x[5]), q,
-                          (x[6], x[7], x[8]), (x[9], x[10], x[11]), self._landed)
+        return PlantState(
+            self.t_s,
+            (x[0], x[1], x[2]),
+            (x[3], x[4], x[5]),
+            q,
+            (x[6], x[7], x[8]),
+            (x[9], x[10], x[11]),
+            self._landed,
+        )

@@ -36,7 +36,7 @@ def prediction(xi, om, xid, xidd, xiddd, rho, inertia):
     T = T_np(xi[0], xi[1]).astype(float)
     xidot = T @ om
     hstep = 1e-30
-    Tdot = (T_np(xi[0] + 1j * hstep * xidot[0], xi[1] + 1j * hstep * xidot[1]).imag / hstep)
+    Tdot = T_np(xi[0] + 1j * hstep * xidot[0], xi[1] + 1j * hstep * xidot[1]).imag / hstep
     f = -np.linalg.solve(Jm, np.cross(om, Jm @ om))
     eps = xi - np.asarray(xid, float)
     eps[2] = (eps[2] + math.pi) % (2 * math.pi) - math.pi
@@ -80,8 +80,9 @@ def test_torque_box_matches_scipy_lsq_linear():
         params = AttitudeParams(float(rng.uniform(0.1, 1.2)), J, tmax)
         out = attitude_step(*case, params)
         A, r = prediction(*case, params.rho_s, J)
-        ref = lsq_linear(A, r, bounds=(-np.array(tmax), np.array(tmax)), method="bvls",
-                         tol=1e-14, lsmr_tol=None).x
+        ref = lsq_linear(
+            A, r, bounds=(-np.array(tmax), np.array(tmax)), method="bvls", tol=1e-14, lsmr_tol=None
+        ).x
         worst = max(worst, float(np.max(np.abs(np.array(out.torque_flu_nm) - ref))))
         n_sat += any(out.saturated)
     assert worst <= 1e-8
@@ -99,7 +100,7 @@ def test_exact_box_solution_is_not_clipping():
         out = attitude_step(*case, params)
         clipped = np.clip(out.torque_unconstrained_flu_nm, -0.1, 0.1)
         A, r = prediction(*case, 0.3, J)
-        cost = lambda t: 0.5 * float(np.sum((A @ t - r) ** 2))  # noqa: E731
+        cost = lambda t: 0.5 * float(np.sum((A @ t - r) ** 2))  # noqa: E731, B023 -- used within this iteration
         if np.max(np.abs(clipped - out.torque_flu_nm)) > 1e-3:
             assert cost(np.array(out.torque_flu_nm)) < cost(clipped)
             found = True
@@ -154,9 +155,11 @@ def test_closed_loop_follows_eq_39_40():
     params = AttitudeParams(rho, J, (1e6, 1e6, 1e6))
 
     def xid_fn(t):
-        return ((0.2 * math.sin(t), 0.1 * math.cos(2 * t), 0.5 * t),
-                (0.2 * math.cos(t), -0.2 * math.sin(2 * t), 0.5),
-                (-0.2 * math.sin(t), -0.4 * math.cos(2 * t), 0.0))
+        return (
+            (0.2 * math.sin(t), 0.1 * math.cos(2 * t), 0.5 * t),
+            (0.2 * math.cos(t), -0.2 * math.sin(2 * t), 0.5),
+            (-0.2 * math.sin(t), -0.4 * math.cos(2 * t), 0.0),
+        )
 
     xi0 = np.array([0.3, -0.2, 0.4])
     om0 = np.array([0.5, -0.3, 0.2])
@@ -178,21 +181,22 @@ def test_pitch_at_90_deg_is_guarded_and_finite():
     params = AttitudeParams(0.2, J, (0.2, 0.2, 0.2))
     om, z = (0.3, 0.1, -0.2), (0.0, 0.0, 0.0)
     out = attitude_step((0.1, math.pi / 2, 0.3), om, (0.0, 0.0, 0.0), z, z, params)
-    at_guard = attitude_step((0.1, PITCH_GUARD_RAD, 0.3), om,
-                             (0.0, PITCH_GUARD_RAD - math.pi / 2, 0.0), z, z, params)
+    at_guard = attitude_step(
+        (0.1, PITCH_GUARD_RAD, 0.3), om, (0.0, PITCH_GUARD_RAD - math.pi / 2, 0.0), z, z, params
+    )
     assert out.pitch_guarded and out.valid
     assert all(math.isfinite(v) for v in out.torque_flu_nm + out.torque_unconstrained_flu_nm)
     assert not at_guard.pitch_guarded
-    assert out.torque_unconstrained_flu_nm == pytest.approx(at_guard.torque_unconstrained_flu_nm,
-                                                            rel=1e-12)
+    assert out.torque_unconstrained_flu_nm == pytest.approx(at_guard.torque_unconstrained_flu_nm, rel=1e-12)
     assert out.torque_flu_nm == pytest.approx(at_guard.torque_flu_nm, rel=1e-12)
 
 
 def test_nonfinite_input_gives_zero_torque_invalid():
     """A NaN in the state gives zero torque and valid=False, no exception."""
     params = AttitudeParams(0.2, J, (0.2, 0.2, 0.2))
-    out = attitude_step((float("nan"), 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                        (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), params)
+    out = attitude_step(
+        (float("nan"), 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), params
+    )
     assert out.torque_flu_nm == (0.0, 0.0, 0.0)
     assert out.valid is False
 
@@ -212,8 +216,10 @@ def test_yaw_error_is_wrapped():
     [
         (dict(rho_s=0.0, inertia_kg_m2=J, torque_max_nm=(0.2, 0.2, 0.2)), "rho_s"),
         (dict(rho_s=-1.0, inertia_kg_m2=J, torque_max_nm=(0.2, 0.2, 0.2)), "rho_s"),
-        (dict(rho_s=0.2, inertia_kg_m2=(0.029, -0.029, 0.055), torque_max_nm=(0.2, 0.2, 0.2)),
-         "inertia_kg_m2[1]"),
+        (
+            dict(rho_s=0.2, inertia_kg_m2=(0.029, -0.029, 0.055), torque_max_nm=(0.2, 0.2, 0.2)),
+            "inertia_kg_m2[1]",
+        ),
         (dict(rho_s=0.2, inertia_kg_m2=J, torque_max_nm=(0.2, 0.2, 0.0)), "torque_max_nm[2]"),
         (dict(rho_s=0.2, inertia_kg_m2=(1.0, 2.0), torque_max_nm=(0.2, 0.2, 0.2)), "inertia_kg_m2"),
     ],
@@ -228,7 +234,7 @@ def test_attitude_params_validation_names_field(kwargs, field):
 def test_attitude_params_from_dict_rejects_unknown_key():
     """from_dict: an unknown key is a ConfigError naming it, with the known keys listed."""
     with pytest.raises(ConfigError) as info:
-        AttitudeParams.from_dict({"rho_s": 0.2, "inertia_kg_m2": J, "torque_max_nm": J, "rho": 1},
-                                 prefix="attitude.")
-    assert str(info.value) == ("attitude.rho: unknown key "
-                               "(known keys: inertia_kg_m2, rho_s, torque_max_nm)")
+        AttitudeParams.from_dict(
+            {"rho_s": 0.2, "inertia_kg_m2": J, "torque_max_nm": J, "rho": 1}, prefix="attitude."
+        )
+    assert str(info.value) == ("attitude.rho: unknown key (known keys: inertia_kg_m2, rho_s, torque_max_nm)")

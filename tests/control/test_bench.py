@@ -35,7 +35,8 @@ def test_bench_rejects_too_few_steps(capsys):
     """--steps below 1000 is a one-line error naming the flag, exit code 2."""
     assert main(["bench", "--steps", "10"]) == 2
     assert capsys.readouterr().err.strip() == (
-        "offboard bench: error: --steps: 10 is too few (give at least 1000 steps)")
+        "offboard bench: error: --steps: 10 is too few (give at least 1000 steps)"
+    )
 
 
 def test_percentile_nearest_rank():

@@ -16,11 +16,10 @@ import pytest
 
 pytest.importorskip("casadi")
 
-from offboard.control.baselines.nmpc import (  # noqa: E402
-    NMPCController, NMPCParams, discretise)
-from offboard.control.position import PositionParams  # noqa: E402
-from offboard.control.types import Reference, VehicleState  # noqa: E402
-from offboard.geometry import SphereZone, min_clearance  # noqa: E402
+from offboard.control.baselines.nmpc import NMPCController, NMPCParams, discretise
+from offboard.control.position import PositionParams
+from offboard.control.types import Reference, VehicleState
+from offboard.geometry import SphereZone, min_clearance
 
 LOOSE = PositionParams(h_s=0.35, tilt_max_deg=80.0, thrust_max_norm=1.0, hover_thrust_norm=0.2)
 
@@ -36,7 +35,7 @@ def _dense_lq_first_move(x0, n, t, q_pos, q_vel, r, w_n):
     for j in range(1, n + 1):
         m = np.zeros((6, 3 * n))
         for k in range(j):
-            m[:, 3 * k:3 * k + 3] = np.linalg.matrix_power(a, j - 1 - k) @ b
+            m[:, 3 * k : 3 * k + 3] = np.linalg.matrix_power(a, j - 1 - k) @ b
         w = w_n if j == n else 1.0
         sq = np.sqrt(w * np.array([q_pos] * 3 + [q_vel] * 3))
         rows_m.append(sq[:, None] * m)
@@ -48,16 +47,24 @@ def _dense_lq_first_move(x0, n, t, q_pos, q_vel, r, w_n):
 
 
 def test_double_integrator_first_move_equals_dense_lq():
-    par = NMPCParams(lag_tau_s=0.0, delay_s=0.0, drag_per_s=0.0, observer_bandwidth_rad_s=0.0,
-                     horizon_steps=15, step_s=0.05, max_iter=100)
+    par = NMPCParams(
+        lag_tau_s=0.0,
+        delay_s=0.0,
+        drag_per_s=0.0,
+        observer_bandwidth_rad_s=0.0,
+        horizon_steps=15,
+        step_s=0.05,
+        max_iter=100,
+    )
     ctl = NMPCController(par, LOOSE, ())
     p0, v0 = (0.3, -0.2, 0.1), (0.1, 0.2, -0.1)
     out = ctl.update(VehicleState(0.0, p0, v0), Reference((0.0, 0.0, 0.0)))
     assert out.diagnostics.valid
     assert not out.diagnostics.tilt_limited and not out.diagnostics.thrust_limited
     x0 = np.r_[p0, v0]
-    want = _dense_lq_first_move(x0, par.horizon_steps, par.step_s, par.q_pos, par.q_vel,
-                                par.r_accel, par.terminal_weight)
+    want = _dense_lq_first_move(
+        x0, par.horizon_steps, par.step_s, par.q_pos, par.q_vel, par.r_accel, par.terminal_weight
+    )
     np.testing.assert_allclose(out.accel_enu_m_s2, want, atol=2e-4)
 
 
@@ -68,7 +75,7 @@ def test_discretisation_is_exact_for_the_lag_model():
     u, d = np.array([1.0, -2.0, 0.5]), np.array([0.1, 0.0, -0.2])
     y, h = x.copy(), 1e-5
     for _ in range(5000):
-        p, v, ac = y[:3], y[3:6], y[6:]
+        _p, v, ac = y[:3], y[3:6], y[6:]
         y = y + h * np.r_[v, ac - v + d, (u - ac) / 0.13]
     np.testing.assert_allclose(a @ x + b @ u + e @ d, y, atol=1e-4)
 
@@ -89,8 +96,9 @@ def test_predicted_plan_keeps_the_margin_at_every_node():
     need = SPHERE.radius_m + pp.zone_margin_m
     assert np.all(d >= need - 1e-3), d.min()
     # the brake points beyond the last node (the fallback's stopping path) keep it too
-    stop = [plan[-1, :3] + f * (par.brake_time_s + par.lag_tau_s) * plan[-1, 3:6]
-            for f in (0.25, 0.5, 0.75, 1.0)]
+    stop = [
+        plan[-1, :3] + f * (par.brake_time_s + par.lag_tau_s) * plan[-1, 3:6] for f in (0.25, 0.5, 0.75, 1.0)
+    ]
     d_stop = np.linalg.norm(np.array(stop) - np.array(SPHERE.center_enu_m), axis=1)
     assert np.all(d_stop >= need - 1e-3), d_stop.min()
     # ... and the zone matters: the constraint is active somewhere
@@ -110,8 +118,9 @@ def _fly(par, steps, zone, pp, cut_at=None):
         t = i * 0.01
         if i == cut_at:
             ctl.mpc.set_iteration_budget(1)
-        out = ctl.update(VehicleState(t, tuple(x[:3]), tuple(x[3:6])),
-                         Reference((4.0 * t, 0.0, 5.0), (4.0, 0.0, 0.0)))
+        out = ctl.update(
+            VehicleState(t, tuple(x[:3]), tuple(x[3:6])), Reference((4.0 * t, 0.0, 5.0), (4.0, 0.0, 0.0))
+        )
         assert out.diagnostics.valid
         labels.append(out.diagnostics.active_constraints)
         x = a @ x + b @ np.asarray(out.accel_enu_m_s2)
@@ -139,8 +148,7 @@ def test_bad_input_gives_invalid_hover_and_params_are_checked():
     from offboard.errors import ConfigError
 
     ctl = NMPCController(NMPCParams(), PositionParams(h_s=0.35), ())
-    out = ctl.update(VehicleState(0.0, (math.nan, 0.0, 0.0), (0.0, 0.0, 0.0)),
-                     Reference((0.0, 0.0, 0.0)))
+    out = ctl.update(VehicleState(0.0, (math.nan, 0.0, 0.0), (0.0, 0.0, 0.0)), Reference((0.0, 0.0, 0.0)))
     assert not out.diagnostics.valid
     assert out.target.thrust_norm == pytest.approx(0.5)
     with pytest.raises(ConfigError) as exc:

@@ -27,9 +27,20 @@ def _accel_of(out) -> tuple[float, float, float]:
     return out.accel_enu_m_s2
 
 
-def fly(params: PositionParams, ref_fn, t_end: float, *, tau: float, dead: float = 0.0,
-        drag: float = 0.0, dist=(0.0, 0.0, 0.0), p0=(0.0, 0.0, 5.0), v0=(0.0, 0.0, 0.0),
-        dt_c: float = DT, zones=()):
+def fly(
+    params: PositionParams,
+    ref_fn,
+    t_end: float,
+    *,
+    tau: float,
+    dead: float = 0.0,
+    drag: float = 0.0,
+    dist=(0.0, 0.0, 0.0),
+    p0=(0.0, 0.0, 5.0),
+    v0=(0.0, 0.0, 0.0),
+    dt_c: float = DT,
+    zones=(),
+):
     """A translational plant independent of the law: v' = a + dist - drag v, a' = (u(t - dead)
     - a) / tau (exact exponential over each 1 ms step), the law called every `dt_c`.
     Returns (times, positions, velocities, controller)."""
@@ -68,8 +79,7 @@ def test_lag_aware_law_matches_the_analytic_cubic_closed_loop():
     to 1 mm over 3 s (1 ms steps; the zero-order hold accounts for 0.4 mm)."""
     h, tau = 0.4, 0.15
     params = PositionParams(h_s=h, lag_tau_s=tau)
-    ts, ps, _, _ = fly(params, lambda t: Reference((0.0, 0.0, 5.0)), 3.0, tau=tau,
-                       p0=(0.3, 0.0, 5.0))
+    ts, ps, _, _ = fly(params, lambda t: Reference((0.0, 0.0, 5.0)), 3.0, tau=tau, p0=(0.3, 0.0, 5.0))
     A = np.array([[0, 1, 0], [0, 0, 1], [-6 / h**3, -6 / h**2, -3 / h]])
     expected = np.array([(expm(A * t) @ np.array([0.3, 0.0, 0.0]))[0] for t in ts])
     err = ps[:, 0] - expected
@@ -90,8 +100,9 @@ def _circle(r=3.0, speed=2.0, z=5.0):
 
     def ref(t):
         c, s = math.cos(w * t), math.sin(w * t)
-        return Reference((r * c, r * s, z), (-r * w * s, r * w * c, 0.0),
-                         (-r * w * w * c, -r * w * w * s, 0.0))
+        return Reference(
+            (r * c, r * s, z), (-r * w * s, r * w * c, 0.0), (-r * w * w * c, -r * w * w * s, 0.0)
+        )
 
     return ref
 
@@ -127,8 +138,9 @@ def test_drag_estimate_converges_and_removes_the_lag_on_a_circle():
     plant = dict(tau=0.13, dead=0.045, drag=1.0, dt_c=0.01, p0=(3.0, 0.0, 5.0), v0=(0.0, 2.0, 0.0))
     ts, ps, _, _ = fly(PositionParams(h_s=0.8), ref, 20.0, **plant)
     assert _steady_rmse(ts, ps, ref, 10.0) > 0.4
-    params = PositionParams(h_s=0.35, lag_tau_s=0.13, delay_s=0.045, observer_bandwidth_rad_s=4.0,
-                            drag_adapt=20.0)
+    params = PositionParams(
+        h_s=0.35, lag_tau_s=0.13, delay_s=0.045, observer_bandwidth_rad_s=4.0, drag_adapt=20.0
+    )
     ts, ps, _, ctl = fly(params, ref, 30.0, **plant)
     assert ctl.observer.drag == pytest.approx(1.0, rel=0.1)
     assert _steady_rmse(ts, ps, ref, 20.0) < 0.02
@@ -145,7 +157,7 @@ def test_zone_rows_hold_with_the_disturbance_in_them():
     out = ctl.update(VehicleState(0.0, p, v), Reference((10.0, 0.0, 5.0)))
     assert out.diagnostics.active_constraints == ("zone:s",)
     D = out.diagnostics.disturbance_enu_m_s2
-    assert D == pytest.approx((-0.75, 0.0, 0.0))  # -c v, no d_hat yet
+    assert pytest.approx((-0.75, 0.0, 0.0)) == D  # -c v, no d_hat yet
     r = np.array(p) - np.array(zone.center_enu_m)
     n = r / np.linalg.norm(r)
     w = params.barrier_omega_rad_s
@@ -157,10 +169,12 @@ def test_zone_rows_hold_with_the_disturbance_in_them():
 
 def test_reset_clears_the_estimates():
     """After reset the disturbance estimate is 0 and the drag estimate is back at its prior."""
-    params = PositionParams(h_s=0.4, lag_tau_s=0.15, observer_bandwidth_rad_s=4.0, drag_per_s=0.3,
-                            drag_adapt=5.0)
-    _, _, _, ctl = fly(params, lambda t: Reference((0.0, 0.0, 5.0)), 2.0, tau=0.15,
-                       dist=(0.5, 0.0, 0.0), dt_c=0.01)
+    params = PositionParams(
+        h_s=0.4, lag_tau_s=0.15, observer_bandwidth_rad_s=4.0, drag_per_s=0.3, drag_adapt=5.0
+    )
+    _, _, _, ctl = fly(
+        params, lambda t: Reference((0.0, 0.0, 5.0)), 2.0, tau=0.15, dist=(0.5, 0.0, 0.0), dt_c=0.01
+    )
     assert abs(ctl.observer.d_hat[0]) > 0.1
     ctl.reset()
     assert ctl.observer.d_hat == (0.0, 0.0, 0.0)
@@ -174,8 +188,7 @@ def test_observer_holds_on_the_ground():
     ctl = PredictiveController(params)
     ctl.reset(on_ground=True)
     for k in range(200):
-        ctl.update(VehicleState(k * 0.01, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
-                   Reference((0.0, 0.0, 0.1)))
+        ctl.update(VehicleState(k * 0.01, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), Reference((0.0, 0.0, 0.1)))
     assert ctl.observer.d_hat == (0.0, 0.0, 0.0)
 
 
@@ -213,20 +226,23 @@ def test_hover_thrust_at_rest_on_target():
     assert G > 0
 
 
-@pytest.mark.parametrize("speed, omega, x", [(0.5, 4.0, 6.8), (3.0, math.e * 4.0 / 3.0, 5.0),
-                                             (12.0, 1.0, 5.0)])
+@pytest.mark.parametrize(
+    "speed, omega, x", [(0.5, 4.0, 6.8), (3.0, math.e * 4.0 / 3.0, 5.0), (12.0, 1.0, 5.0)]
+)
 def test_speed_aware_barrier_rate(speed, omega, x):
     """The speed-aware barrier's row for a sphere approached at `speed` equals the exponential
     barrier written out here with w = clamp(e a_b / s, w_min, w_max) (a_b 4 m/s^2, w 1..4):
     the fast rate for a slow approach, e a_b / s in between, the base rate for a fast one."""
     from offboard.control.position import position_step
 
-    params = PositionParams(h_s=0.8, barrier_braking_m_s2=4.0, barrier_omega_rad_s=1.0,
-                            barrier_omega_max_rad_s=4.0)
+    params = PositionParams(
+        h_s=0.8, barrier_braking_m_s2=4.0, barrier_omega_rad_s=1.0, barrier_omega_max_rad_s=4.0
+    )
     zone = SphereZone((10.0, 0.0, 5.0), 3.0, "s")
     p, v = (x, 0.0, 5.0), (speed, 0.0, 0.0)
-    out = position_step(VehicleState(0.0, p, v), Reference((30.0, 0.0, 5.0), (speed, 0.0, 0.0)),
-                        params, [zone])
+    out = position_step(
+        VehicleState(0.0, p, v), Reference((30.0, 0.0, 5.0), (speed, 0.0, 0.0)), params, [zone]
+    )
     assert out.active == ("zone:s",)
     r = np.array(p) - np.array(zone.center_enu_m)
     H = r @ r - zone.radius_m**2

@@ -44,8 +44,13 @@ def test_paper_preset_is_the_paper_law():
     the offset-free additions (so Table 1 and Figures 2-4 stay reproducible)."""
     pos = PAPER.position
     assert (pos.h_s, pos.zone_mode, PAPER.attitude.rho_s) == (0.1, "one_step", 1.1)
-    assert (pos.lag_tau_s, pos.delay_s, pos.observer_bandwidth_rad_s, pos.drag_per_s,
-            pos.barrier_braking_m_s2) == (0.0, 0.0, 0.0, 0.0, 0.0)
+    assert (
+        pos.lag_tau_s,
+        pos.delay_s,
+        pos.observer_bandwidth_rad_s,
+        pos.drag_per_s,
+        pos.barrier_braking_m_s2,
+    ) == (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def test_from_dict_overrides_preset():

@@ -23,8 +23,12 @@ WIDE = dict(hover_thrust_norm=0.1, thrust_min_norm=0.01, thrust_max_norm=1.0, ti
 
 
 def ref_at(t):
-    return Reference((math.sin(t), math.cos(t), 0.5 * t), (math.cos(t), -math.sin(t), 0.5),
-                     (-math.sin(t), -math.cos(t), 0.0), 0.3)
+    return Reference(
+        (math.sin(t), math.cos(t), 0.5 * t),
+        (math.cos(t), -math.sin(t), 0.5),
+        (-math.sin(t), -math.cos(t), 0.0),
+        0.3,
+    )
 
 
 def test_unconstrained_closed_loop_follows_eq_28():
@@ -61,18 +65,26 @@ def test_demand_is_eq_20():
     """u* = a_d - (2/h^2) e - (2/h) e' by hand: e = (1, 0, -0.5), e' = (0, 2, 0), a_d = (0, 0, 1),
     h = 0.5 gives u* = (-8, -8, 5)."""
     params = PositionParams(h_s=0.5, **WIDE)
-    out = position_step(VehicleState(0.0, (1.0, 0.0, 9.5), (0.0, 2.0, 0.0)),
-                        Reference((0.0, 0.0, 10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)), params)
+    out = position_step(
+        VehicleState(0.0, (1.0, 0.0, 9.5), (0.0, 2.0, 0.0)),
+        Reference((0.0, 0.0, 10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
+        params,
+    )
     assert out.accel_demand_enu_m_s2 == pytest.approx((-8.0, -8.0, 5.0), abs=1e-12)
 
 
 def test_attitude_setpoint_tilts_body_z_along_thrust():
     """Body z of q_enu_flu is T/|T| and thrust_norm = t_h |T| / g for a plain command."""
     params = PositionParams(h_s=1.0)
-    out = position_step(VehicleState(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
-                        Reference((0.5, -0.25, 0.1), yaw_enu_rad=1.0), params)
+    out = position_step(
+        VehicleState(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+        Reference((0.5, -0.25, 0.1), yaw_enu_rad=1.0),
+        params,
+    )
     t = np.array(out.thrust_enu_m_s2)
-    assert quat_rotate(out.q_enu_flu, (0.0, 0.0, 1.0)) == pytest.approx(tuple(t / np.linalg.norm(t)), abs=1e-12)
+    assert quat_rotate(out.q_enu_flu, (0.0, 0.0, 1.0)) == pytest.approx(
+        tuple(t / np.linalg.norm(t)), abs=1e-12
+    )
     assert out.thrust_norm == pytest.approx(0.5 * np.linalg.norm(t) / GRAVITY_M_S2, abs=1e-15)
     assert out.thrust_enu_m_s2 == pytest.approx((1.0, -0.5, 0.2 + GRAVITY_M_S2), abs=1e-12)
 
@@ -80,8 +92,11 @@ def test_attitude_setpoint_tilts_body_z_along_thrust():
 def test_nonfinite_state_gives_level_hover_invalid():
     """A NaN position gives the level hover command (thrust = hover thrust), valid=False."""
     params = PositionParams(h_s=1.0, hover_thrust_norm=0.4)
-    out = position_step(VehicleState(0.0, (math.nan, 0.0, 0.0), (0.0, 0.0, 0.0)),
-                        Reference((0.0, 0.0, 0.0), yaw_enu_rad=0.0), params)
+    out = position_step(
+        VehicleState(0.0, (math.nan, 0.0, 0.0), (0.0, 0.0, 0.0)),
+        Reference((0.0, 0.0, 0.0), yaw_enu_rad=0.0),
+        params,
+    )
     assert out.valid is False
     assert out.thrust_norm == 0.4
     assert out.q_enu_flu == (1.0, 0.0, 0.0, 0.0)
@@ -145,8 +160,13 @@ _c = st.floats(-30, 30)
 
 
 @settings(max_examples=400, deadline=None)
-@given(st.tuples(_c, _c, _c), st.tuples(*[st.floats(-50, 50)] * 3), st.tuples(_c, _c, _c),
-       st.floats(-10, 10), st.sampled_from(["barrier", "one_step"]))
+@given(
+    st.tuples(_c, _c, _c),
+    st.tuples(*[st.floats(-50, 50)] * 3),
+    st.tuples(_c, _c, _c),
+    st.floats(-10, 10),
+    st.sampled_from(["barrier", "one_step"]),
+)
 # found by a random run: three dependent active normals made the 3-row dual step divide by 0
 @example((0.25, -6.0, 26.8125), (-39.0, 0.0, 1.0), (-1.0, -1.0, 0.0), 0.0, "barrier")
 def test_outer_step_always_within_limits(p, v, pd, yaw, mode):
@@ -154,8 +174,11 @@ def test_outer_step_always_within_limits(p, v, pd, yaw, mode):
     50 m/s: no exception, valid output, finite unit quaternion, 0.12 <= thrust_norm <= 1 (the
     thrust range is physics and never exceeded), and tilt <= 45 deg unless tilt_relaxed."""
     params = PositionParams(h_s=0.8, zone_mode=mode)
-    zones = [SphereZone((0.0, 0.0, 0.0), 5.0, "s"), CylinderZone((10.0, 0.0), 3.0, -5.0, 20.0),
-             PolygonZone(((-10.0, -10.0), (-4.0, -10.0), (-4.0, -4.0), (-10.0, -4.0)), -5.0, 15.0)]
+    zones = [
+        SphereZone((0.0, 0.0, 0.0), 5.0, "s"),
+        CylinderZone((10.0, 0.0), 3.0, -5.0, 20.0),
+        PolygonZone(((-10.0, -10.0), (-4.0, -10.0), (-4.0, -4.0), (-10.0, -4.0)), -5.0, 15.0),
+    ]
     out = position_step(VehicleState(0.0, p, v), Reference(pd, yaw_enu_rad=yaw), params, zones)
     assert out.valid
     assert all(math.isfinite(x) for x in out.q_enu_flu + out.accel_enu_m_s2)

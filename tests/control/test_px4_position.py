@@ -11,11 +11,16 @@ from dataclasses import replace
 import pytest
 
 from offboard.control.baselines.px4 import (
-    Px4PositionParams, Px4PositionState, px4_position_step, thrust_and_attitude, velocity_control,
+    Px4PositionParams,
+    Px4PositionState,
+    px4_position_step,
+    thrust_and_attitude,
+    velocity_control,
     velocity_setpoint,
 )
 from offboard.control.types import Reference, VehicleState
-from offboard.frames import GRAVITY_M_S2 as G, quat_rotate
+from offboard.frames import GRAVITY_M_S2 as G
+from offboard.frames import quat_rotate
 
 P = Px4PositionParams()
 DT = 0.01
@@ -24,8 +29,9 @@ DT = 0.01
 def _step(p_enu, v_enu, ref: Reference, params=P, s=None, dt=DT):
     st = VehicleState(0.0, p_enu, v_enu)
     vel_sp = velocity_setpoint(st, ref, params)
-    att, thr, s2 = velocity_control(st, vel_sp, ref.a_enu_m_s2, ref.yaw_enu_rad, params,
-                                    s if s is not None else Px4PositionState(), dt)
+    att, thr, s2 = velocity_control(
+        st, vel_sp, ref.a_enu_m_s2, ref.yaw_enu_rad, params, s if s is not None else Px4PositionState(), dt
+    )
     return vel_sp, att, thr, s2
 
 
@@ -68,7 +74,7 @@ def test_hand_computed_step_east_offset():
     assert vel_sp == pytest.approx((0.95, 0.0, 0.0), abs=1e-15)
     assert s.acc_sp_enu == pytest.approx((1.71, 0.0, 0.0), abs=1e-14)
     assert thr == pytest.approx((0.5 * 1.71 / G, 0.0, 0.5), abs=1e-14)
-    assert att.thrust_norm == pytest.approx(0.5 * math.sqrt(1.71 ** 2 + G ** 2) / G, abs=1e-14)
+    assert att.thrust_norm == pytest.approx(0.5 * math.sqrt(1.71**2 + G**2) / G, abs=1e-14)
     n = math.hypot(1.71, G)
     assert _body_z(att) == pytest.approx((1.71 / n, 0.0, G / n), abs=1e-12)
     assert s.vel_int_enu == pytest.approx((0.4 * 0.95 * DT, 0.0, 0.0), abs=1e-15)
@@ -105,10 +111,24 @@ def test_px4_gtest_max_thrust_limit():
     """PX4's PositionControlTest.PositionControlMaxThrustLimit (gains P 1, vel P/I/D 20, vel
     limits 1, thrust 0.1..0.9, margin 0.3, tilt 1 rad, hover 0.5; target (10, 10, -10) NED =
     (10, 10, 10) ENU): |t| = 0.9, t_xy = 0.3/sqrt 2 each, t_z = sqrt(0.9^2 - 0.3^2)."""
-    p = Px4PositionParams(xy_p=1.0, z_p=1.0, xy_vel_p=20.0, xy_vel_i=20.0, xy_vel_d=20.0, z_vel_p=20.0,
-                          z_vel_i=20.0, z_vel_d=20.0, xy_vel_max_m_s=1.0, z_vel_max_up_m_s=1.0,
-                          z_vel_max_dn_m_s=1.0, thr_min=0.1, thr_max=0.9, thr_xy_margin=0.3,
-                          tilt_max_rad=1.0, thr_hover=0.5)
+    p = Px4PositionParams(
+        xy_p=1.0,
+        z_p=1.0,
+        xy_vel_p=20.0,
+        xy_vel_i=20.0,
+        xy_vel_d=20.0,
+        z_vel_p=20.0,
+        z_vel_i=20.0,
+        z_vel_d=20.0,
+        xy_vel_max_m_s=1.0,
+        z_vel_max_up_m_s=1.0,
+        z_vel_max_dn_m_s=1.0,
+        thr_min=0.1,
+        thr_max=0.9,
+        thr_xy_margin=0.3,
+        tilt_max_rad=1.0,
+        thr_hover=0.5,
+    )
     ref = Reference((10.0, 10.0, 10.0), yaw_enu_rad=math.pi / 2)
     vel_sp, att, thr, _ = _step((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), ref, params=p, dt=0.1)
     assert math.hypot(vel_sp[0], vel_sp[1]) == pytest.approx(1.0) and vel_sp[2] == 1.0
@@ -120,10 +140,24 @@ def test_px4_gtest_min_thrust_limit():
     """PX4's PositionControlTest.PositionControlMinThrustLimit: target (10, 0, 10) NED (north,
     below) = (0, 10, -10) ENU: |t| = MPC_THR_MIN = 0.1 and the tilt is the 1 rad limit, towards
     north (PX4: pitch -1 rad at yaw 0 in FRD; here body z = (0, sin 1, cos 1) ENU)."""
-    p = Px4PositionParams(xy_p=1.0, z_p=1.0, xy_vel_p=20.0, xy_vel_i=20.0, xy_vel_d=20.0, z_vel_p=20.0,
-                          z_vel_i=20.0, z_vel_d=20.0, xy_vel_max_m_s=1.0, z_vel_max_up_m_s=1.0,
-                          z_vel_max_dn_m_s=1.0, thr_min=0.1, thr_max=0.9, thr_xy_margin=0.3,
-                          tilt_max_rad=1.0, thr_hover=0.5)
+    p = Px4PositionParams(
+        xy_p=1.0,
+        z_p=1.0,
+        xy_vel_p=20.0,
+        xy_vel_i=20.0,
+        xy_vel_d=20.0,
+        z_vel_p=20.0,
+        z_vel_i=20.0,
+        z_vel_d=20.0,
+        xy_vel_max_m_s=1.0,
+        z_vel_max_up_m_s=1.0,
+        z_vel_max_dn_m_s=1.0,
+        thr_min=0.1,
+        thr_max=0.9,
+        thr_xy_margin=0.3,
+        tilt_max_rad=1.0,
+        thr_hover=0.5,
+    )
     ref = Reference((0.0, 10.0, -10.0), yaw_enu_rad=math.pi / 2)
     _, att, _, _ = _step((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), ref, params=p, dt=0.1)
     assert att.thrust_norm == pytest.approx(0.1, abs=1e-12)
@@ -156,9 +190,12 @@ def test_horizontal_margin_is_absolute_thrust():
 def test_constrain_xy_keeps_position_part_first():
     """constrainXY: P part v0 = 0.95 * 8 = 7.6 east, feed-forward 12 north, limit 12: the result
     is v0 + s u1 with |.| = 12, i.e. (7.6, sqrt(144 - 7.6^2)), not the scaled sum."""
-    vel_sp = velocity_setpoint(VehicleState(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
-                               Reference((8.0, 0.0, 0.0), v_enu_m_s=(0.0, 12.0, 0.0)), P)
-    assert vel_sp == pytest.approx((7.6, math.sqrt(144.0 - 7.6 ** 2), 0.0), abs=1e-12)
+    vel_sp = velocity_setpoint(
+        VehicleState(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+        Reference((8.0, 0.0, 0.0), v_enu_m_s=(0.0, 12.0, 0.0)),
+        P,
+    )
+    assert vel_sp == pytest.approx((7.6, math.sqrt(144.0 - 7.6**2), 0.0), abs=1e-12)
 
 
 def test_vertical_velocity_limits():
@@ -172,7 +209,7 @@ def test_vertical_anti_windup_at_max_thrust():
     """Climb at the 3 m/s limit from rest: acc_z = 4 * 3 = 12, unsaturated t_z = 0.5 (12 + g)/g
     = 1.11 >= MPC_THR_MAX with e_z > 0 -> the vertical integrator does not grow (stays 0.5)."""
     s0 = Px4PositionState(vel_int_enu=(0.0, 0.0, 0.5))
-    _, att, thr, s = _step((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), Reference((0.0, 0.0, 100.0)), s=s0)
+    _, _att, thr, s = _step((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), Reference((0.0, 0.0, 100.0)), s=s0)
     assert s.acc_sp_enu[2] == pytest.approx(12.5, abs=1e-14)
     assert thr[2] == pytest.approx(1.0, abs=1e-15)
     assert s.vel_int_enu[2] == 0.5
@@ -182,7 +219,7 @@ def test_vertical_anti_windup_at_min_thrust():
     """Descend at the 1.5 m/s limit with vel_int_z = -9: acc_z = -6 - 9 = -15 < -g, collective
     clamped to MPC_THR_MIN, t_z = 0.12 <= MPC_THR_MIN with e_z < 0 -> no integration."""
     s0 = Px4PositionState(vel_int_enu=(0.0, 0.0, -9.0))
-    _, att, thr, s = _step((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), Reference((0.0, 0.0, -100.0)), s=s0)
+    _, att, _thr, s = _step((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), Reference((0.0, 0.0, -100.0)), s=s0)
     assert att.thrust_norm == pytest.approx(0.12, abs=1e-15)
     assert s.vel_int_enu[2] == -9.0
 
@@ -278,8 +315,9 @@ def test_general_step_matches_px4_equations_in_ned():
     pos_e, vel_e, int_e = (1.0, -0.5, 2.0), (0.3, -0.2, 0.1), (0.1, -0.05, 0.3)
     psp_e, vff_e, aff_e = (2.0, 0.5, 1.5), (0.5, 0.0, 0.2), (0.4, -0.3, 0.5)
     ned = lambda v: (v[1], v[0], -v[2])  # noqa: E731 - ENU <-> NED (an involution)
-    thr_n, int_n = _px4_ned_reference(ned(pos_e), ned(vel_e), ned(int_e), ned(psp_e), ned(vff_e),
-                                      ned(aff_e), P, DT)
+    thr_n, int_n = _px4_ned_reference(
+        ned(pos_e), ned(vel_e), ned(int_e), ned(psp_e), ned(vff_e), ned(aff_e), P, DT
+    )
     ref = Reference(psp_e, v_enu_m_s=vff_e, a_enu_m_s2=aff_e, yaw_enu_rad=0.4)
     st = VehicleState(0.0, pos_e, vel_e)
     s0 = Px4PositionState(vel_int_enu=int_e, vel_prev_enu=vel_e)

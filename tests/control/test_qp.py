@@ -27,7 +27,6 @@ from offboard.control.types import Reference, VehicleState
 from offboard.frames import GRAVITY_M_S2
 from offboard.geometry import SphereZone
 
-
 #: SLSQP only has to find the active set; the KKT polish below makes the reference exact
 FTOL = 1e-10
 
@@ -40,11 +39,22 @@ def reference_projection(x0, A, b, ball=None):
     cons = [{"type": "ineq", "fun": lambda x: A @ x - b, "jac": lambda x: A}]
     if ball is not None:
         c, R = np.asarray(ball[0], float), ball[1]
-        cons.append({"type": "ineq", "fun": lambda x: np.array([R * R - np.sum((x[:3] + c) ** 2)]),
-                     "jac": lambda x: np.concatenate([-2 * (x[:3] + c), np.zeros(len(x0) - 3)])[None, :]})
+        cons.append(
+            {
+                "type": "ineq",
+                "fun": lambda x: np.array([R * R - np.sum((x[:3] + c) ** 2)]),
+                "jac": lambda x: np.concatenate([-2 * (x[:3] + c), np.zeros(len(x0) - 3)])[None, :],
+            }
+        )
     start = x0.copy()
-    res = minimize(lambda x: 0.5 * np.sum((x - x0) ** 2), start, jac=lambda x: x - x0,
-                   constraints=cons, method="SLSQP", options={"ftol": FTOL, "maxiter": 500})
+    res = minimize(
+        lambda x: 0.5 * np.sum((x - x0) ** 2),
+        start,
+        jac=lambda x: x - x0,
+        constraints=cons,
+        method="SLSQP",
+        options={"ftol": FTOL, "maxiter": 500},
+    )
     x = res.x
     if ball is not None:
         return _polish_ball(x, x0, A, b, np.asarray(ball[0], float), ball[1])
@@ -71,8 +81,11 @@ def reference_projection(x0, A, b, ball=None):
             for sub in itertools.combinations(act, k):
                 N = A[list(sub)]
                 lam, cand = _kkt(N, b[list(sub)], x0)
-                if (np.all(lam >= -1e-12) and np.max(np.abs(N @ cand - b[list(sub)])) <= 1e-12
-                        and np.all(A @ cand - b >= -1e-12)):
+                if (
+                    np.all(lam >= -1e-12)
+                    and np.max(np.abs(N @ cand - b[list(sub)])) <= 1e-12
+                    and np.all(A @ cand - b >= -1e-12)
+                ):
                     cost = float(np.sum((cand - x0) ** 2))
                     if best is None or cost < best[0]:
                         best = (cost, cand)
@@ -101,7 +114,7 @@ def _polish_ball(x, x0, A, b, c, R):
     k = len(act)
     z = np.concatenate([x, np.zeros(k), [0.0] if ball_on else []])
     for _ in range(30):
-        xx, lam = z[:3], z[3:3 + k]
+        xx, lam = z[:3], z[3 : 3 + k]
         mu = z[3 + k] if ball_on else 0.0
         F = [xx - x0 - N.T @ lam + 2 * mu * (xx + c), N @ xx - b[act]]
         Jrows = [np.hstack([np.eye(3) * (1 + 2 * mu), -N.T] + ([(2 * (xx + c))[:, None]] if ball_on else []))]
@@ -116,8 +129,9 @@ def _polish_ball(x, x0, A, b, c, R):
         if np.max(np.abs(dz)) < 1e-15:
             break
     xx = z[:3]
-    ok = (np.all(A @ xx - b >= -1e-10) and np.linalg.norm(xx + c) <= R * (1 + 1e-12)
-          and np.all(z[3:] >= -1e-10))
+    ok = (
+        np.all(A @ xx - b >= -1e-10) and np.linalg.norm(xx + c) <= R * (1 + 1e-12) and np.all(z[3:] >= -1e-10)
+    )
     return xx if ok else x
 
 
@@ -150,8 +164,7 @@ def _build_case(m, seed, tight_mask):
 #: a feasible polyhedron (1-8 rows through or around a point xf) and a point x0 to project. The
 #: structure (row count, which rows are tight) is drawn by hypothesis, the numbers by a numpy
 #: generator seeded from a hypothesis-drawn seed: cheap enough for 10,000 cases in the suite.
-polyhedron_case = st.builds(_build_case, st.integers(1, 8), st.integers(0, 2**32 - 1),
-                            st.integers(0, 255))
+polyhedron_case = st.builds(_build_case, st.integers(1, 8), st.integers(0, 2**32 - 1), st.integers(0, 255))
 
 
 @settings(max_examples=2_000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -217,7 +230,7 @@ def test_presaturate_tilt_limit_by_hand():
     """Demand T = (10, 0, g) within thrust: the horizontal part is cut to tan(45) cos(22.5)
     g / cos(0) along a facet normal (the inscribed polygon's apothem)."""
     g = GRAVITY_M_S2
-    ux, uy, uz, thr, tilt = presaturate(10.0, 0.0, 0.0, 1.0, 30.0, 1.0, 8)
+    ux, _uy, _uz, thr, tilt = presaturate(10.0, 0.0, 0.0, 1.0, 30.0, 1.0, 8)
     assert ux == pytest.approx(g * math.cos(math.pi / 8), abs=1e-12)
     assert tilt and not thr
 
@@ -245,8 +258,11 @@ def tilt_rows_test(tilt_deg, n):
 
 
 @settings(max_examples=500, deadline=None)
-@given(st.tuples(coord, coord, coord), st.tuples(*[st.floats(-6, 6)] * 3),
-       st.lists(st.tuples(st.tuples(coord, coord, coord), st.floats(0.5, 3)), min_size=1, max_size=4))
+@given(
+    st.tuples(coord, coord, coord),
+    st.tuples(*[st.floats(-6, 6)] * 3),
+    st.lists(st.tuples(st.tuples(coord, coord, coord), st.floats(0.5, 3)), min_size=1, max_size=4),
+)
 def test_position_step_solves_the_stated_problem(p_offset, v, spheres):
     """position_step's u is the exact projection of the PX4-presaturated demand onto the
     barrier rows of up to 4 spheres, the tilt facets, the minimum thrust and the thrust ball,
@@ -298,8 +314,9 @@ def test_tilt_is_relaxed_for_a_zone():
     params = PositionParams(h_s=0.8, barrier_omega_rad_s=2.0)
     g = GRAVITY_M_S2
     zone = SphereZone((0.5, 0.0, 10.0), 2.0)
-    out = position_step(VehicleState(0.0, (0.0, 0.0, 10.0), (0.0, 0.0, 0.0)),
-                        Reference((0.0, 0.0, 10.0)), params, [zone])
+    out = position_step(
+        VehicleState(0.0, (0.0, 0.0, 10.0), (0.0, 0.0, 0.0)), Reference((0.0, 0.0, 10.0)), params, [zone]
+    )
     a, bb = barrier_rows_sphere((0.0, 0.0, 10.0), (0.0, 0.0, 0.0), zone.center_enu_m, 2.0, 2.0)
     assert bb / np.linalg.norm(a) == pytest.approx(15.0)
     assert out.tilt_relaxed and not out.infeasible
@@ -313,9 +330,12 @@ def test_infeasible_zone_uses_slack_and_keeps_thrust_limits():
     T_z >= g t_min / t_h hold, and the command pushes outward (-x)."""
     params = PositionParams(h_s=0.8, barrier_omega_rad_s=2.0)
     g = GRAVITY_M_S2
-    out = position_step(VehicleState(0.0, (0.0, 0.0, 10.0), (0.0, 0.0, 0.0)),
-                        Reference((0.0, 0.0, 10.0)), params,
-                        [SphereZone((0.1, 0.0, 10.0), 2.0, "mast")])
+    out = position_step(
+        VehicleState(0.0, (0.0, 0.0, 10.0), (0.0, 0.0, 0.0)),
+        Reference((0.0, 0.0, 10.0)),
+        params,
+        [SphereZone((0.1, 0.0, 10.0), 2.0, "mast")],
+    )
     assert out.infeasible and out.tilt_relaxed
     assert out.zone_slack_m_s2 > 0.0
     assert "zone:mast" in out.active
@@ -366,12 +386,16 @@ def stage1_rows(p, v, params, zones):
 
 
 @settings(max_examples=400, deadline=None)
-@given(st.tuples(st.floats(-8, 8), st.floats(-8, 8), st.floats(5, 14)),
-       st.tuples(st.floats(-12, 12), st.floats(-12, 12), st.floats(-3, 3)),
-       st.tuples(st.floats(-8, 8), st.floats(-8, 8), st.floats(5, 14)))
-@example((-2.974092951414825, -6.258543158167962, 10.155365739223598),
-         (-11.352956231031735, 4.844962563334871, -0.2648661629378418),
-         (-4.693898628079177, -0.5603156034788537, 13.604035860472361))
+@given(
+    st.tuples(st.floats(-8, 8), st.floats(-8, 8), st.floats(5, 14)),
+    st.tuples(st.floats(-12, 12), st.floats(-12, 12), st.floats(-3, 3)),
+    st.tuples(st.floats(-8, 8), st.floats(-8, 8), st.floats(5, 14)),
+)
+@example(
+    (-2.974092951414825, -6.258543158167962, 10.155365739223598),
+    (-11.352956231031735, 4.844962563334871, -0.2648661629378418),
+    (-4.693898628079177, -0.5603156034788537, 13.604035860472361),
+)
 def test_stage1_answer_is_feasible_and_stationary(p, v, pd):
     """Whenever the step reports no relaxation, its u meets every rebuilt row (1e-9) and the
     thrust ball, and u - u_sat is a non-negative combination of the rows it reports active
@@ -392,8 +416,15 @@ def test_stage1_answer_is_feasible_and_stationary(p, v, pd):
     t_max = g * params.thrust_max_norm / params.hover_thrust_norm
     assert np.min(A @ u - b) >= -1e-9
     assert np.linalg.norm(u + np.array([0.0, 0.0, g])) <= t_max * (1 + 1e-9)
-    sat = np.array(presaturate(*out.accel_demand_enu_m_s2, g * params.thrust_min_norm / params.hover_thrust_norm,
-                               t_max, math.tan(math.radians(params.tilt_max_deg)), params.tilt_facets)[:3])
+    sat = np.array(
+        presaturate(
+            *out.accel_demand_enu_m_s2,
+            g * params.thrust_min_norm / params.hover_thrust_norm,
+            t_max,
+            math.tan(math.radians(params.tilt_max_deg)),
+            params.tilt_facets,
+        )[:3]
+    )
     cols = []
     names = [f"zone:{z.name}" for z in BENCH_ZONES]
     for lab in out.active:
@@ -402,8 +433,11 @@ def test_stage1_answer_is_feasible_and_stationary(p, v, pd):
         elif lab == "thrust_min":
             cols.append(A[-1])
         elif lab == "tilt":
-            cols.extend(A[len(BENCH_ZONES) + k] for k in range(params.tilt_facets)
-                        if abs(A[len(BENCH_ZONES) + k] @ u - b[len(BENCH_ZONES) + k]) < 1e-7)
+            cols.extend(
+                A[len(BENCH_ZONES) + k]
+                for k in range(params.tilt_facets)
+                if abs(A[len(BENCH_ZONES) + k] @ u - b[len(BENCH_ZONES) + k]) < 1e-7
+            )
         else:  # thrust_max: the ball's inward normal at u
             t = u + np.array([0.0, 0.0, g])
             cols.append(-t / np.linalg.norm(t))

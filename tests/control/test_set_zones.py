@@ -50,8 +50,12 @@ def test_set_zones_keeps_the_observer_and_matches_a_controller_built_with_the_zo
     assert before is not None and any(abs(d) > 1e-3 for d in before.d_hat)  # it learnt something
     late.set_zones((ZONE,))
     after = late.observer
-    assert (after.d_hat, after.drag, after.v_hat, after.a_hat) == \
-        (before.d_hat, before.drag, before.v_hat, before.a_hat)
+    assert (after.d_hat, after.drag, after.v_hat, after.a_hat) == (
+        before.d_hat,
+        before.drag,
+        before.v_hat,
+        before.a_hat,
+    )
     assert late.zones == (ZONE,)
     active = False
     for state, ref in samples[100:]:

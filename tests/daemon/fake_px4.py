@@ -51,18 +51,26 @@ LAND = mode_value(4, 6)
 
 
 class FakePx4:
-    def __init__(self, hover_thrust: float = 0.5, telemetry_hz: float = 30.0,
-                 params: dict[str, float] | None = None, sysid: int = 1,
-                 start_mode: int = LOITER) -> None:
+    def __init__(
+        self,
+        hover_thrust: float = 0.5,
+        telemetry_hz: float = 30.0,
+        params: dict[str, float] | None = None,
+        sysid: int = 1,
+        start_mode: int = LOITER,
+    ) -> None:
         self.t = 0.0
         self.sysid = sysid
         self.hover = hover_thrust
         self.rates = {32: telemetry_hz, 31: telemetry_hz}
-        self.params = {"MPC_THR_HOVER": hover_thrust, "MPC_TILTMAX_AIR": 45.0,
-                       "COM_OF_LOSS_T": 1.0} if params is None else params
+        self.params = (
+            {"MPC_THR_HOVER": hover_thrust, "MPC_TILTMAX_AIR": 45.0, "COM_OF_LOSS_T": 1.0}
+            if params is None
+            else params
+        )
         self.mode = start_mode
         self.armed = False
-        self.p = [0.0, 0.0, 0.0]   # ENU
+        self.p = [0.0, 0.0, 0.0]  # ENU
         self.v = [0.0, 0.0, 0.0]
         self.q_ned_frd = (1.0, 0.0, 0.0, 0.0)
         self.thrust = 0.0
@@ -80,7 +88,7 @@ class FakePx4:
         self._out = _Buf()
         self._enc = mavlink2.MAVLink(self._out, srcSystem=sysid, srcComponent=1)
         self._dec = mavlink2.MAVLink(None)
-        self.sent: list[tuple[float, object]] = []    # what the daemon sent
+        self.sent: list[tuple[float, object]] = []  # what the daemon sent
         self.extra_out: list[bytes] = []
 
     # -- scripting ---------------------------------------------------------------------------
@@ -96,8 +104,11 @@ class FakePx4:
 
     def _ack(self, command: int, result: int, msg: object) -> None:
         if self.ack_commands:
-            self._enc.send(mavlink2.MAVLink_command_ack_message(
-                command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+            self._enc.send(
+                mavlink2.MAVLink_command_ack_message(
+                    command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+                )
+            )
 
     def _stream_ok(self) -> bool:
         return self.t - self.last_setpoint_t < 0.5
@@ -137,8 +148,11 @@ class FakePx4:
         elif kind == "PARAM_REQUEST_READ" and msg.target_system == self.sysid:
             name = msg.param_id.decode() if isinstance(msg.param_id, bytes) else msg.param_id
             if name in self.params:
-                self._enc.send(mavlink2.MAVLink_param_value_message(
-                    name.encode(), self.params[name], 9, len(self.params), 0))
+                self._enc.send(
+                    mavlink2.MAVLink_param_value_message(
+                        name.encode(), self.params[name], 9, len(self.params), 0
+                    )
+                )
 
     # -- time ----------------------------------------------------------------------------------
     def _physics(self, dt: float) -> None:
@@ -169,8 +183,11 @@ class FakePx4:
                     self.mode = OFFBOARD  # PX4 reverts to the last user mode after auto-disarm
 
     def _heartbeat(self) -> None:
-        self._enc.send(mavlink2.MAVLink_heartbeat_message(
-            2, 12, 1 | (128 if self.armed else 0), self.mode, 4 if self.armed else 3, 3))
+        self._enc.send(
+            mavlink2.MAVLink_heartbeat_message(
+                2, 12, 1 | (128 if self.armed else 0), self.mode, 4 if self.armed else 3, 3
+            )
+        )
 
     def _telemetry(self, msg_id: int) -> None:
         ms = int(round(self.t * 1000))
@@ -180,12 +197,24 @@ class FakePx4:
                 pn = (math.nan, pn[1], pn[2])
             vn = frames.enu_to_ned(self.v)
             self._enc.send(mavlink2.MAVLink_local_position_ned_message(ms, *pn, *vn))
-        elif msg_id == 331:   # as PX4: position LOCAL_NED, velocity in BODY_FRD
+        elif msg_id == 331:  # as PX4: position LOCAL_NED, velocity in BODY_FRD
             q = self.q_ned_frd if self.armed else (1.0, 0.0, 0.0, 0.0)
             v_body = frames.quat_rotate(frames.quat_conjugate(q), frames.enu_to_ned(self.v))
-            self._enc.send(mavlink2.MAVLink_odometry_message(
-                int(round(self.t * 1e6)), 1, 12, *frames.enu_to_ned(self.p), list(q), *v_body,
-                0.0, 0.0, 0.0, [math.nan] * 21, [math.nan] * 21))
+            self._enc.send(
+                mavlink2.MAVLink_odometry_message(
+                    int(round(self.t * 1e6)),
+                    1,
+                    12,
+                    *frames.enu_to_ned(self.p),
+                    list(q),
+                    *v_body,
+                    0.0,
+                    0.0,
+                    0.0,
+                    [math.nan] * 21,
+                    [math.nan] * 21,
+                )
+            )
         else:
             q = self.q_ned_frd if self.armed else (1.0, 0.0, 0.0, 0.0)
             self._enc.send(mavlink2.MAVLink_attitude_quaternion_message(ms, *q, 0.0, 0.0, 0.0))
@@ -217,8 +246,11 @@ class FakePx4:
             if self.t >= self.next_hb:
                 emitted = True
                 self._heartbeat()
-                self._enc.send(mavlink2.MAVLink_sys_status_message(
-                    0, 0, 0, 500, 16200, -100, self.battery_percent, 0, 0, 0, 0, 0, 0))
+                self._enc.send(
+                    mavlink2.MAVLink_sys_status_message(
+                        0, 0, 0, 500, 16200, -100, self.battery_percent, 0, 0, 0, 0, 0, 0
+                    )
+                )
                 self.next_hb += 1.0
             # Attitude first, then position: one consistent sample per period.
             for mid in (31, 32, 331):
@@ -241,8 +273,7 @@ class FakeLink:
 
     source_system = 254
 
-    def __init__(self, px4: FakePx4, extra_sources: list[Callable[[float], bytes]] | None = None
-                 ) -> None:
+    def __init__(self, px4: FakePx4, extra_sources: list[Callable[[float], bytes]] | None = None) -> None:
         self.px4 = px4
         self._enc = mavlink2.MAVLink(_Buf(), srcSystem=254, srcComponent=191)
         self._dec = mavlink2.MAVLink(None)

@@ -15,7 +15,13 @@ import threading
 import pytest
 
 from offboard.cli import main
-from offboard.daemon.autopilot_plan import AutopilotPlan, plan_to_mission, transfer, upload_mission, wait_autopilot
+from offboard.daemon.autopilot_plan import (
+    AutopilotPlan,
+    plan_to_mission,
+    transfer,
+    upload_mission,
+    wait_autopilot,
+)
 from offboard.errors import MissionError
 from offboard.geometry import signed_distance
 from offboard.link.address import parse_connection
@@ -77,6 +83,7 @@ class Ground:
                 for msg, _t in self.link.poll(0.05):
                     if msg.get_type() == "LOCAL_POSITION_NED":
                         self.samples.append((msg.y, msg.x, -msg.z))
+
         self._thread = threading.Thread(target=run, daemon=True)
         self._thread.start()
 
@@ -90,8 +97,15 @@ class Ground:
 @pytest.fixture
 def sitl_gcs():
     daemon_port, gcs_port = _free_port(), _free_port()
-    sitl = Sitl(SitlConfig(offboard_port=0, offboard_remote_port=daemon_port, gcs_port=0,
-                           gcs_remote_port=gcs_port, clock="lockstep"))
+    sitl = Sitl(
+        SitlConfig(
+            offboard_port=0,
+            offboard_remote_port=daemon_port,
+            gcs_port=0,
+            gcs_remote_port=gcs_port,
+            clock="lockstep",
+        )
+    )
     ground = None
     try:
         sitl.start_thread()
@@ -167,8 +181,9 @@ def test_two_vertex_polygon_from_the_wire_is_a_mission_error_naming_the_seq():
     home = Home(47.397742, 8.545594, 488.0)
     m = loads_mission(TWO_FENCES.split("[[zones]]")[0])
     m_items, _f, _w = mission_to_items(m, home)
-    poly = tuple(MissionItem(i, 5, 5002, (2.0, 0.0, 0.0, 0.0), 473980000 + 10 * i, 85460000, 0.0, 1)
-                 for i in range(2))
+    poly = tuple(
+        MissionItem(i, 5, 5002, (2.0, 0.0, 0.0, 0.0), 473980000 + 10 * i, 85460000, 0.0, 1) for i in range(2)
+    )
     plan = AutopilotPlan(tuple(m_items), poly, (), 0, 0, 0, home)
     with pytest.raises(MissionError) as e:
         plan_to_mission(plan, 1)

@@ -30,12 +30,28 @@ def test_help_explains_units_and_exit_codes(capsys):
     with pytest.raises(SystemExit) as info:
         main(["run", "--help"])
     assert info.value.code == 0
-    out = " ".join(capsys.readouterr().out.split())   # argparse wraps lines
-    for text in ("--connect URL", "default: udpin://0.0.0.0:14540", "--mission FILE", "--arm",
-                 "--sysid N", "--config FILE", "--log-dir DIR", "--telemetry-rate-hz HZ",
-                 "--heartbeat-timeout-s S", "--telemetry-timeout-s S", "--battery-min-percent PCT",
-                 "--bench-latency", "exit 5", "exit 6", "exit 0", "exit 4", "exit 3", "exit 2",
-                 "serial:///dev/ttyACM0:921600"):
+    out = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
+    for text in (
+        "--connect URL",
+        "default: udpin://0.0.0.0:14540",
+        "--mission FILE",
+        "--arm",
+        "--sysid N",
+        "--config FILE",
+        "--log-dir DIR",
+        "--telemetry-rate-hz HZ",
+        "--heartbeat-timeout-s S",
+        "--telemetry-timeout-s S",
+        "--battery-min-percent PCT",
+        "--bench-latency",
+        "exit 5",
+        "exit 6",
+        "exit 0",
+        "exit 4",
+        "exit 3",
+        "exit 2",
+        "serial:///dev/ttyACM0:921600",
+    ):
         assert text in out, text
 
 
@@ -43,8 +59,9 @@ def test_bad_connection_string_exit_2(capsys):
     """A bad --connect is one line on stderr naming the fix, exit 2, no traceback."""
     assert main(["run", "--connect", "udpin://0.0.0.0", "--mission", "default"]) == 2
     err = capsys.readouterr().err
-    assert err == ("offboard run: error: connection 'udpin://0.0.0.0': the port is missing "
-                   "(write udpin://HOST:PORT)\n")
+    assert err == (
+        "offboard run: error: connection 'udpin://0.0.0.0': the port is missing (write udpin://HOST:PORT)\n"
+    )
 
 
 def test_missing_mission_exit_2(capsys):
@@ -52,7 +69,8 @@ def test_missing_mission_exit_2(capsys):
     assert main(["run"]) == 2
     assert capsys.readouterr().err == (
         "offboard run: error: --mission: is required (give a mission file or a bundled name, "
-        "e.g. --mission examples/missions/default.toml)\n")
+        "e.g. --mission examples/missions/default.toml)\n"
+    )
 
 
 def test_bad_config_key_exit_2(tmp_path, capsys):
@@ -61,17 +79,19 @@ def test_bad_config_key_exit_2(tmp_path, capsys):
     cfg.write_text("[failsafe]\ntelemetry_timeout = 1.0\n")
     assert main(["run", "--mission", "default", "--config", str(cfg)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"offboard run: error: {cfg}: failsafe.telemetry_timeout: unknown key "
-                          "(known keys: battery_action, battery_debounce_s")
+    assert err.startswith(
+        f"offboard run: error: {cfg}: failsafe.telemetry_timeout: unknown key "
+        "(known keys: battery_action, battery_debounce_s"
+    )
 
 
 def test_no_autopilot_exit_3(capsys):
     """Nobody sends heartbeats: exit 3 after --heartbeat-timeout-s with the hint."""
-    code = main(["run", "--connect", "udpin://127.0.0.1:0", "--mission", "default",
-                 "--heartbeat-timeout-s", "0.3"])
+    code = main(
+        ["run", "--connect", "udpin://127.0.0.1:0", "--mission", "default", "--heartbeat-timeout-s", "0.3"]
+    )
     assert code == 3
-    assert "no autopilot HEARTBEAT (compid 1, autopilot != INVALID) within 0.3 s" in \
-        capsys.readouterr().err
+    assert "no autopilot HEARTBEAT (compid 1, autopilot != INVALID) within 0.3 s" in capsys.readouterr().err
 
 
 def _free_udp_port() -> int:
@@ -92,16 +112,49 @@ def test_run_against_separate_sitl_process_exits_0(tmp_path):
     mission.write_text(SHORT)
     port = _free_udp_port()
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    sitl_out = open(tmp_path / "sitl.out", "w")   # a file, not a pipe nobody reads
+    sitl_out = open(tmp_path / "sitl.out", "w")  # a file, not a pipe nobody reads
     sitl = subprocess.Popen(
-        [sys.executable, "-m", "sitl.cli", "--offboard-port", "0", "--offboard-remote-port",
-         str(port), "--gcs-port", "0", "--gcs-remote-port", "0", "--clock", "lockstep"],
-        stdout=sitl_out, stderr=subprocess.STDOUT, text=True, env=env)
+        [
+            sys.executable,
+            "-m",
+            "sitl.cli",
+            "--offboard-port",
+            "0",
+            "--offboard-remote-port",
+            str(port),
+            "--gcs-port",
+            "0",
+            "--gcs-remote-port",
+            "0",
+            "--clock",
+            "lockstep",
+        ],
+        stdout=sitl_out,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
     try:
         run = subprocess.run(
-            [sys.executable, "-m", "offboard.cli", "run", "--connect", f"udpin://127.0.0.1:{port}",
-             "--mission", str(mission), "--arm", "--log-dir", str(tmp_path / "logs"), "-v"],
-            capture_output=True, text=True, timeout=60, env=env)
+            [
+                sys.executable,
+                "-m",
+                "offboard.cli",
+                "run",
+                "--connect",
+                f"udpin://127.0.0.1:{port}",
+                "--mission",
+                str(mission),
+                "--arm",
+                "--log-dir",
+                str(tmp_path / "logs"),
+                "-v",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env=env,
+        )
     finally:
         sitl_out.close()
         sitl.send_signal(signal.SIGINT)
@@ -140,17 +193,48 @@ def test_sigint_in_flight_holds_and_exits_0(tmp_path):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     sitl_out = open(tmp_path / "sitl.out", "w")
     sitl = subprocess.Popen(
-        [sys.executable, "-m", "sitl.cli", "--offboard-port", "0", "--offboard-remote-port",
-         str(port), "--gcs-port", "0", "--gcs-remote-port", "0"],
-        stdout=sitl_out, stderr=subprocess.STDOUT, text=True, env=env)
+        [
+            sys.executable,
+            "-m",
+            "sitl.cli",
+            "--offboard-port",
+            "0",
+            "--offboard-remote-port",
+            str(port),
+            "--gcs-port",
+            "0",
+            "--gcs-remote-port",
+            "0",
+        ],
+        stdout=sitl_out,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
     run = subprocess.Popen(
-        [sys.executable, "-m", "offboard.cli", "run", "--connect", f"udpin://127.0.0.1:{port}",
-         "--mission", str(mission), "--arm", "--log-dir", str(tmp_path / "logs"), "-v"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        [
+            sys.executable,
+            "-m",
+            "offboard.cli",
+            "run",
+            "--connect",
+            f"udpin://127.0.0.1:{port}",
+            "--mission",
+            str(mission),
+            "--arm",
+            "--log-dir",
+            str(tmp_path / "logs"),
+            "-v",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     try:
         lines = []
-        for line in run.stderr:          # bounded by the test timeout and the daemon's own
-            lines.append(line)           # failsafes; -v prints every phase change
+        for line in run.stderr:  # bounded by the test timeout and the daemon's own
+            lines.append(line)  # failsafes; -v prints every phase change
             if "phase wait_armed -> flying" in line:
                 break
         run.send_signal(signal.SIGINT)

@@ -5,7 +5,9 @@ its own point-mass physics independently of the daemon; assertions are on the ex
 fake received (with the simulated times they arrived) and on where the fake's vehicle ended up."""
 
 import csv
+import itertools
 import math
+from typing import Any, ClassVar
 
 import pytest
 
@@ -44,21 +46,36 @@ def test_message_order_at_start():
     """First messages: HEARTBEAT, SET_MESSAGE_INTERVAL(LOCAL_POSITION_NED), the three parameter
     reads, SET_MESSAGE_INTERVAL(ATTITUDE_QUATERNION) (after the first ACK), then setpoints."""
     _, _, px = fly()
-    head = [m.get_type() + (f"({int(m.param1)})" if m.get_type() == "COMMAND_LONG" else "")
-            for _, m in px.sent[:7]]
-    assert head == ["HEARTBEAT", "COMMAND_LONG(32)", "PARAM_REQUEST_READ", "PARAM_REQUEST_READ",
-                    "PARAM_REQUEST_READ", "COMMAND_LONG(31)", "SET_ATTITUDE_TARGET"]
+    head = [
+        m.get_type() + (f"({int(m.param1)})" if m.get_type() == "COMMAND_LONG" else "")
+        for _, m in px.sent[:7]
+    ]
+    assert head == [
+        "HEARTBEAT",
+        "COMMAND_LONG(32)",
+        "PARAM_REQUEST_READ",
+        "PARAM_REQUEST_READ",
+        "PARAM_REQUEST_READ",
+        "COMMAND_LONG(31)",
+        "SET_ATTITUDE_TARGET",
+    ]
 
 
 def test_commands_in_order_with_px4_fields():
     """The COMMAND_LONGs are exactly: 511 x2, DO_SET_MODE(1, 6, 0), ARM(1), DO_SET_MODE(129, 4, 3),
     all to system 1 / component 1."""
     _, _, px = fly()
-    cmds = [(m.command, m.param1, m.param2, m.param3, m.target_system, m.target_component)
-            for _, m in sent(px, "COMMAND_LONG")]
-    assert cmds == [(511, 32.0, 10000.0, 0.0, 1, 1), (511, 31.0, 10000.0, 0.0, 1, 1),
-                    (176, 1.0, 6.0, 0.0, 1, 1), (400, 1.0, 0.0, 0.0, 1, 1),
-                    (176, 129.0, 4.0, 3.0, 1, 1)]
+    cmds = [
+        (m.command, m.param1, m.param2, m.param3, m.target_system, m.target_component)
+        for _, m in sent(px, "COMMAND_LONG")
+    ]
+    assert cmds == [
+        (511, 32.0, 10000.0, 0.0, 1, 1),
+        (511, 31.0, 10000.0, 0.0, 1, 1),
+        (176, 1.0, 6.0, 0.0, 1, 1),
+        (400, 1.0, 0.0, 0.0, 1, 1),
+        (176, 129.0, 4.0, 3.0, 1, 1),
+    ]
 
 
 def test_offboard_requested_after_one_second_of_streaming():
@@ -79,7 +96,8 @@ def test_setpoint_fields():
     assert all(abs(math.sqrt(sum(c * c for c in m.q)) - 1.0) < 1e-6 for m in sps)
     assert all(0.0 <= m.thrust <= 1.0 for m in sps)
     assert sps[0].thrust == pytest.approx(0.1) and list(sps[0].q) == pytest.approx(
-        [1.0, 0.0, 0.0, 0.0], abs=1e-6)
+        [1.0, 0.0, 0.0, 0.0], abs=1e-6
+    )
 
 
 def test_one_setpoint_per_position_sample():
@@ -94,7 +112,7 @@ def test_heartbeat_at_1hz():
     """The daemon's own HEARTBEATs arrive 1.00 s apart (simulated time)."""
     _, _, px = fly()
     times = [t for t, _ in sent(px, "HEARTBEAT")]
-    gaps = [b - a for a, b in zip(times, times[1:])]
+    gaps = [b - a for a, b in itertools.pairwise(times)]
     assert len(times) >= 10 and all(g == pytest.approx(1.0, abs=0.011) for g in gaps)
 
 
@@ -110,10 +128,11 @@ def test_slow_telemetry_watchdog_keeps_20hz():
             px._ack(511, 0, msg)  # accepted but not applied
             return
         orig(msg)
+
     px._handle = ignore_rate
     _, r, px = fly(px)
     times = [t for t, _ in sent(px, "SET_ATTITUDE_TARGET")]
-    gaps = [b - a for a, b in zip(times, times[1:])]
+    gaps = [b - a for a, b in itertools.pairwise(times)]
     assert r.watchdog_resends > 0 and max(gaps) <= 0.05 + 1e-9
 
 
@@ -181,8 +200,7 @@ def test_missing_params_fall_back_to_config():
     _, r, _ = fly(FakePx4(params={}))
     assert r.params_missing == ("MPC_THR_HOVER", "MPC_TILTMAX_AIR", "COM_OF_LOSS_T")
     assert r.exit_reason is ExitReason.COMPLETED
-    assert any("MPC_THR_HOVER not read from the autopilot; the config value is used" in e
-               for e in r.events)
+    assert any("MPC_THR_HOVER not read from the autopilot; the config value is used" in e for e in r.events)
 
 
 def test_geofence_breach_holds():
@@ -190,8 +208,7 @@ def test_geofence_breach_holds():
     mission = waypoint_mission(LINE, geofence=Geofence(max_distance_m=2.0))
     _, r, px = fly(mission=mission)
     assert r.exit_reason is ExitReason.GEOFENCE
-    assert r.detail.startswith("geofence breached: 2.0 m from the origin, beyond "
-                               "geofence.max_distance_m = 2")
+    assert r.detail.startswith("geofence breached: 2.0 m from the origin, beyond geofence.max_distance_m = 2")
     assert px.mode == LOITER
 
 
@@ -212,8 +229,9 @@ def test_stop_request_holds_and_exits_zero():
     px = FakePx4()
     holder = {}
     px.at(6.0, lambda f: holder["d"].request_stop())
-    daemon = Daemon(FakeLink(px), waypoint_mission(LINE),
-                    options=DaemonOptions(arm=True, heartbeat_timeout_s=3.0))
+    daemon = Daemon(
+        FakeLink(px), waypoint_mission(LINE), options=DaemonOptions(arm=True, heartbeat_timeout_s=3.0)
+    )
     holder["d"] = daemon
     r = daemon.run()
     assert (r.exit_reason, r.exit_code) == (ExitReason.INTERRUPTED, 0)
@@ -236,11 +254,11 @@ def test_heartbeat_timeout_message():
     px.next_hb = math.inf
     px.telemetry_on = False
     with pytest.raises(HeartbeatTimeout) as info:
-        Daemon(FakeLink(px), waypoint_mission(LINE),
-               options=DaemonOptions(heartbeat_timeout_s=2.0)).run()
+        Daemon(FakeLink(px), waypoint_mission(LINE), options=DaemonOptions(heartbeat_timeout_s=2.0)).run()
     assert str(info.value) == (
         "no autopilot HEARTBEAT (compid 1, autopilot != INVALID) within 2 s (is PX4 running and "
-        "sending to this address? PX4 SITL sends its offboard link to UDP 14540; `sitl` does too)")
+        "sending to this address? PX4 SITL sends its offboard link to UDP 14540; `sitl` does too)"
+    )
 
 
 def test_other_systems_are_ignored_and_counted():
@@ -249,6 +267,7 @@ def test_other_systems_are_ignored_and_counted():
     from pymavlink.dialects.v20 import common as mavlink2
 
     from tests.daemon.fake_px4 import _Buf
+
     px = FakePx4()
     buf = _Buf()
     other = mavlink2.MAVLink(buf, srcSystem=2, srcComponent=1)
@@ -258,6 +277,7 @@ def test_other_systems_are_ignored_and_counted():
         f.extra_out.append(bytes(buf.data))
         buf.data = bytearray()
         f.at(f.t + 0.5, intruder)
+
     px.at(0.0, intruder)
     _, r, px = fly(px, sysid=1)
     assert r.exit_reason is ExitReason.COMPLETED
@@ -268,7 +288,8 @@ def test_other_systems_are_ignored_and_counted():
 def test_flight_log_columns_and_rows(tmp_path):
     """flight.csv: header = StepRecord fields, one row per setpoint from a state sample, numeric
     columns parse as floats, and the last row's position matches the final state."""
-    from offboard.flightlog import COLUMNS
+    from offboard.daemon.flightlog import COLUMNS
+
     _, r, _ = fly(log_dir=tmp_path)
     with open(tmp_path / "flight.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
@@ -277,8 +298,12 @@ def test_flight_log_columns_and_rows(tmp_path):
     assert float(rows[-1]["p_e_m"]) == pytest.approx(r.final_state.p_enu_m[0], abs=1e-6)
     assert [row["plan"] for row in rows][:1] == ["prearm"]
     assert {"prearm", "takeoff", "mission"} <= {row["plan"] for row in rows}
-    assert (tmp_path / "events.log").read_text().splitlines()[0].endswith(
-        "autopilot heartbeat from system 1 (autopilot type 12)")
+    assert (
+        (tmp_path / "events.log")
+        .read_text()
+        .splitlines()[0]
+        .endswith("autopilot heartbeat from system 1 (autopilot type 12)")
+    )
 
 
 def test_flight_log_has_the_observer_columns(tmp_path):
@@ -287,7 +312,8 @@ def test_flight_log_has_the_observer_columns(tmp_path):
     the controller runs (prearm, disarmed) and numbers once it flies; the drag estimate starts
     at the default preset's prior (0.5 /s) at the flight's start (the daemon resets it then)."""
     from offboard.control.params import DEFAULT
-    from offboard.flightlog import COLUMNS
+    from offboard.daemon.flightlog import COLUMNS
+
     fly(log_dir=tmp_path)
     with open(tmp_path / "flight.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
@@ -296,8 +322,11 @@ def test_flight_log_has_the_observer_columns(tmp_path):
     flying = [r for r in rows if r["plan"] in ("takeoff", "mission")]
     assert flying and all(r["drag_per_s"] != "" and r["dist_u_m_s2"] != "" for r in flying)
     assert float(flying[0]["drag_per_s"]) == pytest.approx(DEFAULT.position.drag_per_s, abs=1e-3)
-    assert all(r["drag_per_s"] == "" for r in rows if r["plan"] == "prearm" and r["phase"] != "flying"
-               and float(r["cmd_thrust_norm"]) < 0.2)
+    assert all(
+        r["drag_per_s"] == ""
+        for r in rows
+        if r["plan"] == "prearm" and r["phase"] != "flying" and float(r["cmd_thrust_norm"]) < 0.2
+    )
 
 
 def test_setup_end_and_first_sample_in_one_batch():
@@ -331,9 +360,11 @@ def test_interrupt_while_paused_sends_no_mode():
     holder = {}
     px.at(6.0, lambda f: setattr(f, "mode", POSCTL))
     px.at(8.0, lambda f: holder["d"].request_stop())
-    daemon = Daemon(FakeLink(px), waypoint_mission(LINE),
-                    options=DaemonOptions(arm=True, heartbeat_timeout_s=3.0,
-                                          resume_after_takeover=True))
+    daemon = Daemon(
+        FakeLink(px),
+        waypoint_mission(LINE),
+        options=DaemonOptions(arm=True, heartbeat_timeout_s=3.0, resume_after_takeover=True),
+    )
     holder["d"] = daemon
     r = daemon.run()
     assert r.exit_reason is ExitReason.INTERRUPTED
@@ -356,11 +387,12 @@ def test_status_line_only_on_a_tty():
     nothing otherwise."""
     import io
 
-    from offboard.flightlog import StatusLine
+    from offboard.daemon.flightlog import StatusLine
 
     class Tty(io.StringIO):
         def isatty(self):
             return True
+
     tty, pipe = Tty(), io.StringIO()
     on, off = StatusLine(tty), StatusLine(pipe)
     for i, now in enumerate((0.0, 0.1, 0.2)):
@@ -373,14 +405,17 @@ def test_status_line_only_on_a_tty():
 def test_malformed_message_does_not_stop_the_loop():
     """A handler that fails on a message (here: every SYS_STATUS raises ValueError) is counted
     and logged once; the control loop goes on and the mission completes."""
+
     def broken(self, msg, t_recv):
         raise ValueError("bad field")
 
     class Fragile(Daemon):
-        _handlers = {**Daemon._handlers, "SYS_STATUS": broken}
+        _handlers: ClassVar[dict[str, Any]] = {**Daemon._handlers, "SYS_STATUS": broken}
+
     px = FakePx4()
-    daemon = Fragile(FakeLink(px), waypoint_mission(LINE),
-                     options=DaemonOptions(arm=True, heartbeat_timeout_s=3.0))
+    daemon = Fragile(
+        FakeLink(px), waypoint_mission(LINE), options=DaemonOptions(arm=True, heartbeat_timeout_s=3.0)
+    )
     r = daemon.run()
     assert r.exit_reason is ExitReason.COMPLETED
     assert daemon.handler_errors >= 10
@@ -393,10 +428,12 @@ def test_stop_before_any_heartbeat():
     px = FakePx4()
     px.next_hb = math.inf
     px.telemetry_on = False
-    daemon = Daemon(FakeLink(px), waypoint_mission(LINE),
-                    options=DaemonOptions(heartbeat_timeout_s=30.0))
+    daemon = Daemon(FakeLink(px), waypoint_mission(LINE), options=DaemonOptions(heartbeat_timeout_s=30.0))
     px.at(0.5, lambda f: daemon.request_stop())
     r = daemon.run()
     assert (r.exit_reason, r.exit_code, r.detail) == (
-        ExitReason.INTERRUPTED, 0, "stopped before an autopilot was heard")
+        ExitReason.INTERRUPTED,
+        0,
+        "stopped before an autopilot was heard",
+    )
     assert px.sent == [] and px.t < 1.0

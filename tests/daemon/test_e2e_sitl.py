@@ -102,8 +102,9 @@ def sitl_and_link(clock: str, relay: Relay | None = None):
     link = open_link(parse_connection("udpin://127.0.0.1:0"), options, None)
     daemon_port = link.local_address[1]
     remote = relay.port if relay else daemon_port
-    sitl = Sitl(SitlConfig(offboard_port=0, offboard_remote_port=remote, gcs_port=0,
-                           gcs_remote_port=0, clock=clock))
+    sitl = Sitl(
+        SitlConfig(offboard_port=0, offboard_remote_port=remote, gcs_port=0, gcs_remote_port=0, clock=clock)
+    )
     try:
         sitl.start()
         if relay:
@@ -133,7 +134,7 @@ def test_short_mission_realtime_holds_at_end():
     assert r.exit_reason is ExitReason.COMPLETED, r.detail
     assert math.dist(p, (3.0, 0.0, 2.0)) < 0.3
     assert mode == (4, 3) and armed
-    assert r.watchdog_resends < 0.2 * r.setpoints_sent   # one setpoint per sample, mostly
+    assert r.watchdog_resends < 0.2 * r.setpoints_sent  # one setpoint per sample, mostly
 
 
 @pytest.mark.timeout(90)
@@ -169,12 +170,19 @@ def test_pilot_takeover_against_sitl():
             holder["d"] = daemon
 
         def pilot():
-            while "d" not in holder or holder["d"].plan is None or holder["d"]._last_state is None \
-                    or holder["d"]._last_state.t_s < holder["d"].plan.takeoff_end_s + 2.0:
+            while (
+                "d" not in holder
+                or holder["d"].plan is None
+                or holder["d"]._last_state is None
+                or holder["d"]._last_state.t_s < holder["d"].plan.takeoff_end_s + 2.0
+            ):
                 time.sleep(0.02)
             holder["t"] = time.monotonic()
-            gcs.sendto(mavlink2.MAVLink_command_long_message(1, 1, 176, 0, 129, 4, 3, 0, 0, 0, 0)
-                       .pack(enc), ("127.0.0.1", sitl.gcs_port))
+            gcs.sendto(
+                mavlink2.MAVLink_command_long_message(1, 1, 176, 0, 129, 4, 3, 0, 0, 0, 0).pack(enc),
+                ("127.0.0.1", sitl.gcs_port),
+            )
+
         th = threading.Thread(target=pilot, daemon=True)
         th.start()
         r = _fly(link, mission, options, on_daemon=watch)
@@ -188,8 +196,9 @@ def test_pilot_takeover_against_sitl():
     # (the relay thread may log a datagram sent just before the daemon returned a little late)
     after = [kind for t, kind, m in relay.log if t > t_end + 0.2 and kind != "HEARTBEAT"]
     assert after == []
-    assert not any(kind == "COMMAND_LONG" and m.command == 176 and m.param2 != 6.0
-                   for _, kind, m in relay.log)
+    assert not any(
+        kind == "COMMAND_LONG" and m.command == 176 and m.param2 != 6.0 for _, kind, m in relay.log
+    )
 
 
 @pytest.mark.timeout(90)
@@ -202,20 +211,28 @@ def test_telemetry_loss_against_sitl():
         holder = {}
 
         def cut():
-            while "d" not in holder or holder["d"].plan is None or holder["d"]._last_state is None \
-                    or holder["d"]._last_state.t_s < holder["d"].plan.takeoff_end_s + 1.0:
+            while (
+                "d" not in holder
+                or holder["d"].plan is None
+                or holder["d"]._last_state is None
+                or holder["d"]._last_state.t_s < holder["d"].plan.takeoff_end_s + 1.0
+            ):
                 time.sleep(0.02)
             holder["t"] = time.monotonic()
             relay.cut_downlink = True
+
         threading.Thread(target=cut, daemon=True).start()
         r = _fly(link, mission, options, on_daemon=lambda d: holder.__setitem__("d", d))
         mode = sitl.sim.mode
     assert r.exit_reason is ExitReason.TELEMETRY_LOST and r.exit_code == 5
     assert mode == (4, 3)
     t_cut = holder["t"]
-    hold = [t for t, kind, m in relay.log if kind == "COMMAND_LONG" and m.command == 176
-            and (m.param2, m.param3) == (4.0, 3.0)]
-    assert hold and 0.45 <= hold[0] - t_cut <= 1.0   # before PX4's own COM_OF_LOSS_T = 1 s
+    hold = [
+        t
+        for t, kind, m in relay.log
+        if kind == "COMMAND_LONG" and m.command == 176 and (m.param2, m.param3) == (4.0, 3.0)
+    ]
+    assert hold and 0.45 <= hold[0] - t_cut <= 1.0  # before PX4's own COM_OF_LOSS_T = 1 s
     last_sp = max(t for t, kind, _ in relay.log if kind == "SET_ATTITUDE_TARGET")
     assert last_sp <= hold[0] + 0.001
 
@@ -226,6 +243,7 @@ def test_resume_after_takeover_against_sitl():
     OFFBOARD again; the daemon pauses without sending any command, resumes, and completes the
     mission at the last waypoint (the SITL's plant within 0.3 m)."""
     from dataclasses import replace
+
     mission = loads_mission(LONG)
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", 0))
@@ -238,29 +256,46 @@ def test_resume_after_takeover_against_sitl():
             def at_mission_time(t_m):
                 while True:
                     d = holder.get("d")
-                    if d is not None and d.plan is not None and d._last_state is not None \
-                            and d.plan.mission_time(d._last_state.t_s) >= t_m:
+                    if (
+                        d is not None
+                        and d.plan is not None
+                        and d._last_state is not None
+                        and d.plan.mission_time(d._last_state.t_s) >= t_m
+                    ):
                         return
                     time.sleep(0.02)
+
             at_mission_time(3.0)
             holder["takeover_at"] = time.monotonic()
-            gcs.sendto(mavlink2.MAVLink_command_long_message(1, 1, 176, 0, 129, 4, 3, 0, 0, 0, 0)
-                       .pack(enc), ("127.0.0.1", sitl.gcs_port))
+            gcs.sendto(
+                mavlink2.MAVLink_command_long_message(1, 1, 176, 0, 129, 4, 3, 0, 0, 0, 0).pack(enc),
+                ("127.0.0.1", sitl.gcs_port),
+            )
             while holder["d"].proto.phase.value != "paused":
                 time.sleep(0.02)
             holder["paused_at"] = time.monotonic()
             time.sleep(0.5)
             holder["resume_at"] = time.monotonic()
-            gcs.sendto(mavlink2.MAVLink_command_long_message(1, 1, 176, 0, 129, 6, 0, 0, 0, 0, 0)
-                       .pack(enc), ("127.0.0.1", sitl.gcs_port))
+            gcs.sendto(
+                mavlink2.MAVLink_command_long_message(1, 1, 176, 0, 129, 6, 0, 0, 0, 0, 0).pack(enc),
+                ("127.0.0.1", sitl.gcs_port),
+            )
+
         threading.Thread(target=pilot, daemon=True).start()
-        r = run_mission(link, mission, options=replace(options, resume_after_takeover=True),
-                        on_daemon=lambda d: holder.__setitem__("d", d))
+        r = run_mission(
+            link,
+            mission,
+            options=replace(options, resume_after_takeover=True),
+            on_daemon=lambda d: holder.__setitem__("d", d),
+        )
         p = sitl.sim.state.p_enu_m
     gcs.close()
     assert r.exit_reason is ExitReason.COMPLETED, r.detail
     assert math.dist(p, (20.0, 0.0, 2.0)) < 0.3
-    commands = [m for t, kind, m in relay.log if kind == "COMMAND_LONG"
-                and holder["takeover_at"] <= t <= holder["resume_at"]]
+    commands = [
+        m
+        for t, kind, m in relay.log
+        if kind == "COMMAND_LONG" and holder["takeover_at"] <= t <= holder["resume_at"]
+    ]
     assert [(m.command, m.param2, m.param3) for m in commands] == []
     assert any("resuming at mission time" in e for e in r.events)

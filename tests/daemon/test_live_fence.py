@@ -11,6 +11,7 @@ SITL's own mode, and the daemon's events.log / flight.csv."""
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import threading
 
@@ -20,7 +21,13 @@ from offboard.cli import main
 from offboard.daemon.autopilot_plan import upload_mission, wait_autopilot
 from offboard.geometry import CylinderZone, signed_distance
 from offboard.link.address import parse_connection
-from offboard.link.mission_protocol import MISSION_TYPE_FENCE, MISSION_TYPE_MISSION, MissionClient, MissionItem, MissionTransferConfig
+from offboard.link.mission_protocol import (
+    MISSION_TYPE_FENCE,
+    MISSION_TYPE_MISSION,
+    MissionClient,
+    MissionItem,
+    MissionTransferConfig,
+)
 from offboard.link.transport import MavlinkTransport
 from offboard.mission import loads_mission
 from offboard.mission.items import Home, mission_to_items
@@ -85,8 +92,12 @@ class Ground:
                     self.upload_results.append(client.error or client.result)
                     self.uploaded_at = min(self.uploaded_at, len(self.samples))
                     client = None
-            if client is None and self.uploads and self.samples \
-                    and self.samples[-1][1][0] >= self.trigger_x_m:
+            if (
+                client is None
+                and self.uploads
+                and self.samples
+                and self.samples[-1][1][0] >= self.trigger_x_m
+            ):
                 mtype, items = self.uploads.pop(0)
                 client = MissionClient(MissionTransferConfig(self.sysid, 1))
                 for out in client.upload(mtype, items, now):
@@ -102,8 +113,15 @@ class Ground:
 @pytest.fixture
 def flight():
     daemon_port, gcs_port = _free_port(), _free_port()
-    sitl = Sitl(SitlConfig(offboard_port=0, offboard_remote_port=daemon_port, gcs_port=0,
-                           gcs_remote_port=gcs_port, clock="lockstep"))
+    sitl = Sitl(
+        SitlConfig(
+            offboard_port=0,
+            offboard_remote_port=daemon_port,
+            gcs_port=0,
+            gcs_remote_port=gcs_port,
+            clock="lockstep",
+        )
+    )
     ground = None
     try:
         sitl.start_thread()
@@ -120,8 +138,16 @@ def flight():
 
 def _circle(seq: int, home: Home, center_enu_m, radius_m: float) -> MissionItem:
     lat, lon = home.geodetic(*center_enu_m)
-    return MissionItem(seq, 6, 5004, (radius_m, 0.0, 0.0, 0.0), int(round(lat * 1e7)),
-                       int(round(lon * 1e7)), 0.0, MISSION_TYPE_FENCE)
+    return MissionItem(
+        seq,
+        6,
+        5004,
+        (radius_m, 0.0, 0.0, 0.0),
+        int(round(lat * 1e7)),
+        int(round(lon * 1e7)),
+        0.0,
+        MISSION_TYPE_FENCE,
+    )
 
 
 def _events(tmp_path) -> list[str]:
@@ -140,8 +166,10 @@ def test_fence_uploaded_over_the_next_leg_is_kept_out_of_and_the_mission_complet
     sitl, ground, home, url = flight
     other = loads_mission(ROUTE.replace("[12.0, 10.0, 2.0]", "[0.0, 10.0, 2.0]"))
     m_items, _f, _w = mission_to_items(other, home)
-    ground.uploads = [(MISSION_TYPE_MISSION, m_items),
-                      (MISSION_TYPE_FENCE, [_circle(0, home, NEW_ZONE.center_enu_m, NEW_ZONE.radius_m)])]
+    ground.uploads = [
+        (MISSION_TYPE_MISSION, m_items),
+        (MISSION_TYPE_FENCE, [_circle(0, home, NEW_ZONE.center_enu_m, NEW_ZONE.radius_m)]),
+    ]
     ground.trigger_x_m = 4.0
     ground.start()
     code = main(["run", "--connect", url, "--mission", "autopilot", "--arm", "--log-dir", str(tmp_path)])
@@ -149,7 +177,7 @@ def test_fence_uploaded_over_the_next_leg_is_kept_out_of_and_the_mission_complet
     assert code == 0, out.err
     assert len(ground.upload_results) == 2 and all(getattr(r, "opaque_id", 0) for r in ground.upload_results)
     assert math.dist(sitl.sim.state.p_enu_m, (12.0, 10.0, 2.0)) < 0.3
-    after = ground.samples[ground.uploaded_at:]
+    after = ground.samples[ground.uploaded_at :]
     assert len(after) > 200
     worst_true = min(signed_distance(NEW_ZONE, p)[0] for _gcs, p in after)
     worst_gcs = min(signed_distance(NEW_ZONE, g)[0] for g, _p in after)
@@ -165,7 +193,7 @@ def test_fence_uploaded_over_the_next_leg_is_kept_out_of_and_the_mission_complet
     (run_dir,) = tmp_path.iterdir()
     with open(run_dir / "flight.csv") as f:
         t = [float(r["t_s"]) for r in csv.DictReader(f) if r["phase"] == "flying"]
-    gaps = [b - a for a, b in zip(t, t[1:])]
+    gaps = [b - a for a, b in itertools.pairwise(t)]
     assert max(gaps) < 0.015, max(gaps)
 
 

@@ -9,9 +9,9 @@ import pytest
 
 from offboard.daemon.config import run_config_from_dict
 from offboard.daemon.plan import FlightPlan, TakeoffSettings, quintic
+from offboard.daemon.supervisor import Supervisor, SupervisorConfig
 from offboard.errors import ConfigError
 from offboard.link.protocol import ExitReason
-from offboard.supervisor import Supervisor, SupervisorConfig
 from tests.daemon.helpers import waypoint_mission
 
 
@@ -26,8 +26,9 @@ def test_takeoff_climbs_then_translates():
     """From (5, 0, 0) to a start at (0, 0, 3): a 3 m climb at 1 m/s (T = 5.625 s) then a 5 m
     translation at 2 m/s (T = 4.6875 s); midway through the climb the reference is at 1.5 m going
     up at 1.875 * 3 / 5.625 = 1 m/s."""
-    plan = FlightPlan(waypoint_mission([(0, 0, 3), (2, 0, 3)]).trajectory, (5.0, 0.0, 0.0), 0.0,
-                      10.0, TakeoffSettings())
+    plan = FlightPlan(
+        waypoint_mission([(0, 0, 3), (2, 0, 3)]).trajectory, (5.0, 0.0, 0.0), 0.0, 10.0, TakeoffSettings()
+    )
     assert plan.takeoff_end_s == pytest.approx(10.0 + 5.625 + 4.6875)
     mid = plan.reference(10.0 + 5.625 / 2)
     assert mid.p_enu_m == pytest.approx((5.0, 0.0, 1.5))
@@ -96,23 +97,29 @@ def test_battery_debounce_and_action():
     assert sup.battery(15, 5.0, True) is None
     assert sup.battery(15, 6.9, True) is None
     fs = sup.battery(15, 7.0, True)
-    assert (fs.reason, fs.action, fs.detail) == (ExitReason.LOW_BATTERY, "return",
-                                                 "battery at 15 % (below 20 %)")
+    assert (fs.reason, fs.action, fs.detail) == (
+        ExitReason.LOW_BATTERY,
+        "return",
+        "battery at 15 % (below 20 %)",
+    )
 
 
 def test_supervisor_config_errors():
     """Bad failsafe settings name the field and the fix."""
     with pytest.raises(ConfigError) as info:
         SupervisorConfig(battery_action="explode")
-    assert str(info.value) == ("battery_action: 'explode' is not known (use one of hold, land, "
-                               "return, none)")
+    assert str(info.value) == ("battery_action: 'explode' is not known (use one of hold, land, return, none)")
 
 
 def test_run_config_tables():
     """[failsafe], [takeoff] and [controller] tables are read into their dataclasses."""
-    cfg = run_config_from_dict({"failsafe": {"battery_min_percent": 30.0},
-                                "takeoff": {"climb_speed_m_s": 0.5},
-                                "controller": {"preset": "default", "position": {"h_s": 0.6}}})
+    cfg = run_config_from_dict(
+        {
+            "failsafe": {"battery_min_percent": 30.0},
+            "takeoff": {"climb_speed_m_s": 0.5},
+            "controller": {"preset": "default", "position": {"h_s": 0.6}},
+        }
+    )
     assert cfg.failsafe.battery_min_percent == 30.0
     assert cfg.takeoff.climb_speed_m_s == 0.5
     assert cfg.controller.position.h_s == 0.6
@@ -128,13 +135,16 @@ def test_run_config_unknown_key():
     """An unknown top-level key is named with the known ones."""
     with pytest.raises(ConfigError) as info:
         run_config_from_dict({"failsafes": {}}, "c.toml")
-    assert str(info.value) == ("c.toml: failsafes: unknown key (known keys: controller, "
-                               "failsafe, takeoff, preset, position, attitude)")
+    assert str(info.value) == (
+        "c.toml: failsafes: unknown key (known keys: controller, "
+        "failsafe, takeoff, preset, position, attitude)"
+    )
 
 
 def test_run_config_nested_error_names_the_dotted_key():
     """A bad value inside [takeoff] names c.toml: takeoff.<field>."""
     with pytest.raises(ConfigError) as info:
         run_config_from_dict({"takeoff": {"climb_speed_m_s": -1.0}}, "c.toml")
-    assert str(info.value) == ("c.toml: takeoff.climb_speed_m_s: -1.0 is not a positive number "
-                               "(give a value > 0)")
+    assert str(info.value) == (
+        "c.toml: takeoff.climb_speed_m_s: -1.0 is not a positive number (give a value > 0)"
+    )

@@ -9,11 +9,20 @@ def fake_worker(spec):
     """A deterministic report from the spec alone: rmse = seed / 10, clearance = 1 - seed."""
     if spec.seed == 99:
         raise RuntimeError("boom")
-    return {"completed": spec.seed != 3, "exit_reason": "completed", "mission": spec.mission,
-            "controller": spec.controller, "seed": spec.seed, "rmse_m": spec.seed / 10.0,
-            "rmse_ss_m": spec.seed / 20.0, "min_clearance_m": 1.0 - spec.seed,
-            "zone_violation_s": 0.5 if spec.seed > 1 else 0.0, "realtime_factor": 10.0,
-            "max_abs_torque_nm": [0.1, 0.05 * spec.seed, 0.0], "pid": os.getpid()}
+    return {
+        "completed": spec.seed != 3,
+        "exit_reason": "completed",
+        "mission": spec.mission,
+        "controller": spec.controller,
+        "seed": spec.seed,
+        "rmse_m": spec.seed / 10.0,
+        "rmse_ss_m": spec.seed / 20.0,
+        "min_clearance_m": 1.0 - spec.seed,
+        "zone_violation_s": 0.5 if spec.seed > 1 else 0.0,
+        "realtime_factor": 10.0,
+        "max_abs_torque_nm": [0.1, 0.05 * spec.seed, 0.0],
+        "pid": os.getpid(),
+    }
 
 
 def dies_once_worker(spec):
@@ -40,8 +49,14 @@ def mission_echo_worker(spec):
     """The path the worker was given and the text it reads there."""
     from pathlib import Path
 
-    return {"completed": True, "exit_reason": "completed", "mission": spec.mission,
-            "seed": spec.seed, "text": Path(spec.mission).read_text(), "pid": os.getpid()}
+    return {
+        "completed": True,
+        "exit_reason": "completed",
+        "mission": spec.mission,
+        "seed": spec.seed,
+        "text": Path(spec.mission).read_text(),
+        "pid": os.getpid(),
+    }
 
 
 def interrupting_worker(spec):
@@ -56,6 +71,13 @@ def param_worker(spec):
     """A report from the overrides alone: rmse_ss_m = h_s, min_clearance_m = h_s - 0.5 (so the
     smaller h_s, the better the objective, and below 0.5 the run is inside a zone)."""
     h = dict(spec.overrides)["h_s"]
-    return {"completed": True, "exit_reason": "completed", "mission": spec.mission,
-            "controller": spec.controller, "seed": spec.seed, "rmse_ss_m": h + spec.seed * 1e-3,
-            "min_clearance_m": h - 0.5, "infeasible_steps": 0}
+    return {
+        "completed": True,
+        "exit_reason": "completed",
+        "mission": spec.mission,
+        "controller": spec.controller,
+        "seed": spec.seed,
+        "rmse_ss_m": h + spec.seed * 1e-3,
+        "min_clearance_m": h - 0.5,
+        "infeasible_steps": 0,
+    }

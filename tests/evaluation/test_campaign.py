@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from offboard.campaign import (
+from offboard.errors import ConfigError
+from offboard.evaluation.campaign import (
     RunSpec,
     aggregate,
     campaign_tables,
@@ -13,7 +14,6 @@ from offboard.campaign import (
     parse_seeds,
     run_campaign,
 )
-from offboard.errors import ConfigError
 from tests.evaluation._workers import fake_worker
 
 
@@ -33,7 +33,9 @@ def test_parse_seeds_rejects_garbage_naming_the_option():
 def test_grid_is_the_cartesian_product():
     """2 x 1 values -> 2 override tuples, in order."""
     assert parse_grid(["h_s=0.5,0.7", "rho_s=0.2"]) == [
-        (("h_s", 0.5), ("rho_s", 0.2)), (("h_s", 0.7), ("rho_s", 0.2))]
+        (("h_s", 0.5), ("rho_s", 0.2)),
+        (("h_s", 0.7), ("rho_s", 0.2)),
+    ]
     assert parse_grid([]) == [()]
 
 

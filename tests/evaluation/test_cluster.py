@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from offboard.campaign import RUNS_FILE, RunStore, expand, run_campaign
 from offboard.cli import main
+from offboard.evaluation.campaign import RUNS_FILE, RunStore, expand, run_campaign
 from tests.evaluation._workers import (
     always_dies_worker,
     dies_once_worker,
@@ -25,11 +25,10 @@ from tests.evaluation._workers import (
 REPO = Path(__file__).resolve().parents[2]
 #: report fields measured on the wall clock: they differ between any two runs. sim_time_s is
 #: one too: it counts the autopilot's own landing after the mission, when the plant free-runs
-#: at 20x real time (offboard.sim.FREE_RUN_SPEED) until the daemon stops the SITL, so its last
+#: at 20x real time (offboard.evaluation.sim.FREE_RUN_SPEED) until the daemon stops the SITL, so its last
 #: hundredths of a second depend on the wall clock (two local campaigns differ by up to 0.08 s);
 #: every metric of the mission itself is a function of the seed.
-WALL_CLOCK_KEYS = ("wall_time_s", "realtime_factor", "controller_step_us", "latency_ms",
-                   "sim_time_s")
+WALL_CLOCK_KEYS = ("wall_time_s", "realtime_factor", "controller_step_us", "latency_ms", "sim_time_s")
 
 
 @pytest.fixture(scope="module")
@@ -86,14 +85,12 @@ def test_a_worker_that_dies_once_is_retried_and_the_campaign_completes(ray_clust
     assert not any(r["exit_reason"].startswith("error") for r in res.reports)
 
 
-def test_a_run_whose_worker_always_dies_is_reported_failed_after_bounded_retries(
-        ray_cluster, tmp_path):
+def test_a_run_whose_worker_always_dies_is_reported_failed_after_bounded_retries(ray_cluster, tmp_path):
     """A worker that kills its process every time: 1 + max_retries (= 2) attempts, counted by
     the lines each attempt appended before dying; the run is a not-completed report naming
     Ray's error, and the campaign returns. Independent evidence: the attempts file."""
     mission = str(tmp_path / "always")
-    res = run_campaign(expand([mission], ["c"], [0]), engine="ray", worker=always_dies_worker,
-                       max_retries=1)
+    res = run_campaign(expand([mission], ["c"], [0]), engine="ray", worker=always_dies_worker, max_retries=1)
     attempts = Path(mission + ".attempts").read_text().splitlines()
     assert len(attempts) == 2
     report = res.reports[0]
@@ -123,16 +120,19 @@ def test_interrupted_campaign_resumed_equals_an_uninterrupted_one(tmp_path, monk
     specs = expand(["m"], ["c"], range(6))
     monkeypatch.setenv("OFFBOARD_TEST_INTERRUPT", "1")
     with pytest.raises(KeyboardInterrupt):
-        run_campaign(specs, workers=1, worker=interrupting_worker,
-                     store=RunStore(tmp_path, resume=False))
+        run_campaign(specs, workers=1, worker=interrupting_worker, store=RunStore(tmp_path, resume=False))
     lines = (tmp_path / RUNS_FILE).read_text().splitlines()
     kept = {json.loads(line)["report"]["seed"] for line in lines}
     assert kept and 2 not in kept and len(kept) < 6
     monkeypatch.setenv("OFFBOARD_TEST_INTERRUPT", "0")
     ran: list[int] = []
-    resumed = run_campaign(specs, workers=1, worker=interrupting_worker,
-                           store=RunStore(tmp_path, resume=True),
-                           on_result=lambda s, r: ran.append(s.seed))
+    resumed = run_campaign(
+        specs,
+        workers=1,
+        worker=interrupting_worker,
+        store=RunStore(tmp_path, resume=True),
+        on_result=lambda s, r: ran.append(s.seed),
+    )
     assert sorted(ran) == sorted(set(range(6)) - kept)
     assert resumed.reused == len(kept)
     whole = run_campaign(specs, workers=1, worker=fake_worker)
@@ -151,8 +151,13 @@ def test_resume_skips_a_torn_line_and_reruns_only_missing_runs(tmp_path):
     with (tmp_path / RUNS_FILE).open("a") as fh:
         fh.write('{"key": "half a li')
     ran: list[int] = []
-    res = run_campaign(specs, workers=1, worker=fake_worker, store=RunStore(tmp_path, True),
-                       on_result=lambda s, r: ran.append(s.seed))
+    res = run_campaign(
+        specs,
+        workers=1,
+        worker=fake_worker,
+        store=RunStore(tmp_path, True),
+        on_result=lambda s, r: ran.append(s.seed),
+    )
     assert sorted(ran) == [1, 2]
     assert res.reused == 1
     assert [r["seed"] for r in res.reports] == [0, 1, 2]
@@ -165,8 +170,19 @@ def test_campaign_cli_resume_parquet_and_png(tmp_path, capsys):
     evidence: the first campaign's campaign.json."""
     pd = pytest.importorskip("pandas")
     out = tmp_path / "runs"
-    args = ["campaign", "default", "--seeds", "3", "--duration", "2", "--workers", "2",
-            "--out", str(out), "--quiet"]
+    args = [
+        "campaign",
+        "default",
+        "--seeds",
+        "3",
+        "--duration",
+        "2",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     assert main(args) == 0
     first = json.loads((out / "campaign.json").read_text())["reports"]
     frame = pd.read_parquet(out / "campaign.parquet")

@@ -7,10 +7,10 @@ import pytest
 
 pytest.importorskip("osqp", reason="linear MPC needs the optional extra `mpc` (osqp)")
 
-from scipy.optimize import minimize  # noqa: E402
+from scipy.optimize import minimize
 
-from offboard.control.baselines.linear_mpc import LinearMPC, LinearMPCParams  # noqa: E402
-from offboard.geometry import SphereZone, signed_distance  # noqa: E402
+from offboard.control.baselines.linear_mpc import LinearMPC, LinearMPCParams
+from offboard.geometry import SphereZone, signed_distance
 
 
 def _condensed(params, x0):
@@ -23,7 +23,7 @@ def _condensed(params, x0):
     su = np.zeros((6 * n, 3 * n))
     for j in range(1, n + 1):
         for i in range(j):
-            su[6 * (j - 1):6 * j, 3 * i:3 * i + 3] = np.linalg.matrix_power(a, j - 1 - i) @ b
+            su[6 * (j - 1) : 6 * j, 3 * i : 3 * i + 3] = np.linalg.matrix_power(a, j - 1 - i) @ b
     q = np.diag([params.q_pos] * 3 + [params.q_vel] * 3)
     qbar = np.kron(np.eye(n), q)
     qbar[-6:, -6:] = params.terminal_weight * q
@@ -63,15 +63,22 @@ def test_zone_constraint_matches_independent_slsqp():
     g = np.asarray(g)
     cons = []
     for j in range(p.horizon_steps):
-        rows = su[6 * j:6 * j + 3]
-        free = (sx @ x0)[6 * j:6 * j + 3]
-        cons.append({"type": "ineq", "fun": (lambda w, rows=rows, free=free:
-                                             d0 + g @ (ref + free + rows @ w - pos))})
+        rows = su[6 * j : 6 * j + 3]
+        free = (sx @ x0)[6 * j : 6 * j + 3]
+        cons.append(
+            {"type": "ineq", "fun": (lambda w, rows=rows, free=free: d0 + g @ (ref + free + rows @ w - pos))}
+        )
     lo, hi = mpc.accel_bounds()
     bounds = list(zip(np.tile(lo, p.horizon_steps), np.tile(hi, p.horizon_steps)))
-    sol = minimize(lambda w: 0.5 * w @ h @ w + f @ w, np.zeros(3 * p.horizon_steps),
-                   jac=lambda w: h @ w + f, constraints=cons, bounds=bounds, method="SLSQP",
-                   options={"maxiter": 500, "ftol": 1e-12})
+    sol = minimize(
+        lambda w: 0.5 * w @ h @ w + f @ w,
+        np.zeros(3 * p.horizon_steps),
+        jac=lambda w: h @ w + f,
+        constraints=cons,
+        bounds=bounds,
+        method="SLSQP",
+        options={"maxiter": 500, "ftol": 1e-12},
+    )
     assert sol.success
     assert u == pytest.approx(sol.x[:3], abs=2e-2)
     last = (sx @ x0)[-6:-3] + su[-6:-3] @ sol.x
@@ -82,8 +89,7 @@ def test_box_limits_hold():
     """A 50 m error saturates the acceleration box: |u| within the tilt/thrust box."""
     p = LinearMPCParams()
     mpc = LinearMPC(p)
-    u, _ = mpc.solve([50.0, -50.0, 50.0], [0, 0, 0], [0, 0, 0], [50.0, -50.0, 50.0], [0, 0, 0],
-                     [0, 0, 0])
+    u, _ = mpc.solve([50.0, -50.0, 50.0], [0, 0, 0], [0, 0, 0], [50.0, -50.0, 50.0], [0, 0, 0], [0, 0, 0])
     lo, hi = mpc.accel_bounds()
     assert np.all(u >= lo - 1e-4) and np.all(u <= hi + 1e-4)
     assert u[0] == pytest.approx(lo[0], abs=1e-3)

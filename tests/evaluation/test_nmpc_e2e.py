@@ -6,7 +6,7 @@ import pytest
 
 pytest.importorskip("casadi")
 
-from offboard.sim import SimConfig, run_sim  # noqa: E402
+from offboard.evaluation.sim import SimConfig, run_sim
 
 
 @pytest.mark.e2e
@@ -36,11 +36,13 @@ def test_run_controller_flag_builds_the_nmpc_factory():
 
     assert run_controller_factory("predictive", None, ()) is None
     ctl = run_controller_factory("nmpc", None, (SphereZone((5.0, 0.0, 5.0), 1.0),))(
-        {"MPC_THR_HOVER": 0.42, "MPC_TILTMAX_AIR": 35.0})
+        {"MPC_THR_HOVER": 0.42, "MPC_TILTMAX_AIR": 35.0}
+    )
     assert isinstance(ctl, NMPCController)
     assert ctl.hover_thrust_norm == pytest.approx(0.42)
     assert ctl.position_params.tilt_max_deg == pytest.approx(35.0)
-    result = SimpleNamespace(controller_step=Stats.of([0.004] * 100 + [0.02]),
-                             flight_time_s=2.0, setpoints_sent=101)
+    result = SimpleNamespace(
+        controller_step=Stats.of([0.004] * 100 + [0.02]), flight_time_s=2.0, setpoints_sent=101
+    )
     line = control_rate_line(result, 100.0)
     assert "p50 4000 us" in line and "sustains ~250 Hz" in line and "achieved 50 Hz" in line

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from offboard.sim import SimConfig, run_sim
+from offboard.evaluation.sim import SimConfig, run_sim
 
 pytestmark = pytest.mark.e2e
 

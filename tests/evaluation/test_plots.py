@@ -1,4 +1,4 @@
-"""`offboard.plots`: the Figure 2-4 panels draw the trace's own numbers and valid PNGs."""
+"""`offboard.evaluation.plots`: the Figure 2-4 panels draw the trace's own numbers and valid PNGs."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 
 pytest.importorskip("matplotlib", reason="plots need the optional matplotlib extra")
 
-from offboard.plots import PlotLimits, flight_figure, plot_flight, zone_wireframes  # noqa: E402
-from offboard.report import FlightTrace  # noqa: E402
+from offboard.evaluation.plots import PlotLimits, flight_figure, plot_flight, zone_wireframes
+from offboard.evaluation.report import FlightTrace
 
 
 def _trace():
@@ -19,10 +19,15 @@ def _trace():
     p = p_ref + 0.01
     tp = np.linspace(0.0, 10.0, 501)
     return FlightTrace(
-        t_s=t, p_enu_m=p, p_ref_enu_m=p_ref,
-        clearance_m=np.c_[3.0 - 0.1 * t, 5.0 + 0 * t], zone_names=("a", "b"),
-        t_plant_s=tp, torque_flu_nm=0.1 * np.c_[np.sin(tp), np.cos(tp), 0 * tp],
-        euler_rad=0.05 * np.c_[np.sin(tp), np.cos(tp), tp / 10], euler_sp_rad=np.zeros((501, 3)),
+        t_s=t,
+        p_enu_m=p,
+        p_ref_enu_m=p_ref,
+        clearance_m=np.c_[3.0 - 0.1 * t, 5.0 + 0 * t],
+        zone_names=("a", "b"),
+        t_plant_s=tp,
+        torque_flu_nm=0.1 * np.c_[np.sin(tp), np.cos(tp), 0 * tp],
+        euler_rad=0.05 * np.c_[np.sin(tp), np.cos(tp), tp / 10],
+        euler_sp_rad=np.zeros((501, 3)),
         thrust_n=np.full(501, 14.7),
     )
 
@@ -55,18 +60,26 @@ def test_figure_panels_carry_the_trace_data():
         y = ax_err.lines[0].get_ydata()
         assert np.allclose(y, 0.01 * np.sqrt(3.0))
         torque_ax = fig.axes[-1]
-        hlines = sorted(line.get_ydata()[0] for line in torque_ax.lines
-                        if len(set(line.get_ydata())) == 1 and line.get_xdata()[0] == 0)
+        hlines = sorted(
+            line.get_ydata()[0]
+            for line in torque_ax.lines
+            if len(set(line.get_ydata())) == 1 and line.get_xdata()[0] == 0
+        )
         assert hlines[0] == -0.2 and hlines[-1] == 0.2
     finally:
         import matplotlib.pyplot as plt
+
         plt.close(fig)
 
 
 def test_plot_flight_writes_a_png_of_the_figure_size(tmp_path):
     """PNG signature and IHDR size = 16 x 12 in at the requested dpi."""
-    out = plot_flight(_trace(), tmp_path / "f.png", zones=[
-        {"kind": "sphere", "center_m": [0, 0, 0], "radius_m": 1.0}], dpi=50)
+    out = plot_flight(
+        _trace(),
+        tmp_path / "f.png",
+        zones=[{"kind": "sphere", "center_m": [0, 0, 0], "radius_m": 1.0}],
+        dpi=50,
+    )
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     w, h = struct.unpack(">II", data[16:24])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import io
 
-from offboard.sim import ProgressBar
+from offboard.evaluation.sim import ProgressBar
 
 
 def test_render_shows_fraction_count_and_eta():

@@ -1,4 +1,4 @@
-"""Metric definitions of `offboard.report` against values computed by hand."""
+"""Metric definitions of `offboard.evaluation.report` against values computed by hand."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from offboard.report import (
+from offboard.evaluation.report import (
     REPORT_KEYS,
     FlightTrace,
     build_report,
@@ -29,8 +29,15 @@ def _trace(**kw):
 
 
 def _report(trace, **kw):
-    args = dict(completed=True, exit_reason="completed", mission="m", controller="c",
-                dynamics="rigid", seed=7, wall_time_s=0.5)
+    args = dict(
+        completed=True,
+        exit_reason="completed",
+        mission="m",
+        controller="c",
+        dynamics="rigid",
+        seed=7,
+        wall_time_s=0.5,
+    )
     args.update(kw)
     return build_report(trace, **args)
 
@@ -53,8 +60,17 @@ def test_per_axis_mae_is_mean_absolute_component():
 
 def test_steady_state_rmse_uses_only_samples_after_start_window():
     """With ss_start_s = 2 only the samples at t = 2, 3 (errors 0, 1) count: sqrt(1/2)."""
-    r = build_report(_trace(), completed=True, exit_reason="completed", mission="m",
-                     controller="c", dynamics="rigid", seed=1, wall_time_s=1.0, ss_start_s=2.0)
+    r = build_report(
+        _trace(),
+        completed=True,
+        exit_reason="completed",
+        mission="m",
+        controller="c",
+        dynamics="rigid",
+        seed=1,
+        wall_time_s=1.0,
+        ss_start_s=2.0,
+    )
     assert r["rmse_ss_m"] == pytest.approx(math.sqrt(0.5), abs=1e-15)
 
 
@@ -92,8 +108,7 @@ def test_torque_max_and_rms_per_axis():
     tau = np.array([[0.1, 0.0, 0.3], [-0.2, 0.0, 0.4]])
     r = _report(_trace(t_plant_s=np.array([0.0, 0.004]), torque_flu_nm=tau))
     assert r["max_abs_torque_nm"] == pytest.approx([0.2, 0.0, 0.4], abs=1e-15)
-    assert r["control_effort"] == pytest.approx([math.sqrt(0.025), 0.0, math.sqrt(0.125)],
-                                                abs=1e-15)
+    assert r["control_effort"] == pytest.approx([math.sqrt(0.025), 0.0, math.sqrt(0.125)], abs=1e-15)
 
 
 def test_percentiles_median_and_p99_linear_interpolation():

@@ -29,10 +29,18 @@ def test_overrides_parse_numbers_and_reject_text():
 
 def test_table1_has_a_column_per_run():
     """Table 1 layout: header + separator + 9 metric rows, run labels as columns."""
-    rep = {"controller": "smpc", "mse_m2": 4.0, "rmse_m": 2.0, "mae_m": 1.0,
-           "mae_axis_mean_m": 0.5, "control_effort": [0.1, 0.2, 0.3],
-           "controller_step_us": {"median": 10.0, "p99": 20.0}, "min_clearance_m": 0.5,
-           "max_abs_torque_nm": [0.2, 0.1, 0.0], "completed": True}
+    rep = {
+        "controller": "smpc",
+        "mse_m2": 4.0,
+        "rmse_m": 2.0,
+        "mae_m": 1.0,
+        "mae_axis_mean_m": 0.5,
+        "control_effort": [0.1, 0.2, 0.3],
+        "controller_step_us": {"median": 10.0, "p99": 20.0},
+        "min_clearance_m": 0.5,
+        "max_abs_torque_nm": [0.2, 0.1, 0.0],
+        "completed": True,
+    }
     text = table1([rep, dict(rep, controller="predictive")])
     lines = text.splitlines()
     assert len(lines) == 11
@@ -45,10 +53,18 @@ def test_table1_markdown_puts_the_papers_values_beside_ours():
     RMSE 1.4927 / 1.8301) before ours, one row per metric."""
     from offboard.commands.sim import table1_markdown
 
-    rep = {"controller": "predictive", "mse_m2": 2.25, "rmse_m": 1.5, "mae_m": 0.5,
-           "mae_axis_mean_m": 0.25, "control_effort": [0.1, 0.2, 0.3], "rmse_ss_m": 1.4,
-           "controller_step_us": {"median": 10.0, "p99": 20.0}, "min_clearance_m": 0.35,
-           "max_abs_torque_nm": [0.2, 0.1, 0.0]}
+    rep = {
+        "controller": "predictive",
+        "mse_m2": 2.25,
+        "rmse_m": 1.5,
+        "mae_m": 0.5,
+        "mae_axis_mean_m": 0.25,
+        "control_effort": [0.1, 0.2, 0.3],
+        "rmse_ss_m": 1.4,
+        "controller_step_us": {"median": 10.0, "p99": 20.0},
+        "min_clearance_m": 0.35,
+        "max_abs_torque_nm": [0.2, 0.1, 0.0],
+    }
     md = table1_markdown([rep], with_paper=True).splitlines()
     assert md[0] == "| Controller | Proposed (paper) | SMPC (paper) | predictive (ours) |"
     assert md[3] == "| RMSE [m] | 1.4927 | 1.8301 | 1.5000 |"
@@ -62,5 +78,7 @@ def test_campaign_rejects_unknown_controller(capsys):
     rc = main(["campaign", "default", "--controller", "predictive,lqr", "--seeds", "1"])
     err = capsys.readouterr().err
     assert rc == 2
-    assert err.strip() == ("offboard campaign: error: --controller: unknown controller 'lqr' "
-                           "(choose from predictive, pid, smpc, linear_mpc, nmpc)")
+    assert err.strip() == (
+        "offboard campaign: error: --controller: unknown controller 'lqr' "
+        "(choose from predictive, pid, smpc, linear_mpc, nmpc)"
+    )

@@ -12,14 +12,13 @@ import math
 import pytest
 
 from offboard.cli import main
-from offboard.report import REPORT_KEYS
-from offboard.sim import SIM_REPORT_KEYS, SimConfig, run_sim
+from offboard.evaluation.report import REPORT_KEYS
+from offboard.evaluation.sim import SIM_REPORT_KEYS, SimConfig, run_sim
 
 pytestmark = pytest.mark.e2e
 
 #: report keys that measure the machine (wall clock), not the flight
-TIMING_KEYS = {"wall_time_s", "realtime_factor", "controller_step_us", "latency_ms",
-               "sim_time_s"}
+TIMING_KEYS = {"wall_time_s", "realtime_factor", "controller_step_us", "latency_ms", "sim_time_s"}
 
 
 def _torque_bound_nm(profile: str) -> tuple[float, float, float]:
@@ -45,8 +44,7 @@ def test_torque_bound_comes_from_the_profile():
 def default_report(tmp_path_factory):
     """One short `offboard sim` of the bundled default mission (waypoints + 3 zones), 12 s."""
     out = tmp_path_factory.mktemp("sim") / "report.json"
-    rc = main(["sim", "default", "--dynamics", "rigid", "--duration", "12", "--quiet",
-               "--report", str(out)])
+    rc = main(["sim", "default", "--dynamics", "rigid", "--duration", "12", "--quiet", "--report", str(out)])
     return rc, json.loads(out.read_text())
 
 
@@ -100,8 +98,9 @@ def test_same_seed_gives_the_same_report_in_lockstep():
 def test_smpc_baseline_flies_through_the_same_loop():
     """The SMPC controller behind the daemon: completes a short hover and stays within the
     torque box."""
-    r = run_sim(SimConfig(mission="hover_step", controller="smpc", dynamics="rigid",
-                          duration_s=3.0)).report.to_dict()
+    r = run_sim(
+        SimConfig(mission="hover_step", controller="smpc", dynamics="rigid", duration_s=3.0)
+    ).report.to_dict()
     assert r["completed"] is True
     assert r["controller"] == "smpc"
     assert r["rmse_m"] < 0.3
@@ -121,8 +120,23 @@ def test_campaign_cli_runs_seeds_in_parallel_workers(tmp_path, capsys):
     """`offboard campaign` with 2 seeds on 2 workers: exit 0, one aggregated row with runs = 2 and
     done = 2, and campaign.json holding both reports (seeds 0 and 1)."""
     out = tmp_path / "camp"
-    rc = main(["campaign", "hover_step", "--seeds", "2", "--workers", "2", "--duration", "2",
-               "--dynamics", "rigid", "--out", str(out), "--quiet"])
+    rc = main(
+        [
+            "campaign",
+            "hover_step",
+            "--seeds",
+            "2",
+            "--workers",
+            "2",
+            "--duration",
+            "2",
+            "--dynamics",
+            "rigid",
+            "--out",
+            str(out),
+            "--quiet",
+        ]
+    )
     assert rc == 0
     data = json.loads((out / "campaign.json").read_text())
     assert sorted(r["seed"] for r in data["reports"]) == [0, 1]

@@ -25,13 +25,25 @@ def test_sim_with_ten_percent_loss_completes_and_reports_the_dropped_datagrams(t
     datagrams in each direction is 10 % within 4 binomial standard deviations
     (sqrt(0.1 * 0.9 / sent)); nothing duplicated, the rest delivered."""
     out = tmp_path / "report.json"
-    rc = main(["sim", "default", "--dynamics", "rigid", "--duration", "8", "--quiet",
-               "--fault", "both.loss_pct=10", "--report", str(out)])
+    rc = main(
+        [
+            "sim",
+            "default",
+            "--dynamics",
+            "rigid",
+            "--duration",
+            "8",
+            "--quiet",
+            "--fault",
+            "both.loss_pct=10",
+            "--report",
+            str(out),
+        ]
+    )
     r = json.loads(out.read_text())
     assert rc == 0 and r["completed"] is True
     assert r["zone_violation_s"] == 0.0
-    assert r["faults"]["config"] == {"seed": 0, "uplink": {"loss_pct": 10.0},
-                                     "downlink": {"loss_pct": 10.0}}
+    assert r["faults"]["config"] == {"seed": 0, "uplink": {"loss_pct": 10.0}, "downlink": {"loss_pct": 10.0}}
     for direction in ("uplink", "downlink"):
         c = r["faults"]["counters"][direction]
         assert c["sent"] > 500, direction
@@ -51,8 +63,21 @@ def test_signed_sim_completes_with_every_frame_verified(tmp_path):
     key.write_text("correct horse battery staple\n")
     os.chmod(key, 0o600)
     out = tmp_path / "report.json"
-    rc = main(["sim", "hover_step", "--dynamics", "rigid", "--duration", "3", "--quiet",
-               "--signing-key", str(key), "--report", str(out)])
+    rc = main(
+        [
+            "sim",
+            "hover_step",
+            "--dynamics",
+            "rigid",
+            "--duration",
+            "3",
+            "--quiet",
+            "--signing-key",
+            str(key),
+            "--report",
+            str(out),
+        ]
+    )
     r = json.loads(out.read_text())
     assert rc == 0 and r["completed"] is True
     assert r["signing"]["daemon_accepted"] > 1000
@@ -67,20 +92,20 @@ def test_sim_rejects_a_bad_fault_key_in_one_line(capsys):
     rc = main(["sim", "hover_step", "--fault", "bogus=1", "--quiet"])
     err = capsys.readouterr().err
     assert rc == 2
-    assert err.startswith("offboard sim: error: --fault.bogus: unknown key (known: both, uplink, "
-                          "downlink, ")
+    assert err.startswith("offboard sim: error: --fault.bogus: unknown key (known: both, uplink, downlink, ")
     assert "Traceback" not in err
 
 
 def test_campaign_runs_get_the_faults_seeded_by_their_own_seed():
     """`expand(..., faults=[...])`: every run carries the --fault items, and its FaultConfig is
     the SITL parser's, seeded by the run's seed (so seeds differ in their losses too)."""
+    from offboard.evaluation.campaign import expand
     from sitl.faults import parse_fault_flags
-
-    from offboard.campaign import expand
 
     specs = expand(["default"], ["predictive"], [0, 7], faults=["both.loss_pct=10"])
     assert [s.faults for s in specs] == [("both.loss_pct=10",)] * 2
-    assert [s.fault_config() for s in specs] == [parse_fault_flags(["both.loss_pct=10"], seed=0),
-                                                 parse_fault_flags(["both.loss_pct=10"], seed=7)]
+    assert [s.fault_config() for s in specs] == [
+        parse_fault_flags(["both.loss_pct=10"], seed=0),
+        parse_fault_flags(["both.loss_pct=10"], seed=7),
+    ]
     assert expand(["default"], ["pid"], [1])[0].fault_config() is None

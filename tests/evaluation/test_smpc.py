@@ -110,8 +110,9 @@ def test_constrained_command_passes_a_free_demand_through():
     from offboard.frames import GRAVITY_M_S2
 
     st = VehicleState(t_s=0.0, p_enu_m=(1.0, 2.0, 10.0), v_enu_m_s=(0.5, 0.0, 0.0))
-    out = constrained_command(st, Reference(p_enu_m=(0.0, 0.0, 10.0)), (0.3, -0.2, 0.1),
-                              PositionParams(h_s=0.8), ())
+    out = constrained_command(
+        st, Reference(p_enu_m=(0.0, 0.0, 10.0)), (0.3, -0.2, 0.1), PositionParams(h_s=0.8), ()
+    )
     assert out.accel_enu_m_s2 == pytest.approx((0.3, -0.2, 0.1), abs=1e-12)
     assert out.thrust_enu_m_s2 == pytest.approx((0.3, -0.2, 0.1 + GRAVITY_M_S2), abs=1e-12)
 
@@ -127,8 +128,9 @@ def test_constrained_command_respects_a_zone_ahead():
 
     zone = SphereZone(center_enu_m=(3.0, 0.0, 10.0), radius_m=2.0, name="ball")
     st = VehicleState(t_s=0.0, p_enu_m=(0.0, 0.0, 10.0), v_enu_m_s=(5.0, 0.0, 0.0))
-    out = constrained_command(st, Reference(p_enu_m=(10.0, 0.0, 10.0)), (2.0, 0.0, 0.0),
-                              PositionParams(h_s=0.8), (zone,))
+    out = constrained_command(
+        st, Reference(p_enu_m=(10.0, 0.0, 10.0)), (2.0, 0.0, 0.0), PositionParams(h_s=0.8), (zone,)
+    )
     assert out.accel_enu_m_s2[0] < 0.0
     assert "zone:ball" in out.active
 

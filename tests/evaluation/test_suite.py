@@ -4,15 +4,23 @@ from __future__ import annotations
 
 import pytest
 
-from offboard.campaign import RunSpec
-from offboard.suite import TARGETS, check_targets, suite_rows, suite_tables
+from offboard.evaluation.campaign import RunSpec
+from offboard.evaluation.suite import TARGETS, check_targets, suite_rows, suite_tables
 
 
 def _rows():
     def rep(rmse, ss, us, clear=None, viol=0.0, rtf=30.0):
-        return {"rmse_m": rmse, "rmse_ss_m": ss, "controller_step_us": {"median": us, "p99": us},
-                "min_clearance_m": clear, "zone_violation_s": viol, "realtime_factor": rtf,
-                "max_abs_torque_nm": [0.1, 0.2, 0.05], "completed": True}
+        return {
+            "rmse_m": rmse,
+            "rmse_ss_m": ss,
+            "controller_step_us": {"median": us, "p99": us},
+            "min_clearance_m": clear,
+            "zone_violation_s": viol,
+            "realtime_factor": rtf,
+            "max_abs_torque_nm": [0.1, 0.2, 0.05],
+            "completed": True,
+        }
+
     specs = [
         ("helix 2 m/s", "predictive", RunSpec("helix")),
         ("helix 2 m/s", "PX4-style cascade", RunSpec("helix", controller="pid")),
@@ -21,8 +29,14 @@ def _rows():
         ("paper scenario", "predictive", RunSpec("paper")),
         ("real-time check", "predictive", RunSpec("default")),
     ]
-    reports = [rep(0.02, 0.004, 10.0), rep(0.05, 0.05, 5.0), rep(0.03, 0.012, 12.0),
-               rep(0.04, 0.10, 6.0), rep(3.0, 2.0, 15.0, clear=0.5), rep(0.3, 0.3, 10.0, rtf=18.0)]
+    reports = [
+        rep(0.02, 0.004, 10.0),
+        rep(0.05, 0.05, 5.0),
+        rep(0.03, 0.012, 12.0),
+        rep(0.04, 0.10, 6.0),
+        rep(3.0, 2.0, 15.0, clear=0.5),
+        rep(0.3, 0.3, 10.0, rtf=18.0),
+    ]
     return suite_rows(specs, reports)
 
 

@@ -7,9 +7,9 @@ import pytest
 
 from offboard.cli import main
 from offboard.daemon.config import load_run_config
-from offboard.engines import LocalEngine
 from offboard.errors import ConfigError
-from offboard.tune import config_block, parse_param, parse_require, tune
+from offboard.evaluation.engines import LocalEngine
+from offboard.evaluation.tune import config_block, parse_param, parse_require, tune
 from tests.evaluation._workers import param_worker
 
 pytest.importorskip("optuna")
@@ -21,9 +21,16 @@ def test_constraints_keep_the_best_trial_out_of_the_zone():
     best trial is still one with h_s >= 0.5; the others are ranked infeasible with the rule
     named. Independent evidence: the worker's closed-form clearance."""
     with LocalEngine(2) as engine:
-        res = tune(["m"], [parse_param("h_s=0:1")], trials=12, seeds=[0, 1], engine=engine,
-                   requires=[parse_require("min_clearance_m>=0")], baseline=False,
-                   worker=param_worker)
+        res = tune(
+            ["m"],
+            [parse_param("h_s=0:1")],
+            trials=12,
+            seeds=[0, 1],
+            engine=engine,
+            requires=[parse_require("min_clearance_m>=0")],
+            baseline=False,
+            worker=param_worker,
+        )
     inside = [t for t in res.trials if dict(t.params)["h_s"] < 0.5]
     assert inside, "the search never tried a set inside the zone"
     assert all(not t.feasible and "min_clearance_m=" in t.violations[0] for t in inside)
@@ -37,9 +44,26 @@ def test_tune_is_reproducible_and_its_block_loads_with_config(tmp_path, capsys):
     loader (load_run_config) with the best h_s. Independent evidence: the second search."""
     outs = []
     for name in ("a.toml", "b.toml"):
-        args = ["tune", "helix", "--param", "h_s=0.3:1.5", "--trials", "2", "--seeds", "1",
-                "--duration", "6", "--seed", "3", "--no-baseline", "--workers", "1",
-                "--quiet", "--out", str(tmp_path / name)]
+        args = [
+            "tune",
+            "helix",
+            "--param",
+            "h_s=0.3:1.5",
+            "--trials",
+            "2",
+            "--seeds",
+            "1",
+            "--duration",
+            "6",
+            "--seed",
+            "3",
+            "--no-baseline",
+            "--workers",
+            "1",
+            "--quiet",
+            "--out",
+            str(tmp_path / name),
+        ]
         assert main(args) == 0
         outs.append(capsys.readouterr().out)
     first = outs[0].replace("a.toml", "X")
@@ -57,15 +81,16 @@ def test_config_block_routes_rho_s_to_the_attitude_table(tmp_path):
     """rho_s goes under [controller.attitude], position fields under [controller.position];
     the file loads with those values. Independent evidence: the loaded ControllerParams."""
     path = tmp_path / "c.toml"
-    path.write_text(config_block("default", [("h_s", 0.5), ("rho_s", 0.25),
-                                             ("barrier_omega_rad_s", 1.5)]))
+    path.write_text(config_block("default", [("h_s", 0.5), ("rho_s", 0.25), ("barrier_omega_rad_s", 1.5)]))
     cfg = load_run_config(path).controller
     assert (cfg.position.h_s, cfg.position.barrier_omega_rad_s) == (0.5, 1.5)
     assert cfg.attitude.rho_s == 0.25
 
 
-@pytest.mark.parametrize("text, field", [("h_s", "--param"), ("nope=0:1", "--param"),
-                                         ("h_s=2:1", "--param"), ("rmse~1", "--require")])
+@pytest.mark.parametrize(
+    "text, field",
+    [("h_s", "--param"), ("nope=0:1", "--param"), ("h_s=2:1", "--param"), ("rmse~1", "--require")],
+)
 def test_bad_param_and_require_are_config_errors_naming_the_flag(text, field):
     """Unreadable, unknown or empty ranges and rules: ConfigErrors naming the flag."""
     parse = parse_require if field == "--require" else parse_param

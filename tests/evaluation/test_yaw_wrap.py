@@ -17,8 +17,8 @@ import math
 import numpy as np
 import pytest
 
-from offboard.report import FlightTrace
-from offboard.sim import SimConfig, SimReport, SimResult, run_sim
+from offboard.evaluation.report import FlightTrace
+from offboard.evaluation.sim import SimConfig, SimReport, SimResult, run_sim
 
 
 def test_plot_gets_a_yaw_setpoint_without_360_degree_flips(monkeypatch, tmp_path):
@@ -26,18 +26,25 @@ def test_plot_gets_a_yaw_setpoint_without_360_degree_flips(monkeypatch, tmp_path
     recorded at a 180 deg heading) unwrapped: [pi-0.001, pi+0.001, pi-0.0005, pi+0.002] by
     hand, the measured yaw on the same branch (pi+0.0015 for -pi+0.0015), roll/pitch as they
     were."""
-    import offboard.plots as plots
+    import offboard.evaluation.plots as plots
 
     pi = math.pi
     ysp = np.array([pi - 0.001, -pi + 0.001, pi - 0.0005, -pi + 0.002])
     ymeas = np.array([pi - 0.002, -pi + 0.0015, -pi + 0.0001, pi - 0.0001])
     eul = lambda y: np.column_stack([np.full(4, 0.01), np.full(4, -0.02), y])  # noqa: E731
-    trace = FlightTrace(t_s=np.arange(4) * 0.01, p_enu_m=np.zeros((4, 3)),
-                        p_ref_enu_m=np.zeros((4, 3)), t_plant_s=np.arange(4) * 0.01,
-                        torque_flu_nm=np.zeros((4, 3)), euler_rad=eul(ymeas),
-                        euler_sp_rad=eul(ysp), thrust_n=np.full(4, 14.7))
-    report = SimReport(values={"mission": "m", "controller": "predictive", "dynamics": "rigid",
-                               "seed": 0, "rmse_m": 0.0})
+    trace = FlightTrace(
+        t_s=np.arange(4) * 0.01,
+        p_enu_m=np.zeros((4, 3)),
+        p_ref_enu_m=np.zeros((4, 3)),
+        t_plant_s=np.arange(4) * 0.01,
+        torque_flu_nm=np.zeros((4, 3)),
+        euler_rad=eul(ymeas),
+        euler_sp_rad=eul(ysp),
+        thrust_n=np.full(4, 14.7),
+    )
+    report = SimReport(
+        values={"mission": "m", "controller": "predictive", "dynamics": "rigid", "seed": 0, "rmse_m": 0.0}
+    )
     seen = {}
 
     def fake_plot_flight(traces, path, **kw):
@@ -47,10 +54,12 @@ def test_plot_gets_a_yaw_setpoint_without_360_degree_flips(monkeypatch, tmp_path
     monkeypatch.setattr(plots, "plot_flight", fake_plot_flight)
     SimResult(report, trace, (), (0.2, 0.2, 0.2), 30.0).plot(tmp_path / "p.png")
     got = seen["predictive"]
-    np.testing.assert_allclose(got.euler_sp_rad[:, 2],
-                               [pi - 0.001, pi + 0.001, pi - 0.0005, pi + 0.002], atol=1e-12)
-    np.testing.assert_allclose(got.euler_rad[:, 2],
-                               [pi - 0.002, pi + 0.0015, pi + 0.0001, pi - 0.0001], atol=1e-12)
+    np.testing.assert_allclose(
+        got.euler_sp_rad[:, 2], [pi - 0.001, pi + 0.001, pi - 0.0005, pi + 0.002], atol=1e-12
+    )
+    np.testing.assert_allclose(
+        got.euler_rad[:, 2], [pi - 0.002, pi + 0.0015, pi + 0.0001, pi - 0.0001], atol=1e-12
+    )
     np.testing.assert_array_equal(got.euler_sp_rad[:, :2], trace.euler_sp_rad[:, :2])
     np.testing.assert_array_equal(got.euler_rad[:, :2], trace.euler_rad[:, :2])
 

@@ -46,8 +46,15 @@ def _assert_identical(frame: bytes) -> None:
     assert got.get_crc() == ref.get_crc()
     assert got._signed is ref._signed is False
     h, r = got.get_header(), ref.get_header()
-    assert (h.msgId, h.incompat_flags, h.compat_flags, h.mlen, h.seq, h.srcSystem, h.srcComponent) == \
-        (r.msgId, r.incompat_flags, r.compat_flags, r.mlen, r.seq, r.srcSystem, r.srcComponent)
+    assert (h.msgId, h.incompat_flags, h.compat_flags, h.mlen, h.seq, h.srcSystem, h.srcComponent) == (
+        r.msgId,
+        r.incompat_flags,
+        r.compat_flags,
+        r.mlen,
+        r.seq,
+        r.srcSystem,
+        r.srcComponent,
+    )
     assert got.get_type() == ref.get_type() and got.get_srcSystem() == ref.get_srcSystem()
 
 
@@ -68,13 +75,21 @@ def test_attitude_quaternion_with_its_array_extension_decodes_as_pymavlink_does(
 
 
 @settings(max_examples=100, deadline=None)
-@given(st.integers(0, 2**63 - 1), st.lists(floats, min_size=13, max_size=13),
-       st.lists(floats, min_size=21, max_size=21), u8, u8, u8, st.integers(-128, 127))
+@given(
+    st.integers(0, 2**63 - 1),
+    st.lists(floats, min_size=13, max_size=13),
+    st.lists(floats, min_size=21, max_size=21),
+    u8,
+    u8,
+    u8,
+    st.integers(-128, 127),
+)
 def test_odometry_decodes_as_pymavlink_does(us, v, cov, frame_id, child, reset, quality):
     """Independent evidence: pymavlink's decoder (two float[21] covariance arrays, q float[4])."""
     p, q, vel, rates = v[0:3], v[3:7], v[7:10], v[10:13]
-    msg = mavlink2.MAVLink_odometry_message(us, frame_id, child, *p, q, *vel, *rates, cov, cov[::-1],
-                                            reset, 1, quality)
+    msg = mavlink2.MAVLink_odometry_message(
+        us, frame_id, child, *p, q, *vel, *rates, cov, cov[::-1], reset, 1, quality
+    )
     _assert_identical(_frame(msg, 7, 1, 1))
 
 
@@ -103,10 +118,14 @@ def test_datagram_of_fast_and_other_frames_keeps_order():
     """Fast-decoded and pymavlink-decoded frames of one datagram come out in wire order with
     the same values pymavlink gives. Independent evidence: pymavlink's parse_buffer."""
     enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
-    data = b"".join(bytes(m.pack(enc)) for m in (
-        mavlink2.MAVLink_attitude_quaternion_message(10, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3),
-        mavlink2.MAVLink_sys_status_message(1, 2, 3, 4, 12000, 100, 50, 0, 0, 0, 0, 0, 0),
-        mavlink2.MAVLink_local_position_ned_message(10, 1.0, 2.0, -3.0, 0.5, 0.0, -0.25)))
+    data = b"".join(
+        bytes(m.pack(enc))
+        for m in (
+            mavlink2.MAVLink_attitude_quaternion_message(10, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3),
+            mavlink2.MAVLink_sys_status_message(1, 2, 3, 4, 12000, 100, 50, 0, 0, 0, 0, 0, 0),
+            mavlink2.MAVLink_local_position_ned_message(10, 1.0, 2.0, -3.0, 0.5, 0.0, -0.25),
+        )
+    )
     t = MavlinkTransport(parse_connection("udpin://127.0.0.1:0"))
     try:
         out = []
@@ -114,6 +133,9 @@ def test_datagram_of_fast_and_other_frames_keeps_order():
     finally:
         t.close()
     ref = mavlink2.MAVLink(None).parse_buffer(data)
-    assert [m.get_type() for m, _ in out] == [m.get_type() for m in ref] == \
-        ["ATTITUDE_QUATERNION", "SYS_STATUS", "LOCAL_POSITION_NED"]
+    assert (
+        [m.get_type() for m, _ in out]
+        == [m.get_type() for m in ref]
+        == ["ATTITUDE_QUATERNION", "SYS_STATUS", "LOCAL_POSITION_NED"]
+    )
     assert [m.to_dict() for m, _ in out] == [m.to_dict() for m in ref]

@@ -13,12 +13,19 @@ import pytest
 from pymavlink.dialects.v20 import common as m
 
 from offboard.errors import MissionTransferError
-from offboard.link.mission_protocol import (MISSION_RESULTS, MISSION_TYPE_FENCE,
-                                            MISSION_TYPE_MISSION, MissionClient, MissionItem,
-                                            MissionTransferConfig, current_plan_ids)
+from offboard.link.mission_protocol import (
+    MISSION_RESULTS,
+    MISSION_TYPE_FENCE,
+    MISSION_TYPE_MISSION,
+    MissionClient,
+    MissionItem,
+    MissionTransferConfig,
+    current_plan_ids,
+)
 
-CFG = MissionTransferConfig(target_system=1, target_component=1, ack_timeout_s=1.5,
-                            item_timeout_s=0.25, max_retries=5)
+CFG = MissionTransferConfig(
+    target_system=1, target_component=1, ack_timeout_s=1.5, item_timeout_s=0.25, max_retries=5
+)
 
 
 def wire(cls, payload: bytes):
@@ -41,8 +48,9 @@ def ack_msg(code: int, mission_type: int = 0, opaque_id: int = 0):
 
 
 def item(seq: int, mission_type: int = 0, lat: float = 47.4, cmd: int = 16) -> MissionItem:
-    return MissionItem(seq, 6, cmd, (0.0, 0.0, 0.0, 90.0), int(round(lat * 1e7)),
-                       85455940, 10.0 + seq, mission_type)
+    return MissionItem(
+        seq, 6, cmd, (0.0, 0.0, 0.0, 90.0), int(round(lat * 1e7)), 85455940, 10.0 + seq, mission_type
+    )
 
 
 def item_msg(it: MissionItem, legacy: bool = False):
@@ -149,8 +157,9 @@ def test_legacy_mission_item_answer_is_accepted():
     c = MissionClient(CFG)
     c.download(0, 0.0)
     c.on_message(count_msg(1), 0.0)
-    legacy = m.MAVLink_mission_item_message(254, 191, 0, 3, 16, 0, 1, 0, 0, 0, 0,
-                                            47.3977419, 8.5455938, 12.0, 0)
+    legacy = m.MAVLink_mission_item_message(
+        254, 191, 0, 3, 16, 0, 1, 0, 0, 0, 0, 47.3977419, 8.5455938, 12.0, 0
+    )
     assert kinds(c.on_message(legacy, 0.1)) == [("MISSION_ACK", 0, 0)]
     got = c.result.items[0]
     assert abs(got.lat_deg - 47.3977419) < 5e-6 and got.frame == 3 and got.z_m == 12.0

@@ -21,8 +21,9 @@ FENCE = MISSION_TYPE_FENCE
 
 def current(mission_id: int, fence_id: int, rally_id: int = 0):
     """MISSION_CURRENT with the three plan ids (extensions), as PX4 v1.14+ sends it."""
-    msg = wire(m.MAVLink_mission_current_message,
-               struct.pack("<HHBBIII", 0, 3, 0, 0, mission_id, fence_id, rally_id))
+    msg = wire(
+        m.MAVLink_mission_current_message, struct.pack("<HHBBIII", 0, 3, 0, 0, mission_id, fence_id, rally_id)
+    )
     assert current_plan_ids(msg) == (mission_id, fence_id, rally_id)
     return msg
 
@@ -82,7 +83,7 @@ def test_fence_announced_during_a_download_is_fetched_after_it():
     out = w.on_message(item_msg(item(0, FENCE, cmd=5004)), 0.03)
     assert kinds(out) == [("MISSION_ACK", 0, 1), ("MISSION_REQUEST_LIST", FENCE)]
     assert w.take_fence().opaque_id == 33
-    w.on_message(count_msg(0, FENCE, 0), 0.04)   # 44 is an empty fence, COUNT without opaque id
+    w.on_message(count_msg(0, FENCE, 0), 0.04)  # 44 is an empty fence, COUNT without opaque id
     got = w.take_fence()
     assert got is not None and got.items == () and got.opaque_id == 44  # opaque 0: announced id
 
@@ -96,7 +97,8 @@ def test_mission_change_is_refused_with_one_line_per_id():
         "mission changed on the autopilot (id 11 -> 12) during the flight: refused, the flight "
         "continues on the plan it started with",
         "mission changed on the autopilot (id 11 -> 13) during the flight: refused, the flight "
-        "continues on the plan it started with"]
+        "continues on the plan it started with",
+    ]
     assert w.mission_id == 11 and w.downloads_started == 0
 
 

@@ -10,21 +10,37 @@ import pytest
 from offboard.link import messages, px4
 from offboard.link.protocol import ExitReason, OffboardProtocol, Phase, ProtocolConfig, VehicleStatus
 
-HB_ONBOARD = ("HEARTBEAT", {"type": 18, "autopilot": 8, "base_mode": 0, "custom_mode": 0,
-                            "system_status": 4, "mavlink_version": 3})
+HB_ONBOARD = (
+    "HEARTBEAT",
+    {"type": 18, "autopilot": 8, "base_mode": 0, "custom_mode": 0, "system_status": 4, "mavlink_version": 3},
+)
 
 
 def cmd(command, confirmation, *params):
     p = list(params) + [0.0] * (7 - len(params))
-    return ("COMMAND_LONG", {"target_system": 1, "target_component": 1, "command": command,
-                             "confirmation": confirmation, "param1": p[0], "param2": p[1],
-                             "param3": p[2], "param4": p[3], "param5": p[4], "param6": p[5],
-                             "param7": p[6]})
+    return (
+        "COMMAND_LONG",
+        {
+            "target_system": 1,
+            "target_component": 1,
+            "command": command,
+            "confirmation": confirmation,
+            "param1": p[0],
+            "param2": p[1],
+            "param3": p[2],
+            "param4": p[3],
+            "param5": p[4],
+            "param6": p[5],
+            "param7": p[6],
+        },
+    )
 
 
 def param_read(name):
-    return ("PARAM_REQUEST_READ", {"target_system": 1, "target_component": 1,
-                                   "param_id": name, "param_index": -1})
+    return (
+        "PARAM_REQUEST_READ",
+        {"target_system": 1, "target_component": 1, "param_id": name, "param_index": -1},
+    )
 
 
 def as_tuples(msgs):
@@ -74,7 +90,7 @@ def stream_until_mode_request(p, now=0.0, t0=10.0):
 
 def engaged_flying(arm=True):
     p = through_setup(OffboardProtocol(ProtocolConfig(arm=arm)))
-    out, now, _ = stream_until_mode_request(p)
+    _out, now, _ = stream_until_mode_request(p)
     p.on_command_ack(px4.MAV_CMD_DO_SET_MODE, 0, now)
     p.on_heartbeat(status(px4.MAIN_OFFBOARD), now + 0.5)
     if arm:
@@ -91,7 +107,9 @@ def test_start_sends_heartbeat_first_interval_and_param_reads():
     assert as_tuples(p.start(0.0)) == [
         HB_ONBOARD,
         cmd(511, 0, 32.0, 10000.0),
-        param_read("MPC_THR_HOVER"), param_read("MPC_TILTMAX_AIR"), param_read("COM_OF_LOSS_T"),
+        param_read("MPC_THR_HOVER"),
+        param_read("MPC_TILTMAX_AIR"),
+        param_read("COM_OF_LOSS_T"),
     ]
     assert p.phase is Phase.SETUP
 
@@ -198,8 +216,10 @@ def test_command_retries_on_missing_ack_then_fails():
     p.setpoint_sent(setpoint(), t + 0.03, now + 2.99)
     assert p.tick(now + 3.0) == []
     assert p.exit_reason is ExitReason.COMMAND_FAILED
-    assert p.exit_detail == ("DO_SET_MODE OFFBOARD: no COMMAND_ACK after 3 attempts (1 s each) "
-                             "(is the setpoint stream reaching PX4?)")
+    assert p.exit_detail == (
+        "DO_SET_MODE OFFBOARD: no COMMAND_ACK after 3 attempts (1 s each) "
+        "(is the setpoint stream reaching PX4?)"
+    )
     assert p.streaming is False
 
 
@@ -210,7 +230,10 @@ def test_temporarily_rejected_arm_is_retried_after_one_second():
     p.on_command_ack(176, 0, now)
     p.on_heartbeat(status(px4.MAIN_OFFBOARD), now + 0.1)
     assert p.on_command_ack(400, 1, now + 0.2) == []
-    commands = lambda msgs: [m for m in as_tuples(msgs) if m[0] == "COMMAND_LONG"]
+
+    def commands(msgs):
+        return [m for m in as_tuples(msgs) if m[0] == "COMMAND_LONG"]
+
     assert commands(p.tick(now + 1.19)) == []
     assert commands(p.tick(now + 1.2)) == [cmd(400, 1, 1.0)]
 
@@ -319,16 +342,27 @@ def test_disarm_by_someone_else_ends_the_flight():
 def test_exit_codes():
     """Exit codes: completed/interrupted 0, command failure 4, failsafes 5, takeover/disarm 6."""
     assert {r.name: r.exit_code for r in ExitReason} == {
-        "COMPLETED": 0, "INTERRUPTED": 0, "TELEMETRY_LOST": 5, "PILOT_TAKEOVER": 6,
-        "DISARMED": 6, "INFEASIBLE": 5, "GEOFENCE": 5, "LOW_BATTERY": 5, "CONTROLLER_ERROR": 5,
-        "COMMAND_FAILED": 4, "AUTOPILOT_RESTARTED": 5, "INSIDE_ZONE": 5, "REROUTE_FAILED": 5}
+        "COMPLETED": 0,
+        "INTERRUPTED": 0,
+        "TELEMETRY_LOST": 5,
+        "PILOT_TAKEOVER": 6,
+        "DISARMED": 6,
+        "INFEASIBLE": 5,
+        "GEOFENCE": 5,
+        "LOW_BATTERY": 5,
+        "CONTROLLER_ERROR": 5,
+        "COMMAND_FAILED": 4,
+        "AUTOPILOT_RESTARTED": 5,
+        "INSIDE_ZONE": 5,
+        "REROUTE_FAILED": 5,
+    }
 
 
 def test_resume_option_pauses_then_resumes_without_commands():
     """resume_after_takeover: POSCTL -> PAUSED (nothing sent, still streaming for PX4's sake);
     OFFBOARD again -> FLYING; no COMMAND_LONG in between."""
     p = through_setup(OffboardProtocol(ProtocolConfig(arm=True, resume_after_takeover=True)))
-    out, now, _ = stream_until_mode_request(p)
+    _out, now, _ = stream_until_mode_request(p)
     p.on_command_ack(176, 0, now)
     p.on_heartbeat(status(px4.MAIN_OFFBOARD), now + 0.5)
     p.on_command_ack(400, 0, now + 0.51)

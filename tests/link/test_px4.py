@@ -4,15 +4,21 @@ PX4 (PX4-WIRE-FACTS.md sections 1, 2, 5, 7, 8)."""
 import struct
 
 import pytest
+from pymavlink.dialects.v20 import common as mavlink2
 
 from offboard.daemon.core import HANDLED_MESSAGE_IDS, PLAN_MESSAGE_IDS, Daemon
 from offboard.link import px4
-from pymavlink.dialects.v20 import common as mavlink2
 
 
-@pytest.mark.parametrize("custom_mode, name", [
-    (50593792, "AUTO.LOITER"), (393216, "OFFBOARD"), (196608, "POSCTL"), (100925440, "AUTO.LAND"),
-])
+@pytest.mark.parametrize(
+    "custom_mode, name",
+    [
+        (50593792, "AUTO.LOITER"),
+        (393216, "OFFBOARD"),
+        (196608, "POSCTL"),
+        (100925440, "AUTO.LAND"),
+    ],
+)
 def test_recorded_custom_modes(custom_mode, name):
     """The custom_mode values the recorded PX4 sent decode to these modes and encode back."""
     mode = px4.Px4Mode.from_custom_mode(custom_mode)

@@ -10,7 +10,7 @@ import pytest
 from offboard import frames
 from offboard.link.telemetry import MAV_FRAME_BODY_FRD, MAV_FRAME_LOCAL_NED, TelemetryDecoder
 
-Q_LEVEL_NORTH = (1.0, 0.0, 0.0, 0.0)   # FRD nose north, level
+Q_LEVEL_NORTH = (1.0, 0.0, 0.0, 0.0)  # FRD nose north, level
 
 
 def test_position_and_velocity_become_enu():
@@ -78,9 +78,10 @@ def test_odometry_body_velocity_rotated():
     """ODOMETRY with velocity in BODY_FRD: a vehicle yawed 90 deg (nose east) moving forward at
     1 m/s moves east: ENU velocity (1, 0, 0)."""
     d = TelemetryDecoder()
-    q_east = frames.euler_zyx_to_quat(0.0, 0.0, math.pi / 2)   # NED yaw +90 = east
-    s = d.odometry(2_000_000, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD, (0, 0, -1), q_east,
-                   (1.0, 0.0, 0.0), (0, 0, 0))
+    q_east = frames.euler_zyx_to_quat(0.0, 0.0, math.pi / 2)  # NED yaw +90 = east
+    s = d.odometry(
+        2_000_000, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD, (0, 0, -1), q_east, (1.0, 0.0, 0.0), (0, 0, 0)
+    )
     assert s.t_s == 2.0
     assert s.v_enu_m_s == pytest.approx((1.0, 0.0, 0.0), abs=1e-12)
     assert s.p_enu_m == (0.0, 0.0, 1.0)

@@ -106,7 +106,8 @@ def test_port_in_use_is_a_clear_error(transport):
         MavlinkTransport(ConnectionSpec("udpin", "127.0.0.1", port))
     assert str(info.value) == (
         f"cannot listen on 127.0.0.1:{port}: the port is in use (QGroundControl, MAVProxy or "
-        "another offboard program may hold it; stop it or pick another port)")
+        "another offboard program may hold it; stop it or pick another port)"
+    )
 
 
 def test_udpout_sends_to_the_fixed_address():
@@ -125,6 +126,7 @@ def test_udpout_sends_to_the_fixed_address():
 def test_tcp_client_to_server():
     """tcpin and tcp: a client connects to the listening daemon side; bytes flow both ways."""
     import threading
+
     srv_holder = {}
     probe = socket.socket()
     probe.bind(("127.0.0.1", 0))
@@ -132,15 +134,16 @@ def test_tcp_client_to_server():
     probe.close()
 
     def serve():
-        srv_holder["t"] = MavlinkTransport(ConnectionSpec("tcpin", "127.0.0.1", port),
-                                           connect_timeout_s=5.0)
+        srv_holder["t"] = MavlinkTransport(ConnectionSpec("tcpin", "127.0.0.1", port), connect_timeout_s=5.0)
+
     th = threading.Thread(target=serve)
     th.start()
     client, deadline = None, time.monotonic() + 5.0
-    while client is None:   # the server thread may not be listening yet: bounded retries
+    while client is None:  # the server thread may not be listening yet: bounded retries
         try:
-            client = MavlinkTransport(ConnectionSpec("tcp", "127.0.0.1", port), source_system=1,
-                                      source_component=1)
+            client = MavlinkTransport(
+                ConnectionSpec("tcp", "127.0.0.1", port), source_system=1, source_component=1
+            )
         except LinkError:
             if time.monotonic() > deadline:
                 raise
@@ -186,6 +189,7 @@ def test_serial_over_a_pty():
     """serial: a pseudo-terminal stands in for the autopilot's USB port: bytes written on the
     master side are parsed (split across two writes), and our messages come out on it."""
     import os
+
     master, slave = os.openpty()
     name = os.ttyname(slave)
     t = MavlinkTransport(ConnectionSpec("serial", device=name, baud=921600))
@@ -210,6 +214,8 @@ def test_serial_missing_device_is_a_clear_error():
     """A serial device that does not exist: LinkError naming it and what to check."""
     with pytest.raises(LinkError) as info:
         MavlinkTransport(ConnectionSpec("serial", device="/dev/does-not-exist", baud=57600))
-    assert str(info.value) == ("cannot open /dev/does-not-exist: No such file or directory "
-                               "(check the device name and that you may use it, e.g. the "
-                               "dialout group)")
+    assert str(info.value) == (
+        "cannot open /dev/does-not-exist: No such file or directory "
+        "(check the device name and that you may use it, e.g. the "
+        "dialout group)"
+    )

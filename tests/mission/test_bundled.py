@@ -26,24 +26,37 @@ def test_package_copies_equal_the_examples():
 def test_bundled_names():
     """The five missions issue 4 asks for are bundled, and the two circles flown on the real PX4
     and the head-on approach (issue 10)."""
-    assert bundled_mission_names() == ("circle", "circle_fast", "default", "head_on", "helix",
-                                       "hover_step", "lemniscate", "paper")
+    assert bundled_mission_names() == (
+        "circle",
+        "circle_fast",
+        "default",
+        "head_on",
+        "helix",
+        "hover_step",
+        "lemniscate",
+        "paper",
+    )
 
 
 def test_unknown_bundled_name():
     """An unknown bundled name lists the available ones."""
     with pytest.raises(MissionError) as info:
         bundled_mission_path("nope")
-    assert str(info.value) == ("nope: no bundled mission of that name (bundled: circle, "
-                               "circle_fast, default, head_on, helix, hover_step, lemniscate, "
-                               "paper)")
+    assert str(info.value) == (
+        "nope: no bundled mission of that name (bundled: circle, "
+        "circle_fast, default, head_on, helix, hover_step, lemniscate, "
+        "paper)"
+    )
 
 
 def test_paper_scenario():
     """paper.toml is section 5: spheres D = 5 m at (0.9, 253, 75) and (-1, 75, 23), routing off,
     and a climbing straight line whose reference passes within D of both centres."""
     m = load_mission("paper")
-    assert m.zones == (SphereZone((0.9, 253.0, 75.0), 5.0, "obs1"), SphereZone((-1.0, 75.0, 23.0), 5.0, "obs2"))
+    assert m.zones == (
+        SphereZone((0.9, 253.0, 75.0), 5.0, "obs1"),
+        SphereZone((-1.0, 75.0, 23.0), 5.0, "obs2"),
+    )
     assert m.route is False and m.kind == "line"
     v = m.sample(10.0).v_enu_m_s
     assert v[2] > 0.0 and v[0] == 0.0

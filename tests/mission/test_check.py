@@ -49,15 +49,21 @@ def test_paper_summary_warns_that_routing_is_off(capsys):
 
 
 BROKEN = {
-    "unknown_key": ('frame = "enu"\n[[waypoints]]\nposition_m = [0.0, 0.0, 5.0]\nyaw = 3\n',
-                    "waypoints[0].yaw: unknown key (allowed here: hold_s, position_m, speed_m_s, yaw_deg)"),
-    "inside_zone": ('frame = "enu"\n[[waypoints]]\nposition_m = [0.0, 0.0, 5.0]\n[[waypoints]]\n'
-                    'position_m = [10.0, 0.0, 5.0]\n[[zones]]\nname = "tower"\nkind = "cylinder"\n'
-                    'center_m = [10.0, 0.0]\nradius_m = 3.0\nz_range_m = [0.0, 30.0]\n',
-                    "waypoints[1].position_m: (10.00, 0.00, 5.00) (ENU) is inside no-fly zone 'tower' "
-                    "(3.00 m deep): move the waypoint out of the zone"),
-    "nan": ('frame = "enu"\n[[waypoints]]\nposition_m = [0.0, nan, 5.0]\n',
-            "waypoints[0].position_m[1]: nan is not a finite number (NaN and inf are not allowed)"),
+    "unknown_key": (
+        'frame = "enu"\n[[waypoints]]\nposition_m = [0.0, 0.0, 5.0]\nyaw = 3\n',
+        "waypoints[0].yaw: unknown key (allowed here: hold_s, position_m, speed_m_s, yaw_deg)",
+    ),
+    "inside_zone": (
+        'frame = "enu"\n[[waypoints]]\nposition_m = [0.0, 0.0, 5.0]\n[[waypoints]]\n'
+        'position_m = [10.0, 0.0, 5.0]\n[[zones]]\nname = "tower"\nkind = "cylinder"\n'
+        "center_m = [10.0, 0.0]\nradius_m = 3.0\nz_range_m = [0.0, 30.0]\n",
+        "waypoints[1].position_m: (10.00, 0.00, 5.00) (ENU) is inside no-fly zone 'tower' "
+        "(3.00 m deep): move the waypoint out of the zone",
+    ),
+    "nan": (
+        'frame = "enu"\n[[waypoints]]\nposition_m = [0.0, nan, 5.0]\n',
+        "waypoints[0].position_m[1]: nan is not a finite number (NaN and inf are not allowed)",
+    ),
     "empty": ('frame = "enu"\n', "empty mission: give [[waypoints]] (at least one) or a [trajectory]"),
 }
 
@@ -93,8 +99,10 @@ def test_plot_without_matplotlib_is_a_clear_error(tmp_path, capsys, monkeypatch)
 
     monkeypatch.setattr(builtins, "__import__", no_matplotlib)
     assert main(["check", "default", "--plot", str(tmp_path / "x.png")]) == 2
-    assert capsys.readouterr().err == ("offboard check: error: --plot: matplotlib is not installed "
-                                       "(pip install 'offboard[plot]', or leave out --plot)\n")
+    assert capsys.readouterr().err == (
+        "offboard check: error: --plot: matplotlib is not installed "
+        "(pip install 'offboard[plot]', or leave out --plot)\n"
+    )
 
 
 def test_export_round_trips_an_imported_plan(tmp_path):

@@ -16,19 +16,27 @@ from offboard.mission import VehicleLimits
 from offboard.mission.loader import assemble, parse_document
 
 ROOT = Path(__file__).resolve().parents[2]
-BASES = [tomllib.loads((ROOT / "examples" / "missions" / f"{n}.toml").read_text())
-         for n in ("default", "helix", "lemniscate", "hover_step", "paper")]
+BASES = [
+    tomllib.loads((ROOT / "examples" / "missions" / f"{n}.toml").read_text())
+    for n in ("default", "helix", "lemniscate", "hover_step", "paper")
+]
 
 scalars = st.one_of(
-    st.booleans(), st.integers(-1000, 1000),
+    st.booleans(),
+    st.integers(-1000, 1000),
     st.floats(allow_nan=True, allow_infinity=True, width=64),
     st.sampled_from(["enu", "ned", "sphere", "cylinder", "polygon", "helix", "line", "hold", "land", ""]),
 )
-values = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=5),
-                                                       st.dictionaries(st.sampled_from(
-                                                           ["position_m", "kind", "center_m", "radius_m", "x"]),
-                                                           inner, max_size=3)),
-                      max_leaves=8)
+values = st.recursive(
+    scalars,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=5),
+        st.dictionaries(
+            st.sampled_from(["position_m", "kind", "center_m", "radius_m", "x"]), inner, max_size=3
+        ),
+    ),
+    max_leaves=8,
+)
 
 
 def _paths(node, prefix=()):
@@ -42,8 +50,9 @@ def _paths(node, prefix=()):
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(base=st.sampled_from(range(len(BASES))), pick=st.integers(0, 10_000), value=values,
-       delete=st.booleans())
+@given(
+    base=st.sampled_from(range(len(BASES))), pick=st.integers(0, 10_000), value=values, delete=st.booleans()
+)
 def test_mutated_missions_load_or_raise_mission_error(base, pick, value, delete):
     """Replace (or delete) one randomly chosen key or element of a bundled mission with a random
     value: the loader returns a Mission or raises MissionError, nothing else."""

@@ -9,16 +9,20 @@ import numpy as np
 import pytest
 
 from offboard.mission import load_mission
-from offboard.mission.parametric import (HelixTrajectory, LemniscateTrajectory, LineTrajectory,
-                                         StepTrajectory)
+from offboard.mission.parametric import HelixTrajectory, LemniscateTrajectory, LineTrajectory, StepTrajectory
 
 
 def arrays(tr, dt=1e-3, t_end=None):
     ts = np.arange(0.0, tr.duration_s if t_end is None else t_end, dt)
     refs = [tr.sample(float(t)) for t in ts]
-    return (ts, np.array([r.p_enu_m for r in refs]), np.array([r.v_enu_m_s for r in refs]),
-            np.array([r.a_enu_m_s2 for r in refs]), np.unwrap([r.yaw_enu_rad for r in refs]),
-            np.array([r.yaw_rate_enu_rad_s for r in refs]))
+    return (
+        ts,
+        np.array([r.p_enu_m for r in refs]),
+        np.array([r.v_enu_m_s for r in refs]),
+        np.array([r.a_enu_m_s2 for r in refs]),
+        np.unwrap([r.yaw_enu_rad for r in refs]),
+        np.array([r.yaw_rate_enu_rad_s for r in refs]),
+    )
 
 
 def test_helix_geometry_matches_closed_form():
@@ -65,11 +69,15 @@ def test_lemniscate_is_gerono_with_the_peak_speed_at_the_crossing():
     assert np.all(p[:, 2] == 8.0)
 
 
-@pytest.mark.parametrize("tr", [
-    HelixTrajectory((0.0, 0.0, 5.0), 3.0, 2.0, 0.2, 20.0, ramp_s=2.0),
-    LemniscateTrajectory((0.0, 0.0, 8.0), 6.0, 5.0, 30.0, ramp_s=3.0),
-    LineTrajectory((0.0, 0.0, 2.0), (0.0, 4.0, 1.2), 20.0, ramp_s=1.5),
-], ids=["helix", "lemniscate", "line"])
+@pytest.mark.parametrize(
+    "tr",
+    [
+        HelixTrajectory((0.0, 0.0, 5.0), 3.0, 2.0, 0.2, 20.0, ramp_s=2.0),
+        LemniscateTrajectory((0.0, 0.0, 8.0), 6.0, 5.0, 30.0, ramp_s=3.0),
+        LineTrajectory((0.0, 0.0, 2.0), (0.0, 4.0, 1.2), 20.0, ramp_s=1.5),
+    ],
+    ids=["helix", "lemniscate", "line"],
+)
 def test_analytic_derivatives_match_finite_differences(tr):
     """v, a and the yaw rate from the chain rule equal central finite differences of p, v and
     yaw (1 ms steps) through the ramps."""

@@ -27,7 +27,9 @@ def haversine_bearing_ne(lat, lon, lat0, lon0):
     dl = math.radians(lon - lon0)
     h = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
     d = 2 * EARTH_RADIUS_M * math.asin(math.sqrt(h))
-    b = math.atan2(math.sin(dl) * math.cos(p2), math.cos(p1) * math.sin(p2) - math.sin(p1) * math.cos(p2) * math.cos(dl))
+    b = math.atan2(
+        math.sin(dl) * math.cos(p2), math.cos(p1) * math.sin(p2) - math.sin(p1) * math.cos(p2) * math.cos(dl)
+    )
     return d * math.cos(b), d * math.sin(b)
 
 
@@ -38,7 +40,9 @@ def test_projection_matches_haversine_and_bearing():
     for _ in range(500):
         lat0, lon0 = rng.uniform(-70, 70), rng.uniform(-179, 179)
         lat, lon = lat0 + rng.uniform(-0.04, 0.04), lon0 + rng.uniform(-0.04, 0.04)
-        assert project_ne(lat, lon, lat0, lon0) == pytest.approx(haversine_bearing_ne(lat, lon, lat0, lon0), abs=1e-3)
+        assert project_ne(lat, lon, lat0, lon0) == pytest.approx(
+            haversine_bearing_ne(lat, lon, lat0, lon0), abs=1e-3
+        )
 
 
 def test_projection_known_value():
@@ -59,8 +63,13 @@ def test_plan_waypoints():
         n, e = haversine_bearing_ne(lat, lon, *HOME)
         return (e, n, z)
 
-    expected = [enu(*HOME, 10.0), enu(47.398102, 8.545594, 10.0), enu(47.398102, 8.545994, 12.0),
-                enu(47.397742, 8.545994, 12.0), (0.0, 0.0, 12.0)]
+    expected = [
+        enu(*HOME, 10.0),
+        enu(47.398102, 8.545594, 10.0),
+        enu(47.398102, 8.545994, 12.0),
+        enu(47.397742, 8.545994, 12.0),
+        (0.0, 0.0, 12.0),
+    ]
     assert len(m.waypoints) == 5
     for w, e in zip(m.waypoints, expected):
         assert w.position_enu_m == pytest.approx(e, abs=1e-3)
@@ -96,31 +105,68 @@ def _plan_with(tmp_path, mutate) -> Path:
     return path
 
 
-@pytest.mark.parametrize("mutate, item, problem", [
-    (lambda d: d.update(fileType="Mission"), "fileType",
-     "'Mission' is not \"Plan\" (save the mission from QGroundControl's Plan view)"),
-    (lambda d: d["mission"]["items"].insert(2, {"type": "ComplexItem", "complexItemType": "survey"}),
-     "mission.items[2]", "complex item 'survey' is not supported (only simple items: waypoints, "
-     "takeoff, land, loiter, speed)"),
-    (lambda d: d["mission"]["items"][2].update(frame=10), "mission.items[2].frame",
-     "frame 10 is not supported (use altitude relative to home (3) or AMSL (0); terrain-following "
-     "altitudes need terrain data this planner does not have)"),
-    (lambda d: d["mission"]["items"][2].update(command=82), "mission.items[2].command",
-     "MAV_CMD 82 is not supported (use waypoint 16, loiter 17/19, land 21, takeoff 22, change speed 178)"),
-    (lambda d: d["mission"]["items"].append(dict(d["mission"]["items"][2])), "mission.items[7]",
-     "comes after mission.items[6] (LAND), which ends the mission"),
-    (lambda d: d["mission"].update(plannedHomePosition=[47.0, 8.0]), "mission.plannedHomePosition",
-     "expected [latitude_deg, longitude_deg, altitude_amsl_m]"),
-    (lambda d: d["mission"].update(items=[]), "mission.items", "empty mission: no waypoint or takeoff item"),
-    (lambda d: d["geoFence"]["circles"][0]["circle"].update(radius=-3), "geoFence.circles[0].circle.radius",
-     "-3 m must be positive"),
-    (lambda d: d["mission"]["items"][3]["params"].__setitem__(0, -1), "mission.items[3].params[0]",
-     "hold time -1 s is negative"),
-    (lambda d: d["mission"]["items"][2]["params"].__setitem__(6, "ten"), "mission.items[2].params[6]",
-     "expected a number or null, got 'ten'"),
-    (lambda d: d["mission"]["plannedHomePosition"].__setitem__(2, 1e300), "mission.plannedHomePosition[2]",
-     "1e+300 is implausibly large (|value| <= 1e+07)"),
-])
+@pytest.mark.parametrize(
+    "mutate, item, problem",
+    [
+        (
+            lambda d: d.update(fileType="Mission"),
+            "fileType",
+            "'Mission' is not \"Plan\" (save the mission from QGroundControl's Plan view)",
+        ),
+        (
+            lambda d: d["mission"]["items"].insert(2, {"type": "ComplexItem", "complexItemType": "survey"}),
+            "mission.items[2]",
+            "complex item 'survey' is not supported (only simple items: waypoints, "
+            "takeoff, land, loiter, speed)",
+        ),
+        (
+            lambda d: d["mission"]["items"][2].update(frame=10),
+            "mission.items[2].frame",
+            "frame 10 is not supported (use altitude relative to home (3) or AMSL (0); terrain-following "
+            "altitudes need terrain data this planner does not have)",
+        ),
+        (
+            lambda d: d["mission"]["items"][2].update(command=82),
+            "mission.items[2].command",
+            "MAV_CMD 82 is not supported (use waypoint 16, loiter 17/19, land 21, takeoff 22, change speed 178)",
+        ),
+        (
+            lambda d: d["mission"]["items"].append(dict(d["mission"]["items"][2])),
+            "mission.items[7]",
+            "comes after mission.items[6] (LAND), which ends the mission",
+        ),
+        (
+            lambda d: d["mission"].update(plannedHomePosition=[47.0, 8.0]),
+            "mission.plannedHomePosition",
+            "expected [latitude_deg, longitude_deg, altitude_amsl_m]",
+        ),
+        (
+            lambda d: d["mission"].update(items=[]),
+            "mission.items",
+            "empty mission: no waypoint or takeoff item",
+        ),
+        (
+            lambda d: d["geoFence"]["circles"][0]["circle"].update(radius=-3),
+            "geoFence.circles[0].circle.radius",
+            "-3 m must be positive",
+        ),
+        (
+            lambda d: d["mission"]["items"][3]["params"].__setitem__(0, -1),
+            "mission.items[3].params[0]",
+            "hold time -1 s is negative",
+        ),
+        (
+            lambda d: d["mission"]["items"][2]["params"].__setitem__(6, "ten"),
+            "mission.items[2].params[6]",
+            "expected a number or null, got 'ten'",
+        ),
+        (
+            lambda d: d["mission"]["plannedHomePosition"].__setitem__(2, 1e300),
+            "mission.plannedHomePosition[2]",
+            "1e+300 is implausibly large (|value| <= 1e+07)",
+        ),
+    ],
+)
 def test_plan_errors(tmp_path, mutate, item, problem):
     """Broken plans raise MissionError with the exact item and problem."""
     path = _plan_with(tmp_path, mutate)
@@ -132,20 +178,23 @@ def test_plan_errors(tmp_path, mutate, item, problem):
 def test_plan_waypoint_inside_exclusion_fence(tmp_path):
     """A waypoint inside a no-fly fence circle is refused like in the TOML format, naming the
     plan item."""
+
     def move_circle(d):
         d["geoFence"]["circles"][0]["circle"]["center"] = [47.398102, 8.545994]
+
     path = _plan_with(tmp_path, move_circle)
     with pytest.raises(MissionError) as info:
         load_mission(path)
     assert info.value.item == "mission.items[3]"
-    assert info.value.problem.endswith("is inside no-fly zone 'geoFence.circles[0]' (6.00 m deep): "
-                                       "move the waypoint out of the zone")
+    assert info.value.problem.endswith(
+        "is inside no-fly zone 'geoFence.circles[0]' (6.00 m deep): move the waypoint out of the zone"
+    )
 
 
 def test_plan_not_json(tmp_path):
     """Invalid JSON is reported with line and column."""
     path = tmp_path / "x.plan"
-    path.write_text("{\n  \"fileType\": \"Plan\",\n")
+    path.write_text('{\n  "fileType": "Plan",\n')
     with pytest.raises(MissionError) as info:
         load_mission(path)
     assert info.value.problem.startswith("not valid JSON: ") and "line 3" in info.value.problem

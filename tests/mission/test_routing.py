@@ -3,6 +3,7 @@ zones, and the segment clearance bound."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 
@@ -29,8 +30,10 @@ def random_zone(rng: random.Random, cx: float, cy: float):
         m = rng.randint(3, 8)
         r = rng.uniform(2.0, 8.0)
         angles = sorted(rng.uniform(0.0, 2.0 * math.pi) for _ in range(m))
-        verts = [(cx + r * rng.uniform(0.35, 1.0) * math.cos(a), cy + r * rng.uniform(0.35, 1.0) * math.sin(a))
-                 for a in angles]
+        verts = [
+            (cx + r * rng.uniform(0.35, 1.0) * math.cos(a), cy + r * rng.uniform(0.35, 1.0) * math.sin(a))
+            for a in angles
+        ]
         try:
             return PolygonZone(tuple(verts), 0.0, rng.uniform(6.0, 30.0), "p")
         except ConfigError:
@@ -46,8 +49,15 @@ def random_layout(rng: random.Random):
         zones = [random_zone(rng, cx, cy)]
         for _ in range(rng.randint(0, 3)):
             zones.append(random_zone(rng, rng.uniform(-35.0, 35.0), rng.uniform(-35.0, 35.0)))
-        zones = [type(z)(**{**{f: getattr(z, f) for f in z.__dataclass_fields__ if not f.startswith("_")},
-                            "name": f"z{i}"}) for i, z in enumerate(zones)]
+        zones = [
+            type(z)(
+                **{
+                    **{f: getattr(z, f) for f in z.__dataclass_fields__ if not f.startswith("_")},
+                    "name": f"z{i}",
+                }
+            )
+            for i, z in enumerate(zones)
+        ]
         ang = rng.uniform(0.0, 2.0 * math.pi)
         dist = rng.uniform(15.0, 40.0)
         off = rng.uniform(-2.0, 2.0)
@@ -71,9 +81,15 @@ def test_routing_keeps_the_reference_clear_on_random_layouts():
     limits = VehicleLimits()
     while routed < LAYOUTS:
         zones, pts, margin = random_layout(rng)
-        spec = MissionSpec(name="random", frame="enu", waypoints=[Waypoint(p, hold_s=0.0) for p in pts],
-                           waypoint_items=[f"waypoints[{i}]" for i in range(len(pts))], zones=zones,
-                           margin_m=margin, speed_m_s=rng.uniform(2.0, 8.0))
+        spec = MissionSpec(
+            name="random",
+            frame="enu",
+            waypoints=[Waypoint(p, hold_s=0.0) for p in pts],
+            waypoint_items=[f"waypoints[{i}]" for i in range(len(pts))],
+            zones=zones,
+            margin_m=margin,
+            speed_m_s=rng.uniform(2.0, 8.0),
+        )
         try:
             m = assemble(spec, "random", limits)
         except Exception as exc:  # only "no path" is acceptable, and it must stay rare
@@ -95,8 +111,14 @@ def test_leg_aimed_through_a_centre_is_detoured_and_does_not_stall():
     """A leg aimed exactly through a sphere's centre gets a detour; the reference keeps the
     margin, reaches the goal, and never pauses except at the two ends (no stall at the zone)."""
     zone = SphereZone((20.0, 0.0, 5.0), 4.0, "ball")
-    spec = MissionSpec(name="headon", frame="enu", waypoints=[Waypoint((0.0, 0.0, 5.0)), Waypoint((40.0, 0.0, 5.0))],
-                       waypoint_items=["waypoints[0]", "waypoints[1]"], zones=[zone], speed_m_s=3.0)
+    spec = MissionSpec(
+        name="headon",
+        frame="enu",
+        waypoints=[Waypoint((0.0, 0.0, 5.0)), Waypoint((40.0, 0.0, 5.0))],
+        waypoint_items=["waypoints[0]", "waypoints[1]"],
+        zones=[zone],
+        speed_m_s=3.0,
+    )
     m = assemble(spec, "headon", VehicleLimits())
     assert len(m.detours) == 1 and m.detours[0].zones == ("ball",)
     ts = np.arange(0.0, m.duration_s, 0.01)
@@ -124,14 +146,17 @@ def test_vertical_leg_through_a_sphere_goes_round_it():
     pts = route_leg((0.0, 0.0, 3.0), (0.0, 0.0, 17.0), [zone], 1.0, 0.5)
     assert pts[0] == (0.0, 0.0, 3.0) and pts[-1] == (0.0, 0.0, 17.0) and len(pts) == 4
     assert pts[1][2] == 3.0 and pts[2][2] == 17.0 and pts[1][:2] == pts[2][:2]
-    for p0, p1 in zip(pts[:-1], pts[1:]):
+    for p0, p1 in itertools.pairwise(pts):
         assert segment_clearance(p0, p1, [zone], tol_m=1e-3) >= 1.0 - 1e-3
 
 
 def test_clear_leg_is_left_alone():
     """A leg that already keeps the margin is not changed."""
     zone = SphereZone((20.0, 10.0, 5.0), 3.0, "ball")
-    assert route_leg((0.0, 0.0, 5.0), (40.0, 0.0, 5.0), [zone], 1.0, 0.5) == [(0.0, 0.0, 5.0), (40.0, 0.0, 5.0)]
+    assert route_leg((0.0, 0.0, 5.0), (40.0, 0.0, 5.0), [zone], 1.0, 0.5) == [
+        (0.0, 0.0, 5.0),
+        (40.0, 0.0, 5.0),
+    ]
 
 
 def test_segment_clearance_matches_dense_sampling():
@@ -143,7 +168,9 @@ def test_segment_clearance_matches_dense_sampling():
         a = (rng.uniform(-30, 30), rng.uniform(-30, 30), rng.uniform(0, 20))
         b = (rng.uniform(-30, 30), rng.uniform(-30, 30), rng.uniform(0, 20))
         lb = segment_clearance(a, b, zones, tol_m=1e-3)
-        dense = min(min_clearance(zones, tuple(a[k] + t * (b[k] - a[k]) for k in range(3)))
-                    for t in np.linspace(0.0, 1.0, 5001))
+        dense = min(
+            min_clearance(zones, tuple(a[k] + t * (b[k] - a[k]) for k in range(3)))
+            for t in np.linspace(0.0, 1.0, 5001)
+        )
         assert lb <= dense + 1e-9
         assert lb >= dense - 1e-3 - math.dist(a, b) / 5000

@@ -3,6 +3,7 @@ finite differences), limits, holds, corner cutting and yaw."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -123,15 +124,17 @@ def test_hold_keeps_the_reference_still_at_the_waypoint():
 def test_corner_cut_is_bounded_and_zero_cut_stops_at_every_waypoint():
     """With corner_cut_m = 0.5 the reference stays within 0.5 m of the polyline (it rounds the
     corners); with corner_cut_m = 0 it passes exactly through every waypoint at rest."""
-    square = ("[[waypoints]]\nposition_m = [0.0, 0.0, 5.0]\n[[waypoints]]\nposition_m = [15.0, 0.0, 5.0]\n"
-              "[[waypoints]]\nposition_m = [15.0, 15.0, 5.0]\n[[waypoints]]\nposition_m = [30.0, 15.0, 5.0]\n")
+    square = (
+        "[[waypoints]]\nposition_m = [0.0, 0.0, 5.0]\n[[waypoints]]\nposition_m = [15.0, 0.0, 5.0]\n"
+        "[[waypoints]]\nposition_m = [15.0, 15.0, 5.0]\n[[waypoints]]\nposition_m = [30.0, 15.0, 5.0]\n"
+    )
     cut = loads_mission('frame = "enu"\ncorner_cut_m = 0.5\n' + square, "cut.toml")
     _, p, _, _, _, _ = sampled(cut, 5e-3)
     poly = np.array(cut.path_enu_m)
 
     def dist_to_polyline(q):
         best = math.inf
-        for a, b in zip(poly[:-1], poly[1:]):
+        for a, b in itertools.pairwise(poly):
             t = np.clip(np.dot(q - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
             best = min(best, float(np.linalg.norm(q - (a + t * (b - a)))))
         return best
@@ -150,9 +153,12 @@ def test_corner_cut_is_bounded_and_zero_cut_stops_at_every_waypoint():
 def test_yaw_follows_track_or_the_given_heading():
     """Along-track yaw is the leg's direction (north-east leg: 45 deg); a waypoint's yaw_deg is
     held on the leg to it (ENU -90 deg = south) once the turn is done."""
-    m = loads_mission('frame = "enu"\n[[waypoints]]\nposition_m = [0.0, 0.0, 5.0]\n[[waypoints]]\n'
-                      'position_m = [20.0, 20.0, 5.0]\n[[waypoints]]\nposition_m = [40.0, 20.0, 5.0]\n'
-                      'yaw_deg = -90.0\n', "yaw.toml")
+    m = loads_mission(
+        'frame = "enu"\n[[waypoints]]\nposition_m = [0.0, 0.0, 5.0]\n[[waypoints]]\n'
+        "position_m = [20.0, 20.0, 5.0]\n[[waypoints]]\nposition_m = [40.0, 20.0, 5.0]\n"
+        "yaw_deg = -90.0\n",
+        "yaw.toml",
+    )
     tr = m.trajectory
     mid0 = tr.leg_start_s[0] + 0.5 * (tr.leg_start_s[1] - tr.leg_start_s[0])
     assert m.sample(mid0).yaw_enu_rad == pytest.approx(math.pi / 4, abs=1e-12)
@@ -161,9 +167,11 @@ def test_yaw_follows_track_or_the_given_heading():
 
 def test_vertical_leg_speed_is_capped_by_climb_and_descent_limits():
     """A 12 m climb asked at 5 m/s cruises at max_climb 3 m/s; the descent back at 1.5 m/s."""
-    m = loads_mission('frame = "enu"\nspeed_m_s = 5.0\n[[waypoints]]\nposition_m = [0.0, 0.0, 3.0]\n'
-                      '[[waypoints]]\nposition_m = [0.0, 0.0, 15.0]\n[[waypoints]]\nposition_m = [0.0, 0.0, 3.0]\n',
-                      "v.toml")
+    m = loads_mission(
+        'frame = "enu"\nspeed_m_s = 5.0\n[[waypoints]]\nposition_m = [0.0, 0.0, 3.0]\n'
+        "[[waypoints]]\nposition_m = [0.0, 0.0, 15.0]\n[[waypoints]]\nposition_m = [0.0, 0.0, 3.0]\n",
+        "v.toml",
+    )
     assert m.trajectory.leg_cruise_m_s == pytest.approx((3.0, 1.5), abs=1e-12)
 
 
@@ -173,7 +181,7 @@ def test_waypoint_index_counts_the_target_waypoint():
     n = m.waypoint_count
     idx = [m.waypoint_index(t) for t in np.arange(0.0, m.duration_s + 1.0, 0.1)]
     assert idx[0] == 2 and idx[-1] == n == 5
-    assert all(b >= a for a, b in zip(idx, idx[1:]))
+    assert all(b >= a for a, b in itertools.pairwise(idx))
     assert set(idx) == {2, 3, 4, 5}
 
 
@@ -195,9 +203,18 @@ def test_single_waypoint_is_a_hover():
 def test_trajectory_rejects_mismatched_inputs():
     """The constructor insists on one speed and one waypoint per leg and one cap per vertex."""
     with pytest.raises(ValueError):
-        WaypointTrajectory([PathVertex((0, 0, 0)), PathVertex((1, 0, 0))], [1.0, 2.0], [1], [0, 0],
-                           accel_m_s2=1, jerk_m_s3=1, max_climb_m_s=1, max_descent_m_s=1,
-                           yaw_rate_rad_s=1, waypoint_count=2)
+        WaypointTrajectory(
+            [PathVertex((0, 0, 0)), PathVertex((1, 0, 0))],
+            [1.0, 2.0],
+            [1],
+            [0, 0],
+            accel_m_s2=1,
+            jerk_m_s3=1,
+            max_climb_m_s=1,
+            max_descent_m_s=1,
+            yaw_rate_rad_s=1,
+            waypoint_count=2,
+        )
 
 
 def test_custom_limits_change_the_plan():

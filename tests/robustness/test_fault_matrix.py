@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import pytest
 
-from offboard import reliability
+from offboard.robustness import reliability
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(180)]
 

@@ -56,9 +56,18 @@ def test_reorder_holds_back_by_reorder_hold():
 
 def test_plant_faults_closed_forms():
     """Freeze window, bias step, thrust scale and the 1-cos gust (peak drag * g at mid-gust)."""
-    f = FaultConfig(freeze_at_s=5.0, freeze_for_s=2.0, gyro_bias_at_s=3.0, gyro_bias_step_rad_s=(0.1, 0.0, 0.0),
-                    thrust_loss_at_s=4.0, thrust_loss_fraction=0.2, gust_at_s=10.0, gust_enu_m_s=(6.0, 0.0, 0.0),
-                    gust_duration_s=2.0, gust_drag_n_per_m_s=0.25)
+    f = FaultConfig(
+        freeze_at_s=5.0,
+        freeze_for_s=2.0,
+        gyro_bias_at_s=3.0,
+        gyro_bias_step_rad_s=(0.1, 0.0, 0.0),
+        thrust_loss_at_s=4.0,
+        thrust_loss_fraction=0.2,
+        gust_at_s=10.0,
+        gust_enu_m_s=(6.0, 0.0, 0.0),
+        gust_duration_s=2.0,
+        gust_drag_n_per_m_s=0.25,
+    )
     assert [f.frozen(t) for t in (4.99, 5.0, 6.99, 7.0)] == [False, True, True, False]
     assert f.gyro_bias(2.99) is None and f.gyro_bias(3.0) == (0.1, 0.0, 0.0)
     assert f.thrust_scale(3.99) == 1.0 and f.thrust_scale(4.0) == pytest.approx(0.8)
@@ -69,8 +78,16 @@ def test_plant_faults_closed_forms():
 
 def test_flags_both_and_direction_override():
     """--fault both.X applies to each direction; a direction's own key wins."""
-    f = parse_fault_flags(["both.loss_pct=10", "uplink.loss_pct=5", "downlink.jitter_s=0.02",
-                           "thrust_loss_at_s=3", "gyro_bias_step_rad_s=0.1,0,0"], seed=4)
+    f = parse_fault_flags(
+        [
+            "both.loss_pct=10",
+            "uplink.loss_pct=5",
+            "downlink.jitter_s=0.02",
+            "thrust_loss_at_s=3",
+            "gyro_bias_step_rad_s=0.1,0,0",
+        ],
+        seed=4,
+    )
     assert f.seed == 4
     assert f.uplink == LinkFaults(loss_pct=5.0)
     assert f.downlink == LinkFaults(loss_pct=10.0, jitter_s=0.02)

@@ -1,4 +1,4 @@
-"""Fuzzing both endpoints with random and mutated datagrams (offboard.fuzz): no exception
+"""Fuzzing both endpoints with random and mutated datagrams (offboard.robustness.fuzz): no exception
 escapes, each endpoint still serves a genuine peer afterwards, counters account for the drops.
 Evidence: the genuine-peer checks are answers over the real wire (a PARAM_VALUE from the SITL
 for a PARAM_REQUEST_READ; the daemon taking a HEARTBEAT). The mission loader is fuzzed by
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from offboard.fuzz import fuzz_both
+from offboard.robustness.fuzz import fuzz_both
 
 
 @pytest.mark.timeout(60)

@@ -13,7 +13,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
@@ -56,12 +55,48 @@ def _fly_until_flying(tmp_path, sitl_args=(), run_args=()):
     mission = tmp_path / "m.toml"
     mission.write_text(MISSION)
     port = _free_port()
-    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--offboard-port", "0", "--offboard-remote-port",
-                             str(port), "--gcs-port", "0", "--gcs-remote-port", "0", "--boot-s", "0.5",
-                             *sitl_args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
-    run = subprocess.Popen([sys.executable, "-m", "offboard.cli", "run", "--connect", f"udpin://127.0.0.1:{port}",
-                            "--mission", str(mission), "--arm", "--log-dir", str(tmp_path / "logs"), "-v",
-                            *run_args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    sitl = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sitl.cli",
+            "--offboard-port",
+            "0",
+            "--offboard-remote-port",
+            str(port),
+            "--gcs-port",
+            "0",
+            "--gcs-remote-port",
+            "0",
+            "--boot-s",
+            "0.5",
+            *sitl_args,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=ENV,
+    )
+    run = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "offboard.cli",
+            "run",
+            "--connect",
+            f"udpin://127.0.0.1:{port}",
+            "--mission",
+            str(mission),
+            "--arm",
+            "--log-dir",
+            str(tmp_path / "logs"),
+            "-v",
+            *run_args,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
     for line in run.stderr:  # bounded by the test timeout and the daemon's own failsafes
         if "phase wait_armed -> flying" in line:
             break
@@ -106,14 +141,15 @@ def test_killed_sitl_daemon_fails_safe_with_complete_logs(tmp_path):
     try:
         sitl.kill()
         sitl.wait(10)
-        out, err = run.communicate(timeout=30)
+        _out, err = run.communicate(timeout=30)
     finally:
         _stop(run)
         _stop(sitl)
     assert run.returncode == 5
     assert "Traceback" not in err
     assert [l for l in err.splitlines() if l.startswith("offboard run: error:")] == [
-        l for l in err.splitlines() if "error: failsafe: telemetry lost" in l]
+        l for l in err.splitlines() if "error: failsafe: telemetry lost" in l
+    ]
     rows, events = _logs(tmp_path)
     assert len(rows) > 50
     assert float(rows[-1]["t_s"]) > float(rows[0]["t_s"])
@@ -130,7 +166,7 @@ def test_signed_flight_both_sides(tmp_path):
     sitl, run = _fly_until_flying(tmp_path, ("--signing-key", str(key)), ("--signing-key", str(key)))
     try:
         run.send_signal(signal.SIGTERM)
-        out, err = run.communicate(timeout=30)
+        _out, err = run.communicate(timeout=30)
     finally:
         _stop(run)
         _stop(sitl)
@@ -159,9 +195,11 @@ def test_daemon_crash_leaves_reason_in_events_log(tmp_path):
         def close(self):
             pass
 
-    from offboard.sim import load_sim_mission
+    from offboard.evaluation.sim import load_sim_mission
 
-    d = Daemon(BrokenLink(), load_sim_mission("default"), options=DaemonOptions(log_dir=tmp_path, status_line=False))
+    d = Daemon(
+        BrokenLink(), load_sim_mission("default"), options=DaemonOptions(log_dir=tmp_path, status_line=False)
+    )
     with pytest.raises(RuntimeError):
         d.run()
     lines = (tmp_path / "events.log").read_text().splitlines()
@@ -197,8 +235,18 @@ def test_key_file_readable_by_others_is_refused_by_both(tmp_path):
     expected = f"--signing-key: {key} is accessible by group or others (mode 0644) (chmod 600 {key})"
     s = _cli(["sitl.cli", "--offboard-port", "0", "--gcs-port", "0", "--signing-key", str(key)])
     assert s.returncode == 2 and s.stderr.strip() == f"sitl: error: {expected}"
-    r = _cli(["offboard.cli", "run", "--mission", "default", "--connect", "udpin://127.0.0.1:0",
-              "--signing-key", str(key)])
+    r = _cli(
+        [
+            "offboard.cli",
+            "run",
+            "--mission",
+            "default",
+            "--connect",
+            "udpin://127.0.0.1:0",
+            "--signing-key",
+            str(key),
+        ]
+    )
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1] == f"offboard run: error: {expected}"
     assert secret not in s.stderr + s.stdout + r.stderr + r.stdout
 

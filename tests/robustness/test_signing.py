@@ -14,10 +14,16 @@ from pymavlink.dialects.v20 import common as mavlink
 from offboard.errors import ConfigError
 from offboard.link.address import parse_connection
 from offboard.link.signing import (
-    Signer, SigningKey, Verifier, key_from_passphrase, load_key, secure_transport, signing_timestamp,
+    Signer,
+    SigningKey,
+    Verifier,
+    key_from_passphrase,
+    load_key,
+    secure_transport,
+    signing_timestamp,
     write_key_file,
 )
-from sitl.wire import FORMATS, Framer
+from sitl.wire import Framer
 
 KEY = key_from_passphrase("correct horse")
 T0 = 1.7e9  # a Unix time
@@ -109,7 +115,7 @@ def test_secure_transport_signs_and_verifies_against_pymavlink():
         assert link.poll(0.5) == []
         assert link.verifier.counters == {"unsigned": 1}
         peer.sendto(_lpn(Framer(1, 1, Signer(KEY))), link.local_address)
-        (msg, _), = link.poll(1.0)
+        ((msg, _),) = link.poll(1.0)
         assert msg.get_type() == "LOCAL_POSITION_NED"
         link.set_target(1)
         link.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
@@ -138,7 +144,7 @@ def test_source_lock_drops_and_counts_other_addresses():
         assert link.poll(0.3) == []
         assert link.foreign_sources == {f"127.0.0.1:{spoof.getsockname()[1]}": 1}
         ap.sendto(_lpn(Framer(1, 1), 3000), link.local_address)
-        (msg, _), = link.poll(1.0)
+        ((msg, _),) = link.poll(1.0)
         assert msg.time_boot_ms == 3000
     finally:
         link.close()

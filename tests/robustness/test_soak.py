@@ -1,4 +1,4 @@
-"""Soak (offboard.soak): the looped trajectory, and the 1-hour lockstep flight (`soak` marker).
+"""Soak (offboard.robustness.soak): the looped trajectory, and the 1-hour lockstep flight (`soak` marker).
 
 Evidence: the ping-pong loop is checked against the bundled mission's own trajectory sampled
 directly (p(2D - t) on the way back, velocity negated); the soak verdict uses the process's RSS
@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import pytest
 
-from offboard.sim import load_sim_mission
-from offboard.soak import PingPong, run_soak
+from offboard.evaluation.sim import load_sim_mission
+from offboard.robustness.soak import PingPong, run_soak
 
 
 def test_ping_pong_runs_the_mission_back_and_forth():

@@ -9,8 +9,8 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 from offboard.daemon.core import Daemon, DaemonOptions
+from offboard.evaluation.sim import load_sim_mission
 from offboard.link.protocol import OffboardProtocol
-from offboard.sim import load_sim_mission
 
 
 class _Link:

@@ -26,7 +26,7 @@ class Client:
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.remote = ("127.0.0.1", port) if port else None
-        self.log: list = []   # every message received, in order
+        self.log: list = []  # every message received, in order
         self.pending: list = []
 
     def close(self) -> None:
@@ -45,10 +45,19 @@ class Client:
         p = list(params) + [0.0] * (7 - len(params))
         self.send(mavlink.MAVLink_command_long_message(target[0], target[1], command, 0, *p))
 
-    def setpoint(self, q=(1.0, 0.0, 0.0, 0.0), thrust: float = 0.5, type_mask: int = 7, target=(1, 1),
-                 rates=(0.0, 0.0, 0.0)) -> None:
-        self.send(mavlink.MAVLink_set_attitude_target_message(0, target[0], target[1], type_mask, list(q),
-                                                              rates[0], rates[1], rates[2], thrust))
+    def setpoint(
+        self,
+        q=(1.0, 0.0, 0.0, 0.0),
+        thrust: float = 0.5,
+        type_mask: int = 7,
+        target=(1, 1),
+        rates=(0.0, 0.0, 0.0),
+    ) -> None:
+        self.send(
+            mavlink.MAVLink_set_attitude_target_message(
+                0, target[0], target[1], type_mask, list(q), rates[0], rates[1], rates[2], thrust
+            )
+        )
 
     def read(self) -> list:
         """Everything that has arrived since the last read (non-blocking)."""
@@ -96,8 +105,14 @@ def hand_stepped_sitl(sim: SimConfig | None = None, clients=((254, 191), (255, 1
     default remote ports; time advances only through `sitl.step_period()`."""
     off = Client(*clients[0])
     gcs = Client(*clients[1])
-    cfg = SitlConfig(sim=sim or quick_sim(), offboard_port=0, gcs_port=0, offboard_remote_port=off.port,
-                     gcs_remote_port=gcs.port, **kw)
+    cfg = SitlConfig(
+        sim=sim or quick_sim(),
+        offboard_port=0,
+        gcs_port=0,
+        offboard_remote_port=off.port,
+        gcs_remote_port=gcs.port,
+        **kw,
+    )
     sitl = Sitl(cfg)
     try:
         sitl.start()

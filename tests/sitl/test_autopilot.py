@@ -100,9 +100,15 @@ def test_mode_encoding_of_every_supported_mode():
     """HEARTBEAT custom_mode = main << 16 | sub << 24 and base_mode bits for each mode (disarmed)."""
     sim = Simulation(SimConfig(dynamics="rigid", boot_s=0.0))
     sim.setpoint(LEVEL, 0.1, 7, None)
-    expect = {(3, 0): (0x00030000, 81), (4, 3): (0x03040000, 29), (4, 2): (0x02040000, 29),
-              (4, 6): (0x06040000, 29), (6, 0): (0x00060000, 17), (1, 0): (0x00010000, 81),
-              (2, 0): (0x00020000, 81)}
+    expect = {
+        (3, 0): (0x00030000, 81),
+        (4, 3): (0x03040000, 29),
+        (4, 2): (0x02040000, 29),
+        (4, 6): (0x06040000, 29),
+        (6, 0): (0x00060000, 17),
+        (1, 0): (0x00010000, 81),
+        (2, 0): (0x00020000, 81),
+    }
     for (main, sub), (custom, base) in expect.items():
         assert sim.set_mode(1, main, sub) == ap.RESULT_ACCEPTED
         assert (sim.custom_mode(), sim.base_mode()) == (custom, base)

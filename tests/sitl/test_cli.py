@@ -32,11 +32,18 @@ def test_serves_instance_with_px4_ports_and_heartbeats_to_default_remote():
     listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     listener.bind(("127.0.0.1", 14540 + inst))
     listener.settimeout(10.0)
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--instance", str(inst), "--boot-s", "0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sitl.cli", "--instance", str(inst), "--boot-s", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         line = proc.stdout.readline().strip()
-        assert line == f"SITL READY offboard=127.0.0.1:{14580 + inst} gcs=127.0.0.1:{18570 + inst} sysid={inst + 1}"
+        assert (
+            line
+            == f"SITL READY offboard=127.0.0.1:{14580 + inst} gcs=127.0.0.1:{18570 + inst} sysid={inst + 1}"
+        )
         mav = mavlink.MAVLink(None)
         deadline = time.monotonic() + 10.0
         hb = None
@@ -57,19 +64,38 @@ def test_serves_instance_with_px4_ports_and_heartbeats_to_default_remote():
 
 def test_help_explains_ports_and_units():
     """--help names the default ports and the units."""
-    out = subprocess.run([sys.executable, "-m", "sitl.cli", "--help"], capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-m", "sitl.cli", "--help"], capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 0
     assert "14580" in out.stdout and "14540" in out.stdout and "SI (m, s, N, N m)" in out.stdout
 
 
 def test_bad_lockstep_period_is_one_line_error():
     """A lockstep period that is not a whole number of inner steps: one-line error, exit 2."""
-    out = subprocess.run([sys.executable, "-m", "sitl.cli", "--offboard-port", "0", "--gcs-port", "0",
-                          "--profile", "paper", "--lockstep-period-s", "0.011"], capture_output=True, text=True,
-                         timeout=60)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sitl.cli",
+            "--offboard-port",
+            "0",
+            "--gcs-port",
+            "0",
+            "--profile",
+            "paper",
+            "--lockstep-period-s",
+            "0.011",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2
-    assert out.stderr.strip() == ("sitl: error: --lockstep-period-s: 0.011 s is not a whole number of inner-loop "
-                                  "steps at 300 Hz (e.g. 0.01 s at 300 Hz (3 steps))")
+    assert out.stderr.strip() == (
+        "sitl: error: --lockstep-period-s: 0.011 s is not a whole number of inner-loop "
+        "steps at 300 Hz (e.g. 0.01 s at 300 Hz (3 steps))"
+    )
 
 
 def test_port_in_use_is_one_line_error():
@@ -78,8 +104,12 @@ def test_port_in_use_is_one_line_error():
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     try:
-        out = subprocess.run([sys.executable, "-m", "sitl.cli", "--offboard-port", str(port), "--gcs-port", "0"],
-                             capture_output=True, text=True, timeout=60)
+        out = subprocess.run(
+            [sys.executable, "-m", "sitl.cli", "--offboard-port", str(port), "--gcs-port", "0"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     finally:
         s.close()
     assert out.returncode == 2

@@ -13,7 +13,14 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.autopilot import SimConfig
-from tests.sitl.helpers import MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, Client, hand_stepped_sitl, run_for, step
+from tests.sitl.helpers import (
+    MAV_TYPE_GCS,
+    MAV_TYPE_ONBOARD_CONTROLLER,
+    Client,
+    hand_stepped_sitl,
+    run_for,
+    step,
+)
 
 # A copy of the team's shared/px4-wire-facts.json (the recorded PX4 behaviour), kept in the
 # repository so this suite never depends on a folder outside it; test_facts_copy_is_current
@@ -72,7 +79,8 @@ def scenario():
 
         # --- boot and section 1: idle 10 s ------------------------------------------------
         beat()
-        off.read(); gcs.read()
+        off.read()
+        gcs.read()
         for k in range(400):  # 4 s
             if k % 100 == 0:
                 beat()
@@ -91,9 +99,18 @@ def scenario():
         # --- section 2: parameters --------------------------------------------------------
         def read_param(client, name):
             return lambda c: c.send(mavlink.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
+
         rec["params"] = {}
-        for name in ("MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MPC_TILTMAX_AIR", "COM_DISARM_LAND",
-                     "MPC_LAND_SPEED", "SYS_AUTOSTART", "XXX_NOPARAM"):
+        for name in (
+            "MPC_THR_HOVER",
+            "COM_OF_LOSS_T",
+            "COM_OBL_RC_ACT",
+            "MPC_TILTMAX_AIR",
+            "COM_DISARM_LAND",
+            "MPC_LAND_SPEED",
+            "SYS_AUTOSTART",
+            "XXX_NOPARAM",
+        ):
             ans_off = send_and_answer(sitl, off, read_param(off, name))
             rec["params"][name] = [m for m in ans_off if m.get_type() == "PARAM_VALUE"]
         rec["param_gcs"] = send_and_answer(sitl, gcs, read_param(gcs, "MPC_THR_HOVER"))
@@ -105,7 +122,8 @@ def scenario():
         rec["req_242"] = send_and_answer(sitl, off, lambda c: c.command(512, 242), periods=0)
         rec["set_interval"] = send_and_answer(sitl, off, lambda c: c.command(511, 32, 10000), periods=0)
         send_and_answer(sitl, off, lambda c: c.command(511, 31, 10000), periods=0)
-        off.read(); gcs.read()
+        off.read()
+        gcs.read()
         t0 = sim_t(sitl)
         run_for(sitl, 2.0, both)
         rec["interval_window_s"] = sim_t(sitl) - t0
@@ -148,7 +166,8 @@ def scenario():
                 step(sitl, both)
 
         # --- section 6: arm, climb, hover ------------------------------------------------------
-        off.read(); gcs.read()
+        off.read()
+        gcs.read()
         off.setpoint(Q_LEVEL, 0.1)
         rec["arm_t"] = sim_t(sitl)
         rec["arm"] = send_and_answer(sitl, off, lambda c: c.command(400, 1), periods=0)
@@ -160,7 +179,8 @@ def scenario():
         stream(1.0, 0.75)
         stream(1.0, 0.25)
         stream(2.0, 0.5)
-        off.read(); gcs.read()
+        off.read()
+        gcs.read()
 
         # --- section 7: stream stopped ---------------------------------------------------------
         rec["last_sp_t"] = sitl.sim.last_setpoint.t_s
@@ -171,7 +191,9 @@ def scenario():
             step(sitl, both)
             got = gcs.read()
             rec.setdefault("loss_gcs", []).extend(got)
-            if t_fs is None and any(m.get_type() == "STATUSTEXT" and m.text == "Failsafe activated" for m in got):
+            if t_fs is None and any(
+                m.get_type() == "STATUSTEXT" and m.text == "Failsafe activated" for m in got
+            ):
                 t_fs = sim_t(sitl)
         rec["failsafe_t"] = t_fs
         rec["loss_off"] = off.read()
@@ -215,7 +237,8 @@ def scenario():
         off.heartbeat(MAV_TYPE_GCS)
         sitl.poll(0.2)
         run_for(sitl, 1.5, both)  # let the last setpoint go stale
-        off.read(); gcs.read()
+        off.read()
+        gcs.read()
         rec["arm_nostream"] = send_and_answer(sitl, off, lambda c: c.command(400, 1))
         rec["arm_nostream_gcs"] = gcs.read()
     return rec
@@ -241,8 +264,14 @@ def test_idle_heartbeat_fields(scenario):
     exp = facts()["s1_idle"]["heartbeats"]["gcs 1/1"]
     for key in ("idle_off", "idle_gcs"):
         hb = heartbeats(scenario[key])[-1]
-        assert (hb.type, hb.autopilot, hb.base_mode, hb.custom_mode, STATUS[hb.system_status], hb.mavlink_version) == \
-               (2, 12, exp["base_mode"], exp["custom_mode"], exp["system_status"], exp["mavlink_version"])
+        assert (
+            hb.type,
+            hb.autopilot,
+            hb.base_mode,
+            hb.custom_mode,
+            STATUS[hb.system_status],
+            hb.mavlink_version,
+        ) == (2, 12, exp["base_mode"], exp["custom_mode"], exp["system_status"], exp["mavlink_version"])
 
 
 @pytest.mark.parametrize("link", ["offboard", "gcs"])
@@ -251,8 +280,18 @@ def test_idle_stream_rates_per_sim_second(scenario, link):
     exp = facts()["s1_idle"]["rates_per_sim_s"][link]
     msgs = scenario["idle_off" if link == "offboard" else "idle_gcs"]
     window = scenario["idle_window_s"]
-    names = ["HEARTBEAT", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
-             "SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE_TARGET", "VFR_HUD", "GPS_RAW_INT"]
+    names = [
+        "HEARTBEAT",
+        "ATTITUDE",
+        "ATTITUDE_QUATERNION",
+        "LOCAL_POSITION_NED",
+        "GLOBAL_POSITION_INT",
+        "SYS_STATUS",
+        "EXTENDED_SYS_STATE",
+        "ATTITUDE_TARGET",
+        "VFR_HUD",
+        "GPS_RAW_INT",
+    ]
     if link == "offboard":
         names.append("ODOMETRY")
     for name in names:
@@ -276,8 +315,18 @@ def test_time_boot_ms_is_sim_time(scenario):
 
 
 # ------------------------------------------------------------------------ section 2
-@pytest.mark.parametrize("name", ["MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MPC_TILTMAX_AIR",
-                                  "COM_DISARM_LAND", "MPC_LAND_SPEED", "SYS_AUTOSTART"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "MPC_THR_HOVER",
+        "COM_OF_LOSS_T",
+        "COM_OBL_RC_ACT",
+        "MPC_TILTMAX_AIR",
+        "COM_DISARM_LAND",
+        "MPC_LAND_SPEED",
+        "SYS_AUTOSTART",
+    ],
+)
 def test_param_value_and_type(scenario, name):
     """Section 2: one PARAM_VALUE per request, the recorded value and type (INT32 bytewise)."""
     f = facts()["s2_params"]
@@ -318,10 +367,22 @@ def test_request_message_comes_before_ack(scenario, key, name):
 def test_autopilot_version_fields(scenario):
     """Section 3: capabilities 0xE8FF, flight and middleware version 1.17.0 dev, board 1."""
     exp = facts()["s3_request_message"]["AUTOPILOT_VERSION"]["message"]
-    av = [m for m in scenario["req_148"] if m.get_type() == "AUTOPILOT_VERSION"][0]
-    assert (av.capabilities, av.flight_sw_version, av.middleware_sw_version, av.board_version, av.vendor_id,
-            av.product_id) == (exp["capabilities"], exp["flight_sw_version"], exp["middleware_sw_version"],
-                               exp["board_version"], exp["vendor_id"], exp["product_id"])
+    av = next(m for m in scenario["req_148"] if m.get_type() == "AUTOPILOT_VERSION")
+    assert (
+        av.capabilities,
+        av.flight_sw_version,
+        av.middleware_sw_version,
+        av.board_version,
+        av.vendor_id,
+        av.product_id,
+    ) == (
+        exp["capabilities"],
+        exp["flight_sw_version"],
+        exp["middleware_sw_version"],
+        exp["board_version"],
+        exp["vendor_id"],
+        exp["product_id"],
+    )
     assert av.uid != 0
     assert not any(m.get_type() == "AUTOPILOT_VERSION" for m in scenario["req_148_gcs"])
 
@@ -346,12 +407,22 @@ def test_get_message_interval(scenario):
 # ------------------------------------------------------------------------ section 4
 def test_unknown_command_unsupported_without_statustext(scenario):
     """Section 4: COMMAND_LONG 31999 -> UNSUPPORTED, no STATUSTEXT."""
-    assert RESULTS[ack_of(scenario["cmd_31999"], 31999).result] == facts()["s4_commands"]["unknown_cmd_31999"]["result"]
+    assert (
+        RESULTS[ack_of(scenario["cmd_31999"], 31999).result]
+        == facts()["s4_commands"]["unknown_cmd_31999"]["result"]
+    )
     assert texts(scenario["cmd_31999_gcs"]) == []
 
 
-@pytest.mark.parametrize("key,fact", [("t99", "target_sys_99"), ("t00", "target_sys_0_broadcast"),
-                                      ("t10", "target_comp_0"), ("t199", "target_comp_99")])
+@pytest.mark.parametrize(
+    "key,fact",
+    [
+        ("t99", "target_sys_99"),
+        ("t00", "target_sys_0_broadcast"),
+        ("t10", "target_comp_0"),
+        ("t199", "target_comp_99"),
+    ],
+)
 def test_command_targets(scenario, key, fact):
     """Section 4: foreign targets ignored, 0/0 forwarded to the GCS link only, 1/0 handled."""
     exp = facts()["s4_commands"][fact]
@@ -418,8 +489,11 @@ def test_failsafe_heartbeat_posctl_critical(scenario):
     """Section 7: the heartbeat shows POSCTL 196608, base_mode 209, CRITICAL."""
     exp = facts()["s7_offboard_loss"]["heartbeat_timeline"][0]
     hb = heartbeats(scenario["loss_gcs"])[-1]
-    assert (hb.custom_mode, hb.base_mode, STATUS[hb.system_status]) == \
-           (exp["custom_mode"], exp["base_mode"], exp["system_status"])
+    assert (hb.custom_mode, hb.base_mode, STATUS[hb.system_status]) == (
+        exp["custom_mode"],
+        exp["base_mode"],
+        exp["system_status"],
+    )
 
 
 def test_failsafe_descends(scenario):
@@ -463,8 +537,11 @@ def test_mode_reverts_to_offboard_after_auto_disarm(scenario):
     """Section 8: after the auto-disarm the mode is OFFBOARD, base_mode 17, UNINIT."""
     exp = facts()["s8_land"]["heartbeat_timeline"][-1]
     hb = scenario["after_land_hb"][-1]
-    assert (hb.custom_mode, hb.base_mode, STATUS[hb.system_status]) == \
-           (exp["custom_mode"], exp["base_mode"], exp["system_status"])
+    assert (hb.custom_mode, hb.base_mode, STATUS[hb.system_status]) == (
+        exp["custom_mode"],
+        exp["base_mode"],
+        exp["system_status"],
+    )
 
 
 # ------------------------------------------------------------------------ section 9 / 10

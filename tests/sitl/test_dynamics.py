@@ -17,9 +17,11 @@ HOVER_N = MODEL.mass_kg * GRAVITY_M_S2
 
 def _pulses(t: float, amp: float = 0.01):
     """Torque pulses (N m, FLU): roll doublet at 1 s, pitch doublet at 2 s, yaw pulse at 3 s."""
-    return (amp if 1.0 <= t < 1.2 else (-amp if 1.2 <= t < 1.4 else 0.0),
-            amp if 2.0 <= t < 2.2 else (-amp if 2.2 <= t < 2.4 else 0.0),
-            amp if 3.0 <= t < 3.3 else 0.0)
+    return (
+        amp if 1.0 <= t < 1.2 else (-amp if 1.2 <= t < 1.4 else 0.0),
+        amp if 2.0 <= t < 2.2 else (-amp if 2.2 <= t < 2.4 else 0.0),
+        amp if 3.0 <= t < 3.3 else 0.0,
+    )
 
 
 def _fly(name: str):
@@ -110,5 +112,7 @@ def test_unknown_backend_is_a_config_error():
     """Bad input: an unknown backend name is a ConfigError naming the flag and the choices."""
     from offboard.errors import ConfigError
 
-    with pytest.raises(ConfigError, match=r"--dynamics: unknown backend 'ode' \(choose one of jsbsim, rigid\)"):
+    with pytest.raises(
+        ConfigError, match=r"--dynamics: unknown backend 'ode' \(choose one of jsbsim, rigid\)"
+    ):
         make_dynamics("ode", MODEL, DT)

@@ -19,31 +19,61 @@ SMALL_INT = st.integers(0, 255)
 
 
 def _sitl() -> Sitl:
-    s = Sitl(SitlConfig(sim=quick_sim(dynamics="rigid"), offboard_port=0, gcs_port=0, offboard_remote_port=9,
-                        gcs_remote_port=9))
+    s = Sitl(
+        SitlConfig(
+            sim=quick_sim(dynamics="rigid"),
+            offboard_port=0,
+            gcs_port=0,
+            offboard_remote_port=9,
+            gcs_remote_port=9,
+        )
+    )
     return s.start()
 
 
 def _messages():
     enc = mavlink.MAVLink(None, srcSystem=254, srcComponent=191)
-    sat = st.builds(lambda tm, q, r, th, ts, tc: mavlink.MAVLink_set_attitude_target_message(
-        0, ts, tc, tm, q, r[0], r[1], r[2], th), SMALL_INT, st.lists(ANY_FLOAT, min_size=4, max_size=4),
-        st.lists(ANY_FLOAT, min_size=3, max_size=3), ANY_FLOAT, st.sampled_from([0, 1, 2, 99]),
-        st.sampled_from([0, 1, 7]))
-    cmd = st.builds(lambda c, p, ts, tc: mavlink.MAVLink_command_long_message(ts, tc, c, 0, *p),
-                    st.sampled_from([176, 400, 510, 511, 512, 520, 21, 22, 20, 31999, 0, 65535]),
-                    st.lists(ANY_FLOAT, min_size=7, max_size=7), st.sampled_from([0, 1, 99]), st.sampled_from([0, 1]))
-    pset = st.builds(lambda n, v, t: mavlink.MAVLink_param_set_message(1, 1, n, v, t),
-                     st.sampled_from([b"COM_OF_LOSS_T", b"COM_OBL_RC_ACT", b"MPC_THR_HOVER", b"NOPE", b""]),
-                     ANY_FLOAT, st.sampled_from([6, 9, 1, 0]))
-    pread = st.builds(lambda n, i: mavlink.MAVLink_param_request_read_message(1, 1, n, i),
-                      st.binary(max_size=16), st.integers(-1, 32767))
+    sat = st.builds(
+        lambda tm, q, r, th, ts, tc: mavlink.MAVLink_set_attitude_target_message(
+            0, ts, tc, tm, q, r[0], r[1], r[2], th
+        ),
+        SMALL_INT,
+        st.lists(ANY_FLOAT, min_size=4, max_size=4),
+        st.lists(ANY_FLOAT, min_size=3, max_size=3),
+        ANY_FLOAT,
+        st.sampled_from([0, 1, 2, 99]),
+        st.sampled_from([0, 1, 7]),
+    )
+    cmd = st.builds(
+        lambda c, p, ts, tc: mavlink.MAVLink_command_long_message(ts, tc, c, 0, *p),
+        st.sampled_from([176, 400, 510, 511, 512, 520, 21, 22, 20, 31999, 0, 65535]),
+        st.lists(ANY_FLOAT, min_size=7, max_size=7),
+        st.sampled_from([0, 1, 99]),
+        st.sampled_from([0, 1]),
+    )
+    pset = st.builds(
+        lambda n, v, t: mavlink.MAVLink_param_set_message(1, 1, n, v, t),
+        st.sampled_from([b"COM_OF_LOSS_T", b"COM_OBL_RC_ACT", b"MPC_THR_HOVER", b"NOPE", b""]),
+        ANY_FLOAT,
+        st.sampled_from([6, 9, 1, 0]),
+    )
+    pread = st.builds(
+        lambda n, i: mavlink.MAVLink_param_request_read_message(1, 1, n, i),
+        st.binary(max_size=16),
+        st.integers(-1, 32767),
+    )
     return st.one_of(sat, cmd, pset, pread).map(lambda m: m.pack(enc))
 
 
-DATAGRAMS = st.lists(st.one_of(st.binary(max_size=300), _messages(),
-                               _messages().flatmap(lambda b: st.integers(0, len(b)).map(lambda k: b[:k]))),
-                     min_size=1, max_size=8)
+DATAGRAMS = st.lists(
+    st.one_of(
+        st.binary(max_size=300),
+        _messages(),
+        _messages().flatmap(lambda b: st.integers(0, len(b)).map(lambda k: b[:k])),
+    ),
+    min_size=1,
+    max_size=8,
+)
 
 
 def _check(sitl: Sitl, datagrams) -> None:
@@ -65,8 +95,11 @@ def shared_sitl():
         sitl.stop()
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                    HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=100,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(datagrams=DATAGRAMS)
 def test_random_input_never_breaks_the_sitl(shared_sitl, datagrams):
     """Property (fuzz, 100 cases): arbitrary datagrams are handled without an exception."""
@@ -74,8 +107,11 @@ def test_random_input_never_breaks_the_sitl(shared_sitl, datagrams):
 
 
 @pytest.mark.fuzz_full
-@settings(max_examples=5000, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                     HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=5000,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(datagrams=DATAGRAMS)
 def test_random_input_never_breaks_the_sitl_full(shared_sitl, datagrams):
     """The same property over 5000 cases (`pytest -m fuzz_full`)."""

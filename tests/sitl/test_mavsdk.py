@@ -50,8 +50,15 @@ def test_mavsdk_arms_flies_offboard_and_holds():
     within 0.3 m/s (of its value when hover thrust starts: the plant has no drag, so hover thrust
     is exactly neutral) for 3 s; offboard.stop() leaves it in Hold (AUTO.LOITER) holding altitude."""
     client_port = free_udp_port()
-    sitl = Sitl(SitlConfig(sim=SimConfig(boot_s=0.5), offboard_port=0, gcs_port=0,
-                           offboard_remote_port=client_port, gcs_remote_port=free_udp_port()))
+    sitl = Sitl(
+        SitlConfig(
+            sim=SimConfig(boot_s=0.5),
+            offboard_port=0,
+            gcs_port=0,
+            offboard_remote_port=client_port,
+            gcs_remote_port=free_udp_port(),
+        )
+    )
     m = None
     try:
         sitl.start_thread()
@@ -61,9 +68,13 @@ def test_mavsdk_arms_flies_offboard_and_holds():
         assert system is not None, "MAVSDK saw no autopilot"
         tel, action, offboard = Telemetry(system), Action(system), Offboard(system)
 
-        pv = wait_until(lambda: (lambda p: p if p.position.down_m == p.position.down_m else None)(
-            tel.position_velocity_ned()), 10.0)
-        assert abs(pv.position.down_m) < 0.05          # landed at home
+        pv = wait_until(
+            lambda: (lambda p: p if p.position.down_m == p.position.down_m else None)(
+                tel.position_velocity_ned()
+            ),
+            10.0,
+        )
+        assert abs(pv.position.down_m) < 0.05  # landed at home
         q = wait_until(lambda: (lambda a: a if a.w == a.w else None)(tel.attitude_quaternion()), 10.0)
         assert abs(q.w) == pytest.approx(1.0, abs=0.01)  # level, facing north (PX4 SITL start)
 
@@ -76,7 +87,7 @@ def test_mavsdk_arms_flies_offboard_and_holds():
         assert wait_until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 5.0)
         time.sleep(1.5)
         climb = tel.position_velocity_ned()
-        assert climb.position.down_m < -0.5              # climbed
+        assert climb.position.down_m < -0.5  # climbed
         assert climb.velocity.down_m_s < -0.5
 
         offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.5))
@@ -93,7 +104,7 @@ def test_mavsdk_arms_flies_offboard_and_holds():
 
         offboard.stop()
         assert wait_until(lambda: tel.flight_mode() == FlightMode.HOLD, 5.0)
-        assert sitl.sim.mode == (4, 3)                   # AUTO.LOITER on the wire and inside
+        assert sitl.sim.mode == (4, 3)  # AUTO.LOITER on the wire and inside
         # it brakes, then holds: vertical speed near zero and altitude steady
         assert wait_until(lambda: abs(tel.position_velocity_ned().velocity.down_m_s) < 0.2, 10.0)
         z1 = tel.position_velocity_ned().position.down_m

@@ -35,15 +35,22 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(150)]
 
 #: ENU waypoints (m), altitude above home
 WAYPOINTS = ((0.0, 0.0, 2.0), (14.0, 0.0, 2.0), (14.0, 10.0, 2.0))
-SQUARE = ((5.8, -1.2), (8.2, -1.2), (8.2, 1.2), (5.8, 1.2))   # over the first leg
-CIRCLE_CENTER, CIRCLE_RADIUS_M = (14.0, 5.0), 1.5             # over the second leg
+SQUARE = ((5.8, -1.2), (8.2, -1.2), (8.2, 1.2), (5.8, 1.2))  # over the first leg
+CIRCLE_CENTER, CIRCLE_RADIUS_M = (14.0, 5.0), 1.5  # over the second leg
 ZONES = (PolygonZone(SQUARE, -1e4, 1e4), CylinderZone(CIRCLE_CENTER, CIRCLE_RADIUS_M, -1e4, 1e4))
 
 
 def test_mavsdk_uploads_mission_and_fences_then_offboard_run_flies_them(capsys):
     gcs_port, daemon_port = free_udp_port(), free_udp_port()
-    sitl = Sitl(SitlConfig(offboard_port=0, offboard_remote_port=daemon_port, gcs_port=0,
-                           gcs_remote_port=gcs_port, clock="lockstep"))
+    sitl = Sitl(
+        SitlConfig(
+            offboard_port=0,
+            offboard_remote_port=daemon_port,
+            gcs_port=0,
+            gcs_remote_port=gcs_port,
+            clock="lockstep",
+        )
+    )
     m = None
     try:
         sitl.start_thread()
@@ -57,16 +64,31 @@ def test_mavsdk_uploads_mission_and_fences_then_offboard_run_flies_them(capsys):
             lat, lon = home.geodetic(x, y)
             return int(round(lat * 1e7)), int(round(lon * 1e7))
 
-        items = [RawItem(seq=i, frame=6, command=16, current=int(i == 0), autocontinue=1,
-                         param1=0.0, param2=0.0, param3=0.0, param4=float("nan"),
-                         x=e7(*p[:2])[0], y=e7(*p[:2])[1], z=p[2], mission_type=0)
-                 for i, p in enumerate(WAYPOINTS)]
+        items = [
+            RawItem(
+                seq=i,
+                frame=6,
+                command=16,
+                current=int(i == 0),
+                autocontinue=1,
+                param1=0.0,
+                param2=0.0,
+                param3=0.0,
+                param4=float("nan"),
+                x=e7(*p[:2])[0],
+                y=e7(*p[:2])[1],
+                z=p[2],
+                mission_type=0,
+            )
+            for i, p in enumerate(WAYPOINTS)
+        ]
         MissionRaw(system).upload_mission(items)  # raises MissionRawError unless ACCEPTED
         fence = GeofenceData(
-            polygons=[Polygon([Point(*(v / 1e7 for v in e7(x, y))) for x, y in SQUARE],
-                              FenceType.EXCLUSION)],
-            circles=[Circle(Point(*(v / 1e7 for v in e7(*CIRCLE_CENTER))), CIRCLE_RADIUS_M,
-                            FenceType.EXCLUSION)])
+            polygons=[Polygon([Point(*(v / 1e7 for v in e7(x, y))) for x, y in SQUARE], FenceType.EXCLUSION)],
+            circles=[
+                Circle(Point(*(v / 1e7 for v in e7(*CIRCLE_CENTER))), CIRCLE_RADIUS_M, FenceType.EXCLUSION)
+            ],
+        )
         Geofence(system).upload_geofence(fence)  # raises GeofenceError unless ACCEPTED
         assert len(sitl.missions.plans[0]) == 3 and len(sitl.missions.plans[1]) == 5
 
@@ -77,14 +99,15 @@ def test_mavsdk_uploads_mission_and_fences_then_offboard_run_flies_them(capsys):
             p = pv.position
             if p.north_m == p.north_m:
                 with lock:
-                    samples.append((p.east_m, p.north_m, -p.down_m))   # NED -> ENU
+                    samples.append((p.east_m, p.north_m, -p.down_m))  # NED -> ENU
 
         tel = Telemetry(system)
         tel.subscribe_position_velocity_ned(on_pv)
         assert wait_until(lambda: samples, 10.0)
 
-        code = main(["run", "--connect", f"udpin://127.0.0.1:{daemon_port}", "--mission",
-                     "autopilot", "--arm"])
+        code = main(
+            ["run", "--connect", f"udpin://127.0.0.1:{daemon_port}", "--mission", "autopilot", "--arm"]
+        )
         out = capsys.readouterr()
         assert code == 0, out.err
         assert "fence[seq=0]" in out.out and "fence[seq=4]" in out.out  # polygon + circle

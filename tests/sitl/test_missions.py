@@ -38,6 +38,7 @@ def replies(server: MissionServer, msg, now_s: float = 0.0, mav=GCS):
     for r in server.handle(parsed(msg, mav), "gcs", now_s):
         parser = m.MAVLink(None)
         from sitl.wire import Framer
+
         (x,) = parser.parse_buffer(Framer(1, 1).frame(r.fmt, r.payload))
         out.append(x)
     return out
@@ -65,6 +66,7 @@ def test_upload_then_download_and_plan_id():
     assert ack.get_type() == "MISSION_ACK" and ack.type == 0
     r = s.mission_current()
     from sitl.wire import Framer
+
     (cur,) = m.MAVLink(None).parse_buffer(Framer(1, 1).frame(r.fmt, r.payload))
     fence_id = current_plan_ids(cur)[1]
     assert fence_id != 0 and s.plans[1] == tuple(items)
@@ -147,8 +149,15 @@ def test_upload_then_check_autopilot_round_trips_every_bundled_mission():
     within 1 cm (centre / vertices / radius), and for waypoint missions every waypoint within
     1 cm and the same on_complete."""
     port = _free_port()
-    sitl = Sitl(SitlConfig(sim=SimConfig(boot_s=0.2), offboard_port=0, gcs_port=0,
-                           offboard_remote_port=port, gcs_remote_port=_free_port()))
+    sitl = Sitl(
+        SitlConfig(
+            sim=SimConfig(boot_s=0.2),
+            offboard_port=0,
+            gcs_port=0,
+            offboard_remote_port=port,
+            gcs_remote_port=_free_port(),
+        )
+    )
     link = None
     try:
         sitl.start_thread()

@@ -104,7 +104,7 @@ def test_drag_acts_on_airspeed_with_wind():
 
 def test_profile_errors_name_the_flag():
     """Evidence: the brief's error contract (ConfigError naming --profile, exit 2, one line)."""
-    from offboard.sim import SimConfig
+    from offboard.evaluation.sim import SimConfig
 
     with pytest.raises(ConfigError, match="--profile"):
         sim_config("px4")
@@ -113,7 +113,8 @@ def test_profile_errors_name_the_flag():
     assert SimConfig().plant_profile == "px4-sih"
     assert SimConfig(preset="paper").plant_profile == "paper"  # Table 1 stays reproducible
     assert SimConfig(preset="paper", profile="px4-sih").plant_profile == "px4-sih"
-    out = subprocess.run([sys.executable, "-m", "sitl.cli", "--profile", "bogus"], capture_output=True,
-                         text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-m", "sitl.cli", "--profile", "bogus"], capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 2 and out.stderr.startswith("sitl: error: --profile: unknown plant profile")
     assert "Traceback" not in out.stderr

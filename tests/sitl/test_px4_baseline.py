@@ -8,7 +8,11 @@ import math
 import pytest
 
 from offboard.control.baselines.px4 import (
-    Px4PositionParams, Px4PositionState, attitude_from_thrust_dir, px4_position_step, thrust_and_attitude,
+    Px4PositionParams,
+    Px4PositionState,
+    attitude_from_thrust_dir,
+    px4_position_step,
+    thrust_and_attitude,
 )
 from offboard.control.types import Reference, VehicleState
 from offboard.frames import GRAVITY_M_S2, euler_zyx_to_quat, quat_rotate
@@ -39,7 +43,9 @@ def test_vertical_priority_under_saturation():
     assert math.sqrt(t[0] ** 2 + t[1] ** 2 + t[2] ** 2) == pytest.approx(1.0)
 
 
-@pytest.mark.parametrize("u,yaw", [((1.0, 2.0, 0.5), 0.3), ((-3.0, 1.0, -2.0), -2.0), ((0.5, -0.5, 4.0), 2.8)])
+@pytest.mark.parametrize(
+    "u,yaw", [((1.0, 2.0, 0.5), 0.3), ((-3.0, 1.0, -2.0), -2.0), ((0.5, -0.5, 4.0), 2.8)]
+)
 def test_attitude_matches_paper_eq_22(u, yaw):
     """Independent closed form: the paper's eq. 22, phi = asin((ux s_psi - uy c_psi) / |T|),
     theta = atan((ux c_psi + uy s_psi) / (uz + g)), with T = u + g e3, gives the same attitude."""

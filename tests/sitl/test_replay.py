@@ -57,9 +57,12 @@ def test_px4_sih_meets_the_attitude_target(px4):
     assert px4.att_rms_deg <= 1.5
 
 
-@pytest.mark.xfail(reason="not met: the record's velocity carries an unexplained horizontal acceleration of "
-                   "~0.3-0.5 m/s^2 that wanders over seconds (EKF2's tilt/velocity error; 0.284 m/s measured, "
-                   "0.105 if it were known per segment, 0.217 with --bias-window-s 1)", strict=False)
+@pytest.mark.xfail(
+    reason="not met: the record's velocity carries an unexplained horizontal acceleration of "
+    "~0.3-0.5 m/s^2 that wanders over seconds (EKF2's tilt/velocity error; 0.284 m/s measured, "
+    "0.105 if it were known per segment, 0.217 with --bias-window-s 1)",
+    strict=False,
+)
 def test_px4_sih_meets_the_velocity_target(px4):
     """Evidence: the record; the brief's velocity target: overall <= 0.15 m/s."""
     assert px4.vel_rms_m_s <= 0.15
@@ -103,18 +106,32 @@ def test_cli_last_line_and_exit_code(capsys):
     assert main([str(RECORD), "--profile", "px4-sih"]) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]
     words = last.split()
-    assert words[:3] == ["attitude", "RMS", "error"] and words[4:9] == ["deg,", "velocity", "RMS", "error",
-                                                                        words[8]]
-    assert last == f"attitude RMS error {float(words[3]):.3f} deg, velocity RMS error {float(words[8]):.3f} m/s"
+    assert words[:3] == ["attitude", "RMS", "error"] and words[4:9] == [
+        "deg,",
+        "velocity",
+        "RMS",
+        "error",
+        words[8],
+    ]
+    assert (
+        last == f"attitude RMS error {float(words[3]):.3f} deg, velocity RMS error {float(words[8]):.3f} m/s"
+    )
 
 
-@pytest.mark.parametrize("content,msg", [
-    (None, "not found"),
-    ("{not json", "is not JSON"),
-    (json.dumps({"sent": []}), "'sent' is missing or empty"),
-    (json.dumps({"sent": [[0.0, "roll+10", 1, 0, 0, 0, 0.5]], "att_q": [[0.0, 1, 0, 0]], "lpn": [[0] * 7]}),
-     "att_q[0] must be a list of at least 8 values"),
-])
+@pytest.mark.parametrize(
+    "content,msg",
+    [
+        (None, "not found"),
+        ("{not json", "is not JSON"),
+        (json.dumps({"sent": []}), "'sent' is missing or empty"),
+        (
+            json.dumps(
+                {"sent": [[0.0, "roll+10", 1, 0, 0, 0, 0.5]], "att_q": [[0.0, 1, 0, 0]], "lpn": [[0] * 7]}
+            ),
+            "att_q[0] must be a list of at least 8 values",
+        ),
+    ],
+)
 def test_bad_record_is_a_config_error(tmp_path, capsys, content, msg):
     """Evidence: the brief's error contract: ConfigError naming RECORD, exit 2, no traceback."""
     f = tmp_path / "r.json"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import struct
 import time
@@ -23,15 +24,32 @@ def test_crc_matches_pymavlink():
     assert crc_mcrf4xx(data) == x25crc(data).crc
 
 
-@pytest.mark.parametrize("build", [
-    lambda: ("ATTITUDE", (1234, 0.1, -0.2, 3.0, 0.01, 0.02, -0.03),
-             mavlink.MAVLink_attitude_message(1234, 0.1, -0.2, 3.0, 0.01, 0.02, -0.03)),
-    lambda: ("HEARTBEAT", (393216, 2, 12, 145, 4, 3), mavlink.MAVLink_heartbeat_message(2, 12, 145, 393216, 4, 3)),
-    lambda: ("STATUSTEXT", (6, b"Armed by external command", 0, 0),
-             mavlink.MAVLink_statustext_message(6, b"Armed by external command", 0, 0)),
-    lambda: ("COMMAND_ACK", (400, 1, 0, 0, 254, 191), mavlink.MAVLink_command_ack_message(400, 1, 0, 0, 254, 191)),
-    lambda: ("EXTENDED_SYS_STATE", (0, 0), mavlink.MAVLink_extended_sys_state_message(0, 0)),
-])
+@pytest.mark.parametrize(
+    "build",
+    [
+        lambda: (
+            "ATTITUDE",
+            (1234, 0.1, -0.2, 3.0, 0.01, 0.02, -0.03),
+            mavlink.MAVLink_attitude_message(1234, 0.1, -0.2, 3.0, 0.01, 0.02, -0.03),
+        ),
+        lambda: (
+            "HEARTBEAT",
+            (393216, 2, 12, 145, 4, 3),
+            mavlink.MAVLink_heartbeat_message(2, 12, 145, 393216, 4, 3),
+        ),
+        lambda: (
+            "STATUSTEXT",
+            (6, b"Armed by external command", 0, 0),
+            mavlink.MAVLink_statustext_message(6, b"Armed by external command", 0, 0),
+        ),
+        lambda: (
+            "COMMAND_ACK",
+            (400, 1, 0, 0, 254, 191),
+            mavlink.MAVLink_command_ack_message(400, 1, 0, 0, 254, 191),
+        ),
+        lambda: ("EXTENDED_SYS_STATE", (0, 0), mavlink.MAVLink_extended_sys_state_message(0, 0)),
+    ],
+)
 def test_framer_is_byte_identical_to_pymavlink(build):
     """Independent evidence: pymavlink's generated encoder (MAVLink 2, zero-trimmed payload)."""
     name, values, msg = build()
@@ -47,8 +65,17 @@ def _lockstep_run(seed: int, n: int = 300):
     """A client that computes one setpoint per LOCAL_POSITION_NED sample (like the daemon) and
     arms after 100 of them; returns every telemetry packet the offboard link sent."""
     off = Client(254, 191)
-    sitl = Sitl(SitlConfig(sim=quick_sim(seed=seed), clock="lockstep", lockstep_timeout_s=5.0, offboard_port=0,
-                           gcs_port=0, offboard_remote_port=off.port, gcs_remote_port=off.port + 0))
+    sitl = Sitl(
+        SitlConfig(
+            sim=quick_sim(seed=seed),
+            clock="lockstep",
+            lockstep_timeout_s=5.0,
+            offboard_port=0,
+            gcs_port=0,
+            offboard_remote_port=off.port,
+            gcs_remote_port=off.port + 0,
+        )
+    )
     raw: list[bytes] = []
     try:
         sitl.start()
@@ -63,13 +90,16 @@ def _lockstep_run(seed: int, n: int = 300):
         for k in range(n):
             thrust = 0.1 if k < 100 else 0.6
             off.setpoint((1.0, 0.0, 0.0, 0.0), thrust)
-            m = off.wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > last_ms, 5.0)
+            m = off.wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > last_ms, 5.0)  # noqa: B023 -- waited on at once
             assert m is not None
             last_ms = m.time_boot_ms
             lpn_ms.append(last_ms)
             if k == 100:
                 off.command(400, 1)
-                assert off.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == 400, 5.0).result == 0
+                assert (
+                    off.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == 400, 5.0).result
+                    == 0
+                )
         time.sleep(0.05)
         off.read()
         raw = [m.get_msgbuf() for m in off.log if m.get_srcSystem() == 1]
@@ -83,7 +113,7 @@ def test_lockstep_one_period_per_setpoint():
     """Lockstep: each SET_ATTITUDE_TARGET advances exactly one 10 ms period, and at the asked
     100 Hz a LOCAL_POSITION_NED comes out every period (consecutive samples 10 ms apart)."""
     _, lpn_ms, t_end = _lockstep_run(seed=1, n=200)
-    assert all(b - a == 10 for a, b in zip(lpn_ms, lpn_ms[1:]))
+    assert all(b - a == 10 for a, b in itertools.pairwise(lpn_ms))
     assert t_end == pytest.approx(0.01 * 200, abs=1e-9)
 
 
@@ -100,8 +130,17 @@ def test_lockstep_same_seed_same_inputs_identical_telemetry():
 def test_lockstep_silent_client_advances_at_real_time():
     """Lockstep without any setpoint: after lockstep_timeout_s it runs at real time (so that the
     offboard-loss failsafe and a silent client cannot hang it)."""
-    sitl = Sitl(SitlConfig(sim=quick_sim(), clock="lockstep", lockstep_timeout_s=0.1, offboard_port=0, gcs_port=0,
-                           offboard_remote_port=9, gcs_remote_port=9))
+    sitl = Sitl(
+        SitlConfig(
+            sim=quick_sim(),
+            clock="lockstep",
+            lockstep_timeout_s=0.1,
+            offboard_port=0,
+            gcs_port=0,
+            offboard_remote_port=9,
+            gcs_remote_port=9,
+        )
+    )
     try:
         sitl.start_thread()
         time.sleep(1.0)
@@ -114,8 +153,17 @@ def test_lockstep_silent_client_advances_at_real_time():
 def test_realtime_speed_factor():
     """Realtime clock with --speed 4: about 4 simulated seconds per wall second (loose bounds:
     the test machine is shared)."""
-    sitl = Sitl(SitlConfig(sim=quick_sim(), clock="realtime", speed=4.0, offboard_port=0, gcs_port=0,
-                           offboard_remote_port=9, gcs_remote_port=9))
+    sitl = Sitl(
+        SitlConfig(
+            sim=quick_sim(),
+            clock="realtime",
+            speed=4.0,
+            offboard_port=0,
+            gcs_port=0,
+            offboard_remote_port=9,
+            gcs_remote_port=9,
+        )
+    )
     try:
         sitl.start_thread()
         t0w, t0s = time.monotonic(), sitl.sim.t_s
@@ -130,10 +178,12 @@ def test_realtime_speed_factor():
 def test_malformed_datagrams_are_counted_not_fatal():
     """Bad input: random bytes, a truncated frame, a frame with a broken CRC and an unknown
     message id are counted; the SITL keeps answering commands."""
-    with hand_stepped_sitl() as (sitl, off, gcs):
+    with hand_stepped_sitl() as (sitl, off, _gcs):
         good = mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3).pack(off.mav)
         bad_crc = good[:-1] + bytes([good[-1] ^ 0xFF])
-        unknown = Framer(254, 191).frame(type("F", (), {"msgid": 60000, "crc_extra": 0, "crc_extra_byte": b"\x00"})(), b"\x01\x02")
+        unknown = Framer(254, 191).frame(
+            type("F", (), {"msgid": 60000, "crc_extra": 0, "crc_extra_byte": b"\x00"})(), b"\x01\x02"
+        )
         for data in (b"\x00\xff garbage \xfd", good[:7], bad_crc, unknown, b""):
             off.send_raw(data)
         sitl.poll(0.2)
@@ -145,13 +195,18 @@ def test_malformed_datagrams_are_counted_not_fatal():
         assert sum(v for k, v in sitl.counters.items() if k.startswith("offboard:")) >= 3
 
 
-@pytest.mark.parametrize("q,why", [((math.nan, 0.0, 0.0, 0.0), "non-finite quaternion"),
-                                   ((0.0, 0.0, 0.0, 0.0), "zero quaternion"),
-                                   ((1.0, math.inf, 0.0, 0.0), "non-finite quaternion")])
+@pytest.mark.parametrize(
+    "q,why",
+    [
+        ((math.nan, 0.0, 0.0, 0.0), "non-finite quaternion"),
+        ((0.0, 0.0, 0.0, 0.0), "zero quaternion"),
+        ((1.0, math.inf, 0.0, 0.0), "non-finite quaternion"),
+    ],
+)
 def test_bad_quaternion_setpoints_are_ignored(q, why):
     """Bad input: NaN/inf/zero quaternions are ignored as PX4 does (no proof of life: arming in
     OFFBOARD stays refused) and counted with the reason."""
-    with hand_stepped_sitl() as (sitl, off, gcs):
+    with hand_stepped_sitl() as (sitl, off, _gcs):
         off.command(176, 1, 6)
         for _ in range(30):
             off.setpoint(q, 0.5)
@@ -168,7 +223,7 @@ def test_bad_quaternion_setpoints_are_ignored(q, why):
 def test_non_unit_quaternion_is_normalised_and_thrust_clamped():
     """Bad input: a non-unit quaternion is normalised and thrust 1.5 is clamped to 1.0; the
     ATTITUDE_TARGET echo shows what is flown; both are counted."""
-    with hand_stepped_sitl() as (sitl, off, gcs):
+    with hand_stepped_sitl() as (sitl, off, _gcs):
         off.command(176, 1, 6)
         off.command(511, 83, 10000)
         off.setpoint((2.0, 0.0, 0.0, 0.0), 1.5)
@@ -181,7 +236,7 @@ def test_non_unit_quaternion_is_normalised_and_thrust_clamped():
 
 def test_setpoint_for_another_system_is_ignored():
     """Foreign target: a SET_ATTITUDE_TARGET for system 9 is not applied and is counted."""
-    with hand_stepped_sitl() as (sitl, off, gcs):
+    with hand_stepped_sitl() as (sitl, off, _gcs):
         off.setpoint((1.0, 0.0, 0.0, 0.0), 0.3, target=(9, 1))
         sitl.poll(0.2)
         assert sitl.sim.last_setpoint is None
@@ -192,12 +247,16 @@ def test_setpoint_for_another_system_is_ignored():
 def test_param_set_int32_bytewise_changes_failsafe_action():
     """PARAM_SET of COM_OBL_RC_ACT = 4 (INT32, bytewise) is echoed and makes the offboard-loss
     failsafe land (AUTO.LAND) instead of POSCTL."""
-    with hand_stepped_sitl() as (sitl, off, gcs):
+    with hand_stepped_sitl() as (sitl, off, _gcs):
         wire = struct.unpack("<f", struct.pack("<i", 4))[0]
-        off.send(mavlink.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", wire, mavlink.MAV_PARAM_TYPE_INT32))
+        off.send(
+            mavlink.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", wire, mavlink.MAV_PARAM_TYPE_INT32)
+        )
         sitl.poll(0.2)
         pv = off.wait_for(lambda m: m.get_type() == "PARAM_VALUE", 2.0)
-        assert pv.param_id == "COM_OBL_RC_ACT" and struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 4
+        assert (
+            pv.param_id == "COM_OBL_RC_ACT" and struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 4
+        )
         off.command(176, 1, 6)
         for _ in range(50):
             off.setpoint((1.0, 0.0, 0.0, 0.0), 0.6)
@@ -217,7 +276,7 @@ def test_param_request_list_is_complete():
     """PARAM_REQUEST_LIST returns every parameter once, indices 0..N-1, param_count N."""
     from sitl.params import SPECS
 
-    with hand_stepped_sitl() as (sitl, off, gcs):
+    with hand_stepped_sitl() as (sitl, off, _gcs):
         off.send(mavlink.MAVLink_param_request_list_message(1, 1))
         sitl.poll(0.2)
         time.sleep(0.05)
@@ -229,7 +288,7 @@ def test_param_request_list_is_complete():
 def test_battery_drains_with_thrust():
     """Battery model: 10 s armed at hover thrust draws (0.5 A + 1 A/N * 14.7 N) * 10 s = 42.3 mAh
     (by hand), reported in BATTERY_STATUS.current_consumed; voltage below the 16.2 V of full."""
-    with hand_stepped_sitl() as (sitl, off, gcs):
+    with hand_stepped_sitl() as (sitl, off, _gcs):
         off.command(176, 1, 6)
         off.setpoint((1.0, 0.0, 0.0, 0.0), 0.5)
         sitl.poll(0.2)
@@ -250,7 +309,7 @@ def test_battery_drains_with_thrust():
 def test_ping_and_timesync_requests_answered():
     """PING (target 0) is answered with the same time_usec/seq addressed to the asker;
     TIMESYNC with tc1 = 0 is answered with tc1 = simulated time in ns and ts1 echoed."""
-    with hand_stepped_sitl() as (sitl, off, gcs):
+    with hand_stepped_sitl() as (sitl, off, _gcs):
         run_for(sitl, 0.5)
         off.read()
         off.send(mavlink.MAVLink_ping_message(123456, 7, 0, 0))
@@ -261,5 +320,7 @@ def test_ping_and_timesync_requests_answered():
         got = off.read()
         ping = [m for m in got if m.get_type() == "PING"]
         ts = [m for m in got if m.get_type() == "TIMESYNC"]
-        assert [(m.time_usec, m.seq, m.target_system, m.target_component) for m in ping] == [(123456, 7, 254, 191)]
+        assert [(m.time_usec, m.seq, m.target_system, m.target_component) for m in ping] == [
+            (123456, 7, 254, 191)
+        ]
         assert [(m.tc1, m.ts1) for m in ts] == [(int(sitl.sim.t_s * 1e9), 987654321)]

@@ -41,22 +41,29 @@ from offboard.frames import GRAVITY_M_S2
 
 @dataclass(frozen=True, slots=True)
 class LinearMPCParams:
-    step_s: float = 0.05          #: prediction step T
-    horizon_steps: int = 20       #: N (horizon N T = 1 s)
-    q_pos: float = 10.0           #: weight on position error (1/m²)
-    q_vel: float = 1.0            #: weight on velocity error (s²/m²)
-    r_accel: float = 0.2          #: weight on w (s⁴/m²)
+    step_s: float = 0.05  #: prediction step T
+    horizon_steps: int = 20  #: N (horizon N T = 1 s)
+    q_pos: float = 10.0  #: weight on position error (1/m²)
+    q_vel: float = 1.0  #: weight on velocity error (s²/m²)
+    r_accel: float = 0.2  #: weight on w (s⁴/m²)
     terminal_weight: float = 5.0  #: x_N weighted by terminal_weight * Q
     tilt_max_rad: float = math.radians(45.0)
-    accel_up_max_m_s2: float = GRAVITY_M_S2        #: thrust max 2 m g -> +g upward
+    accel_up_max_m_s2: float = GRAVITY_M_S2  #: thrust max 2 m g -> +g upward
     accel_down_max_m_s2: float = 0.8 * GRAVITY_M_S2  #: thrust min 0.2 m g
     zone_margin_m: float = 0.0
     zone_horizon_m: float = 30.0
     max_iter: int = 200
 
     def __post_init__(self) -> None:
-        for name in ("step_s", "q_pos", "r_accel", "tilt_max_rad", "accel_up_max_m_s2",
-                     "accel_down_max_m_s2", "zone_horizon_m"):
+        for name in (
+            "step_s",
+            "q_pos",
+            "r_accel",
+            "tilt_max_rad",
+            "accel_up_max_m_s2",
+            "accel_down_max_m_s2",
+            "zone_horizon_m",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"linear_mpc.{name}", f"must be a positive number, got {v!r}")
@@ -65,7 +72,9 @@ class LinearMPCParams:
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"linear_mpc.{name}", f"must be >= 0, got {v!r}")
         if not (isinstance(self.horizon_steps, int) and self.horizon_steps >= 1):
-            raise ConfigError("linear_mpc.horizon_steps", f"must be an integer >= 1, got {self.horizon_steps!r}")
+            raise ConfigError(
+                "linear_mpc.horizon_steps", f"must be an integer >= 1, got {self.horizon_steps!r}"
+            )
 
 
 def _require_osqp():
@@ -73,8 +82,11 @@ def _require_osqp():
         import osqp
         import scipy.sparse as sp
     except ImportError as exc:
-        raise ConfigError("--controller", "linear_mpc needs the optional OSQP solver",
-                          "pip install -e '.[mpc]' (installs osqp)") from exc
+        raise ConfigError(
+            "--controller",
+            "linear_mpc needs the optional OSQP solver",
+            "pip install -e '.[mpc]' (installs osqp)",
+        ) from exc
     return osqp, sp
 
 
@@ -94,8 +106,9 @@ class LinearMPC:
         self._nx, self._nu = nx, nu
         q = np.diag([params.q_pos] * 3 + [params.q_vel] * 3)
         qs = [q] * (n - 1) + [params.terminal_weight * q if params.terminal_weight > 0 else q]
-        p_mat = sp.block_diag([sp.csc_matrix(2 * m) for m in qs]
-                              + [sp.identity(nu) * 2 * params.r_accel], format="csc")
+        p_mat = sp.block_diag(
+            [sp.csc_matrix(2 * m) for m in qs] + [sp.identity(nu) * 2 * params.r_accel], format="csc"
+        )
         # Dynamics: x_{j+1} - A x_j - B w_j = 0 (x_0 given -> rhs A x_0 for j = 0).
         ax = sp.kron(sp.identity(n), -sp.identity(6)) + sp.kron(sp.eye(n, k=-1), a)
         bu = sp.kron(sp.identity(n), b)
@@ -120,9 +133,19 @@ class LinearMPC:
         self._u = np.zeros(m)
         self._q = np.zeros(nx + nu)
         self._solver = osqp.OSQP()
-        self._solver.setup(P=p_mat, q=self._q, A=self._a_mat, l=self._l, u=self._u,
-                           verbose=False, warm_starting=True, polishing=False,
-                           max_iter=params.max_iter, eps_abs=1e-5, eps_rel=1e-5)
+        self._solver.setup(
+            P=p_mat,
+            q=self._q,
+            A=self._a_mat,
+            l=self._l,
+            u=self._u,
+            verbose=False,
+            warm_starting=True,
+            polishing=False,
+            max_iter=params.max_iter,
+            eps_abs=1e-5,
+            eps_rel=1e-5,
+        )
         # Map from (row, col) of the zone block to the index in A's CSC data array.
         self._zone_data_idx = np.empty(len(rows), dtype=int)
         base = self._n_eq + self._n_box
@@ -136,12 +159,17 @@ class LinearMPC:
         """(u_min, u_max) of the acceleration box, m/s²."""
         p = self.params
         h = GRAVITY_M_S2 * math.tan(p.tilt_max_rad) / math.sqrt(2.0)
-        return (np.array([-h, -h, -p.accel_down_max_m_s2]),
-                np.array([h, h, p.accel_up_max_m_s2]))
+        return (np.array([-h, -h, -p.accel_down_max_m_s2]), np.array([h, h, p.accel_up_max_m_s2]))
 
-    def solve(self, e_m: Sequence[float], ed_m_s: Sequence[float], a_d_m_s2: Sequence[float],
-              p_enu_m: Sequence[float], p_d_enu_m: Sequence[float], v_d_enu_m_s: Sequence[float]
-              ) -> tuple[np.ndarray, dict]:
+    def solve(
+        self,
+        e_m: Sequence[float],
+        ed_m_s: Sequence[float],
+        a_d_m_s2: Sequence[float],
+        p_enu_m: Sequence[float],
+        p_d_enu_m: Sequence[float],
+        v_d_enu_m_s: Sequence[float],
+    ) -> tuple[np.ndarray, dict]:
         """u (m/s², ENU) for the current error; diagnostics {status, active_zones}."""
         from offboard.geometry import signed_distance
 
@@ -156,8 +184,8 @@ class LinearMPC:
         umin, umax = self.accel_bounds()
         lo = np.tile(umin - a_d, n)
         hi = np.tile(umax - a_d, n)
-        self._l[self._n_eq:self._n_eq + self._n_box] = lo
-        self._u[self._n_eq:self._n_eq + self._n_box] = hi
+        self._l[self._n_eq : self._n_eq + self._n_box] = lo
+        self._u[self._n_eq : self._n_eq + self._n_box] = hi
         base = self._n_eq + self._n_box
         data = self._a_mat.data.copy()
         p0 = np.asarray(p_enu_m, float)
@@ -172,7 +200,7 @@ class LinearMPC:
                 pdj = pd0 + vd * tj + 0.5 * a_d * tj * tj
                 row = base + i * n + j
                 # d0 + g.(pdj + e_j - p0) >= margin  <=>  g.e_j >= margin - d0 - g.(pdj - p0)
-                data[self._zone_data_idx[(i * n + j) * 3:(i * n + j) * 3 + 3]] = g
+                data[self._zone_data_idx[(i * n + j) * 3 : (i * n + j) * 3 + 3]] = g
                 if d0 > par.zone_horizon_m:
                     self._l[row] = -np.inf
                 else:
@@ -184,10 +212,10 @@ class LinearMPC:
         res = self._solver.solve(raise_error=False)
         status = str(res.info.status)
         self.last_status = status
-        w = res.x[self._nx:self._nx + 3] if res.x is not None else None
+        w = res.x[self._nx : self._nx + 3] if res.x is not None else None
         if w is None or not np.all(np.isfinite(w)):
             # Fallback: PD on the error, then the box (flagged in the diagnostics).
-            k_p, k_d = par.q_pos ** 0.5, 2.0 * (par.q_pos ** 0.25)
+            k_p, k_d = par.q_pos**0.5, 2.0 * (par.q_pos**0.25)
             w = np.clip(-k_p * x0[:3] - k_d * x0[3:], lo[:3], hi[:3])
             status = "fallback: " + status
         return a_d + np.asarray(w, float), {"status": status, "zones_considered": active}
@@ -210,7 +238,6 @@ class LinearMPCController:
 
         e = np.subtract(state.p_enu_m, ref.p_enu_m)
         ed = np.subtract(state.v_enu_m_s, ref.v_enu_m_s)
-        u, diag = self.mpc.solve(e, ed, ref.a_enu_m_s2, state.p_enu_m, ref.p_enu_m,
-                                 ref.v_enu_m_s)
+        u, diag = self.mpc.solve(e, ed, ref.a_enu_m_s2, state.p_enu_m, ref.p_enu_m, ref.v_enu_m_s)
         self.last_diagnostics = diag
         return constrained_command(state, ref, u, self.position_params, self.zones)

@@ -98,40 +98,56 @@ INFEASIBLE_SLACK_M = 0.1
 _EXTRA_OPTS: dict = {}
 
 
-
 @dataclass(frozen=True, slots=True)
 class NMPCParams:
-    step_s: float = 0.05            #: prediction step T, s
-    horizon_steps: int = 20         #: N (horizon N T = 1 s)
-    q_pos: float = 10.0             #: weight on position error, 1/m^2
-    q_vel: float = 1.0              #: weight on velocity error, s^2/m^2
-    r_accel: float = 0.2            #: weight on u - u_d, s^4/m^2
-    terminal_weight: float = 5.0    #: w_N
-    lag_tau_s: float = 0.13         #: attitude-loop lag of the model (0: double integrator)
-    delay_s: float = 0.045          #: sample-to-actuation dead time predicted over
-    drag_per_s: float = 1.0         #: linear drag k/m of the model, 1/s
+    step_s: float = 0.05  #: prediction step T, s
+    horizon_steps: int = 20  #: N (horizon N T = 1 s)
+    q_pos: float = 10.0  #: weight on position error, 1/m^2
+    q_vel: float = 1.0  #: weight on velocity error, s^2/m^2
+    r_accel: float = 0.2  #: weight on u - u_d, s^4/m^2
+    terminal_weight: float = 5.0  #: w_N
+    lag_tau_s: float = 0.13  #: attitude-loop lag of the model (0: double integrator)
+    delay_s: float = 0.045  #: sample-to-actuation dead time predicted over
+    drag_per_s: float = 1.0  #: linear drag k/m of the model, 1/s
     observer_bandwidth_rad_s: float = 4.0  #: disturbance estimate (0 = no estimate)
-    disturbance_max_m_s2: float = 3.0      #: clip of each axis of the estimate
-    extra_margin_m: float = 0.0     #: added to the zone margin of the law's params
-    zone_sharpness_per_m: float = 20.0     #: k of the smooth maximum (cylinder, prism)
-    zone_horizon_m: float = 30.0    #: zones farther than this from the vehicle are left out
-    slack_l1: float = 1000.0        #: rho_1
-    slack_l2: float = 1000.0        #: rho_2
-    solver: str = "ipopt"           #: one of SOLVERS (see the module docstring)
-    max_iter: int = 20              #: iteration budget per step
-    brake_time_s: float = 0.5       #: the brake fallback's velocity time constant
-    solve_period_s: float = 0.0     #: re-solve at most this often (0: every sample)
+    disturbance_max_m_s2: float = 3.0  #: clip of each axis of the estimate
+    extra_margin_m: float = 0.0  #: added to the zone margin of the law's params
+    zone_sharpness_per_m: float = 20.0  #: k of the smooth maximum (cylinder, prism)
+    zone_horizon_m: float = 30.0  #: zones farther than this from the vehicle are left out
+    slack_l1: float = 1000.0  #: rho_1
+    slack_l2: float = 1000.0  #: rho_2
+    solver: str = "ipopt"  #: one of SOLVERS (see the module docstring)
+    max_iter: int = 20  #: iteration budget per step
+    brake_time_s: float = 0.5  #: the brake fallback's velocity time constant
+    solve_period_s: float = 0.0  #: re-solve at most this often (0: every sample)
 
     def __post_init__(self) -> None:
-        for name in ("step_s", "q_pos", "r_accel", "zone_sharpness_per_m", "zone_horizon_m",
-                     "brake_time_s", "disturbance_max_m_s2"):
+        for name in (
+            "step_s",
+            "q_pos",
+            "r_accel",
+            "zone_sharpness_per_m",
+            "zone_horizon_m",
+            "brake_time_s",
+            "disturbance_max_m_s2",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"nmpc.{name}", f"must be a positive number, got {v!r}",
-                                  "give a finite value > 0")
-        for name in ("q_vel", "terminal_weight", "lag_tau_s", "delay_s", "drag_per_s",
-                     "observer_bandwidth_rad_s", "extra_margin_m", "slack_l1", "slack_l2",
-                     "solve_period_s"):
+                raise ConfigError(
+                    f"nmpc.{name}", f"must be a positive number, got {v!r}", "give a finite value > 0"
+                )
+        for name in (
+            "q_vel",
+            "terminal_weight",
+            "lag_tau_s",
+            "delay_s",
+            "drag_per_s",
+            "observer_bandwidth_rad_s",
+            "extra_margin_m",
+            "slack_l1",
+            "slack_l2",
+            "solve_period_s",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"nmpc.{name}", f"must be >= 0, got {v!r}", "give a finite value >= 0")
@@ -142,25 +158,32 @@ class NMPCParams:
                 if isinstance(v, float) and v.is_integer() and v >= lo:
                     object.__setattr__(self, name, int(v))
                     continue
-                raise ConfigError(f"nmpc.{name}", f"must be an integer >= {lo}, got {v!r}",
-                                  f"e.g. {name} = 20" if name == "horizon_steps" else "e.g. 10")
+                raise ConfigError(
+                    f"nmpc.{name}",
+                    f"must be an integer >= {lo}, got {v!r}",
+                    f"e.g. {name} = 20" if name == "horizon_steps" else "e.g. 10",
+                )
         if self.solver not in SOLVERS:
-            raise ConfigError("nmpc.solver", f"unknown solver {self.solver!r}",
-                              "choose from " + ", ".join(SOLVERS))
+            raise ConfigError(
+                "nmpc.solver", f"unknown solver {self.solver!r}", "choose from " + ", ".join(SOLVERS)
+            )
 
 
 def require_casadi():
     try:
         import casadi
     except ImportError as exc:
-        raise ConfigError("--controller", "nmpc needs the optional CasADi package",
-                          "pip install -e '.[nmpc]' (installs casadi)") from exc
+        raise ConfigError(
+            "--controller",
+            "nmpc needs the optional CasADi package",
+            "pip install -e '.[nmpc]' (installs casadi)",
+        ) from exc
     return casadi
 
 
 def _convex_hull(points: Sequence[tuple[float, float]]) -> list[tuple[float, float]]:
     """Counter-clockwise convex hull (Andrew's monotone chain)."""
-    pts = sorted(set((float(x), float(y)) for x, y in points))
+    pts = sorted({(float(x), float(y)) for x, y in points})
     if len(pts) <= 2:
         return pts
 
@@ -214,8 +237,9 @@ def zone_function(ca, zone, p, margin_m: float, sharpness_per_m: float):
     raise TypeError(f"not a zone: {zone!r}")
 
 
-def discretise(lag_tau_s: float, drag_per_s: float, step_s: float
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def discretise(
+    lag_tau_s: float, drag_per_s: float, step_s: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exact ZOH discretisation (A, B, E) of one axis-block of the model: x = [p, v(, a)] per
     axis (3 axes stacked as [p(3), v(3)(, a(3))]), input u (3), constant disturbance d (3)."""
     from scipy.linalg import expm  # scipy ships with casadi's test extra; see pyproject
@@ -248,10 +272,17 @@ def discretise(lag_tau_s: float, drag_per_s: float, step_s: float
 class NMPC:
     """The CasADi problem, built once for a fixed zone set; `solve` per step."""
 
-    def __init__(self, params: NMPCParams, zones: Sequence[object] = (), *,
-                 hover_thrust_norm: float = 0.5, thrust_min_norm: float = 0.12,
-                 thrust_max_norm: float = 1.0, tilt_max_deg: float = 45.0,
-                 zone_margin_m: float = 0.0) -> None:
+    def __init__(
+        self,
+        params: NMPCParams,
+        zones: Sequence[object] = (),
+        *,
+        hover_thrust_norm: float = 0.5,
+        thrust_min_norm: float = 0.12,
+        thrust_max_norm: float = 1.0,
+        tilt_max_deg: float = 45.0,
+        zone_margin_m: float = 0.0,
+    ) -> None:
         ca = require_casadi()
         self.ca = ca
         self.params = params
@@ -268,15 +299,15 @@ class NMPC:
         self.uz_min = g * thrust_min_norm / hover_thrust_norm - g
         self.margin_m = zone_margin_m + par.extra_margin_m
 
-        X = ca.SX.sym("X", nx, n)       # x_1..x_N
-        U = ca.SX.sym("U", 3, n)        # u_0..u_{N-1}
+        X = ca.SX.sym("X", nx, n)  # x_1..x_N
+        U = ca.SX.sym("U", 3, n)  # u_0..u_{N-1}
         nb = len(BRAKE_POINTS)
         self.n_rows = n + nb  # zone rows per zone: the N nodes, then the terminal brake points
         S = ca.SX.sym("S", nz * self.n_rows)
         P = ca.SX.sym("P", nx + 3 + 9 * n)  # x0, d, then per node p_d, v_d, u_d
         x0 = P[:nx]
-        d = P[nx:nx + 3]
-        refs = ca.reshape(P[nx + 3:], 9, n)
+        d = P[nx : nx + 3]
+        refs = ca.reshape(P[nx + 3 :], 9, n)
         A, B, E = ca.DM(self.A), ca.DM(self.B), ca.DM(self.E)
         cost = 0
         g_dyn, g_in, g_zone = [], [], []
@@ -292,18 +323,21 @@ class NMPC:
             cost += par.r_accel * ca.dot(eu, eu)
             uz = uj[2] + g
             g_in.append(self.tan_tilt * uz - ca.sqrt(uj[0] ** 2 + uj[1] ** 2 + 1e-6))
-            g_in.append(uj[0] ** 2 + uj[1] ** 2 + uz ** 2 - self.a_norm_max ** 2)
+            g_in.append(uj[0] ** 2 + uj[1] ** 2 + uz**2 - self.a_norm_max**2)
         # zone rows: node j of zone i at i * n_rows + j, then its terminal brake points
         stop_s = par.brake_time_s + par.lag_tau_s
         for i, zone in enumerate(self.zones):
             for j in range(n):
-                g_zone.append(zone_function(ca, zone, X[0:3, j], self.margin_m,
-                                            par.zone_sharpness_per_m) + S[i * self.n_rows + j])
+                g_zone.append(
+                    zone_function(ca, zone, X[0:3, j], self.margin_m, par.zone_sharpness_per_m)
+                    + S[i * self.n_rows + j]
+                )
             for b, frac in enumerate(BRAKE_POINTS):
                 pt = X[0:3, n - 1] + frac * stop_s * X[3:6, n - 1]
-                g_zone.append(zone_function(ca, zone, pt, self.margin_m,
-                                            par.zone_sharpness_per_m)
-                              + S[i * self.n_rows + n + b])
+                g_zone.append(
+                    zone_function(ca, zone, pt, self.margin_m, par.zone_sharpness_per_m)
+                    + S[i * self.n_rows + n + b]
+                )
         if nz:
             cost += par.slack_l1 * ca.sum1(S) + par.slack_l2 * ca.dot(S, S)
         wvar = ca.vertcat(ca.vec(X), ca.vec(U), S)
@@ -321,11 +355,10 @@ class NMPC:
         ubw = np.full(self.n_w, np.inf)
         for j in range(n):
             lbw[self._ix_u + 3 * j + 2] = self.uz_min
-        lbw[self._ix_s:] = 0.0
+        lbw[self._ix_s :] = 0.0
         self.lbw, self.ubw = lbw, ubw
         self.lbg = np.r_[np.zeros(self.n_dyn), np.tile([0.0, -np.inf], n), np.zeros(self.n_zone)]
-        self.ubg = np.r_[np.zeros(self.n_dyn), np.tile([np.inf, 0.0], n),
-                         np.full(self.n_zone, np.inf)]
+        self.ubg = np.r_[np.zeros(self.n_dyn), np.tile([np.inf, 0.0], n), np.full(self.n_zone, np.inf)]
         self._w0 = None
         self._lam_x0 = None
         self._lam_g0 = None
@@ -335,24 +368,44 @@ class NMPC:
     def _make_solver(self, max_iter: int):
         ca, par = self.ca, self.params
         if par.solver == "ipopt":
-            opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                    "ipopt.max_iter": max_iter, "ipopt.warm_start_init_point": "yes",
-                    "ipopt.tol": 1e-4, "ipopt.mu_init": 1e-3,
-                    "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
-                    "error_on_fail": False}
+            opts = {
+                "ipopt.print_level": 0,
+                "print_time": False,
+                "ipopt.sb": "yes",
+                "ipopt.max_iter": max_iter,
+                "ipopt.warm_start_init_point": "yes",
+                "ipopt.tol": 1e-4,
+                "ipopt.mu_init": 1e-3,
+                "ipopt.warm_start_bound_push": 1e-6,
+                "ipopt.warm_start_mult_bound_push": 1e-6,
+                "error_on_fail": False,
+            }
             opts.update(_EXTRA_OPTS.get("ipopt", {}))
             return ca.nlpsol("nmpc", "ipopt", self._nlp, opts)
         else:
             qp = "qrqp" if par.solver == "sqp_qrqp" else "osqp"
-            qp_opts = ({"print_iter": False, "print_header": False, "error_on_fail": False}
-                       if qp == "qrqp" else
-                       {"osqp": {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6,
-                                 "max_iter": 4000}, "error_on_fail": False})
-            opts = {"qpsol": qp, "qpsol_options": qp_opts, "max_iter": max_iter,
-                    "print_header": False, "print_iteration": False, "print_status": False,
-                    "print_time": False, "error_on_fail": False,
-                    "hessian_approximation": "exact", "convexify_strategy": "regularize",
-                    "tol_pr": 1e-6, "tol_du": 1e-4}
+            qp_opts = (
+                {"print_iter": False, "print_header": False, "error_on_fail": False}
+                if qp == "qrqp"
+                else {
+                    "osqp": {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000},
+                    "error_on_fail": False,
+                }
+            )
+            opts = {
+                "qpsol": qp,
+                "qpsol_options": qp_opts,
+                "max_iter": max_iter,
+                "print_header": False,
+                "print_iteration": False,
+                "print_status": False,
+                "print_time": False,
+                "error_on_fail": False,
+                "hessian_approximation": "exact",
+                "convexify_strategy": "regularize",
+                "tol_pr": 1e-6,
+                "tol_du": 1e-4,
+            }
             opts.update(_EXTRA_OPTS.get("sqp", {}))
             return ca.nlpsol("nmpc", "sqpmethod", self._nlp, opts)
 
@@ -381,20 +434,21 @@ class NMPC:
             return w
         n, nx = self.params.horizon_steps, self.nx
         k = min(k, n)
-        X = w[:self._ix_u].reshape(n, nx)
-        U = w[self._ix_u:self._ix_s].reshape(n, 3)
+        X = w[: self._ix_u].reshape(n, nx)
+        U = w[self._ix_u : self._ix_s].reshape(n, 3)
         Xn = np.vstack([X[k:], np.repeat(X[-1:], k, axis=0)])
         Un = np.vstack([U[k:], np.repeat(U[-1:], k, axis=0)])
         for j in range(n - k, n):  # roll the tail forward with the repeated input
             xp = Xn[j - 1] if j > 0 else X[-1]
             Xn[j] = self.A @ xp + self.B @ Un[j] + self.E @ d
-        Sn = w[self._ix_s:].copy()
+        Sn = w[self._ix_s :].copy()
         return np.r_[Xn.ravel(), Un.ravel(), Sn]
 
-    def solve(self, x0: np.ndarray, d: np.ndarray, refs: np.ndarray, p_now: np.ndarray,
-              warm: np.ndarray | None) -> tuple[bool, np.ndarray, dict]:
+    def solve(
+        self, x0: np.ndarray, d: np.ndarray, refs: np.ndarray, p_now: np.ndarray, warm: np.ndarray | None
+    ) -> tuple[bool, np.ndarray, dict]:
         """(converged, solution vector, info). `refs`: (N, 9) rows p_d, v_d, u_d."""
-        par, n = self.params, self.params.horizon_steps
+        par, _n = self.params, self.params.horizon_steps
         p = np.r_[x0, d, refs.ravel()]
         lbg = self.lbg.copy()
         if self.zones:
@@ -403,7 +457,7 @@ class NMPC:
             base = self.n_dyn + self.n_in
             for i, zone in enumerate(self.zones):
                 if signed_distance(zone, tuple(p_now))[0] > par.zone_horizon_m:
-                    lbg[base + i * self.n_rows: base + (i + 1) * self.n_rows] = -np.inf
+                    lbg[base + i * self.n_rows : base + (i + 1) * self.n_rows] = -np.inf
         if warm is None:
             warm = self.initial_guess(x0, refs[0, 6:9], d)
         kw = dict(x0=warm, p=p, lbx=self.lbw, ubx=self.ubw, lbg=lbg, ubg=self.ubg)
@@ -427,14 +481,17 @@ class NMPC:
         return ok, w, {"status": self.last_status, "iterations": self.last_iterations}
 
     def inputs(self, w: np.ndarray) -> np.ndarray:
-        return w[self._ix_u:self._ix_s].reshape(self.params.horizon_steps, 3)
+        return w[self._ix_u : self._ix_s].reshape(self.params.horizon_steps, 3)
 
     def states(self, w: np.ndarray) -> np.ndarray:
-        return w[:self._ix_u].reshape(self.params.horizon_steps, self.nx)
+        return w[: self._ix_u].reshape(self.params.horizon_steps, self.nx)
 
     def slacks(self, w: np.ndarray) -> np.ndarray:
-        return w[self._ix_s:].reshape(len(self.zones), self.n_rows) if self.zones \
+        return (
+            w[self._ix_s :].reshape(len(self.zones), self.n_rows)
+            if self.zones
             else np.zeros((0, self.n_rows))
+        )
 
 
 class NMPCController:
@@ -449,9 +506,15 @@ class NMPCController:
         self.zones = tuple(zones)
         pp = position_params
         self.hover_thrust_norm = pp.hover_thrust_norm
-        self.mpc = NMPC(params, self.zones, hover_thrust_norm=pp.hover_thrust_norm,
-                        thrust_min_norm=pp.thrust_min_norm, thrust_max_norm=pp.thrust_max_norm,
-                        tilt_max_deg=pp.tilt_max_deg, zone_margin_m=pp.zone_margin_m)
+        self.mpc = NMPC(
+            params,
+            self.zones,
+            hover_thrust_norm=pp.hover_thrust_norm,
+            thrust_min_norm=pp.thrust_min_norm,
+            thrust_max_norm=pp.thrust_max_norm,
+            tilt_max_deg=pp.tilt_max_deg,
+            zone_margin_m=pp.zone_margin_m,
+        )
         # the model over one 10 ms sample (observer, delay prediction) is built per dt on demand
         self._dt_cache: dict[float, tuple] = {}
         self.solver_failures = 0
@@ -462,12 +525,12 @@ class NMPCController:
     # -- state --------------------------------------------------------------------------
     def reset(self) -> None:
         self.mpc.reset()
-        self._plan_w: np.ndarray | None = None     # the last converged plan
-        self._plan_t_s = math.nan                  # ... the time its node 0 applies from
-        self._iter_w: np.ndarray | None = None     # the latest iterate (the warm start)
+        self._plan_w: np.ndarray | None = None  # the last converged plan
+        self._plan_t_s = math.nan  # ... the time its node 0 applies from
+        self._iter_w: np.ndarray | None = None  # the latest iterate (the warm start)
         self._iter_t_s = math.nan
         self._t_prev: float | None = None
-        self._x_model: np.ndarray | None = None    # model state after the previous command
+        self._x_model: np.ndarray | None = None  # model state after the previous command
         self._u_prev = np.zeros(3)
         self._d = np.zeros(3)
         self._z0: float | None = None
@@ -531,10 +594,10 @@ class NMPCController:
             u, labels, infeasible, slack = self._step(t_s, p, v, pd, vd, ad)
             g = GRAVITY_M_S2
             tvec = (float(u[0]), float(u[1]), float(u[2] + g))
-            thrust = self.hover_thrust_norm * math.sqrt(tvec[0] ** 2 + tvec[1] ** 2
-                                                        + tvec[2] ** 2) / g
-            thrust = min(self.position_params.thrust_max_norm,
-                         max(self.position_params.thrust_min_norm, thrust))
+            thrust = self.hover_thrust_norm * math.sqrt(tvec[0] ** 2 + tvec[1] ** 2 + tvec[2] ** 2) / g
+            thrust = min(
+                self.position_params.thrust_max_norm, max(self.position_params.thrust_min_norm, thrust)
+            )
             q = attitude_from_thrust(*tvec, float(ref.yaw_enu_rad))
             if not all(math.isfinite(x) for x in (*q, thrust)):
                 raise ValueError("non-finite NMPC output")
@@ -542,13 +605,22 @@ class NMPCController:
             h = math.hypot(u[0], u[1])
             tilt_lim = h >= 0.999 * self.mpc.tan_tilt * (u[2] + g)
             thr_lim = float(np.linalg.norm(tvec)) >= 0.999 * self.mpc.a_norm_max
-            diag = Diagnostics(labels, (), thr_lim, tilt_lim, False, infeasible, slack,
-                               clearance, (float(u[0]), float(u[1]), float(u[2])), True,
-                               (float(self._d[0]), float(self._d[1]), float(self._d[2])),
-                               self.params.drag_per_s)
-            return ControlOutput(AttitudeTarget(q, thrust), (float(u[0]), float(u[1]),
-                                                             float(u[2])), diag)
-        except Exception:  # noqa: BLE001 - the control loop must never see an exception
+            diag = Diagnostics(
+                labels,
+                (),
+                thr_lim,
+                tilt_lim,
+                False,
+                infeasible,
+                slack,
+                clearance,
+                (float(u[0]), float(u[1]), float(u[2])),
+                True,
+                (float(self._d[0]), float(self._d[1]), float(self._d[2])),
+                self.params.drag_per_s,
+            )
+            return ControlOutput(AttitudeTarget(q, thrust), (float(u[0]), float(u[1]), float(u[2])), diag)
+        except Exception:
             return invalid_output(self.hover_thrust_norm, self.zones, state, ref)
 
     def _observe(self, t_s: float, p: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -569,8 +641,9 @@ class NMPCController:
                 if par.observer_bandwidth_rad_s > 0 and self._airborne:
                     innov = v - xp[3:6]
                     gain = min(1.0, par.observer_bandwidth_rad_s * dt) / dt
-                    self._d = np.clip(self._d + gain * innov, -par.disturbance_max_m_s2,
-                                      par.disturbance_max_m_s2)
+                    self._d = np.clip(
+                        self._d + gain * innov, -par.disturbance_max_m_s2, par.disturbance_max_m_s2
+                    )
                 a = xp[6:9] if self.mpc.lag else np.zeros(3)
             else:
                 a = self._x_model[6:9] if self.mpc.lag else np.zeros(3)
@@ -597,8 +670,8 @@ class NMPCController:
             if u is None:
                 due = True
         if due:
-            tj = np.arange(1, n + 1) * T + (t0 - t_s)   # node j's time from the sample
-            tj0 = tj - T                                 # input j's start time
+            tj = np.arange(1, n + 1) * T + (t0 - t_s)  # node j's time from the sample
+            tj0 = tj - T  # input j's start time
             # reference at node times (constant a_d from the sample time)
             pdj = pd + np.outer(tj, vd) + 0.5 * np.outer(tj * tj, ad)
             vdj = vd + np.outer(tj, ad)
@@ -645,8 +718,9 @@ class NMPCController:
         return u, tuple(labels), infeasible, slack_m
 
 
-def solver_benchmark(steps: int = 200, solvers: Sequence[str] = SOLVERS, horizon: int = 20,
-                     seed: int = 0) -> dict[str, dict]:
+def solver_benchmark(
+    steps: int = 200, solvers: Sequence[str] = SOLVERS, horizon: int = 20, seed: int = 0
+) -> dict[str, dict]:
     """Closed loop on the model itself (with the 10 ms sample, a sphere straight ahead, a 5 m/s
     line reference through it): per-step solve time (median, p99) and failures per solver."""
     from offboard.control.position import PositionParams
@@ -656,11 +730,15 @@ def solver_benchmark(steps: int = 200, solvers: Sequence[str] = SOLVERS, horizon
     out: dict[str, dict] = {}
     zone = SphereZone((12.0, 0.0, 5.0), 3.0, "ball")
     for solver in solvers:
-        par = NMPCParams(solver=solver, horizon_steps=horizon, delay_s=0.0,
-                         observer_bandwidth_rad_s=0.0,
-                         max_iter=100 if solver == "ipopt" else 10)
+        par = NMPCParams(
+            solver=solver,
+            horizon_steps=horizon,
+            delay_s=0.0,
+            observer_bandwidth_rad_s=0.0,
+            max_iter=100 if solver == "ipopt" else 10,
+        )
         ctl = NMPCController(par, PositionParams(h_s=0.35, zone_margin_m=0.2), (zone,))
-        A, B, E = discretise(par.lag_tau_s, par.drag_per_s, 0.01)
+        A, B, _E = discretise(par.lag_tau_s, par.drag_per_s, 0.01)
         x = np.r_[0.0, 0.2, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
         times, clear = [], []
         for i in range(steps):
@@ -673,8 +751,12 @@ def solver_benchmark(steps: int = 200, solvers: Sequence[str] = SOLVERS, horizon
             x = A @ x + B @ np.asarray(out_i.accel_enu_m_s2)
             clear.append(min_clearance((zone,), tuple(x[0:3])))
         arr = np.sort(np.array(times)) * 1e6
-        out[solver] = {"median_us": float(np.median(arr)), "p99_us": float(np.percentile(arr, 99)),
-                       "failures": ctl.solver_failures, "min_clearance_m": float(min(clear))}
+        out[solver] = {
+            "median_us": float(np.median(arr)),
+            "p99_us": float(np.percentile(arr, 99)),
+            "failures": ctl.solver_failures,
+            "min_clearance_m": float(min(clear)),
+        }
     return out
 
 

@@ -64,8 +64,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from offboard.frames import GRAVITY_M_S2, Quat, Vec3, quat_multiply, quat_conjugate, quat_rotate
 from offboard.control.types import AttitudeTarget, Reference, VehicleState
+from offboard.frames import GRAVITY_M_S2, Quat, Vec3, quat_conjugate, quat_multiply, quat_rotate
 
 _DEG = math.pi / 180.0
 
@@ -86,25 +86,25 @@ _FLT_EPS = 1.1920929e-07
 
 @dataclass(frozen=True, slots=True)
 class Px4PositionParams:
-    xy_p: float = 0.95             # MPC_XY_P
-    z_p: float = 1.0               # MPC_Z_P
-    xy_vel_p: float = 1.8          # MPC_XY_VEL_P_ACC
-    xy_vel_i: float = 0.4          # MPC_XY_VEL_I_ACC
-    xy_vel_d: float = 0.2          # MPC_XY_VEL_D_ACC
-    z_vel_p: float = 4.0           # MPC_Z_VEL_P_ACC
-    z_vel_i: float = 2.0           # MPC_Z_VEL_I_ACC
-    z_vel_d: float = 0.0           # MPC_Z_VEL_D_ACC
-    xy_vel_max_m_s: float = 12.0   # MPC_XY_VEL_MAX
+    xy_p: float = 0.95  # MPC_XY_P
+    z_p: float = 1.0  # MPC_Z_P
+    xy_vel_p: float = 1.8  # MPC_XY_VEL_P_ACC
+    xy_vel_i: float = 0.4  # MPC_XY_VEL_I_ACC
+    xy_vel_d: float = 0.2  # MPC_XY_VEL_D_ACC
+    z_vel_p: float = 4.0  # MPC_Z_VEL_P_ACC
+    z_vel_i: float = 2.0  # MPC_Z_VEL_I_ACC
+    z_vel_d: float = 0.0  # MPC_Z_VEL_D_ACC
+    xy_vel_max_m_s: float = 12.0  # MPC_XY_VEL_MAX
     z_vel_max_up_m_s: float = 3.0  # MPC_Z_VEL_MAX_UP
     z_vel_max_dn_m_s: float = 1.5  # MPC_Z_VEL_MAX_DN
     tilt_max_rad: float = 45.0 * _DEG  # MPC_TILTMAX_AIR
-    thr_min: float = 0.12          # MPC_THR_MIN
-    thr_max: float = 1.0           # MPC_THR_MAX
-    thr_hover: float = 0.5         # MPC_THR_HOVER
-    thr_xy_margin: float = 0.3     # MPC_THR_XY_MARG (absolute, normalized thrust units)
-    vel_lp_hz: float = 0.0         # MPC_VEL_LP (0: velocity low pass off)
-    vel_deriv_lp_hz: float = 5.0   # MPC_VELD_LP (low pass on the velocity derivative, D term)
-    acc_decouple: bool = True      # MPC_ACC_DECOUPLE (tilt ignores the vertical acceleration)
+    thr_min: float = 0.12  # MPC_THR_MIN
+    thr_max: float = 1.0  # MPC_THR_MAX
+    thr_hover: float = 0.5  # MPC_THR_HOVER
+    thr_xy_margin: float = 0.3  # MPC_THR_XY_MARG (absolute, normalized thrust units)
+    vel_lp_hz: float = 0.0  # MPC_VEL_LP (0: velocity low pass off)
+    vel_deriv_lp_hz: float = 5.0  # MPC_VELD_LP (low pass on the velocity derivative, D term)
+    acc_decouple: bool = True  # MPC_ACC_DECOUPLE (tilt ignores the vertical acceleration)
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,11 +117,11 @@ class Px4PositionState:
     derivative (the D term's input); `acc_sp_enu` / `thr_sp_enu` the last acceleration and
     thrust setpoints (PX4 publishes them in vehicle_local_position_setpoint)."""
 
-    vel_int_enu: Vec3 = (0.0, 0.0, 0.0)      # velocity integrator (m/s^2)
-    vel_prev_enu: Vec3 | None = None         # filtered velocity of the previous update
-    vel_dot_enu: Vec3 = (0.0, 0.0, 0.0)      # filtered velocity derivative (m/s^2)
-    acc_sp_enu: Vec3 = (0.0, 0.0, 0.0)       # last acceleration setpoint (m/s^2)
-    thr_sp_enu: Vec3 = (0.0, 0.0, 0.0)       # last thrust setpoint (normalized)
+    vel_int_enu: Vec3 = (0.0, 0.0, 0.0)  # velocity integrator (m/s^2)
+    vel_prev_enu: Vec3 | None = None  # filtered velocity of the previous update
+    vel_dot_enu: Vec3 = (0.0, 0.0, 0.0)  # filtered velocity derivative (m/s^2)
+    acc_sp_enu: Vec3 = (0.0, 0.0, 0.0)  # last acceleration setpoint (m/s^2)
+    thr_sp_enu: Vec3 = (0.0, 0.0, 0.0)  # last thrust setpoint (normalized)
 
 
 def _clip(x: float, lo: float, hi: float) -> float:
@@ -150,8 +150,7 @@ def _thrust_min(p: Px4PositionParams) -> float:
     return max(p.thr_min, 10e-4)
 
 
-def _constrain_xy(v0: tuple[float, float], v1: tuple[float, float], vmax: float
-                  ) -> tuple[float, float]:
+def _constrain_xy(v0: tuple[float, float], v1: tuple[float, float], vmax: float) -> tuple[float, float]:
     """ControlMath::constrainXY: |v0 + v1| <= vmax, v0 (the position P part) has priority."""
     sx, sy = v0[0] + v1[0], v0[1] + v1[1]
     if math.hypot(sx, sy) <= vmax:
@@ -179,8 +178,9 @@ def velocity_setpoint(state: VehicleState, ref: Reference, p: Px4PositionParams)
     vel_pos = tuple(gains[i] * (ref.p_enu_m[i] - state.p_enu_m[i]) for i in range(3))
     vel = [_add_if_not_nan(ref.v_enu_m_s[i], vel_pos[i]) for i in range(3)]
     vel_pos = tuple(x if _finite(x) else 0.0 for x in vel_pos)
-    vx, vy = _constrain_xy((vel_pos[0], vel_pos[1]), (vel[0] - vel_pos[0], vel[1] - vel_pos[1]),
-                           p.xy_vel_max_m_s)
+    vx, vy = _constrain_xy(
+        (vel_pos[0], vel_pos[1]), (vel[0] - vel_pos[0], vel[1] - vel_pos[1]), p.xy_vel_max_m_s
+    )
     vz = _clip(vel[2], -p.z_vel_max_dn_m_s, p.z_vel_max_up_m_s)
     return (vx, vy, vz)
 
@@ -217,8 +217,8 @@ def _acceleration_control(acc_sp_enu: Vec3, p: Px4PositionParams) -> Vec3:
         return (math.nan, math.nan, math.nan)  # PX4: normalized() of 0 -> NaN -> update invalid
     bz = (ax / n, ay / n, z_sf / n)
     bz = _limit_tilt(bz, p.tilt_max_rad)
-    thrust_up = (az + GRAVITY_M_S2) * (h / GRAVITY_M_S2)   # = -thrust_ned_z
-    collective = max(thrust_up / bz[2], _thrust_min(p))    # PX4: min(thrust_ned_z / cos, -min)
+    thrust_up = (az + GRAVITY_M_S2) * (h / GRAVITY_M_S2)  # = -thrust_ned_z
+    collective = max(thrust_up / bz[2], _thrust_min(p))  # PX4: min(thrust_ned_z / cos, -min)
     return (bz[0] * collective, bz[1] * collective, bz[2] * collective)
 
 
@@ -237,8 +237,7 @@ def _saturate_thrust(thr: Vec3, p: Px4PositionParams) -> Vec3:
     return (tx, ty, tz)
 
 
-def thrust_and_attitude(acc_sp_enu: Vec3, yaw_enu_rad: float, p: Px4PositionParams
-                        ) -> tuple[Vec3, Quat]:
+def thrust_and_attitude(acc_sp_enu: Vec3, yaw_enu_rad: float, p: Px4PositionParams) -> tuple[Vec3, Quat]:
     """Acceleration setpoint -> normalized thrust vector (PX4's _accelerationControl, then its
     vertical-priority saturation) and the attitude with body z along it and heading
     `yaw_enu_rad` (thrustToAttitude). Thrust magnitude = |thrust vector|."""
@@ -257,9 +256,15 @@ def _lp_alpha(cutoff_hz: float, dt_s: float, alpha_invalid: float) -> float:
     return dt_s / (dt_s + 1.0 / (2.0 * math.pi * cutoff_hz))
 
 
-def velocity_control(state: VehicleState, vel_sp: Vec3, acc_ff: Vec3, yaw_enu_rad: float,
-                     p: Px4PositionParams, s: Px4PositionState, dt_s: float
-                     ) -> tuple[AttitudeTarget, Vec3, Px4PositionState]:
+def velocity_control(
+    state: VehicleState,
+    vel_sp: Vec3,
+    acc_ff: Vec3,
+    yaw_enu_rad: float,
+    p: Px4PositionParams,
+    s: Px4PositionState,
+    dt_s: float,
+) -> tuple[AttitudeTarget, Vec3, Px4PositionState]:
     """PositionControl::_velocityControl (+ _accelerationControl, thrustToAttitude) with the
     velocity filters of MulticopterPositionControl::set_vehicle_states.
 
@@ -277,8 +282,9 @@ def velocity_control(state: VehicleState, vel_sp: Vec3, acc_ff: Vec3, yaw_enu_ra
         a_v = _lp_alpha(p.vel_lp_hz, dt, 1.0)
         v = tuple(s.vel_prev_enu[i] + a_v * (v_raw[i] - s.vel_prev_enu[i]) for i in range(3))
         a_d = _lp_alpha(p.vel_deriv_lp_hz, dt, 0.0)
-        vel_dot = tuple(s.vel_dot_enu[i] + a_d * ((v[i] - s.vel_prev_enu[i]) / dt - s.vel_dot_enu[i])
-                        for i in range(3))
+        vel_dot = tuple(
+            s.vel_dot_enu[i] + a_d * ((v[i] - s.vel_prev_enu[i]) / dt - s.vel_dot_enu[i]) for i in range(3)
+        )
     kp = (p.xy_vel_p, p.xy_vel_p, p.z_vel_p)
     ki = (p.xy_vel_i, p.xy_vel_i, p.z_vel_i)
     kd = (p.xy_vel_d, p.xy_vel_d, p.z_vel_d)
@@ -303,8 +309,7 @@ def velocity_control(state: VehicleState, vel_sp: Vec3, acc_ff: Vec3, yaw_enu_ra
     new_int = (vi[0] + err[0] * ki[0] * dt, vi[1] + err[1] * ki[1] * dt, vi[2] + err[2] * ki[2] * dt)
     q = attitude_from_thrust_dir(thr, yaw_enu_rad)
     thrust = math.sqrt(thr[0] ** 2 + thr[1] ** 2 + thr[2] ** 2)
-    return (AttitudeTarget(q, thrust), thr,
-            Px4PositionState(new_int, v, vel_dot, acc_sp, thr))
+    return (AttitudeTarget(q, thrust), thr, Px4PositionState(new_int, v, vel_dot, acc_sp, thr))
 
 
 def attitude_from_thrust_dir(t_enu: Vec3, yaw_enu_rad: float) -> Quat:
@@ -323,7 +328,7 @@ def attitude_from_thrust_dir(t_enu: Vec3, yaw_enu_rad: float) -> Quat:
     if bz[2] < 0.0:
         bx = (-bx[0], -bx[1], -bx[2])  # keep the nose to the front while inverted
     if abs(bz[2]) < 0.000001:
-        bx = (0.0, 0.0, -1.0)          # thrust horizontal: PX4 sets body x down (NED z = 1)
+        bx = (0.0, 0.0, -1.0)  # thrust horizontal: PX4 sets body x down (NED z = 1)
     nx = math.sqrt(bx[0] ** 2 + bx[1] ** 2 + bx[2] ** 2)
     bx = (bx[0] / nx, bx[1] / nx, bx[2] / nx)
     by = (bz[1] * bx[2] - bz[2] * bx[1], bz[2] * bx[0] - bz[0] * bx[2], bz[0] * bx[1] - bz[1] * bx[0])
@@ -332,8 +337,9 @@ def attitude_from_thrust_dir(t_enu: Vec3, yaw_enu_rad: float) -> Quat:
     return rotmat_to_quat(((bx[0], by[0], bz[0]), (bx[1], by[1], bz[1]), (bx[2], by[2], bz[2])))
 
 
-def px4_position_step(state: VehicleState, ref: Reference, p: Px4PositionParams,
-                      s: Px4PositionState, dt_s: float) -> tuple[AttitudeTarget, Px4PositionState]:
+def px4_position_step(
+    state: VehicleState, ref: Reference, p: Px4PositionParams, s: Px4PositionState, dt_s: float
+) -> tuple[AttitudeTarget, Px4PositionState]:
     """One PositionControl::update: position P (+ velocity feed-forward) -> velocity PID (+
     acceleration feed-forward) -> thrust/attitude with PX4's limits."""
     vel_sp = velocity_setpoint(state, ref, p)
@@ -345,19 +351,20 @@ def px4_position_step(state: VehicleState, ref: Reference, p: Px4PositionParams,
 # Attitude and rate loops
 # ---------------------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True, slots=True)
 class Px4AttitudeParams:
-    roll_p: float = 6.5                    # MC_ROLL_P
-    pitch_p: float = 6.5                   # MC_PITCH_P
-    yaw_p: float = 2.8                     # MC_YAW_P
-    yaw_weight: float = 0.4                # MC_YAW_WEIGHT
-    roll_rate_max: float = 220.0 * _DEG    # MC_ROLLRATE_MAX
-    pitch_rate_max: float = 220.0 * _DEG   # MC_PITCHRATE_MAX
-    yaw_rate_max: float = 200.0 * _DEG     # MC_YAWRATE_MAX
-    rate_p: Vec3 = (0.15, 0.15, 0.2)       # MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P
-    rate_i: Vec3 = (0.2, 0.2, 0.1)         # MC_*RATE_I
-    rate_d: Vec3 = (0.003, 0.003, 0.0)     # MC_*RATE_D
-    rate_int_lim: Vec3 = (0.3, 0.3, 0.3)   # MC_*R_INT_LIM
+    roll_p: float = 6.5  # MC_ROLL_P
+    pitch_p: float = 6.5  # MC_PITCH_P
+    yaw_p: float = 2.8  # MC_YAW_P
+    yaw_weight: float = 0.4  # MC_YAW_WEIGHT
+    roll_rate_max: float = 220.0 * _DEG  # MC_ROLLRATE_MAX
+    pitch_rate_max: float = 220.0 * _DEG  # MC_PITCHRATE_MAX
+    yaw_rate_max: float = 200.0 * _DEG  # MC_YAWRATE_MAX
+    rate_p: Vec3 = (0.15, 0.15, 0.2)  # MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P
+    rate_i: Vec3 = (0.2, 0.2, 0.1)  # MC_*RATE_I
+    rate_d: Vec3 = (0.003, 0.003, 0.0)  # MC_*RATE_D
+    rate_int_lim: Vec3 = (0.3, 0.3, 0.3)  # MC_*R_INT_LIM
     rate_accel_scale_rad_s2: float = 100.0  # normalized output 1 -> this angular acceleration
 
 
@@ -367,8 +374,9 @@ class Px4RateState:
     omega_prev: Vec3 | None = None
 
 
-def px4_attitude_rate_sp(q_enu_flu: Quat, q_sp_enu_flu: Quat, yaw_rate_sp_rad_s: float,
-                         p: Px4AttitudeParams) -> Vec3:
+def px4_attitude_rate_sp(
+    q_enu_flu: Quat, q_sp_enu_flu: Quat, yaw_rate_sp_rad_s: float, p: Px4AttitudeParams
+) -> Vec3:
     """PX4 AttitudeControl::update: body-rate setpoint (FLU) from attitude and setpoint."""
     q = q_enu_flu
     qd = q_sp_enu_flu
@@ -405,14 +413,22 @@ def px4_attitude_rate_sp(q_enu_flu: Quat, q_sp_enu_flu: Quat, yaw_rate_sp_rad_s:
         rx += zb[0] * yaw_rate_sp_rad_s
         ry += zb[1] * yaw_rate_sp_rad_s
         rz += zb[2] * yaw_rate_sp_rad_s
-    return (_clip(rx, -p.roll_rate_max, p.roll_rate_max),
-            _clip(ry, -p.pitch_rate_max, p.pitch_rate_max),
-            _clip(rz, -p.yaw_rate_max, p.yaw_rate_max))
+    return (
+        _clip(rx, -p.roll_rate_max, p.roll_rate_max),
+        _clip(ry, -p.pitch_rate_max, p.pitch_rate_max),
+        _clip(rz, -p.yaw_rate_max, p.yaw_rate_max),
+    )
 
 
-def px4_rate_control(omega_flu_rad_s: Vec3, rate_sp_flu_rad_s: Vec3, inertia_kg_m2: Vec3,
-                     torque_max_nm: Vec3, p: Px4AttitudeParams, s: Px4RateState, dt_s: float
-                     ) -> tuple[Vec3, Px4RateState]:
+def px4_rate_control(
+    omega_flu_rad_s: Vec3,
+    rate_sp_flu_rad_s: Vec3,
+    inertia_kg_m2: Vec3,
+    torque_max_nm: Vec3,
+    p: Px4AttitudeParams,
+    s: Px4RateState,
+    dt_s: float,
+) -> tuple[Vec3, Px4RateState]:
     """PX4 RateControl::update -> body torque (FLU, N m, clipped to the box), new state."""
     out = [0.0, 0.0, 0.0]
     integ = list(s.integral)
@@ -427,7 +443,10 @@ def px4_rate_control(omega_flu_rad_s: Vec3, rate_sp_flu_rad_s: Vec3, inertia_kg_
         if not (sat and (e > 0.0) == (tau > 0.0)):
             i_factor = e / (400.0 * _DEG)
             i_factor = max(0.0, 1.0 - i_factor * i_factor)
-            integ[i] = _clip(integ[i] + i_factor * p.rate_i[i] * e * dt_s, -p.rate_int_lim[i], p.rate_int_lim[i])
-    return (out[0], out[1], out[2]), Px4RateState((integ[0], integ[1], integ[2]),
-                                                  (float(omega_flu_rad_s[0]), float(omega_flu_rad_s[1]),
-                                                   float(omega_flu_rad_s[2])))
+            integ[i] = _clip(
+                integ[i] + i_factor * p.rate_i[i] * e * dt_s, -p.rate_int_lim[i], p.rate_int_lim[i]
+            )
+    return (out[0], out[1], out[2]), Px4RateState(
+        (integ[0], integ[1], integ[2]),
+        (float(omega_flu_rad_s[0]), float(omega_flu_rad_s[1]), float(omega_flu_rad_s[2])),
+    )

@@ -66,56 +66,65 @@ class SMPCParams:
     Defaults were picked to give the predictive controller's default bandwidth class (error
     time constant ~0.7 s) at the 100 Hz control rate."""
 
-    period_s: float = 0.01          #: design period T of the discrete model (the control period)
+    period_s: float = 0.01  #: design period T of the discrete model (the control period)
     surface_slope_1_s: float = 1.5  #: c in s = c e + ė (1/s)
-    reach_rate_1_s: float = 3.0     #: q of the reaching law (1/s), needs q T < 1
+    reach_rate_1_s: float = 3.0  #: q of the reaching law (1/s), needs q T < 1
     switching_gain_m_s2: float = 0.3  #: ε of the reaching law (m/s²)
-    boundary_layer_m_s: float = 0.0   #: φ: 0 = sign function, > 0 = sat(s/φ)
-    horizon_steps: int = 20         #: prediction horizon P
-    effort_weight: float = 1e-6     #: λ, weight on w² (s² per (m/s²)² )
+    boundary_layer_m_s: float = 0.0  #: φ: 0 = sign function, > 0 = sat(s/φ)
+    horizon_steps: int = 20  #: prediction horizon P
+    effort_weight: float = 1e-6  #: λ, weight on w² (s² per (m/s²)² )
     correction_time_constant_s: float = 0.5  #: τ_c of the disturbance correction; 0 = off
 
     def __post_init__(self) -> None:
         def positive(name: str, value: float) -> None:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ConfigError(f"smpc.{name}", f"must be a positive finite number, got {value!r}",
-                                  "see offboard.control.baselines.smpc.SMPCParams")
+                raise ConfigError(
+                    f"smpc.{name}",
+                    f"must be a positive finite number, got {value!r}",
+                    "see offboard.control.baselines.smpc.SMPCParams",
+                )
 
         positive("period_s", self.period_s)
         positive("surface_slope_1_s", self.surface_slope_1_s)
         positive("reach_rate_1_s", self.reach_rate_1_s)
         positive("switching_gain_m_s2", self.switching_gain_m_s2)
         if not (math.isfinite(self.boundary_layer_m_s) and self.boundary_layer_m_s >= 0):
-            raise ConfigError("smpc.boundary_layer_m_s", f"must be >= 0, got {self.boundary_layer_m_s!r}",
-                              "0 selects the sign function")
+            raise ConfigError(
+                "smpc.boundary_layer_m_s",
+                f"must be >= 0, got {self.boundary_layer_m_s!r}",
+                "0 selects the sign function",
+            )
         if not (isinstance(self.horizon_steps, int) and self.horizon_steps >= 1):
             raise ConfigError("smpc.horizon_steps", f"must be an integer >= 1, got {self.horizon_steps!r}")
         if not (math.isfinite(self.effort_weight) and self.effort_weight >= 0):
             raise ConfigError("smpc.effort_weight", f"must be >= 0, got {self.effort_weight!r}")
         tc = self.correction_time_constant_s
         if not (math.isfinite(tc) and (tc == 0 or tc >= self.period_s)):
-            raise ConfigError("smpc.correction_time_constant_s",
-                              f"must be 0 (off) or >= period_s, got {tc!r}")
+            raise ConfigError(
+                "smpc.correction_time_constant_s", f"must be 0 (off) or >= period_s, got {tc!r}"
+            )
         if self.reach_rate_1_s * self.period_s >= 1.0:
-            raise ConfigError("smpc.reach_rate_1_s",
-                              f"q*T = {self.reach_rate_1_s * self.period_s:g} must be < 1",
-                              "lower reach_rate_1_s or period_s")
+            raise ConfigError(
+                "smpc.reach_rate_1_s",
+                f"q*T = {self.reach_rate_1_s * self.period_s:g} must be < 1",
+                "lower reach_rate_1_s or period_s",
+            )
 
 
 @dataclass(frozen=True, slots=True)
 class SMPCGains:
     """Horizon quantities precomputed from the params (j = 1..P)."""
 
-    free_e: np.ndarray   #: C A^j, coefficient on e_k   (P,)
+    free_e: np.ndarray  #: C A^j, coefficient on e_k   (P,)
     free_ed: np.ndarray  #: C A^j, coefficient on ė_k   (P,)
-    g: tuple             #: g_j = Σ_{i<j} C A^i B       (P,)
-    denom: float         #: Σ g_j² + λ
-    one_e: float         #: one-step prediction ŝ_{k+1}: coefficient on e_k
-    one_ed: float        #: ... on ė_k
-    one_w: float         #: ... on w_k
-    sum_g_free_e: float = 0.0   #: Σ g_j (C A^j)_e
+    g: tuple  #: g_j = Σ_{i<j} C A^i B       (P,)
+    denom: float  #: Σ g_j² + λ
+    one_e: float  #: one-step prediction ŝ_{k+1}: coefficient on e_k
+    one_ed: float  #: ... on ė_k
+    one_w: float  #: ... on w_k
+    sum_g_free_e: float = 0.0  #: Σ g_j (C A^j)_e
     sum_g_free_ed: float = 0.0  #: Σ g_j (C A^j)_ė
-    sum_g2: float = 0.0         #: Σ g_j²
+    sum_g2: float = 0.0  #: Σ g_j²
 
 
 def smpc_gains(params: SMPCParams) -> SMPCGains:
@@ -128,11 +137,18 @@ def smpc_gains(params: SMPCParams) -> SMPCGains:
     i = np.arange(params.horizon_steps, dtype=float)
     cab = c * t * t / 2.0 + c * i * t * t + t
     g = np.cumsum(cab)
-    return SMPCGains(free_e=free_e, free_ed=free_ed, g=tuple(float(x) for x in g),
-                     denom=float(np.dot(g, g) + params.effort_weight),
-                     one_e=float(free_e[0]), one_ed=float(free_ed[0]), one_w=float(g[0]),
-                     sum_g_free_e=float(np.dot(g, free_e)), sum_g_free_ed=float(np.dot(g, free_ed)),
-                     sum_g2=float(np.dot(g, g)))
+    return SMPCGains(
+        free_e=free_e,
+        free_ed=free_ed,
+        g=tuple(float(x) for x in g),
+        denom=float(np.dot(g, g) + params.effort_weight),
+        one_e=float(free_e[0]),
+        one_ed=float(free_ed[0]),
+        one_w=float(g[0]),
+        sum_g_free_e=float(np.dot(g, free_e)),
+        sum_g_free_ed=float(np.dot(g, free_ed)),
+        sum_g2=float(np.dot(g, g)),
+    )
 
 
 def reaching_reference(s0: np.ndarray, params: SMPCParams) -> np.ndarray:
@@ -145,8 +161,12 @@ def reaching_reference(s0: np.ndarray, params: SMPCParams) -> np.ndarray:
 
 
 def _reaching(s: float, params: SMPCParams) -> list[float]:
-    t, q, eps, phi = (params.period_s, params.reach_rate_1_s, params.switching_gain_m_s2,
-                      params.boundary_layer_m_s)
+    t, q, eps, phi = (
+        params.period_s,
+        params.reach_rate_1_s,
+        params.switching_gain_m_s2,
+        params.boundary_layer_m_s,
+    )
     a, b = 1.0 - q * t, eps * t
     out = []
     for _ in range(params.horizon_steps):
@@ -201,23 +221,22 @@ def smpc_step(
         acc = 0.0
         for gj, rj in zip(g, ref):
             acc += gj * rj
-        w = (acc - e * gains.sum_g_free_e - ed * gains.sum_g_free_ed - d_hat * gains.sum_g2
-             ) / gains.denom
+        w = (acc - e * gains.sum_g_free_e - ed * gains.sum_g_free_ed - d_hat * gains.sum_g2) / gains.denom
         us.append(ad + w)
         ss.append(s)
         sp.append(gains.one_e * e + gains.one_ed * ed + gains.one_w * w)
         dh.append(d_hat)
-    return (np.array(us), np.array(ss),
-            SMPCMemory(s_pred=np.array(sp), d_hat_m_s2=np.array(dh)))
+    return (np.array(us), np.array(ss), SMPCMemory(s_pred=np.array(sp), d_hat_m_s2=np.array(dh)))
 
 
-def applied_memory(memory: SMPCMemory, e_m, ed_m_s, w_applied_m_s2, gains: SMPCGains
-                   ) -> SMPCMemory:
+def applied_memory(memory: SMPCMemory, e_m, ed_m_s, w_applied_m_s2, gains: SMPCGains) -> SMPCMemory:
     """The memory with the one-step prediction recomputed from the acceleration that was
     actually applied (after the constraint stage), so that a zone or tilt limit holding the
     command back is not mistaken for a disturbance (anti-windup of the correction)."""
-    sp = [gains.one_e * float(e) + gains.one_ed * float(ed) + gains.one_w * float(w)
-          for e, ed, w in zip(e_m, ed_m_s, w_applied_m_s2)]
+    sp = [
+        gains.one_e * float(e) + gains.one_ed * float(ed) + gains.one_w * float(w)
+        for e, ed, w in zip(e_m, ed_m_s, w_applied_m_s2)
+    ]
     return SMPCMemory(s_pred=np.array(sp), d_hat_m_s2=memory.d_hat_m_s2)
 
 
@@ -233,9 +252,13 @@ def constrained_command(state, ref, u_enu_m_s2, position_params, zones):
     from offboard.control.position import position_step
     from offboard.control.types import Reference
 
-    shim = Reference(p_enu_m=state.p_enu_m, v_enu_m_s=state.v_enu_m_s,
-                     a_enu_m_s2=(float(u_enu_m_s2[0]), float(u_enu_m_s2[1]), float(u_enu_m_s2[2])),
-                     yaw_enu_rad=ref.yaw_enu_rad, yaw_rate_enu_rad_s=ref.yaw_rate_enu_rad_s)
+    shim = Reference(
+        p_enu_m=state.p_enu_m,
+        v_enu_m_s=state.v_enu_m_s,
+        a_enu_m_s2=(float(u_enu_m_s2[0]), float(u_enu_m_s2[1]), float(u_enu_m_s2[2])),
+        yaw_enu_rad=ref.yaw_enu_rad,
+        yaw_rate_enu_rad_s=ref.yaw_rate_enu_rad_s,
+    )
     return position_step(state, shim, position_params, zones)
 
 

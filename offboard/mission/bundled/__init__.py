@@ -22,6 +22,7 @@ def bundled_mission_path(name: str = "default") -> Path:
     stem = name[:-5] if name.endswith(".toml") else name
     path = _HERE / f"{stem}.toml"
     if stem not in bundled_mission_names():
-        raise MissionError(name, "", "no bundled mission of that name (bundled: "
-                           f"{', '.join(bundled_mission_names())})")
+        raise MissionError(
+            name, "", f"no bundled mission of that name (bundled: {', '.join(bundled_mission_names())})"
+        )
     return path

@@ -15,7 +15,7 @@ Two figures:
   the scheduling of two processes on the machine.
 
 Use: ``offboard run --bench-latency [--bench-rate-hz 250 --bench-duration-s 10]`` or
-``python -m offboard.link.latency_bench``.
+``python -m offboard.evaluation.latency``.
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ def _fake_autopilot(daemon_port: int, rate_hz: float, stop_after_s: float, conn)
     period = 1.0 / rate_hz
     next_tel = t0
     next_hb = t0
-    in_flight: list[float] = []   # send times of telemetry not answered yet (FIFO)
+    in_flight: list[float] = []  # send times of telemetry not answered yet (FIFO)
     round_trips: list[float] = []
     telemetry_sent = 0
     deadline = t0 + stop_after_s
@@ -86,8 +86,7 @@ def _fake_autopilot(daemon_port: int, rate_hz: float, stop_after_s: float, conn)
         out = b""
         sent_tel = False
         if now >= next_hb:
-            out += enc.heartbeat_encode(2, 12, 1 | (128 if armed else 0), mode,
-                                        4 if armed else 3).pack(enc)
+            out += enc.heartbeat_encode(2, 12, 1 | (128 if armed else 0), mode, 4 if armed else 3).pack(enc)
             next_hb += 1.0
         if now >= next_tel:
             ms = int((now - t0) * 1000)
@@ -126,13 +125,15 @@ def _fake_autopilot(daemon_port: int, rate_hz: float, stop_after_s: float, conn)
                         mode = (int(msg.param2) << 16) | (int(msg.param3) << 24)
                     elif msg.command == 400:
                         armed = msg.param1 == 1.0
-                    replies += enc.command_ack_encode(msg.command, 0, 0, 0, msg.get_srcSystem(),
-                                                      msg.get_srcComponent()).pack(enc)
+                    replies += enc.command_ack_encode(
+                        msg.command, 0, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+                    ).pack(enc)
                 elif kind == "PARAM_REQUEST_READ":
                     name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
                     if name in params:
-                        replies += enc.param_value_encode(name.encode(), params[name], 9,
-                                                          len(params), 0).pack(enc)
+                        replies += enc.param_value_encode(
+                            name.encode(), params[name], 9, len(params), 0
+                        ).pack(enc)
             if replies:
                 sock.sendto(replies, dest)
     conn.send((round_trips, telemetry_sent))
@@ -146,14 +147,13 @@ def run_latency_benchmark(rate_hz: float = 250.0, duration_s: float = 10.0) -> L
     from offboard.mission import loads_mission
 
     mission = loads_mission(BENCH_MISSION.format(hold_s=duration_s), "<latency bench>")
-    options = DaemonOptions(arm=True, heartbeat_timeout_s=10.0, telemetry_rate_hz=rate_hz,
-                            status_line=False)
+    options = DaemonOptions(arm=True, heartbeat_timeout_s=10.0, telemetry_rate_hz=rate_hz, status_line=False)
     link = open_link(parse_connection("udpin://127.0.0.1:0"), options, None)
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe()
-    proc = ctx.Process(target=_fake_autopilot,
-                       args=(link.local_address[1], rate_hz, duration_s + 60.0, child),
-                       daemon=True)
+    proc = ctx.Process(
+        target=_fake_autopilot, args=(link.local_address[1], rate_hz, duration_s + 60.0, child), daemon=True
+    )
     proc.start()
     try:
         result = run_mission(link, mission, options=options)
@@ -165,28 +165,38 @@ def run_latency_benchmark(rate_hz: float = 250.0, duration_s: float = 10.0) -> L
             proc.terminate()
             proc.join(timeout=5.0)
         link.close()
-    return LatencyBenchmark(rate_hz, duration_s, result.latency, result.processing,
-                            Stats.of(round_trips),
-                            result.controller_step, result.setpoints_sent, sent,
-                            result.exit_reason.value, result.detail)
+    return LatencyBenchmark(
+        rate_hz,
+        duration_s,
+        result.latency,
+        result.processing,
+        Stats.of(round_trips),
+        result.controller_step,
+        result.setpoints_sent,
+        sent,
+        result.exit_reason.value,
+        result.detail,
+    )
 
 
 def format_benchmark(b: LatencyBenchmark) -> str:
-    return "\n".join([
-        f"latency benchmark: {b.rate_hz:g} Hz telemetry on loopback UDP, {b.duration_s:g} s hover, "
-        f"predictive controller with one zone ({b.exit_reason}: {b.detail}; {b.setpoints} setpoints for "
-        f"{b.telemetry_sent} telemetry datagrams)",
-        f"  telemetry receipt -> setpoint sent (daemon): p50 {b.daemon.p50_us:7.1f} us  "
-        f"p99 {b.daemon.p99_us:7.1f} us  max {b.daemon.max_us:8.1f} us  (n = {b.daemon.n})",
-        f"  of which before sendto (parse, state, plan, controller, encode):"
-        f" p50 {b.processing.p50_us:7.1f} us  p99 {b.processing.p99_us:7.1f} us",
-        f"  round trip (fake autopilot):                 p50 {b.round_trip.p50_us:7.1f} us  "
-        f"p99 {b.round_trip.p99_us:7.1f} us  max {b.round_trip.max_us:8.1f} us  "
-        f"(n = {b.round_trip.n})",
-        f"  controller update:                           p50 {b.controller_step.p50_us:7.1f} us  "
-        f"p99 {b.controller_step.p99_us:7.1f} us",
-        f"  target p99 <= 1000 us (daemon): {'met' if b.daemon.p99_us <= 1000.0 else 'NOT met'}",
-    ])
+    return "\n".join(
+        [
+            f"latency benchmark: {b.rate_hz:g} Hz telemetry on loopback UDP, {b.duration_s:g} s hover, "
+            f"predictive controller with one zone ({b.exit_reason}: {b.detail}; {b.setpoints} setpoints for "
+            f"{b.telemetry_sent} telemetry datagrams)",
+            f"  telemetry receipt -> setpoint sent (daemon): p50 {b.daemon.p50_us:7.1f} us  "
+            f"p99 {b.daemon.p99_us:7.1f} us  max {b.daemon.max_us:8.1f} us  (n = {b.daemon.n})",
+            f"  of which before sendto (parse, state, plan, controller, encode):"
+            f" p50 {b.processing.p50_us:7.1f} us  p99 {b.processing.p99_us:7.1f} us",
+            f"  round trip (fake autopilot):                 p50 {b.round_trip.p50_us:7.1f} us  "
+            f"p99 {b.round_trip.p99_us:7.1f} us  max {b.round_trip.max_us:8.1f} us  "
+            f"(n = {b.round_trip.n})",
+            f"  controller update:                           p50 {b.controller_step.p50_us:7.1f} us  "
+            f"p99 {b.controller_step.p99_us:7.1f} us",
+            f"  target p99 <= 1000 us (daemon): {'met' if b.daemon.p99_us <= 1000.0 else 'NOT met'}",
+        ]
+    )
 
 
 if __name__ == "__main__":  # pragma: no cover

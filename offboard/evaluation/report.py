@@ -137,13 +137,22 @@ class FlightTrace:
         eu = _as_array("euler_rad", self.euler_rad, 2, 3)
         eusp = _as_array("euler_sp_rad", self.euler_sp_rad, 2, 3)
         thr = _as_array("thrust_n", self.thrust_n, 1)
-        for name, arr in (("torque_flu_nm", tau), ("euler_rad", eu), ("euler_sp_rad", eusp),
-                          ("thrust_n", thr)):
+        for name, arr in (
+            ("torque_flu_nm", tau),
+            ("euler_rad", eu),
+            ("euler_sp_rad", eusp),
+            ("thrust_n", thr),
+        ):
             if arr.shape[0] not in (0, m):
                 raise ValueError(f"{name}: {arr.shape[0]} rows, expected {m} (one per t_plant_s)")
-        for name, arr in (("t_s", t), ("p_enu_m", p), ("p_ref_enu_m", pr), ("t_plant_s", tp),
-                          ("controller_step_us", np.asarray(self.controller_step_us, float)),
-                          ("latency_ms", np.asarray(self.latency_ms, float))):
+        for name, arr in (
+            ("t_s", t),
+            ("p_enu_m", p),
+            ("p_ref_enu_m", pr),
+            ("t_plant_s", tp),
+            ("controller_step_us", np.asarray(self.controller_step_us, float)),
+            ("latency_ms", np.asarray(self.latency_ms, float)),
+        ):
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"{name}: contains NaN or inf")
         object.__setattr__(self, "t_s", t)
@@ -156,8 +165,9 @@ class FlightTrace:
         object.__setattr__(self, "euler_rad", eu)
         object.__setattr__(self, "euler_sp_rad", eusp)
         object.__setattr__(self, "thrust_n", thr)
-        object.__setattr__(self, "controller_step_us",
-                           np.asarray(self.controller_step_us, dtype=float).ravel())
+        object.__setattr__(
+            self, "controller_step_us", np.asarray(self.controller_step_us, dtype=float).ravel()
+        )
         object.__setattr__(self, "latency_ms", np.asarray(self.latency_ms, dtype=float).ravel())
 
     @property
@@ -200,8 +210,15 @@ def tracking_metrics(trace: FlightTrace, ss_start_s: float = 5.0) -> dict[str, A
     """Position-error metrics (see the module docstring for each definition)."""
     n = trace.t_s.shape[0]
     if n == 0:
-        return {"rmse_m": None, "mse_m2": None, "mae_m": None, "mae_axis_m": None,
-                "mae_axis_mean_m": None, "max_error_m": None, "rmse_ss_m": None}
+        return {
+            "rmse_m": None,
+            "mse_m2": None,
+            "mae_m": None,
+            "mae_axis_m": None,
+            "mae_axis_mean_m": None,
+            "max_error_m": None,
+            "rmse_ss_m": None,
+        }
     diff = trace.p_enu_m - trace.p_ref_enu_m
     err = np.linalg.norm(diff, axis=1)
     mse = float(np.mean(err * err))
@@ -238,8 +255,7 @@ def torque_metrics(trace: FlightTrace) -> dict[str, Any]:
     """Max |torque| and per-axis RMS torque (control effort), N*m; nulls when not recorded."""
     tau = trace.torque_flu_nm
     if tau.shape[0] == 0:
-        return {"max_abs_torque_nm": None, "control_effort": None,
-                "control_effort_unit": CONTROL_EFFORT_UNIT}
+        return {"max_abs_torque_nm": None, "control_effort": None, "control_effort_unit": CONTROL_EFFORT_UNIT}
     return {
         "max_abs_torque_nm": _vec(np.max(np.abs(tau), axis=0)),
         "control_effort": _vec(np.sqrt(np.mean(tau * tau, axis=0))),
@@ -293,7 +309,7 @@ def build_report(
         "mission": str(mission),
         "controller": str(controller),
         "dynamics": str(dynamics),
-        "profile": None if profile is None else str(profile),   # SITL plant profile (null: not a SITL run)
+        "profile": None if profile is None else str(profile),  # SITL plant profile (null: not a SITL run)
         "seed": None if seed is None else int(seed),
         "sim_time_s": float(sim_time_s),
         "wall_time_s": float(wall_time_s),
@@ -317,6 +333,7 @@ def load_report(path: str | Path) -> dict[str, Any]:
 # Tables
 # ---------------------------------------------------------------------------------------------
 
+
 def _fmt(v: Any, digits: int = 4) -> str:
     if v is None:
         return "-"
@@ -325,7 +342,7 @@ def _fmt(v: Any, digits: int = 4) -> str:
     if isinstance(v, float):
         if v == 0.0:
             return "0"
-        if abs(v) >= 1e4 or abs(v) < 10 ** -(digits):
+        if abs(v) >= 1e4 or abs(v) < 10**-(digits):
             return f"{v:.{digits - 1}e}"
         return f"{v:.{digits}g}"
     if isinstance(v, (list, tuple)):
@@ -382,8 +399,7 @@ def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str
 def text_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     """A fixed-width plain-text table for terminals."""
     cells = [[c if isinstance(c, str) else _fmt(c) for c in row] for row in rows]
-    widths = [max(len(h), *(len(r[i]) for r in cells)) if cells else len(h)
-              for i, h in enumerate(headers)]
+    widths = [max(len(h), *(len(r[i]) for r in cells)) if cells else len(h) for i, h in enumerate(headers)]
     line = "  ".join(h.ljust(w) for h, w in zip(headers, widths))
     sep = "  ".join("-" * w for w in widths)
     body = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in cells]

@@ -1,7 +1,7 @@
 """Campaigns: many closed-loop sims (scenarios x controllers x seeds x parameter grid) in
 parallel worker processes, aggregated into one table.
 
-Each run is an independent `offboard.sim.run_sim` in its own worker process with its own
+Each run is an independent `offboard.evaluation.sim.run_sim` in its own worker process with its own
 loopback ports (the sim picks free ports), so runs never collide. The aggregation is pure:
 `aggregate(reports)` groups the report dicts by (mission, controller, preset, dynamics,
 overrides) and computes, per group: runs, completed, RMSE mean / median / p95 / max, steady-state
@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from offboard.errors import ConfigError
-from offboard.report import markdown_table, text_table
+from offboard.evaluation.report import markdown_table, text_table
 
 
 @dataclass(frozen=True)
@@ -32,7 +32,7 @@ class RunSpec:
 
     mission: str
     controller: str = "predictive"
-    #: predictive-law preset; None: the one tuned for the profile (`offboard.sim.resolve_preset_profile`)
+    #: predictive-law preset; None: the one tuned for the profile (`offboard.evaluation.sim.resolve_preset_profile`)
     preset: str | None = None
     dynamics: str = "jsbsim"
     seed: int = 0
@@ -50,8 +50,15 @@ class RunSpec:
         object.__setattr__(self, "preset", resolve_preset_profile(self.preset, self.profile)[0])
 
     def group_key(self) -> tuple:
-        return (self.mission, self.controller, self.preset, self.dynamics, self.disturbances,
-                self.overrides, self.profile)
+        return (
+            self.mission,
+            self.controller,
+            self.preset,
+            self.dynamics,
+            self.disturbances,
+            self.overrides,
+            self.profile,
+        )
 
     def fault_config(self):
         """The run's `FaultConfig` (None without faults); fault randomness follows `seed`."""
@@ -74,8 +81,9 @@ def parse_seeds(text: str) -> list[int]:
         else:
             seeds = list(range(int(text)))
     except ValueError:
-        raise ConfigError("--seeds", f"cannot read {text!r}",
-                          "give a count (100), a range (5:10) or a list (1,4,9)") from None
+        raise ConfigError(
+            "--seeds", f"cannot read {text!r}", "give a count (100), a range (5:10) or a list (1,4,9)"
+        ) from None
     if not seeds:
         raise ConfigError("--seeds", f"{text!r} selects no seed", "give at least one seed")
     return seeds
@@ -116,20 +124,42 @@ def expand(
 ) -> list[RunSpec]:
     """Every combination, seeds innermost; `faults` (--fault items) and the plant `profile`
     apply to every run."""
-    return [RunSpec(mission=m, controller=c, preset=preset, dynamics=dynamics, seed=s,
-                    disturbances=disturbances, overrides=g, duration_s=duration_s,
-                    faults=tuple(faults), profile=profile)
-            for m in missions for c in controllers for g in grid for s in seeds]
+    return [
+        RunSpec(
+            mission=m,
+            controller=c,
+            preset=preset,
+            dynamics=dynamics,
+            seed=s,
+            disturbances=disturbances,
+            overrides=g,
+            duration_s=duration_s,
+            faults=tuple(faults),
+            profile=profile,
+        )
+        for m in missions
+        for c in controllers
+        for g in grid
+        for s in seeds
+    ]
 
 
 def sim_worker(spec: RunSpec) -> dict[str, Any]:
     """Run one closed-loop sim for `spec` and return its report dict (in a worker process)."""
-    from offboard.sim import SimConfig, run_sim
+    from offboard.evaluation.sim import SimConfig, run_sim
 
-    cfg = SimConfig(mission=spec.mission, controller=spec.controller, preset=spec.preset,
-                    dynamics=spec.dynamics, seed=spec.seed, disturbances=spec.disturbances,
-                    overrides=dict(spec.overrides), duration_s=spec.duration_s,
-                    faults=spec.fault_config(), profile=spec.profile)
+    cfg = SimConfig(
+        mission=spec.mission,
+        controller=spec.controller,
+        preset=spec.preset,
+        dynamics=spec.dynamics,
+        seed=spec.seed,
+        disturbances=spec.disturbances,
+        overrides=dict(spec.overrides),
+        duration_s=spec.duration_s,
+        faults=spec.fault_config(),
+        profile=spec.profile,
+    )
     # One SITL thread inside the worker: the campaign's parallelism is the worker processes.
     result = run_sim(cfg, sitl_in="thread")
     out = result.report.to_dict()
@@ -142,7 +172,7 @@ def sim_worker(spec: RunSpec) -> dict[str, Any]:
 
 
 def _failed_report(spec: RunSpec, exc: BaseException) -> dict[str, Any]:
-    from offboard.engines import failed_report
+    from offboard.evaluation.engines import failed_report
 
     return failed_report(spec, f"{type(exc).__name__}: {exc}")
 
@@ -172,8 +202,7 @@ def spec_key(spec: RunSpec) -> str:
 
     data = dataclasses.asdict(spec)
     path = Path(spec.mission)
-    data["mission_sha256"] = (hashlib.sha256(path.read_bytes()).hexdigest()
-                              if path.is_file() else None)
+    data["mission_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
     return json.dumps(data, sort_keys=True, default=list)
 
 
@@ -234,7 +263,7 @@ def run_campaign(
     store: RunStore | None = None,
     on_result: Callable[[RunSpec, dict[str, Any]], None] | None = None,
 ) -> CampaignResult:
-    """Run `specs` on an engine (`offboard.engines`: "local", a process pool of `workers`
+    """Run `specs` on an engine (`offboard.evaluation.engines`: "local", a process pool of `workers`
     processes, default the CPU count; "ray", Ray tasks, `address` as `--address`; or an engine
     already entered); reports come back in spec order.
 
@@ -244,7 +273,7 @@ def run_campaign(
     run; `on_result(spec, report)` sees each of their reports as it arrives."""
     import time
 
-    from offboard.engines import DEFAULT_MAX_RETRIES, open_engine
+    from offboard.evaluation.engines import DEFAULT_MAX_RETRIES, open_engine
 
     clock = clock or time.monotonic
     t0 = clock()
@@ -273,8 +302,9 @@ def run_campaign(
 
     todo_specs = [specs[i] for i in todo]
     if isinstance(engine, str):
-        eng = open_engine(engine, workers, address,
-                          DEFAULT_MAX_RETRIES if max_retries is None else max_retries)
+        eng = open_engine(
+            engine, workers, address, DEFAULT_MAX_RETRIES if max_retries is None else max_retries
+        )
         with eng:
             if todo_specs:
                 eng.map(todo_specs, worker, got)
@@ -283,8 +313,14 @@ def run_campaign(
         if todo_specs:
             eng.map(todo_specs, worker, got)
     final = [r for r in reports if r is not None]
-    result = CampaignResult(specs=list(specs), reports=final, wall_time_s=clock() - t0,
-                            workers=eng.workers, engine=eng.name, reused=reused)
+    result = CampaignResult(
+        specs=list(specs),
+        reports=final,
+        wall_time_s=clock() - t0,
+        workers=eng.workers,
+        engine=eng.name,
+        reused=reused,
+    )
     result.rows = aggregate(zip(specs, final))
     return result
 
@@ -299,7 +335,7 @@ def aggregate(pairs: Iterable[tuple[RunSpec, Mapping[str, Any]]]) -> list[dict[s
     for spec, rep in pairs:
         groups.setdefault(spec.group_key(), []).append((spec, rep))
     rows = []
-    for key, members in groups.items():
+    for _key, members in groups.items():
         spec = members[0][0]
         reps = [r for _, r in members]
         rmse = _vals(reps, "rmse_m")
@@ -308,25 +344,27 @@ def aggregate(pairs: Iterable[tuple[RunSpec, Mapping[str, Any]]]) -> list[dict[s
         viol = _vals(reps, "zone_violation_s")
         rtf = _vals(reps, "realtime_factor")
         torques = [max(r["max_abs_torque_nm"]) for r in reps if r.get("max_abs_torque_nm")]
-        rows.append({
-            "mission": spec.mission,
-            "controller": spec.controller,
-            "preset": spec.preset,
-            "dynamics": spec.dynamics,
-            "overrides": dict(spec.overrides),
-            "runs": len(reps),
-            "completed": int(sum(1 for r in reps if r.get("completed"))),
-            "rmse_mean_m": float(np.mean(rmse)) if rmse.size else None,
-            "rmse_median_m": float(np.median(rmse)) if rmse.size else None,
-            "rmse_p95_m": float(np.percentile(rmse, 95)) if rmse.size else None,
-            "rmse_max_m": float(np.max(rmse)) if rmse.size else None,
-            "rmse_ss_mean_m": float(np.mean(ss)) if ss.size else None,
-            "rmse_ss_max_m": float(np.max(ss)) if ss.size else None,
-            "min_clearance_m": float(np.min(clear)) if clear.size else None,
-            "zone_violation_s": float(np.sum(viol)) if viol.size else 0.0,
-            "max_abs_torque_nm": float(max(torques)) if torques else None,
-            "realtime_factor_mean": float(np.mean(rtf)) if rtf.size else None,
-        })
+        rows.append(
+            {
+                "mission": spec.mission,
+                "controller": spec.controller,
+                "preset": spec.preset,
+                "dynamics": spec.dynamics,
+                "overrides": dict(spec.overrides),
+                "runs": len(reps),
+                "completed": int(sum(1 for r in reps if r.get("completed"))),
+                "rmse_mean_m": float(np.mean(rmse)) if rmse.size else None,
+                "rmse_median_m": float(np.median(rmse)) if rmse.size else None,
+                "rmse_p95_m": float(np.percentile(rmse, 95)) if rmse.size else None,
+                "rmse_max_m": float(np.max(rmse)) if rmse.size else None,
+                "rmse_ss_mean_m": float(np.mean(ss)) if ss.size else None,
+                "rmse_ss_max_m": float(np.max(ss)) if ss.size else None,
+                "min_clearance_m": float(np.min(clear)) if clear.size else None,
+                "zone_violation_s": float(np.sum(viol)) if viol.size else 0.0,
+                "max_abs_torque_nm": float(max(torques)) if torques else None,
+                "realtime_factor_mean": float(np.mean(rtf)) if rtf.size else None,
+            }
+        )
     return rows
 
 
@@ -385,7 +423,7 @@ def write_parquet(reports: Sequence[Mapping[str, Any]], path: str | Path) -> Pat
     """One row per run (column `run`: its index in the campaign), one column per flattened
     report metric (`flatten_report`; a metric a run lacks is null). Needs pyarrow (extra
     `cluster`)."""
-    from offboard.engines import require
+    from offboard.evaluation.engines import require
 
     pa = require("pyarrow", "campaign.parquet")
     import pyarrow.parquet as pq
@@ -400,8 +438,7 @@ def write_parquet(reports: Sequence[Mapping[str, Any]], path: str | Path) -> Pat
         try:
             columns[name] = pa.array(values)
         except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError):  # mixed kinds: keep as text
-            columns[name] = pa.array([None if v is None else json.dumps(v) for v in values],
-                                     type=pa.string())
+            columns[name] = pa.array([None if v is None else json.dumps(v) for v in values], type=pa.string())
     path = Path(path)
     pq.write_table(pa.table(columns), path)
     return path
@@ -419,27 +456,27 @@ def plot_campaign(reports: Sequence[Mapping[str, Any]], path: str | Path) -> Pat
     """campaign.png: per controller x mission, box plots (with every run as a dot) of RMSE,
     steady-state RMSE and minimum clearance over the seeds. A group with no value of a metric
     (e.g. clearance on a mission without zones) gets an empty slot. Needs matplotlib."""
-    from offboard.plots import _pyplot
+    from offboard.evaluation.plots import _pyplot
 
     plt = _pyplot()
     groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
     for r in reports:
         groups.setdefault((str(r.get("controller")), str(r.get("mission"))), []).append(r)
     labels = [f"{c}\n{m}" for c, m in groups]
-    fig, axes = plt.subplots(1, len(PLOT_METRICS), figsize=(4.5 * len(PLOT_METRICS)
-                                                             + 0.6 * len(groups), 4.2))
+    fig, axes = plt.subplots(1, len(PLOT_METRICS), figsize=(4.5 * len(PLOT_METRICS) + 0.6 * len(groups), 4.2))
     rng = np.random.default_rng(0)  # jitter of the dots only
     for ax, (key, label) in zip(axes, PLOT_METRICS):
-        data = [[float(r[key]) for r in reps if r.get(key) is not None]
-                for reps in groups.values()]
+        data = [[float(r[key]) for r in reps if r.get(key) is not None] for reps in groups.values()]
         pos = list(range(1, len(data) + 1))
         present = [(p, d) for p, d in zip(pos, data) if d]
         if present:
-            ax.boxplot([d for _, d in present], positions=[p for p, _ in present], widths=0.5,
-                       showfliers=False)
+            ax.boxplot(
+                [d for _, d in present], positions=[p for p, _ in present], widths=0.5, showfliers=False
+            )
             for p, d in present:
-                ax.plot(p + rng.uniform(-0.12, 0.12, len(d)), d, ".", color="tab:blue",
-                        alpha=0.5, markersize=4)
+                ax.plot(
+                    p + rng.uniform(-0.12, 0.12, len(d)), d, ".", color="tab:blue", alpha=0.5, markersize=4
+                )
         if key == "min_clearance_m":
             ax.axhline(0.0, color="tab:red", linestyle="--", linewidth=1)
         ax.set_xticks(pos)
@@ -464,14 +501,26 @@ def write_outputs(result: CampaignResult, out_dir: str | Path) -> dict[str, Path
     out.mkdir(parents=True, exist_ok=True)
     _, md = campaign_tables(result.rows)
     paths: dict[str, Any] = {"json": out / "campaign.json", "markdown": out / "campaign.md"}
-    paths["json"].write_text(json.dumps({
-        "wall_time_s": result.wall_time_s, "workers": result.workers, "engine": result.engine,
-        "reused": result.reused, "rows": result.rows, "reports": result.reports},
-        indent=1) + "\n")
+    paths["json"].write_text(
+        json.dumps(
+            {
+                "wall_time_s": result.wall_time_s,
+                "workers": result.workers,
+                "engine": result.engine,
+                "reused": result.reused,
+                "rows": result.rows,
+                "reports": result.reports,
+            },
+            indent=1,
+        )
+        + "\n"
+    )
     paths["markdown"].write_text(md + "\n")
     skipped: list[str] = []
-    for key, name, fn in (("parquet", "campaign.parquet", write_parquet),
-                          ("png", "campaign.png", plot_campaign)):
+    for key, name, fn in (
+        ("parquet", "campaign.parquet", write_parquet),
+        ("png", "campaign.png", plot_campaign),
+    ):
         try:
             paths[key] = fn(result.reports, out / name)
         except ConfigError as exc:

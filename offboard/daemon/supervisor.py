@@ -46,18 +46,27 @@ class SupervisorConfig:
         for name in ("telemetry_timeout_s", "heartbeat_timeout_s", "battery_debounce_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ConfigError(name, f"{value!r} is not a positive number",
-                                  "give a time in seconds > 0")
+                raise ConfigError(name, f"{value!r} is not a positive number", "give a time in seconds > 0")
         if not (isinstance(self.infeasible_hold_s, (int, float)) and self.infeasible_hold_s >= 0):
-            raise ConfigError("infeasible_hold_s", f"{self.infeasible_hold_s!r} is not "
-                              "a time >= 0", "give seconds, 0 = hold at the first infeasible step")
-        if not (isinstance(self.battery_min_percent, (int, float))
-                and 0.0 <= self.battery_min_percent <= 100.0):
-            raise ConfigError("battery_min_percent", f"{self.battery_min_percent!r} is "
-                              "not in [0, 100]", "give a percentage, 0 disables the check")
+            raise ConfigError(
+                "infeasible_hold_s",
+                f"{self.infeasible_hold_s!r} is not a time >= 0",
+                "give seconds, 0 = hold at the first infeasible step",
+            )
+        if not (
+            isinstance(self.battery_min_percent, (int, float)) and 0.0 <= self.battery_min_percent <= 100.0
+        ):
+            raise ConfigError(
+                "battery_min_percent",
+                f"{self.battery_min_percent!r} is not in [0, 100]",
+                "give a percentage, 0 disables the check",
+            )
         if self.battery_action not in BATTERY_ACTIONS:
-            raise ConfigError("battery_action", f"{self.battery_action!r} is not known",
-                              "use one of " + ", ".join(BATTERY_ACTIONS))
+            raise ConfigError(
+                "battery_action",
+                f"{self.battery_action!r} is not known",
+                "use one of " + ", ".join(BATTERY_ACTIONS),
+            )
 
 
 class Supervisor:
@@ -80,19 +89,22 @@ class Supervisor:
         if streaming and self.last_state_s is not None:
             age = now_s - self.last_state_s
             if age > self.cfg.telemetry_timeout_s:
-                return Failsafe(ExitReason.TELEMETRY_LOST, "hold",
-                                f"no valid state sample for {age:.2f} s "
-                                f"(limit {self.cfg.telemetry_timeout_s:g} s)")
+                return Failsafe(
+                    ExitReason.TELEMETRY_LOST,
+                    "hold",
+                    f"no valid state sample for {age:.2f} s (limit {self.cfg.telemetry_timeout_s:g} s)",
+                )
         if self.last_heartbeat_s is not None:
             age = now_s - self.last_heartbeat_s
             if age > self.cfg.heartbeat_timeout_s:
-                return Failsafe(ExitReason.TELEMETRY_LOST, "hold",
-                                f"no autopilot heartbeat for {age:.2f} s "
-                                f"(limit {self.cfg.heartbeat_timeout_s:g} s)")
+                return Failsafe(
+                    ExitReason.TELEMETRY_LOST,
+                    "hold",
+                    f"no autopilot heartbeat for {age:.2f} s (limit {self.cfg.heartbeat_timeout_s:g} s)",
+                )
         return None
 
-    def check_control(self, t_s: float, infeasible: bool, geofence_breach: str | None
-                      ) -> Failsafe | None:
+    def check_control(self, t_s: float, infeasible: bool, geofence_breach: str | None) -> Failsafe | None:
         """After each control step in flight (vehicle time `t_s`); `geofence_breach` is the
         mission geofence's sentence for the current position (None: inside)."""
         if geofence_breach is not None:
@@ -104,8 +116,11 @@ class Supervisor:
             self._infeasible_since_t_s = t_s
         duration = t_s - self._infeasible_since_t_s
         if duration >= self.cfg.infeasible_hold_s:
-            return Failsafe(ExitReason.INFEASIBLE, "hold",
-                            f"the no-fly-zone constraints were infeasible for {duration:.2f} s")
+            return Failsafe(
+                ExitReason.INFEASIBLE,
+                "hold",
+                f"the no-fly-zone constraints were infeasible for {duration:.2f} s",
+            )
         return None
 
     def battery(self, remaining_percent: float, now_s: float, flying: bool) -> Failsafe | None:
@@ -118,9 +133,14 @@ class Supervisor:
             return None
         if self._battery_low_since_s is None:
             self._battery_low_since_s = now_s
-        if flying and now_s - self._battery_low_since_s >= self.cfg.battery_debounce_s \
-                and self.cfg.battery_action != "none":
-            return Failsafe(ExitReason.LOW_BATTERY, self.cfg.battery_action,
-                            f"battery at {remaining_percent:g} % (below "
-                            f"{self.cfg.battery_min_percent:g} %)")
+        if (
+            flying
+            and now_s - self._battery_low_since_s >= self.cfg.battery_debounce_s
+            and self.cfg.battery_action != "none"
+        ):
+            return Failsafe(
+                ExitReason.LOW_BATTERY,
+                self.cfg.battery_action,
+                f"battery at {remaining_percent:g} % (below {self.cfg.battery_min_percent:g} %)",
+            )
         return None

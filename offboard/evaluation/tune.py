@@ -30,16 +30,22 @@ from typing import Any
 from offboard.errors import ConfigError
 
 OPS: dict[str, Callable[[float, float], bool]] = {
-    ">=": lambda a, b: a >= b, "<=": lambda a, b: a <= b,
-    ">": lambda a, b: a > b, "<": lambda a, b: a < b}
+    ">=": lambda a, b: a >= b,
+    "<=": lambda a, b: a <= b,
+    ">": lambda a, b: a > b,
+    "<": lambda a, b: a < b,
+}
 
 
 def tunable_params() -> tuple[str, ...]:
     """Numeric PositionParams fields (the daemon's [controller.position]) and rho_s."""
     from offboard.control.position import PositionParams
 
-    names = [f.name for f in dataclasses.fields(PositionParams)
-             if f.init and not f.name.startswith("_") and f.type in ("float", float)]
+    names = [
+        f.name
+        for f in dataclasses.fields(PositionParams)
+        if f.init and not f.name.startswith("_") and f.type in ("float", float)
+    ]
     return tuple(names) + ("rho_s",)
 
 
@@ -56,22 +62,26 @@ class ParamRange:
 def parse_param(text: str) -> ParamRange:
     m = re.fullmatch(r"\s*([A-Za-z_][A-Za-z0-9_]*)\s*=\s*([^:]+):([^:]+?)(:log)?\s*", text)
     if not m:
-        raise ConfigError("--param", f"cannot read {text!r}", "write NAME=LOW:HIGH, e.g. "
-                          "--param h_s=0.3:1.5 (add :log for a log scale)")
+        raise ConfigError(
+            "--param",
+            f"cannot read {text!r}",
+            "write NAME=LOW:HIGH, e.g. --param h_s=0.3:1.5 (add :log for a log scale)",
+        )
     name = m.group(1)
     known = tunable_params()
     if name not in known:
-        raise ConfigError("--param", f"{name!r} is not a tunable parameter",
-                          "known: " + ", ".join(known))
+        raise ConfigError("--param", f"{name!r} is not a tunable parameter", "known: " + ", ".join(known))
     try:
         low, high = float(m.group(2)), float(m.group(3))
     except ValueError:
-        raise ConfigError("--param", f"{text!r}: LOW and HIGH must be numbers",
-                          "e.g. --param h_s=0.3:1.5") from None
+        raise ConfigError(
+            "--param", f"{text!r}: LOW and HIGH must be numbers", "e.g. --param h_s=0.3:1.5"
+        ) from None
     log = bool(m.group(4))
     if not (math.isfinite(low) and math.isfinite(high) and low < high and (low > 0 or not log)):
-        raise ConfigError("--param", f"{text!r}: needs finite LOW < HIGH (LOW > 0 with :log)",
-                          "e.g. --param h_s=0.3:1.5")
+        raise ConfigError(
+            "--param", f"{text!r}: needs finite LOW < HIGH (LOW > 0 with :log)", "e.g. --param h_s=0.3:1.5"
+        )
     return ParamRange(name, low, high, log)
 
 
@@ -96,13 +106,17 @@ class Requirement:
 def parse_require(text: str) -> Requirement:
     m = re.fullmatch(r"\s*([A-Za-z_][A-Za-z0-9_.]*)\s*(>=|<=|>|<)\s*(\S+)\s*", text)
     if not m:
-        raise ConfigError("--require", f"cannot read {text!r}",
-                          "write METRIC>=VALUE (or <=, >, <), e.g. --require min_clearance_m>=0")
+        raise ConfigError(
+            "--require",
+            f"cannot read {text!r}",
+            "write METRIC>=VALUE (or <=, >, <), e.g. --require min_clearance_m>=0",
+        )
     try:
         bound = float(m.group(3))
     except ValueError:
-        raise ConfigError("--require", f"{text!r}: the bound must be a number",
-                          "e.g. --require min_clearance_m>=0") from None
+        raise ConfigError(
+            "--require", f"{text!r}: the bound must be a number", "e.g. --require min_clearance_m>=0"
+        ) from None
     return Requirement(m.group(1), m.group(2), bound)
 
 
@@ -121,8 +135,9 @@ class TrialResult:
         return not self.violations and self.objective is not None
 
 
-def score(reports: Sequence[Mapping[str, Any]], objective: str,
-          requires: Sequence[Requirement]) -> tuple[float | None, tuple[str, ...]]:
+def score(
+    reports: Sequence[Mapping[str, Any]], objective: str, requires: Sequence[Requirement]
+) -> tuple[float | None, tuple[str, ...]]:
     """(mean objective over the runs or None, the constraint violations, one per run and rule)."""
     violations: list[str] = []
     for r in reports:
@@ -152,8 +167,7 @@ class TuneResult:
     def ranked(self) -> list[TrialResult]:
         """Feasible trials best first, then the rest in trial order."""
         sign = 1.0 if self.direction == "minimize" else -1.0
-        ok = sorted((t for t in self.trials if t.feasible),
-                    key=lambda t: (sign * t.objective, t.number))  # type: ignore[operator]
+        ok = sorted((t for t in self.trials if t.feasible), key=lambda t: (sign * t.objective, t.number))  # type: ignore[operator]
         return ok + [t for t in self.trials if not t.feasible]
 
     @property
@@ -180,11 +194,11 @@ def tune(
     worker: Callable[[Any], dict[str, Any]] | None = None,
     on_trial: Callable[[TrialResult], None] | None = None,
 ) -> TuneResult:
-    """Run the search on an entered engine (`offboard.engines`); see the module docstring."""
-    from offboard.engines import require
+    """Run the search on an entered engine (`offboard.evaluation.engines`); see the module docstring."""
+    from offboard.evaluation.engines import require
 
     optuna = require("optuna", "offboard tune")
-    from offboard.campaign import expand, run_campaign, sim_worker
+    from offboard.evaluation.campaign import expand, run_campaign, sim_worker
 
     if trials < 1:
         raise ConfigError("--trials", f"must be >= 1, got {trials}", "e.g. --trials 30")
@@ -195,8 +209,15 @@ def tune(
     worker = worker or sim_worker
 
     def evaluate(number: int, params: tuple[tuple[str, float], ...]) -> TrialResult:
-        specs = expand(missions, ["predictive"], seeds, grid=[params], preset=preset,
-                       duration_s=duration_s, profile=profile)
+        specs = expand(
+            missions,
+            ["predictive"],
+            seeds,
+            grid=[params],
+            preset=preset,
+            duration_s=duration_s,
+            profile=profile,
+        )
         reports = run_campaign(specs, engine=engine, worker=worker).reports
         obj, violations = score(reports, objective, requires)
         result = TrialResult(number, params, obj, violations, len(reports))
@@ -209,15 +230,18 @@ def tune(
     # the constraint: the count of violations (<= 0 feasible); Optuna >= 5 takes it from the
     # trial (Trial.set_constraint), older versions through the sampler's constraints_func
     per_trial = hasattr(optuna.trial.Trial, "set_constraint")
-    sampler = (optuna.samplers.TPESampler(seed=seed) if per_trial else
-               optuna.samplers.TPESampler(
-                   seed=seed, constraints_func=lambda t: (float(t.user_attrs["violations"]),)))
+    sampler = (
+        optuna.samplers.TPESampler(seed=seed)
+        if per_trial
+        else optuna.samplers.TPESampler(
+            seed=seed, constraints_func=lambda t: (float(t.user_attrs["violations"]),)
+        )
+    )
     study = optuna.create_study(direction=direction, sampler=sampler)
     done: list[TrialResult] = []
     for _ in range(trials):
         trial = study.ask()
-        params = tuple((r.name, trial.suggest_float(r.name, r.low, r.high, log=r.log))
-                       for r in ranges)
+        params = tuple((r.name, trial.suggest_float(r.name, r.low, r.high, log=r.log)) for r in ranges)
         result = evaluate(trial.number, params)
         trial.set_user_attr("violations", len(result.violations))
         if per_trial:
@@ -229,8 +253,7 @@ def tune(
         done.append(result)
     from offboard.control.params import resolve_preset_profile
 
-    return TuneResult(tuple(done), base, objective, direction,
-                      resolve_preset_profile(preset, profile)[0])
+    return TuneResult(tuple(done), base, objective, direction, resolve_preset_profile(preset, profile)[0])
 
 
 def config_block(preset: str, params: Sequence[tuple[str, float]]) -> str:
@@ -253,12 +276,12 @@ def trials_table(result: TuneResult, top: int = 10) -> tuple[list[str], list[lis
     from offboard.control.params import PRESETS
 
     base = PRESETS[result.preset]
-    defaults = {n: (base.attitude.rho_s if n == "rho_s" else getattr(base.position, n))
-                for n in names}
+    defaults = {n: (base.attitude.rho_s if n == "rho_s" else getattr(base.position, n)) for n in names}
     for t in items:
         values = dict(t.params) if t.number >= 0 else defaults
-        rows.append(["defaults" if t.number < 0 else t.number]
-                    + [values.get(n) for n in names]
-                    + [t.objective, "yes" if t.feasible else "no",
-                       t.violations[0] if t.violations else "-"])
+        rows.append(
+            ["defaults" if t.number < 0 else t.number]
+            + [values.get(n) for n in names]
+            + [t.objective, "yes" if t.feasible else "no", t.violations[0] if t.violations else "-"]
+        )
     return headers, rows

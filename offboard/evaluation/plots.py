@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from offboard.errors import ConfigError
-from offboard.report import FlightTrace
+from offboard.evaluation.report import FlightTrace
 
 _COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
 
@@ -42,8 +42,9 @@ def _pyplot():
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError as exc:  # pragma: no cover - depends on the install
-        raise ConfigError("--plot", "matplotlib is not installed",
-                          "pip install -e '.[plot]' or pip install matplotlib") from exc
+        raise ConfigError(
+            "--plot", "matplotlib is not installed", "pip install -e '.[plot]' or pip install matplotlib"
+        ) from exc
     return plt
 
 
@@ -85,17 +86,29 @@ def zone_wireframes(zone: Any, n: int = 24) -> list[np.ndarray]:
         c = np.asarray(centre, dtype=float)
         r = float(_zone_attr(zone, "radius_m"))
         for lat in np.linspace(-math.pi / 2, math.pi / 2, 7)[1:-1]:
-            lines.append(np.c_[c[0] + r * math.cos(lat) * np.cos(a),
-                               c[1] + r * math.cos(lat) * np.sin(a),
-                               np.full_like(a, c[2] + r * math.sin(lat))])
+            lines.append(
+                np.c_[
+                    c[0] + r * math.cos(lat) * np.cos(a),
+                    c[1] + r * math.cos(lat) * np.sin(a),
+                    np.full_like(a, c[2] + r * math.sin(lat)),
+                ]
+            )
         b = np.linspace(-math.pi / 2, math.pi / 2, n // 2 + 1)
         for lon in np.linspace(0.0, math.pi, 6, endpoint=False):
-            lines.append(np.c_[c[0] + r * np.cos(b) * math.cos(lon),
-                               c[1] + r * np.cos(b) * math.sin(lon),
-                               c[2] + r * np.sin(b)])
-            lines.append(np.c_[c[0] - r * np.cos(b) * math.cos(lon),
-                               c[1] - r * np.cos(b) * math.sin(lon),
-                               c[2] + r * np.sin(b)])
+            lines.append(
+                np.c_[
+                    c[0] + r * np.cos(b) * math.cos(lon),
+                    c[1] + r * np.cos(b) * math.sin(lon),
+                    c[2] + r * np.sin(b),
+                ]
+            )
+            lines.append(
+                np.c_[
+                    c[0] - r * np.cos(b) * math.cos(lon),
+                    c[1] - r * np.cos(b) * math.sin(lon),
+                    c[2] + r * np.sin(b),
+                ]
+            )
     elif kind == "cylinder":
         c = np.asarray(centre, dtype=float)
         r = float(_zone_attr(zone, "radius_m"))
@@ -106,8 +119,7 @@ def zone_wireframes(zone: Any, n: int = 24) -> list[np.ndarray]:
             x, y = c[0] + r * math.cos(ang), c[1] + r * math.sin(ang)
             lines.append(np.array([[x, y, z0], [x, y, z1]]))
     elif kind == "polygon":
-        v = np.asarray(_zone_attr(zone, "vertices_enu_m", _zone_attr(zone, "vertices_m")),
-                       dtype=float)
+        v = np.asarray(_zone_attr(zone, "vertices_enu_m", _zone_attr(zone, "vertices_m")), dtype=float)
         z0, z1 = _zone_z_range(zone)
         ring = np.vstack([v, v[:1]])
         for z in (z0, z1):
@@ -169,13 +181,20 @@ def flight_figure(
         styles = ("-", "--", ":", "-.")
         for k, name in enumerate(tr.zone_names):
             any_zone = True
-            ax.plot(tr.t_s, tr.clearance_m[:, k], color=col, ls=styles[k % 4], lw=1.0,
-                    label=f"{label}: {name}")
+            ax.plot(
+                tr.t_s, tr.clearance_m[:, k], color=col, ls=styles[k % 4], lw=1.0, label=f"{label}: {name}"
+            )
         if tr.clearance_m.size:
             m = float(np.min(tr.clearance_m))
             ax.axhline(m, color=col, lw=0.8, ls=(0, (1, 3)))
-            ax.annotate(f"min {m:.2f} m", (tr.t_s[0], m), fontsize=7, color=col,
-                        xytext=(0, 3), textcoords="offset points")
+            ax.annotate(
+                f"min {m:.2f} m",
+                (tr.t_s[0], m),
+                fontsize=7,
+                color=col,
+                xytext=(0, 3),
+                textcoords="offset points",
+            )
     ax.axhline(0.0, color="k", lw=1.0, label="zone surface")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("signed distance to zone surface [m]")
@@ -188,11 +207,16 @@ def flight_figure(
         ax = fig.add_subplot(gs[1, i])
         for (label, tr), col in zip(items, _COLOURS):
             if tr.euler_rad.shape[0]:
-                ax.plot(tr.t_plant_s, np.degrees(tr.euler_rad[:, i]), color=col, lw=1.0,
-                        label=f"{label}")
+                ax.plot(tr.t_plant_s, np.degrees(tr.euler_rad[:, i]), color=col, lw=1.0, label=f"{label}")
             if tr.euler_sp_rad.shape[0]:
-                ax.plot(tr.t_plant_s, np.degrees(tr.euler_sp_rad[:, i]), color=col, lw=0.8,
-                        ls="--", label=f"{label} setpoint")
+                ax.plot(
+                    tr.t_plant_s,
+                    np.degrees(tr.euler_sp_rad[:, i]),
+                    color=col,
+                    lw=0.8,
+                    ls="--",
+                    label=f"{label} setpoint",
+                )
         ax.set_xlabel("t [s]")
         ax.set_ylabel(f"{name} [deg]")
         ax.set_title(f"{name} vs setpoint")
@@ -218,8 +242,14 @@ def flight_figure(
     for (label, tr), col in zip(items, _COLOURS):
         if tr.torque_flu_nm.shape[0]:
             for j, a in enumerate("xyz"):
-                ax.plot(tr.t_plant_s, tr.torque_flu_nm[:, j], color=col, ls=axis_styles[j],
-                        lw=0.8, label=f"{label} tau_{a}")
+                ax.plot(
+                    tr.t_plant_s,
+                    tr.torque_flu_nm[:, j],
+                    color=col,
+                    ls=axis_styles[j],
+                    lw=0.8,
+                    label=f"{label} tau_{a}",
+                )
     if limits.torque_limit_nm is not None:
         lim = np.max(np.atleast_1d(np.asarray(limits.torque_limit_nm, dtype=float)))
         ax.axhline(lim, color="k", ls="--", lw=0.8, label=f"limit +/-{lim:g} N m")

@@ -1,4 +1,4 @@
-"""Tests of the closed-loop simulation (offboard.control.sim) and of the measured facts the
+"""Tests of the closed-loop simulation (offboard.evaluation.closed_loop) and of the measured facts the
 default parameters rest on.
 
 Evidence: analytic rigid-body motions for the plant (constant thrust: z = 1/2 a t^2; constant
@@ -14,7 +14,7 @@ import pytest
 
 from offboard.control.params import IDEALISED, PAPER
 from offboard.control.position import PositionParams
-from offboard.control.sim import SetpointDerivatives, helix, rk4_step, simulate, straight_line
+from offboard.evaluation.closed_loop import SetpointDerivatives, helix, rk4_step, simulate, straight_line
 from offboard.frames import GRAVITY_M_S2, quat_to_euler_zyx
 from offboard.geometry import SphereZone
 
@@ -76,8 +76,9 @@ def test_barrier_keeps_clearance(speed):
     """Straight line 1 m off the centre of a 5 m sphere: the default exponential barrier keeps
     the clearance above 5 cm with the idealised preset (study: +0.109 m at 3 m/s, +1.35 m at 10 m/s)."""
     zone = (SphereZone((0.0, 1.0, 10.0), 5.0),)
-    r = simulate(straight_line(speed), IDEALISED.position, IDEALISED.attitude, zone,
-                 t_end_s=60.0 / speed + 4.0)
+    r = simulate(
+        straight_line(speed), IDEALISED.position, IDEALISED.attitude, zone, t_end_s=60.0 / speed + 4.0
+    )
     assert not r.diverged
     assert r.min_clearance_m() >= 0.05
 
@@ -86,7 +87,12 @@ def test_one_step_form_violates_zone_at_3_m_s():
     """The paper's one-step form on the same flight at 3 m/s enters the zone (study: -0.63 m),
     which is why it is not the default."""
     zone = (SphereZone((0.0, 1.0, 10.0), 5.0),)
-    r = simulate(straight_line(3.0), PositionParams(h_s=0.8, zone_mode="one_step"),
-                 IDEALISED.attitude, zone, t_end_s=24.0)
+    r = simulate(
+        straight_line(3.0),
+        PositionParams(h_s=0.8, zone_mode="one_step"),
+        IDEALISED.attitude,
+        zone,
+        t_end_s=24.0,
+    )
     assert r.min_clearance_m() < -0.3
     assert math.isfinite(r.rmse_m())

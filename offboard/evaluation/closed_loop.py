@@ -12,7 +12,7 @@ differences of the received setpoints, extrapolated between them (`SetpointDeriv
 Disturbances (section 5 of the paper) and gyro noise are optional: white rate noise of density
 `gyro_noise_rad_s_sqrt_hz` plus a constant bias `gyro_bias_rad_s`, seeded. No clocks, no I/O:
 everything is a function of its arguments. Used by the tests, `offboard bench` and the
-README's parameter study (`python -m offboard.control.sim`).
+README's parameter study (`python -m offboard.evaluation.closed_loop`).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from offboard.control.attitude import AttitudeParams, attitude_step
 from offboard.control.position import PositionLaw, PositionParams
 from offboard.control.types import Reference, VehicleState
-from offboard.frames import GRAVITY_M_S2, quat_to_euler_zyx, quat_to_rotmat, wrap_pi
+from offboard.frames import GRAVITY_M_S2, quat_to_euler_zyx, wrap_pi
 from offboard.geometry import Zone, min_clearance
 
 Vec3 = tuple[float, float, float]
@@ -85,8 +85,11 @@ class SimResult:
 
     def rmse_m(self, t_from_s: float = 0.0) -> float:
         """3-D Euclidean position RMSE over samples with t >= t_from_s."""
-        errs = [sum((a - b) ** 2 for a, b in zip(p, r))
-                for t, p, r in zip(self.t_s, self.p_enu_m, self.p_ref_enu_m) if t >= t_from_s]
+        errs = [
+            sum((a - b) ** 2 for a, b in zip(p, r))
+            for t, p, r in zip(self.t_s, self.p_enu_m, self.p_ref_enu_m)
+            if t >= t_from_s
+        ]
         return math.sqrt(sum(errs) / len(errs)) if errs else math.nan
 
     def min_clearance_m(self) -> float:
@@ -100,13 +103,15 @@ def paper_thrust_disturbance_n(t: float) -> float:
 
 def paper_torque_disturbance_nm(t: float) -> Vec3:
     """tau_d (paper, section 5), N m."""
-    return (0.002 * (math.sin(t) + math.sin(0.5 * t)),
-            0.002 * (math.cos(0.5 * t) - math.cos(0.8 * t)),
-            0.002 * (math.sin(t) * math.cos(0.8 * t)))
+    return (
+        0.002 * (math.sin(t) + math.sin(0.5 * t)),
+        0.002 * (math.cos(0.5 * t) - math.cos(0.8 * t)),
+        0.002 * (math.sin(t) * math.cos(0.8 * t)),
+    )
 
 
 def _deriv(state, f_t, tau, m, J, dist_f, dist_tau):
-    px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = state
+    _px, _py, _pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = state
     # body z in ENU: third column of R(q)
     bx = 2.0 * (qx * qz + qw * qy)
     by = 2.0 * (qy * qz - qw * qx)
@@ -117,10 +122,21 @@ def _deriv(state, f_t, tau, m, J, dist_f, dist_tau):
     tx = tau[0] + dist_tau[0] - (wy * hz - wz * hy)
     ty = tau[1] + dist_tau[1] - (wz * hx - wx * hz)
     tz = tau[2] + dist_tau[2] - (wx * hy - wy * hx)
-    return (vx, vy, vz, a * bx, a * by, a * bz - GRAVITY_M_S2,
-            0.5 * (-qx * wx - qy * wy - qz * wz), 0.5 * (qw * wx + qy * wz - qz * wy),
-            0.5 * (qw * wy - qx * wz + qz * wx), 0.5 * (qw * wz + qx * wy - qy * wx),
-            tx / jx, ty / jy, tz / jz)
+    return (
+        vx,
+        vy,
+        vz,
+        a * bx,
+        a * by,
+        a * bz - GRAVITY_M_S2,
+        0.5 * (-qx * wx - qy * wy - qz * wz),
+        0.5 * (qw * wx + qy * wz - qz * wy),
+        0.5 * (qw * wy - qx * wz + qz * wx),
+        0.5 * (qw * wz + qx * wy - qy * wx),
+        tx / jx,
+        ty / jy,
+        tz / jz,
+    )
 
 
 def rk4_step(state, dt, f_t, tau, m, J, dist_f=0.0, dist_tau=(0.0, 0.0, 0.0)):
@@ -140,12 +156,22 @@ def rk4_step(state, dt, f_t, tau, m, J, dist_f=0.0, dist_tau=(0.0, 0.0, 0.0)):
     return tuple(new)
 
 
-def simulate(reference: Callable[[float], Reference], position: PositionParams,
-             attitude: AttitudeParams, zones: Sequence[Zone] = (), t_end_s: float = 20.0,
-             outer_hz: float = 100.0, inner_hz: float = 500.0, airframe: Airframe = Airframe(),
-             disturbances: bool = True, gyro_noise_rad_s_sqrt_hz: float = 0.0,
-             gyro_bias_rad_s: Vec3 = (0.0, 0.0, 0.0), seed: int = 0,
-             diverge_m: float = 50.0, start: VehicleState | None = None) -> SimResult:
+def simulate(
+    reference: Callable[[float], Reference],
+    position: PositionParams,
+    attitude: AttitudeParams,
+    zones: Sequence[Zone] = (),
+    t_end_s: float = 20.0,
+    outer_hz: float = 100.0,
+    inner_hz: float = 500.0,
+    airframe: Airframe = Airframe(),
+    disturbances: bool = True,
+    gyro_noise_rad_s_sqrt_hz: float = 0.0,
+    gyro_bias_rad_s: Vec3 = (0.0, 0.0, 0.0),
+    seed: int = 0,
+    diverge_m: float = 50.0,
+    start: VehicleState | None = None,
+) -> SimResult:
     """Fly `reference(t)` with the dual loop; start on the reference (position and velocity)
     at hover attitude unless `start` is given."""
     rng = random.Random(seed)
@@ -189,8 +215,10 @@ def simulate(reference: Callable[[float], Reference], position: PositionParams,
             ti = t + j * dt
             q = state[6:10]
             om = state[10:13]
-            gyro = tuple(om[i] + gyro_bias_rad_s[i] + (rng.gauss(0.0, noise_sigma) if noise_sigma else 0.0)
-                         for i in range(3))
+            gyro = tuple(
+                om[i] + gyro_bias_rad_s[i] + (rng.gauss(0.0, noise_sigma) if noise_sigma else 0.0)
+                for i in range(3)
+            )
             xi_d, xi_d1, xi_d2 = sp.at(ti)
             att = attitude_step(quat_to_euler_zyx(q), gyro, xi_d, xi_d1, xi_d2, attitude)
             tau = att.torque_flu_nm
@@ -199,28 +227,36 @@ def simulate(reference: Callable[[float], Reference], position: PositionParams,
             df = paper_thrust_disturbance_n(ti) if disturbances else 0.0
             dtau = paper_torque_disturbance_nm(ti) if disturbances else (0.0, 0.0, 0.0)
             state = rk4_step(state, dt, f_t, tau, m, J, df, dtau)
-    return SimResult(tuple(ts), tuple(ps), tuple(prs), tuple(cls),
-                     math.sqrt(tau_sq / max(n_tau, 1)), diverged)
+    return SimResult(
+        tuple(ts), tuple(ps), tuple(prs), tuple(cls), math.sqrt(tau_sq / max(n_tau, 1)), diverged
+    )
 
 
 # ---------------------------------------------------------------------------------------------
 # reference trajectories used by the parameter study and the benchmarks
 # ---------------------------------------------------------------------------------------------
 
-def helix(speed_m_s: float = 2.0, radius_m: float = 2.0, climb_m_s: float = 0.2,
-          z0_m: float = 10.0) -> Callable[[float], Reference]:
+
+def helix(
+    speed_m_s: float = 2.0, radius_m: float = 2.0, climb_m_s: float = 0.2, z0_m: float = 10.0
+) -> Callable[[float], Reference]:
     w = speed_m_s / radius_m
 
     def ref(t: float) -> Reference:
         c, s = math.cos(w * t), math.sin(w * t)
-        return Reference((radius_m * c, radius_m * s, z0_m + climb_m_s * t),
-                         (-radius_m * w * s, radius_m * w * c, climb_m_s),
-                         (-radius_m * w * w * c, -radius_m * w * w * s, 0.0), 0.0)
+        return Reference(
+            (radius_m * c, radius_m * s, z0_m + climb_m_s * t),
+            (-radius_m * w * s, radius_m * w * c, climb_m_s),
+            (-radius_m * w * w * c, -radius_m * w * w * s, 0.0),
+            0.0,
+        )
+
     return ref
 
 
-def lemniscate(speed_m_s: float = 5.0, size_m: float = 5.0, z0_m: float = 10.0
-               ) -> Callable[[float], Reference]:
+def lemniscate(
+    speed_m_s: float = 5.0, size_m: float = 5.0, z0_m: float = 10.0
+) -> Callable[[float], Reference]:
     """Gerono lemniscate x = A sin(wt), y = A sin(wt) cos(wt); peak speed ~ speed_m_s."""
     w = speed_m_s / size_m
 
@@ -228,18 +264,27 @@ def lemniscate(speed_m_s: float = 5.0, size_m: float = 5.0, z0_m: float = 10.0
         s, c = math.sin(w * t), math.cos(w * t)
         s2, c2 = math.sin(2 * w * t), math.cos(2 * w * t)
         A = size_m
-        return Reference((A * s, 0.5 * A * s2, z0_m), (A * w * c, A * w * c2, 0.0),
-                         (-A * w * w * s, -2.0 * A * w * w * s2, 0.0), 0.0)
+        return Reference(
+            (A * s, 0.5 * A * s2, z0_m),
+            (A * w * c, A * w * c2, 0.0),
+            (-A * w * w * s, -2.0 * A * w * w * s2, 0.0),
+            0.0,
+        )
+
     return ref
 
 
-def straight_line(speed_m_s: float, start_enu_m: Vec3 = (-30.0, 0.0, 10.0)
-                  ) -> Callable[[float], Reference]:
+def straight_line(speed_m_s: float, start_enu_m: Vec3 = (-30.0, 0.0, 10.0)) -> Callable[[float], Reference]:
     """Constant-velocity line along +x (through a zone placed on the x axis)."""
 
     def ref(t: float) -> Reference:
-        return Reference((start_enu_m[0] + speed_m_s * t, start_enu_m[1], start_enu_m[2]),
-                         (speed_m_s, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+        return Reference(
+            (start_enu_m[0] + speed_m_s * t, start_enu_m[1], start_enu_m[2]),
+            (speed_m_s, 0.0, 0.0),
+            (0.0, 0.0, 0.0),
+            0.0,
+        )
+
     return ref
 
 
@@ -251,39 +296,58 @@ def _study() -> None:  # pragma: no cover - prints the README's parameter study
     from offboard.geometry import SphereZone
 
     t0 = time.perf_counter()
-    print("tracking: steady-state 3-D RMSE (m) over t >= 5 s, 20 s flights, paper disturbances,"
-          " gyro noise 0.005 rad/s/sqrt(Hz) + bias 0.002 rad/s")
+    print(
+        "tracking: steady-state 3-D RMSE (m) over t >= 5 s, 20 s flights, paper disturbances,"
+        " gyro noise 0.005 rad/s/sqrt(Hz) + bias 0.002 rad/s"
+    )
     print(f"{'h_s':>5} {'rho_s':>6} {'helix 2 m/s':>12} {'lemn. 5 m/s':>12} {'torque rms':>11}")
-    for h, rho in itertools.chain([(0.1, 1.1)], itertools.product((0.3, 0.5, 0.8, 1.0), (0.1, 0.15, 0.2, 0.3))):
+    for h, rho in itertools.chain(
+        [(0.1, 1.1)], itertools.product((0.3, 0.5, 0.8, 1.0), (0.1, 0.15, 0.2, 0.3))
+    ):
         pos = PositionParams(h_s=h)
         att = AttitudeParams(rho, DEFAULT_INERTIA_KG_M2, PAPER_TORQUE_MAX_NM)
         row = []
         trms = 0.0
         for ref in (helix(2.0), lemniscate(5.0)):
-            r = simulate(ref, pos, att, t_end_s=20.0, gyro_noise_rad_s_sqrt_hz=0.005,
-                         gyro_bias_rad_s=(0.002, -0.002, 0.001))
+            r = simulate(
+                ref,
+                pos,
+                att,
+                t_end_s=20.0,
+                gyro_noise_rad_s_sqrt_hz=0.005,
+                gyro_bias_rad_s=(0.002, -0.002, 0.001),
+            )
             row.append("diverged" if r.diverged else f"{r.rmse_m(5.0):.4f}")
             trms = r.torque_rms_nm
         print(f"{h:5.2f} {rho:6.2f} {row[0]:>12} {row[1]:>12} {trms:11.4f}")
-    print("\nzones: straight line through a sphere (R = 5 m at the origin, path 1 m off-centre),"
-          " min clearance (m)")
+    print(
+        "\nzones: straight line through a sphere (R = 5 m at the origin, path 1 m off-centre),"
+        " min clearance (m)"
+    )
     zone = (SphereZone((0.0, 1.0, 10.0), 5.0, "obs"),)
     for mode in ("barrier", "one_step"):
         cells = []
         for v in (3.0, 10.0):
-            r = simulate(straight_line(v), PositionParams(h_s=0.8, zone_mode=mode,
-                                                          barrier_omega_rad_s=1.0),
-                         AttitudeParams(0.2, DEFAULT_INERTIA_KG_M2, PAPER_TORQUE_MAX_NM), zone,
-                         t_end_s=60.0 / v + 4.0)
+            r = simulate(
+                straight_line(v),
+                PositionParams(h_s=0.8, zone_mode=mode, barrier_omega_rad_s=1.0),
+                AttitudeParams(0.2, DEFAULT_INERTIA_KG_M2, PAPER_TORQUE_MAX_NM),
+                zone,
+                t_end_s=60.0 / v + 4.0,
+            )
             cells.append(f"{r.min_clearance_m():+.3f}" + (" (diverged)" if r.diverged else ""))
         print(f"  {mode:9s} 3 m/s: {cells[0]:>8}   10 m/s: {cells[1]:>8}")
     print("barrier rate w (rad/s), same flights, min clearance (m)")
     for w in (1.0, 2.0, 3.0, 4.0):
         cells = []
         for v in (3.0, 10.0):
-            r = simulate(straight_line(v), PositionParams(h_s=0.8, barrier_omega_rad_s=w),
-                         AttitudeParams(0.2, DEFAULT_INERTIA_KG_M2, PAPER_TORQUE_MAX_NM), zone,
-                         t_end_s=60.0 / v + 4.0)
+            r = simulate(
+                straight_line(v),
+                PositionParams(h_s=0.8, barrier_omega_rad_s=w),
+                AttitudeParams(0.2, DEFAULT_INERTIA_KG_M2, PAPER_TORQUE_MAX_NM),
+                zone,
+                t_end_s=60.0 / v + 4.0,
+            )
             cells.append(f"{r.min_clearance_m():+.3f}" + (" (diverged)" if r.diverged else ""))
         print(f"  w = {w:3.1f}   3 m/s: {cells[0]:>8}   10 m/s: {cells[1]:>8}")
     print(f"\n({time.perf_counter() - t0:.0f} s)")

@@ -3,7 +3,7 @@
 The default mission's trajectory is flown forwards and then backwards, again and again (a
 "ping-pong" loop: p(t) for the first pass, p(2D - t) on the way back, so position and velocity
 stay continuous at the turns, where the mission is at rest), for the asked simulated time, by the
-daemon against the bundled SITL over loopback UDP (`offboard.reliability.Flight`, lockstep,
+daemon against the bundled SITL over loopback UDP (`offboard.robustness.reliability.Flight`, lockstep,
 records off). Every `sample_every_s` of simulated time the process's resident memory
 (/proc/self/statm) and the median controller step time of the last interval are sampled.
 
@@ -93,55 +93,78 @@ class SoakResult:
             return False
         m0, m1 = self._quarters(1)
         s0, s1 = self._quarters(2)
-        return (self.completed and self.min_clearance_m > 0 and m1 - m0 <= MEM_GROWTH_MAX_MB
-                and s1 <= STEP_GROWTH_MAX * s0)
+        return (
+            self.completed
+            and self.min_clearance_m > 0
+            and m1 - m0 <= MEM_GROWTH_MAX_MB
+            and s1 <= STEP_GROWTH_MAX * s0
+        )
 
     def lines(self) -> list[str]:
-        out = [f"soak: {self.sim_s / 3600:.2f} h simulated in {self.wall_s:.0f} s wall "
-               f"({self.sim_s / max(self.wall_s, 1e-9):.1f}x real time); exit: {self.exit}; "
-               f"min clearance {self.min_clearance_m:+.2f} m"]
+        out = [
+            f"soak: {self.sim_s / 3600:.2f} h simulated in {self.wall_s:.0f} s wall "
+            f"({self.sim_s / max(self.wall_s, 1e-9):.1f}x real time); exit: {self.exit}; "
+            f"min clearance {self.min_clearance_m:+.2f} m"
+        ]
         if self.samples:
             m0, m1 = self._quarters(1)
             s0, s1 = self._quarters(2)
-            out.append(f"memory (RSS) first quarter {m0:.1f} MB, last quarter {m1:.1f} MB "
-                       f"(growth {m1 - m0:+.1f} MB, limit {MEM_GROWTH_MAX_MB:g})")
-            out.append(f"controller step median first quarter {s0:.1f} us, last quarter {s1:.1f} us "
-                       f"(ratio {s1 / s0:.2f}, limit {STEP_GROWTH_MAX:g})")
-            out.append("samples (sim min, RSS MB, step median us): " + "; ".join(
-                f"{x[0] / 60:.0f} {x[1]:.1f} {x[2]:.0f}" for x in self.samples))
+            out.append(
+                f"memory (RSS) first quarter {m0:.1f} MB, last quarter {m1:.1f} MB "
+                f"(growth {m1 - m0:+.1f} MB, limit {MEM_GROWTH_MAX_MB:g})"
+            )
+            out.append(
+                f"controller step median first quarter {s0:.1f} us, last quarter {s1:.1f} us "
+                f"(ratio {s1 / s0:.2f}, limit {STEP_GROWTH_MAX:g})"
+            )
+            out.append(
+                "samples (sim min, RSS MB, step median us): "
+                + "; ".join(f"{x[0] / 60:.0f} {x[1]:.1f} {x[2]:.0f}" for x in self.samples)
+            )
         out.append("soak: " + ("PASS" if self.ok else "FAIL"))
         return out
 
 
-def run_soak(sim_s: float, seed: int = 0, sample_every_s: float = 300.0,
-             progress: TextIO | None = None) -> SoakResult:
-    from offboard.reliability import Flight
-    from offboard.sim import load_sim_mission
+def run_soak(
+    sim_s: float, seed: int = 0, sample_every_s: float = 300.0, progress: TextIO | None = None
+) -> SoakResult:
+    from offboard.evaluation.sim import load_sim_mission
+    from offboard.robustness.reliability import Flight
 
     base = load_sim_mission("default")
     mission = dataclasses.replace(base, trajectory=PingPong(base.trajectory, sim_s))
     # a 200 Ah battery: the soak is about the software, not about the battery failsafe (which a
     # 5 Ah pack triggers after ~16 simulated minutes)
-    flight = Flight(mission=mission, seed=seed, keep_records=False, timeout_s=sim_s + 3600.0,
-                    battery_mah=200_000.0)
+    flight = Flight(
+        mission=mission, seed=seed, keep_records=False, timeout_s=sim_s + 3600.0, battery_mah=200_000.0
+    )
     t0 = time.perf_counter()
     flight.start()
     samples: list = []
     next_t = sample_every_s
     while flight.daemon_thread.is_alive():
-        if not flight.wait(lambda: flight.sitl.sim.t_s >= next_t, 3600.0):
+        if not flight.wait(lambda: flight.sitl.sim.t_s >= next_t, 3600.0):  # noqa: B023 -- waited on at once
             break
         d = getattr(flight, "daemon", None)
         steps = list(d._steps)[-2000:] if d is not None else []  # the latest steps
         med = statistics.median(steps) * 1e6 if steps else math.nan
         samples.append((flight.sitl.sim.t_s, rss_mb(), med, len(steps)))
         if progress is not None:
-            print(f"soak: {flight.sitl.sim.t_s / 60:.0f} min simulated, RSS {samples[-1][1]:.1f} MB, "
-                  f"step {med:.0f} us", file=progress, flush=True)
+            print(
+                f"soak: {flight.sitl.sim.t_s / 60:.0f} min simulated, RSS {samples[-1][1]:.1f} MB, "
+                f"step {med:.0f} us",
+                file=progress,
+                flush=True,
+            )
         next_t += sample_every_s
     res = flight.finish(timeout_s=600.0)
     wall = time.perf_counter() - t0
     samples = [s for s in samples if s[3] > 0]
-    return SoakResult(sim_s=flight.sitl.sim.t_s, wall_s=wall, completed=res.completed,
-                      exit=f"{res.exit_reason.value}: {res.detail}", min_clearance_m=flight.sitl.min_clearance_m,
-                      samples=samples)
+    return SoakResult(
+        sim_s=flight.sitl.sim.t_s,
+        wall_s=wall,
+        completed=res.completed,
+        exit=f"{res.exit_reason.value}: {res.detail}",
+        min_clearance_m=flight.sitl.min_clearance_m,
+        samples=samples,
+    )

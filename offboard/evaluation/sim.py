@@ -3,7 +3,7 @@
 `run_sim(SimConfig(...))` starts the bundled SITL (a PX4-compatible MAVLink endpoint on loopback
 UDP, free ports) and the offboard daemon (a second MAVLink endpoint), lets the daemon fly the
 mission against the SITL in lockstep (or real time), and returns a `SimResult`: the report
-(`offboard.report`), the per-sample trace it was computed from, and what `plot()` needs.
+(`offboard.evaluation.report`), the per-sample trace it was computed from, and what `plot()` needs.
 
 The two endpoints talk only MAVLink over UDP, exactly as `sitl` and `offboard run` would as two
 separate programs (the SITL server runs in a thread of this process in lockstep, in a worker
@@ -30,6 +30,7 @@ Also here: `ProgressBar`, the one-line terminal progress bar of `offboard sim` /
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import sys
@@ -42,7 +43,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from offboard.errors import ConfigError
-from offboard.report import FlightTrace, Report, build_report
+from offboard.evaluation.report import FlightTrace, Report, build_report
 
 
 class ProgressBar:
@@ -87,8 +88,10 @@ class ProgressBar:
         unit = f" {self.unit}" if self.unit else ""
         fmt = (lambda v: f"{v:.0f}") if self.total >= 10 else (lambda v: f"{v:.1f}")
         head = f"{self.label} " if self.label else ""
-        return (f"{head}[{'#' * filled}{'.' * (self.width - filled)}] {frac * 100:3.0f}%  "
-                f"{fmt(done)}/{fmt(self.total)}{unit}{eta}")
+        return (
+            f"{head}[{'#' * filled}{'.' * (self.width - filled)}] {frac * 100:3.0f}%  "
+            f"{fmt(done)}/{fmt(self.total)}{unit}{eta}"
+        )
 
     def update(self, done: float) -> None:
         self._done = done
@@ -163,42 +166,63 @@ class SimConfig:
         if self.profile is not None:
             check_profile(self.profile, "--profile")
         if self.preset is not None and self.preset not in PRESETS:
-            raise ConfigError("--preset", f"unknown preset {self.preset!r}",
-                              "choose from " + ", ".join(PRESETS))
+            raise ConfigError(
+                "--preset", f"unknown preset {self.preset!r}", "choose from " + ", ".join(PRESETS)
+            )
         from offboard.control.params import resolve_preset_profile
 
         preset, _ = resolve_preset_profile(self.preset, self.profile)
         object.__setattr__(self, "preset", preset)
-        if not (isinstance(self.mass_scale, (int, float)) and math.isfinite(self.mass_scale)
-                and 0.5 <= self.mass_scale <= 1.8):
-            raise ConfigError("--mass-scale", f"{self.mass_scale!r} is not a factor in [0.5, 1.8]",
-                              "1.3 flies a vehicle 30 % heavier than the profile's")
+        if not (
+            isinstance(self.mass_scale, (int, float))
+            and math.isfinite(self.mass_scale)
+            and 0.5 <= self.mass_scale <= 1.8
+        ):
+            raise ConfigError(
+                "--mass-scale",
+                f"{self.mass_scale!r} is not a factor in [0.5, 1.8]",
+                "1.3 flies a vehicle 30 % heavier than the profile's",
+            )
         if self.wind_enu_m_s is not None and not (
-                len(self.wind_enu_m_s) == 3 and all(math.isfinite(v) and abs(v) <= 15.0
-                                                    for v in self.wind_enu_m_s)):
-            raise ConfigError("--wind-enu-m-s", f"{self.wind_enu_m_s!r} is not 3 speeds within "
-                              "+-15 m/s", "e.g. --wind-enu-m-s 3 0 0 (3 m/s towards east)")
+            len(self.wind_enu_m_s) == 3
+            and all(math.isfinite(v) and abs(v) <= 15.0 for v in self.wind_enu_m_s)
+        ):
+            raise ConfigError(
+                "--wind-enu-m-s",
+                f"{self.wind_enu_m_s!r} is not 3 speeds within +-15 m/s",
+                "e.g. --wind-enu-m-s 3 0 0 (3 m/s towards east)",
+            )
 
         if self.faults is not None and not isinstance(self.faults, FaultConfig):
-            raise ConfigError("--fault", f"not a fault configuration: {self.faults!r}",
-                              "give KEY=VALUE items, e.g. --fault both.loss_pct=10")
+            raise ConfigError(
+                "--fault",
+                f"not a fault configuration: {self.faults!r}",
+                "give KEY=VALUE items, e.g. --fault both.loss_pct=10",
+            )
         if self.controller not in CONTROLLERS:
-            raise ConfigError("--controller", f"unknown controller {self.controller!r}",
-                              "choose from " + ", ".join(CONTROLLERS))
+            raise ConfigError(
+                "--controller",
+                f"unknown controller {self.controller!r}",
+                "choose from " + ", ".join(CONTROLLERS),
+            )
         if self.preset not in PRESETS:
-            raise ConfigError("--preset", f"unknown preset {self.preset!r}",
-                              "choose from " + ", ".join(PRESETS))
+            raise ConfigError(
+                "--preset", f"unknown preset {self.preset!r}", "choose from " + ", ".join(PRESETS)
+            )
         if self.dynamics not in DYNAMICS:
-            raise ConfigError("--dynamics", f"unknown dynamics {self.dynamics!r}",
-                              "choose jsbsim or rigid")
+            raise ConfigError("--dynamics", f"unknown dynamics {self.dynamics!r}", "choose jsbsim or rigid")
         if self.attitude_controller not in (None, "predictive", "px4"):
-            raise ConfigError("--attitude-controller",
-                              f"unknown attitude controller {self.attitude_controller!r}",
-                              "choose predictive or px4")
-        if self.duration_s is not None and not (math.isfinite(self.duration_s)
-                                                and self.duration_s > 0):
-            raise ConfigError("--duration", f"must be a positive number of seconds, got "
-                              f"{self.duration_s!r}", "e.g. --duration 10")
+            raise ConfigError(
+                "--attitude-controller",
+                f"unknown attitude controller {self.attitude_controller!r}",
+                "choose predictive or px4",
+            )
+        if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ConfigError(
+                "--duration",
+                f"must be a positive number of seconds, got {self.duration_s!r}",
+                "e.g. --duration 10",
+            )
         if not (math.isfinite(self.timeout_s) and self.timeout_s > 0):
             raise ConfigError("--timeout", f"must be positive, got {self.timeout_s!r}")
 
@@ -228,7 +252,7 @@ class SimConfig:
 
 @dataclass(frozen=True)
 class SimReport(Report):
-    """The report of one `offboard sim` run: `offboard.report`'s keys (REPORT_KEYS), then the
+    """The report of one `offboard sim` run: `offboard.evaluation.report`'s keys (REPORT_KEYS), then the
     sim's own (SIM_REPORT_KEYS): ``faults`` (null without fault injection, else ``config``: the
     fault settings that differ from none, and ``counters``: the SITL's per-direction datagram
     counts ``sent``/``lost``/``duplicated``/``reordered``/``delivered``) and ``signing`` (null
@@ -287,8 +311,11 @@ def faults_config_dict(faults: Any) -> dict[str, Any]:
             continue
         v = getattr(faults, f.name)
         if isinstance(v, LinkFaults):
-            diff = {g.name: _json_number(getattr(v, g.name)) for g in dataclasses.fields(LinkFaults)
-                    if getattr(v, g.name) != getattr(LinkFaults(), g.name)}
+            diff = {
+                g.name: _json_number(getattr(v, g.name))
+                for g in dataclasses.fields(LinkFaults)
+                if getattr(v, g.name) != getattr(LinkFaults(), g.name)
+            }
             if diff:
                 out[f.name] = diff
         elif v != getattr(none, f.name):
@@ -309,7 +336,7 @@ class SimResult:
     """What `run_sim` returns: the report, the trace it came from, the mission's zones and the
     limits for plotting, and the daemon's raw result."""
 
-    report: "SimReport"
+    report: SimReport
     trace: FlightTrace
     zones: tuple
     torque_limit_nm: tuple[float, float, float]
@@ -317,15 +344,24 @@ class SimResult:
     daemon_result: Any = None
 
     def plot(self, path: str | Path, title: str | None = None) -> Path:
-        from offboard.plots import PlotLimits, plot_flight
+        from offboard.evaluation.plots import PlotLimits, plot_flight
 
         r = self.report
-        title = title or (f"{r['mission']}: {r['controller']} on {r['dynamics']}, seed {r['seed']}"
-                          f" - RMSE {r['rmse_m']:.3g} m" if r["rmse_m"] is not None else "")
-        return plot_flight({r["controller"]: continuous_yaw(self.trace)}, path, zones=self.zones,
-                           limits=PlotLimits(torque_limit_nm=self.torque_limit_nm,
-                                             thrust_min_n=0.0, thrust_max_n=self.thrust_max_n),
-                           title=title)
+        title = title or (
+            f"{r['mission']}: {r['controller']} on {r['dynamics']}, seed {r['seed']}"
+            f" - RMSE {r['rmse_m']:.3g} m"
+            if r["rmse_m"] is not None
+            else ""
+        )
+        return plot_flight(
+            {r["controller"]: continuous_yaw(self.trace)},
+            path,
+            zones=self.zones,
+            limits=PlotLimits(
+                torque_limit_nm=self.torque_limit_nm, thrust_min_n=0.0, thrust_max_n=self.thrust_max_n
+            ),
+            title=title,
+        )
 
 
 def continuous_yaw(trace: FlightTrace) -> FlightTrace:
@@ -347,14 +383,24 @@ def continuous_yaw(trace: FlightTrace) -> FlightTrace:
 # Controllers behind the daemon's Controller interface
 # ---------------------------------------------------------------------------------------------
 
+
 def _control_output(out) -> Any:
     """PositionOutput (control core) -> ControlOutput (interface), as PredictiveController does."""
     from offboard.control.interface import ControlOutput, Diagnostics
     from offboard.control.types import AttitudeTarget
 
-    diag = Diagnostics(out.active, out.multipliers, out.thrust_limited, out.tilt_limited,
-                       out.tilt_relaxed, out.infeasible, out.zone_slack_m_s2, out.clearance_m,
-                       out.accel_demand_enu_m_s2, out.valid)
+    diag = Diagnostics(
+        out.active,
+        out.multipliers,
+        out.thrust_limited,
+        out.tilt_limited,
+        out.tilt_relaxed,
+        out.infeasible,
+        out.zone_slack_m_s2,
+        out.clearance_m,
+        out.accel_demand_enu_m_s2,
+        out.valid,
+    )
     return ControlOutput(AttitudeTarget(out.q_enu_flu, out.thrust_norm), out.accel_enu_m_s2, diag)
 
 
@@ -376,13 +422,12 @@ class _StepController:
 
         try:
             return _control_output(self.inner.step(state, ref))
-        except Exception:  # noqa: BLE001 - the control loop never sees an exception
+        except Exception:
             try:
                 clearance = min_clearance(self.zones, state.p_enu_m)
-            except Exception:  # noqa: BLE001
+            except Exception:
                 clearance = math.nan
-            return hover_output(self.hover_thrust_norm, getattr(ref, "yaw_enu_rad", 0.0), False,
-                                clearance)
+            return hover_output(self.hover_thrust_norm, getattr(ref, "yaw_enu_rad", 0.0), False, clearance)
 
 
 class Px4CascadeController:
@@ -416,8 +461,9 @@ class Px4CascadeController:
                 dt = CONTROL_PERIOD_S
             self._t_prev = state.t_s
             vel_sp = velocity_setpoint(state, ref, self.params)
-            att, _thr, self._state = velocity_control(state, vel_sp, ref.a_enu_m_s2,
-                                                     ref.yaw_enu_rad, self.params, self._state, dt)
+            att, _thr, self._state = velocity_control(
+                state, vel_sp, ref.a_enu_m_s2, ref.yaw_enu_rad, self.params, self._state, dt
+            )
             clearance = min_clearance(self.zones, state.p_enu_m) if self.zones else math.inf
             # the acceleration setpoint PX4's PositionControl produced (the second return value
             # is the normalized thrust vector, not an acceleration)
@@ -426,7 +472,7 @@ class Px4CascadeController:
             if not all(math.isfinite(x) for x in (*att.q_enu_flu, att.thrust_norm)):
                 raise ValueError("non-finite PX4 cascade output")
             return ControlOutput(att, a, Diagnostics(clearance_m=clearance))
-        except Exception:  # noqa: BLE001
+        except Exception:
             return hover_output(self.params.thr_hover, getattr(ref, "yaw_enu_rad", 0.0), False)
 
 
@@ -462,8 +508,11 @@ def _split_overrides(config: SimConfig) -> dict[str, dict[str, float]]:
                 break
         else:
             allowed = sorted(set().union(*sets.values()))
-            raise ConfigError(f"--set {key}", f"not a parameter of the {config.controller} "
-                              "controller or the SITL", "known: " + ", ".join(allowed))
+            raise ConfigError(
+                f"--set {key}",
+                f"not a parameter of the {config.controller} controller or the SITL",
+                "known: " + ", ".join(allowed),
+            )
     return out
 
 
@@ -504,9 +553,9 @@ def make_controller_factory(config: SimConfig, zones: tuple):
 
     from offboard.daemon.control import position_params_with_autopilot
 
-    params = controller_params_for(dataclasses.replace(config, controller="predictive",
-                                                        overrides={k: v for k, v in
-                                                                   groups["position"].items()}))
+    params = controller_params_for(
+        dataclasses.replace(config, controller="predictive", overrides=dict(groups["position"].items()))
+    )
     if config.controller == "smpc":
         from offboard.control.baselines.smpc import SMPCController, SMPCParams
 
@@ -543,8 +592,11 @@ def _nmpc_factory(config: SimConfig, params: Any, over: dict, zones: tuple):
     require_casadi()  # a clear ConfigError before the SITL starts
     model: dict[str, float] = {}
     if config.plant_profile == "paper":
-        model = {"lag_tau_s": params.position.lag_tau_s, "delay_s": params.position.delay_s,
-                 "drag_per_s": 0.0}
+        model = {
+            "lag_tau_s": params.position.lag_tau_s,
+            "delay_s": params.position.delay_s,
+            "drag_per_s": 0.0,
+        }
     try:
         nmpc_params = NMPCParams(**{**model, **over})
     except ConfigError as exc:
@@ -560,6 +612,7 @@ def _nmpc_factory(config: SimConfig, params: Any, over: dict, zones: tuple):
 # ---------------------------------------------------------------------------------------------
 # Mission and plant
 # ---------------------------------------------------------------------------------------------
+
 
 class _CutTrajectory:
     """A trajectory cut at `duration_s` (the reference then rests where it was)."""
@@ -590,8 +643,7 @@ def load_sim_mission(name_or_path: str, duration_s: float | None = None):
 
     mission = load_mission(name_or_path)
     if duration_s is not None and duration_s < mission.trajectory.duration_s:
-        mission = dataclasses.replace(mission, trajectory=_CutTrajectory(mission.trajectory,
-                                                                         duration_s))
+        mission = dataclasses.replace(mission, trajectory=_CutTrajectory(mission.trajectory, duration_s))
     return mission
 
 
@@ -612,9 +664,15 @@ class PlantRecorder:
 
         def recorded(sim: Any) -> None:
             if sim.armed:
-                rows.append((sim.t_s, *sim.torque_cmd, *sim.state.euler_rad,
-                             *q2e(sim.attitude_setpoint_q_enu_flu),
-                             sim.thrust_setpoint_norm * thrust_max_n))
+                rows.append(
+                    (
+                        sim.t_s,
+                        *sim.torque_cmd,
+                        *sim.state.euler_rad,
+                        *q2e(sim.attitude_setpoint_q_enu_flu),
+                        sim.thrust_setpoint_norm * thrust_max_n,
+                    )
+                )
             if on_time is not None:
                 on_time(sim.t_s)
 
@@ -622,35 +680,49 @@ class PlantRecorder:
 
 
 def _sitl_config(config: SimConfig, remote_port: int, gcs_remote_port: int):
+    from offboard.control.params import PRESETS as CORE_PRESETS
     from sitl import autopilot as ap
     from sitl.sensors import NO_NOISE, GyroNoiseParams
     from sitl.server import SitlConfig
 
-    from offboard.control.params import PRESETS as CORE_PRESETS
-
     sitl_over = _split_overrides(config).get("sitl", {})
     rho = sitl_over.get("rho_s", CORE_PRESETS[config.preset].attitude.rho_s)
-    from sitl.profiles import sim_config
-
     from sitl.disturbances import WindParams
-    from sitl.profiles import profile_defaults
+    from sitl.profiles import profile_defaults, sim_config
 
     profile = config.plant_profile
     model = None
     if config.mass_scale != 1.0:
         base = profile_defaults(profile).get("model") or ap.SimConfig().model
         model = dataclasses.replace(base, mass_kg=base.mass_kg * config.mass_scale)
-    wind = (None if config.wind_enu_m_s is None
-            else WindParams(mean_enu_m_s=tuple(float(v) for v in config.wind_enu_m_s)))
+    wind = (
+        None
+        if config.wind_enu_m_s is None
+        else WindParams(mean_enu_m_s=tuple(float(v) for v in config.wind_enu_m_s))
+    )
     # the paper's thrust/torque disturbances belong to the paper's plant only
-    sim_cfg = sim_config(profile, dynamics=config.dynamics, attitude_controller=config.inner_controller,
-                         rho_s=float(rho), disturbances=config.disturbances if profile == "paper" else False,
-                         gyro=GyroNoiseParams() if config.disturbances else NO_NOISE,
-                         seed=int(config.seed), faults=config.faults, model=model, wind=wind)
-    return SitlConfig(sim=sim_cfg, offboard_port=0, offboard_remote_port=remote_port,
-                      gcs_port=0, gcs_remote_port=gcs_remote_port, signing_key=config.signing_key,
-                      clock="realtime" if config.realtime else "lockstep",
-                      lockstep_period_s=CONTROL_PERIOD_S)
+    sim_cfg = sim_config(
+        profile,
+        dynamics=config.dynamics,
+        attitude_controller=config.inner_controller,
+        rho_s=float(rho),
+        disturbances=config.disturbances if profile == "paper" else False,
+        gyro=GyroNoiseParams() if config.disturbances else NO_NOISE,
+        seed=int(config.seed),
+        faults=config.faults,
+        model=model,
+        wind=wind,
+    )
+    return SitlConfig(
+        sim=sim_cfg,
+        offboard_port=0,
+        offboard_remote_port=remote_port,
+        gcs_port=0,
+        gcs_remote_port=gcs_remote_port,
+        signing_key=config.signing_key,
+        clock="realtime" if config.realtime else "lockstep",
+        lockstep_period_s=CONTROL_PERIOD_S,
+    )
 
 
 def _trace(records: list, plant: dict[str, np.ndarray], zones: tuple) -> tuple[FlightTrace, float]:
@@ -660,23 +732,38 @@ def _trace(records: list, plant: dict[str, np.ndarray], zones: tuple) -> tuple[F
 
     recs = [r for r in records if r.plan == "mission"]
     if not recs:
-        return FlightTrace(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)),
-                           np.zeros((0, len(zones))), tuple(_zone_names(zones))), 0.0
+        return FlightTrace(
+            np.zeros(0),
+            np.zeros((0, 3)),
+            np.zeros((0, 3)),
+            np.zeros((0, len(zones))),
+            tuple(_zone_names(zones)),
+        ), 0.0
     t0 = recs[0].t_s
     t_end = recs[-1].t_s
     t = np.array([r.t_s - t0 for r in recs])
     p = np.array([(r.p_e_m, r.p_n_m, r.p_u_m) for r in recs])
     pr = np.array([(r.ref_p_e_m, r.ref_p_n_m, r.ref_p_u_m) for r in recs])
-    clear = np.array([[signed_distance(z, tuple(pi))[0] for z in zones] for pi in p]
-                     ).reshape(len(recs), len(zones))
+    clear = np.array([[signed_distance(z, tuple(pi))[0] for z in zones] for pi in p]).reshape(
+        len(recs), len(zones)
+    )
     sel = (plant["t_s"] >= t0) & (plant["t_s"] <= t_end + CONTROL_PERIOD_S)
     steps = np.array([r.step_us for r in recs if math.isfinite(r.step_us)])
     lat = np.array([r.latency_us / 1000.0 for r in recs if math.isfinite(r.latency_us)])
     return FlightTrace(
-        t_s=t, p_enu_m=p, p_ref_enu_m=pr, clearance_m=clear, zone_names=_zone_names(zones),
-        t_plant_s=plant["t_s"][sel] - t0, torque_flu_nm=plant["torque_flu_nm"][sel],
-        euler_rad=plant["euler_rad"][sel], euler_sp_rad=plant["euler_sp_rad"][sel],
-        thrust_n=plant["thrust_n"][sel], controller_step_us=steps, latency_ms=lat), t0
+        t_s=t,
+        p_enu_m=p,
+        p_ref_enu_m=pr,
+        clearance_m=clear,
+        zone_names=_zone_names(zones),
+        t_plant_s=plant["t_s"][sel] - t0,
+        torque_flu_nm=plant["torque_flu_nm"][sel],
+        euler_rad=plant["euler_rad"][sel],
+        euler_sp_rad=plant["euler_sp_rad"][sel],
+        thrust_n=plant["thrust_n"][sel],
+        controller_step_us=steps,
+        latency_ms=lat,
+    ), t0
 
 
 def _zone_names(zones: tuple) -> tuple[str, ...]:
@@ -688,8 +775,14 @@ def _zone_names(zones: tuple) -> tuple[str, ...]:
 #: honours too) over the daemon's own link before the daemon starts: decoding them costs the
 #: daemon ~90 us each in pymavlink, about half of its work per step. `trim_streams=False`
 #: (`offboard sim --all-streams`) keeps PX4's full onboard stream set.
-UNUSED_STREAMS: dict[str, int] = {"ATTITUDE": 30, "GLOBAL_POSITION_INT": 33, "ODOMETRY": 331,
-                                  "ATTITUDE_TARGET": 83, "VFR_HUD": 74, "GPS_RAW_INT": 24}
+UNUSED_STREAMS: dict[str, int] = {
+    "ATTITUDE": 30,
+    "GLOBAL_POSITION_INT": 33,
+    "ODOMETRY": 331,
+    "ATTITUDE_TARGET": 83,
+    "VFR_HUD": 74,
+    "GPS_RAW_INT": 24,
+}
 
 #: Lockstep: when no setpoint has come for FREE_RUN_AFTER_S wall seconds (the client is not
 #: streaming: boot, the autopilot's own landing after the mission), the plant runs on its own at
@@ -702,8 +795,7 @@ FREE_RUN_SPEED = 20.0
 STALLED_CLIENT_S = 2.0
 
 
-def trim_streams(link: Any, sysid: int = 1, timeout_s: float = 2.0
-                 ) -> tuple[tuple[str, ...], list]:
+def trim_streams(link: Any, sysid: int = 1, timeout_s: float = 2.0) -> tuple[tuple[str, ...], list]:
     """Disable UNUSED_STREAMS on the autopilot's link with SET_MESSAGE_INTERVAL(-1), waiting for
     each COMMAND_ACK on `link`. Returns (names acknowledged as ACCEPTED, the last HEARTBEAT
     received, as a one-element list, or empty) so that the caller can hand that heartbeat on to
@@ -756,11 +848,15 @@ class ReplayLink:
         return getattr(self._link, name)
 
 
-def serve_lockstep_fast(sitl: Any, should_stop: Callable[[], bool], extra_fds: tuple = (),
-                        on_extra: Callable[[], None] | None = None,
-                        on_tick: Callable[[float], None] | None = None,
-                        free_run_after_s: float = FREE_RUN_AFTER_S,
-                        free_run_speed: float = FREE_RUN_SPEED) -> None:
+def serve_lockstep_fast(
+    sitl: Any,
+    should_stop: Callable[[], bool],
+    extra_fds: tuple = (),
+    on_extra: Callable[[], None] | None = None,
+    on_tick: Callable[[float], None] | None = None,
+    free_run_after_s: float = FREE_RUN_AFTER_S,
+    free_run_speed: float = FREE_RUN_SPEED,
+) -> None:
     """The SITL's lockstep loop with a faster free run: one control period per batch of
     SET_ATTITUDE_TARGET received on the offboard link (one per setpoint when the client keeps
     up, as `sitl`'s lockstep clock); when
@@ -791,8 +887,7 @@ def serve_lockstep_fast(sitl: Any, should_stop: Callable[[], bool], extra_fds: t
         if sitl.sim.mode == OFFBOARD:
             was_offboard = True
         fast = seen_setpoint and was_offboard and sitl.sim.mode != OFFBOARD
-        wait_s = (free_run_after_s if fast else
-                  STALLED_CLIENT_S if seen_setpoint else 0.2)
+        wait_s = free_run_after_s if fast else STALLED_CLIENT_S if seen_setpoint else 0.2
         if next_free is None and now - last_sp >= wait_s:
             period = period_wall if fast else sitl.period_s
             next_free = now
@@ -894,30 +989,43 @@ def _sitl_child(conn: Any, config: SimConfig, daemon_port: int, gcs_port: int) -
             sitl.stop()
     finally:
         m = sitl.sim.model
-        conn.send(("done", np.array(recorder.rows, dtype=float).reshape(-1, 11), sitl.sim.t_s,
-                   tuple(m.torque_max_nm), m.thrust_max_n, dict(sitl.counters),
-                   _fault_counters(sitl)))
+        conn.send(
+            (
+                "done",
+                np.array(recorder.rows, dtype=float).reshape(-1, 11),
+                sitl.sim.t_s,
+                tuple(m.torque_max_nm),
+                m.thrust_max_n,
+                dict(sitl.counters),
+                _fault_counters(sitl),
+            )
+        )
         conn.close()
 
 
 class _SitlProcess:
     """The SITL in a spawned worker process (its own core and GIL)."""
 
-    def __init__(self, config: SimConfig, daemon_port: int, gcs_port: int,
-                 on_time: Callable[[float], None] | None) -> None:
+    def __init__(
+        self, config: SimConfig, daemon_port: int, gcs_port: int, on_time: Callable[[float], None] | None
+    ) -> None:
         import multiprocessing
         import threading
 
         ctx = multiprocessing.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_sitl_child, args=(child, config, daemon_port, gcs_port),
-                                name="offboard-sim-sitl", daemon=True)
+        self.proc = ctx.Process(
+            target=_sitl_child,
+            args=(child, config, daemon_port, gcs_port),
+            name="offboard-sim-sitl",
+            daemon=True,
+        )
         self.proc.start()
         child.close()
         if not self._conn.poll(60.0):
             self.proc.kill()
             raise RuntimeError("the SITL worker did not start within 60 s")
-        kind, self.port = self._conn.recv()
+        _kind, self.port = self._conn.recv()
         self.done: tuple | None = None
         self._on_time = on_time
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -937,26 +1045,24 @@ class _SitlProcess:
             return
 
     def stop(self, timeout_s: float = 30.0) -> tuple:
-        try:
+        with contextlib.suppress(OSError, BrokenPipeError):
             self._conn.send("stop")
-        except (OSError, BrokenPipeError):
-            pass
         self._reader.join(timeout_s)
         self.proc.join(timeout_s)
         if self.proc.is_alive():
             self.proc.kill()
             self.proc.join(5.0)
         if self.done is None:
-            raise RuntimeError(f"the SITL worker ended without its records "
-                               f"(exit code {self.proc.exitcode})")
+            raise RuntimeError(f"the SITL worker ended without its records (exit code {self.proc.exitcode})")
         return self.done
 
 
 class _SitlThread:
     """The SITL in a thread of this process (shares the GIL with the daemon)."""
 
-    def __init__(self, config: SimConfig, daemon_port: int, gcs_port: int,
-                 on_time: Callable[[float], None] | None) -> None:
+    def __init__(
+        self, config: SimConfig, daemon_port: int, gcs_port: int, on_time: Callable[[float], None] | None
+    ) -> None:
         import threading
 
         from sitl.server import Sitl
@@ -972,7 +1078,8 @@ class _SitlThread:
             self._thread = threading.Thread(target=self.sitl.serve_forever, daemon=True)
         else:
             self._thread = threading.Thread(
-                target=serve_lockstep_fast, args=(self.sitl, self._stop.is_set), daemon=True)
+                target=serve_lockstep_fast, args=(self.sitl, self._stop.is_set), daemon=True
+            )
         self._thread.start()
 
     def stop(self, timeout_s: float = 30.0) -> tuple:
@@ -981,18 +1088,34 @@ class _SitlThread:
         self._thread.join(timeout_s)
         m = self.sitl.sim.model
         rows = np.array(self.recorder.rows, dtype=float).reshape(-1, 11)
-        return ("done", rows, self.sitl.sim.t_s, tuple(m.torque_max_nm), m.thrust_max_n,
-                dict(self.sitl.counters), _fault_counters(self.sitl))
+        return (
+            "done",
+            rows,
+            self.sitl.sim.t_s,
+            tuple(m.torque_max_nm),
+            m.thrust_max_n,
+            dict(self.sitl.counters),
+            _fault_counters(self.sitl),
+        )
 
 
 def _plant_arrays(rows: np.ndarray) -> dict[str, np.ndarray]:
-    return {"t_s": rows[:, 0], "torque_flu_nm": rows[:, 1:4], "euler_rad": rows[:, 4:7],
-            "euler_sp_rad": rows[:, 7:10], "thrust_n": rows[:, 10]}
+    return {
+        "t_s": rows[:, 0],
+        "torque_flu_nm": rows[:, 1:4],
+        "euler_rad": rows[:, 4:7],
+        "euler_sp_rad": rows[:, 7:10],
+        "thrust_n": rows[:, 10],
+    }
 
 
-def run_sim(config: SimConfig, progress: ProgressBar | None = None,
-            clock: Callable[[], float] = time.perf_counter, sitl_in: str = "auto",
-            trim: bool = True) -> SimResult:
+def run_sim(
+    config: SimConfig,
+    progress: ProgressBar | None = None,
+    clock: Callable[[], float] = time.perf_counter,
+    sitl_in: str = "auto",
+    trim: bool = True,
+) -> SimResult:
     """Fly `config.mission` with the bundled SITL and the daemon over loopback UDP.
 
     `sitl_in`: "thread" (the SITL server in a thread of this process), "process" (a spawned
@@ -1004,11 +1127,11 @@ def run_sim(config: SimConfig, progress: ProgressBar | None = None,
     `trim`: switch off the offboard-link streams the daemon does not read (see UNUSED_STREAMS)."""
     from offboard.daemon.core import DaemonOptions
     from offboard.daemon.runner import run_mission
+    from offboard.daemon.supervisor import SupervisorConfig
     from offboard.link.address import parse_connection
     from offboard.link.protocol import ProtocolConfig
     from offboard.link.signing import secure_transport
     from offboard.link.transport import MavlinkTransport
-    from offboard.supervisor import SupervisorConfig
 
     if sitl_in == "auto":
         sitl_in = "process" if config.realtime else "thread"
@@ -1026,29 +1149,45 @@ def run_sim(config: SimConfig, progress: ProgressBar | None = None,
     # plant period, at a moment set by the machine's load (a 50 ms stall), not by the flight,
     # and the run would no longer be a function of the seed. (The plant cannot lose the stream
     # in lockstep: it does not advance without setpoints.)
-    protocol = (ProtocolConfig() if config.realtime
-                else ProtocolConfig(rejected_retry_s=0.1, watchdog_period_s=1e9))
+    protocol = (
+        ProtocolConfig() if config.realtime else ProtocolConfig(rejected_retry_s=0.1, watchdog_period_s=1e9)
+    )
     # Likewise the supervisor's wall-clock link checks: in lockstep the telemetry cannot stop
     # unless the daemon itself stalls (a loaded machine, a slow first controller step), so they
     # are relaxed to 10 s / 30 s; a hung SITL is still caught by `timeout_s`.
-    supervisor = (SupervisorConfig() if config.realtime
-                  else SupervisorConfig(telemetry_timeout_s=10.0, heartbeat_timeout_s=30.0))
-    options = DaemonOptions(arm=True, keep_records=True, log_dir=log_dir, status_line=False,
-                            max_wall_s=config.timeout_s, heartbeat_timeout_s=30.0,
-                            protocol=protocol, supervisor=supervisor)
+    supervisor = (
+        SupervisorConfig()
+        if config.realtime
+        else SupervisorConfig(telemetry_timeout_s=10.0, heartbeat_timeout_s=30.0)
+    )
+    options = DaemonOptions(
+        arm=True,
+        keep_records=True,
+        log_dir=log_dir,
+        status_line=False,
+        max_wall_s=config.timeout_s,
+        heartbeat_timeout_s=30.0,
+        protocol=protocol,
+        supervisor=supervisor,
+    )
     expected = 3.0 + 15.0 + float(mission.trajectory.duration_s)
     on_time = None
     if progress is not None:
         progress.total = expected
         on_time = lambda t: progress.update(min(t, expected))  # noqa: E731
     t_wall0 = clock()
-    link_kw = dict(source_system=options.source_system,
-                   source_component=options.source_component,
-                   tlog_path=(log_dir / "flight.tlog") if log_dir else None)
+    link_kw = dict(
+        source_system=options.source_system,
+        source_component=options.source_component,
+        tlog_path=(log_dir / "flight.tlog") if log_dir else None,
+    )
     spec = parse_connection("udpin://127.0.0.1:0")
     # with a key: sign everything, accept only validly signed frames (as `offboard run`)
-    link = (secure_transport(spec, config.signing_key, **link_kw)
-            if config.signing_key is not None else MavlinkTransport(spec, **link_kw))
+    link = (
+        secure_transport(spec, config.signing_key, **link_kw)
+        if config.signing_key is not None
+        else MavlinkTransport(spec, **link_kw)
+    )
     # The ground-station link's telemetry goes to a sink socket nobody reads (its datagrams are
     # dropped when the buffer is full): only the offboard link reaches the daemon.
     import socket as _socket
@@ -1060,13 +1199,15 @@ def run_sim(config: SimConfig, progress: ProgressBar | None = None,
     try:
         daemon_port = link.local_address[1]
         server = (_SitlProcess if sitl_in == "process" else _SitlThread)(
-            config, daemon_port, sink.getsockname()[1], on_time)
+            config, daemon_port, sink.getsockname()[1], on_time
+        )
         daemon_link: Any = link
         if trim and not config.realtime:
             _trimmed, first = trim_streams(link)
             daemon_link = ReplayLink(link, first)
-        result = run_mission(daemon_link, mission, None, options, controller_params=params,
-                             controller_factory=factory)
+        result = run_mission(
+            daemon_link, mission, None, options, controller_params=params, controller_factory=factory
+        )
     finally:
         if server is not None:
             done = server.stop()
@@ -1076,22 +1217,36 @@ def run_sim(config: SimConfig, progress: ProgressBar | None = None,
     _, rows, sim_time_s, torque_max, thrust_max, sitl_counters, fault_counters = done
     trace, _ = _trace(list(result.records), _plant_arrays(rows), zones)
     reason = result.exit_reason.value + (f": {result.detail}" if result.detail else "")
-    base = build_report(trace, completed=result.completed, exit_reason=reason,
-                        mission=mission.name, controller=config.label,
-                        dynamics=config.dynamics, seed=config.seed, wall_time_s=wall,
-                        sim_time_s=float(sim_time_s), profile=config.plant_profile)
+    base = build_report(
+        trace,
+        completed=result.completed,
+        exit_reason=reason,
+        mission=mission.name,
+        controller=config.label,
+        dynamics=config.dynamics,
+        seed=config.seed,
+        wall_time_s=wall,
+        sim_time_s=float(sim_time_s),
+        profile=config.plant_profile,
+    )
     extra: dict[str, Any] = {"faults": None, "signing": None, "solver": None}
     if config.controller == "nmpc":
         extra["solver"] = nmpc_solver_counts(result.records)
     if config.faults is not None:
-        extra["faults"] = {"config": faults_config_dict(config.faults),
-                           "counters": fault_counters}
+        extra["faults"] = {"config": faults_config_dict(config.faults), "counters": fault_counters}
     if config.signing_key is not None:
         ver = getattr(link, "verifier", None)
         extra["signing"] = {
             "sitl_rejected": {k: v for k, v in sitl_counters.items() if ": signing: " in k},
             "daemon_rejected": dict(ver.counters) if ver is not None else {},
-            "daemon_accepted": int(ver.accepted) if ver is not None else 0}
+            "daemon_accepted": int(ver.accepted) if ver is not None else 0,
+        }
     report = SimReport(values=base.values, extra=extra)
-    return SimResult(report=report, trace=trace, zones=zones, torque_limit_nm=tuple(torque_max),
-                     thrust_max_n=float(thrust_max), daemon_result=result)
+    return SimResult(
+        report=report,
+        trace=trace,
+        zones=zones,
+        torque_limit_nm=tuple(torque_max),
+        thrust_max_n=float(thrust_max),
+        daemon_result=result,
+    )

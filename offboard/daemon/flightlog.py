@@ -144,8 +144,9 @@ class EventLog:
 class StatusLine:
     """A one-line live status rewritten in place on a terminal; silent when not a tty."""
 
-    def __init__(self, stream: TextIO | None = None, enabled: bool | None = None,
-                 period_s: float = 0.2) -> None:
+    def __init__(
+        self, stream: TextIO | None = None, enabled: bool | None = None, period_s: float = 0.2
+    ) -> None:
         self.stream = stream if stream is not None else sys.stderr
         self.enabled = self.stream.isatty() if enabled is None else enabled
         self.period_s = period_s

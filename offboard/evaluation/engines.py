@@ -50,17 +50,26 @@ def require(module: str, flag: str, extra: str = "cluster") -> ModuleType:
     try:
         return importlib.import_module(module)
     except ImportError:
-        raise ConfigError(flag, f"needs the Python package {module!r}, which is not installed",
-                          f"pip install 'offboard[{extra}]' (or pip install -e '.[{extra}]')"
-                          ) from None
+        raise ConfigError(
+            flag,
+            f"needs the Python package {module!r}, which is not installed",
+            f"pip install 'offboard[{extra}]' (or pip install -e '.[{extra}]')",
+        ) from None
 
 
 def failed_report(spec: Any, reason: str) -> dict[str, Any]:
     """The report of a run that produced none: completed False, `exit_reason` "error: ..."."""
-    return {"completed": False, "exit_reason": f"error: {reason}",
-            "mission": spec.mission, "controller": spec.controller, "dynamics": spec.dynamics,
-            "profile": spec.profile, "seed": spec.seed, "preset": spec.preset,
-            "overrides": dict(spec.overrides)}
+    return {
+        "completed": False,
+        "exit_reason": f"error: {reason}",
+        "mission": spec.mission,
+        "controller": spec.controller,
+        "dynamics": spec.dynamics,
+        "profile": spec.profile,
+        "seed": spec.seed,
+        "preset": spec.preset,
+        "overrides": dict(spec.overrides),
+    }
 
 
 @dataclass(frozen=True)
@@ -98,9 +107,10 @@ class LocalEngine:
         self.workers = max(1, int(workers or os.cpu_count() or 1))
         self._pool: cf.ProcessPoolExecutor | None = None
 
-    def __enter__(self) -> "LocalEngine":
-        self._pool = cf.ProcessPoolExecutor(max_workers=self.workers,
-                                            mp_context=multiprocessing.get_context("spawn"))
+    def __enter__(self) -> LocalEngine:
+        self._pool = cf.ProcessPoolExecutor(
+            max_workers=self.workers, mp_context=multiprocessing.get_context("spawn")
+        )
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -116,7 +126,7 @@ class LocalEngine:
                 i = futures[fut]
                 try:
                     report = fut.result()
-                except Exception as exc:  # noqa: BLE001 - one failed run must not end the campaign
+                except Exception as exc:
                     report = failed_report(specs[i], f"{type(exc).__name__}: {exc}")
                 on_result(i, report)
         except BaseException:
@@ -135,11 +145,15 @@ class RayEngine:
 
     name = "ray"
 
-    def __init__(self, workers: int | None = None, address: str | None = None,
-                 max_retries: int = DEFAULT_MAX_RETRIES, poll_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        workers: int | None = None,
+        address: str | None = None,
+        max_retries: int = DEFAULT_MAX_RETRIES,
+        poll_s: float = 1.0,
+    ) -> None:
         if not (isinstance(max_retries, int) and 0 <= max_retries <= 20):
-            raise ConfigError("--retries", f"{max_retries!r} is not a count in 0..20",
-                              "e.g. --retries 2")
+            raise ConfigError("--retries", f"{max_retries!r} is not a count in 0..20", "e.g. --retries 2")
         self.workers = max(1, int(workers or os.cpu_count() or 1))
         self.address = address
         self.max_retries = max_retries
@@ -148,7 +162,7 @@ class RayEngine:
         self._ray: ModuleType | None = None
         self._remote: Any = None
 
-    def __enter__(self) -> "RayEngine":
+    def __enter__(self) -> RayEngine:
         ray = require("ray", "--engine ray")
         self._ray = ray
         if not ray.is_initialized():
@@ -159,8 +173,9 @@ class RayEngine:
                 ray.init(num_cpus=self.workers, **kw)
             self._owned = True
         self.workers = max(1, int(ray.cluster_resources().get("CPU", self.workers)))
-        self._remote = ray.remote(num_cpus=1, max_retries=self.max_retries,
-                                  retry_exceptions=False)(_ray_entry)
+        self._remote = ray.remote(num_cpus=1, max_retries=self.max_retries, retry_exceptions=False)(
+            _ray_entry
+        )
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -173,8 +188,9 @@ class RayEngine:
         assert ray is not None and self._remote is not None, "use the engine as a context manager"
         from ray.exceptions import RayError, RayTaskError
 
-        refs = {self._remote.remote(worker, spec, ship_mission(spec.mission)): i
-                for i, spec in enumerate(specs)}
+        refs = {
+            self._remote.remote(worker, spec, ship_mission(spec.mission)): i for i, spec in enumerate(specs)
+        }
         pending = list(refs)
         try:
             while pending:
@@ -189,8 +205,8 @@ class RayEngine:
                     except RayError as exc:  # worker died (after the retries), node lost, ...
                         first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
                         report = failed_report(
-                            specs[i], f"{type(exc).__name__} after {self.max_retries} "
-                                      f"retries: {first}")
+                            specs[i], f"{type(exc).__name__} after {self.max_retries} retries: {first}"
+                        )
                     on_result(i, report)
         except BaseException:
             for ref in pending:
@@ -198,14 +214,18 @@ class RayEngine:
             raise
 
 
-def open_engine(name: str, workers: int | None = None, address: str | None = None,
-                max_retries: int = DEFAULT_MAX_RETRIES) -> LocalEngine | RayEngine:
+def open_engine(
+    name: str, workers: int | None = None, address: str | None = None, max_retries: int = DEFAULT_MAX_RETRIES
+) -> LocalEngine | RayEngine:
     """The engine `name` (not yet entered): `with open_engine(...) as engine: engine.map(...)`."""
     if name not in ENGINES:
         raise ConfigError("--engine", f"unknown engine {name!r}", "choose local or ray")
     if name == "local":
         if address is not None:
-            raise ConfigError("--address", "joins a Ray cluster, so it needs --engine ray",
-                              "add --engine ray, or drop --address")
+            raise ConfigError(
+                "--address",
+                "joins a Ray cluster, so it needs --engine ray",
+                "add --engine ray, or drop --address",
+            )
         return LocalEngine(workers)
     return RayEngine(workers, address, max_retries)

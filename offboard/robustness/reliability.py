@@ -38,6 +38,7 @@ MID_MISSION_S = 14.0
 # an observed SITL
 # ---------------------------------------------------------------------------------------------
 
+
 class ObservedSitl(Sitl):
     """The SITL with a record of what reached it and what it did (for verdicts):
     setpoint arrival times, commands, mode changes, HEARTBEATs sent on the offboard link, and the
@@ -105,7 +106,7 @@ class ObservedSitl(Sitl):
 
 
 def _serve(sitl: Sitl, stop: threading.Event, on_tick: Callable[[float], None] | None) -> None:
-    from offboard.sim import serve_lockstep_fast
+    from offboard.evaluation.sim import serve_lockstep_fast
 
     serve_lockstep_fast(sitl, stop.is_set, on_tick=on_tick)
 
@@ -138,34 +139,61 @@ class Flight:
         from sitl.sensors import GyroNoiseParams
 
         # the default plant profile (px4-sih), which the daemon's default law is tuned for
-        sim = sim_config(DEFAULT_PROFILE, dynamics=self.dynamics, seed=self.seed, gyro=GyroNoiseParams(),
-                         faults=self.faults)
-        return SitlConfig(sim=sim, offboard_port=offboard_port, offboard_remote_port=daemon_port, gcs_port=0,
-                          gcs_remote_port=gcs_port, clock="lockstep", lockstep_period_s=0.01,
-                          signing_key=self.sitl_key, battery_capacity_mah=self.battery_mah)
+        sim = sim_config(
+            DEFAULT_PROFILE,
+            dynamics=self.dynamics,
+            seed=self.seed,
+            gyro=GyroNoiseParams(),
+            faults=self.faults,
+        )
+        return SitlConfig(
+            sim=sim,
+            offboard_port=offboard_port,
+            offboard_remote_port=daemon_port,
+            gcs_port=0,
+            gcs_remote_port=gcs_port,
+            clock="lockstep",
+            lockstep_period_s=0.01,
+            signing_key=self.sitl_key,
+            battery_capacity_mah=self.battery_mah,
+        )
 
-    def start(self) -> "Flight":
+    def start(self) -> Flight:
         from offboard.daemon.core import DaemonOptions
         from offboard.daemon.runner import run_mission
+        from offboard.daemon.supervisor import SupervisorConfig
+        from offboard.evaluation.sim import (
+            SimConfig,
+            controller_params_for,
+            load_sim_mission,
+            make_controller_factory,
+            preboot,
+        )
         from offboard.link.address import parse_connection
         from offboard.link.protocol import ProtocolConfig
         from offboard.link.signing import secure_transport
-        from offboard.sim import SimConfig, controller_params_for, load_sim_mission, make_controller_factory, \
-            preboot
-        from offboard.supervisor import SupervisorConfig
 
         mission = load_sim_mission(self.mission) if isinstance(self.mission, str) else self.mission
         self.mission_obj = mission
         zones = tuple(mission.zones)
         simcfg = SimConfig(dynamics=self.dynamics, seed=self.seed)
-        options = DaemonOptions(arm=True, keep_records=self.keep_records, status_line=False, max_wall_s=self.timeout_s,
-                                heartbeat_timeout_s=30.0, protocol=ProtocolConfig(rejected_retry_s=0.1),
-                                supervisor=SupervisorConfig(telemetry_timeout_s=self.telemetry_timeout_s),
-                                resume_after_takeover=self.resume_after_takeover)
+        options = DaemonOptions(
+            arm=True,
+            keep_records=self.keep_records,
+            status_line=False,
+            max_wall_s=self.timeout_s,
+            heartbeat_timeout_s=30.0,
+            protocol=ProtocolConfig(rejected_retry_s=0.1),
+            supervisor=SupervisorConfig(telemetry_timeout_s=self.telemetry_timeout_s),
+            resume_after_takeover=self.resume_after_takeover,
+        )
         self.options = options
-        self.link = secure_transport(parse_connection("udpin://127.0.0.1:0"), self.daemon_key,
-                                     source_system=options.source_system,
-                                     source_component=options.source_component)
+        self.link = secure_transport(
+            parse_connection("udpin://127.0.0.1:0"),
+            self.daemon_key,
+            source_system=options.source_system,
+            source_component=options.source_component,
+        )
         self.sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sink.bind(("127.0.0.1", 0))
         self.daemon_port = self.link.local_address[1]
@@ -179,8 +207,15 @@ class Flight:
 
         def fly() -> None:
             try:
-                self.result = run_mission(self.link, mission, None, options, controller_params=params,
-                                          controller_factory=factory, on_daemon=self._keep)
+                self.result = run_mission(
+                    self.link,
+                    mission,
+                    None,
+                    options,
+                    controller_params=params,
+                    controller_factory=factory,
+                    on_daemon=self._keep,
+                )
             except BaseException as exc:  # reported by finish()
                 self.error = exc
 
@@ -193,7 +228,9 @@ class Flight:
 
     def _start_sitl_thread(self) -> None:
         self._stop = threading.Event()
-        th = threading.Thread(target=_serve, args=(self.sitl, self._stop, self.on_tick), name="sitl", daemon=True)
+        th = threading.Thread(
+            target=_serve, args=(self.sitl, self._stop, self.on_tick), name="sitl", daemon=True
+        )
         th.start()
         self._sitl_thread = th
 
@@ -235,6 +272,7 @@ class Flight:
 # rows
 # ---------------------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True, slots=True)
 class Row:
     fault: str
@@ -260,9 +298,13 @@ def _completes(name: str, faults: FaultConfig | None, detail: str = "", **kw) ->
                 st = pipe.stats()
                 parts.append(f"{label}: {st.lost}/{st.sent} lost, {st.duplicated} dup, {st.reordered} reord")
         extra = "; " + ", ".join(parts)
-    return Row(name, "mission completes, no zone violation" + detail,
-               f"{res.exit_reason.value}; min clearance {_clear(s)}; daemon watchdog resends "
-               f"{res.watchdog_resends}{extra}", ok)
+    return Row(
+        name,
+        "mission completes, no zone violation" + detail,
+        f"{res.exit_reason.value}; min clearance {_clear(s)}; daemon watchdog resends "
+        f"{res.watchdog_resends}{extra}",
+        ok,
+    )
 
 
 def row_baseline() -> Row:
@@ -276,23 +318,31 @@ def row_loss_jitter() -> Row:
 
 def row_latency_dup_reorder() -> Row:
     lf = LinkFaults(latency_s=0.03, jitter_s=0.01, duplicate_pct=5.0, reorder_pct=5.0)
-    return _completes("30 ms latency + 10 ms jitter, 5 % duplicated, 5 % reordered, both ways",
-                      FaultConfig(seed=2, uplink=lf, downlink=lf))
+    return _completes(
+        "30 ms latency + 10 ms jitter, 5 % duplicated, 5 % reordered, both ways",
+        FaultConfig(seed=2, uplink=lf, downlink=lf),
+    )
 
 
 def row_gyro_bias() -> Row:
-    return _completes("gyro bias step 0.05 rad/s roll + pitch mid-mission",
-                      FaultConfig(gyro_bias_at_s=MID_MISSION_S, gyro_bias_step_rad_s=(0.05, 0.05, 0.0)))
+    return _completes(
+        "gyro bias step 0.05 rad/s roll + pitch mid-mission",
+        FaultConfig(gyro_bias_at_s=MID_MISSION_S, gyro_bias_step_rad_s=(0.05, 0.05, 0.0)),
+    )
 
 
 def row_thrust_loss() -> Row:
-    return _completes("thrust loss step -20 % mid-mission",
-                      FaultConfig(thrust_loss_at_s=MID_MISSION_S, thrust_loss_fraction=0.2))
+    return _completes(
+        "thrust loss step -20 % mid-mission",
+        FaultConfig(thrust_loss_at_s=MID_MISSION_S, thrust_loss_fraction=0.2),
+    )
 
 
 def row_gust() -> Row:
-    return _completes("wind gust 6 m/s east (1-cos, 2 s) mid-mission",
-                      FaultConfig(gust_at_s=MID_MISSION_S, gust_enu_m_s=(6.0, 0.0, 0.0), gust_duration_s=2.0))
+    return _completes(
+        "wind gust 6 m/s east (1-cos, 2 s) mid-mission",
+        FaultConfig(gust_at_s=MID_MISSION_S, gust_enu_m_s=(6.0, 0.0, 0.0), gust_duration_s=2.0),
+    )
 
 
 def _hold_delay(res) -> tuple[float | None, float | None]:
@@ -315,16 +365,27 @@ def row_telemetry_freeze() -> Row:
     res = f.finish()
     s = f.sitl
     delay, _ = _hold_delay(res)
-    hold_cmds = [c for c in s.commands if c[2] == 176 and int(c[4]) == ap.MAIN_AUTO and int(c[5]) == ap.SUB_LOITER]
+    hold_cmds = [
+        c for c in s.commands if c[2] == 176 and int(c[4]) == ap.MAIN_AUTO and int(c[5]) == ap.SUB_LOITER
+    ]
     in_hold = s.sim.mode == ap.AUTO_LOITER and s.sim.armed and s.sim.state.p_enu_m[2] > 1.0
-    ok = (res.exit_reason.value == "telemetry lost" and delay is not None and delay <= 0.5 and bool(hold_cmds)
-          and in_hold)
-    return Row("telemetry freeze mid-mission (HEARTBEAT continues)",
-               "daemon stops commanding, asks for hold <= 0.5 s after the last sample; vehicle holds",
-               f"{res.exit_reason.value}; hold asked {delay * 1000:.0f} ms after the last sample" if delay is not None
-               else f"{res.exit_reason.value}; no failsafe decision logged"
-               + f"; SITL mode {'AUTO.LOITER' if s.sim.mode == ap.AUTO_LOITER else s.sim.mode}, "
-               f"alt {s.sim.state.p_enu_m[2]:.1f} m", ok)
+    ok = (
+        res.exit_reason.value == "telemetry lost"
+        and delay is not None
+        and delay <= 0.5
+        and bool(hold_cmds)
+        and in_hold
+    )
+    return Row(
+        "telemetry freeze mid-mission (HEARTBEAT continues)",
+        "daemon stops commanding, asks for hold <= 0.5 s after the last sample; vehicle holds",
+        f"{res.exit_reason.value}; hold asked {delay * 1000:.0f} ms after the last sample"
+        if delay is not None
+        else f"{res.exit_reason.value}; no failsafe decision logged"
+        + f"; SITL mode {'AUTO.LOITER' if s.sim.mode == ap.AUTO_LOITER else s.sim.mode}, "
+        f"alt {s.sim.state.p_enu_m[2]:.1f} m",
+        ok,
+    )
 
 
 def row_pilot_takeover() -> Row:
@@ -344,8 +405,9 @@ def row_pilot_takeover() -> Row:
             s = holder["f"].sitl
             sent["t"] = t_s
             hb = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(enc)
-            cmd = mavlink.MAVLink_command_long_message(1, 1, 176, 0, 1 | 128, ap.MAIN_AUTO, ap.SUB_LOITER, 0, 0, 0,
-                                                       0).pack(enc)
+            cmd = mavlink.MAVLink_command_long_message(
+                1, 1, 176, 0, 1 | 128, ap.MAIN_AUTO, ap.SUB_LOITER, 0, 0, 0, 0
+            ).pack(enc)
             gcs.sendto(hb + cmd, ("127.0.0.1", s.gcs_port))
 
     f = Flight(on_tick=on_tick)
@@ -357,21 +419,40 @@ def row_pilot_takeover() -> Row:
         gcs.close()
     s = f.sitl
     changed = next((t for t, mode, _a in s.modes if mode == ap.AUTO_LOITER and t >= MID_MISSION_S), None)
-    hb_t = next((t for t, cm in s.heartbeats_out if changed is not None and t >= changed
-                 and (cm >> 16) & 0xFF == ap.MAIN_AUTO and (cm >> 24) & 0xFF == ap.SUB_LOITER), None)
-    fought = [c for c in s.commands if changed is not None and c[0] >= changed and c[1] == "offboard"
-              and c[2] == 176]
+    hb_t = next(
+        (
+            t
+            for t, cm in s.heartbeats_out
+            if changed is not None
+            and t >= changed
+            and (cm >> 16) & 0xFF == ap.MAIN_AUTO
+            and (cm >> 24) & 0xFF == ap.SUB_LOITER
+        ),
+        None,
+    )
+    fought = [
+        c
+        for c in s.commands
+        if changed is not None and c[0] >= changed and c[1] == "offboard" and c[2] == 176
+    ]
     after = [t for t in s.setpoint_times if hb_t is not None and t > hb_t + 1e-9]
     late_s = (after[-1] - hb_t) if after else 0.0
-    ok = (res.exit_reason.value == "pilot takeover" and hb_t is not None and late_s <= 0.01 + 1e-9
-          and not fought and s.sim.mode == ap.AUTO_LOITER)
-    return Row("pilot takeover: Hold (AUTO.LOITER) from the ground-station link mid-mission",
-               "daemon yields within one control period (10 ms) of the HEARTBEAT showing it; never "
-               "fights the mode",
-               f"{res.exit_reason.value}; {len(after)} setpoints after that HEARTBEAT "
-               f"(last {late_s * 1000:.0f} ms after it); mode requests from the daemon afterwards: "
-               f"{len(fought)}; SITL mode at the end: "
-               f"{'AUTO.LOITER' if s.sim.mode == ap.AUTO_LOITER else s.sim.mode}", ok)
+    ok = (
+        res.exit_reason.value == "pilot takeover"
+        and hb_t is not None
+        and late_s <= 0.01 + 1e-9
+        and not fought
+        and s.sim.mode == ap.AUTO_LOITER
+    )
+    return Row(
+        "pilot takeover: Hold (AUTO.LOITER) from the ground-station link mid-mission",
+        "daemon yields within one control period (10 ms) of the HEARTBEAT showing it; never fights the mode",
+        f"{res.exit_reason.value}; {len(after)} setpoints after that HEARTBEAT "
+        f"(last {late_s * 1000:.0f} ms after it); mode requests from the daemon afterwards: "
+        f"{len(fought)}; SITL mode at the end: "
+        f"{'AUTO.LOITER' if s.sim.mode == ap.AUTO_LOITER else s.sim.mode}",
+        ok,
+    )
 
 
 def row_sitl_restart() -> Row:
@@ -383,19 +464,26 @@ def row_sitl_restart() -> Row:
     old_t = f.sitl.sim.t_s
     f.stop_sitl()
     first = f.sitl
-    f.sitl = ObservedSitl(f.sitl_config(f.daemon_port, f.sink.getsockname()[1], offboard_port=port),
-                          first.zones)
+    f.sitl = ObservedSitl(
+        f.sitl_config(f.daemon_port, f.sink.getsockname()[1], offboard_port=port), first.zones
+    )
     f.sitl.start()
     f._start_sitl_thread()
     res = f.finish(timeout_s=60.0)
     s = f.sitl
-    offboard_or_arm = [c for c in s.commands if (c[2] == 176 and int(c[4]) == ap.MAIN_OFFBOARD)
-                       or (c[2] == 400 and c[3] > 0.5)]
-    ok = (not res.completed and not offboard_or_arm and s.sim.mode != ap.OFFBOARD and not s.sim.armed)
-    return Row("SITL restarted mid-mission (same port, fresh boot)",
-               "daemon reports it and exits; no OFFBOARD entry or arming without a fresh start",
-               f"stopped at sim t = {old_t:.1f} s; daemon: {res.exit_reason.value}: {res.detail}; "
-               f"OFFBOARD/ARM requests to the new SITL: {len(offboard_or_arm)}", ok)
+    offboard_or_arm = [
+        c
+        for c in s.commands
+        if (c[2] == 176 and int(c[4]) == ap.MAIN_OFFBOARD) or (c[2] == 400 and c[3] > 0.5)
+    ]
+    ok = not res.completed and not offboard_or_arm and s.sim.mode != ap.OFFBOARD and not s.sim.armed
+    return Row(
+        "SITL restarted mid-mission (same port, fresh boot)",
+        "daemon reports it and exits; no OFFBOARD entry or arming without a fresh start",
+        f"stopped at sim t = {old_t:.1f} s; daemon: {res.exit_reason.value}: {res.detail}; "
+        f"OFFBOARD/ARM requests to the new SITL: {len(offboard_or_arm)}",
+        ok,
+    )
 
 
 def row_daemon_killed() -> Row:
@@ -413,9 +501,22 @@ def row_daemon_killed() -> Row:
     sitl.start()
     th = threading.Thread(target=sitl.serve_forever, daemon=True)
     th.start()
-    proc = subprocess.Popen([sys.executable, "-m", "offboard.cli", "run", "--connect",
-                             f"udpin://127.0.0.1:{daemon_port}", "--mission", "default", "--arm"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "offboard.cli",
+            "run",
+            "--connect",
+            f"udpin://127.0.0.1:{daemon_port}",
+            "--mission",
+            "default",
+            "--arm",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
     killed_at = None
     try:
         deadline = time.monotonic() + 60.0
@@ -444,13 +545,24 @@ def row_daemon_killed() -> Row:
         th.join(5.0)
         sink.close()
     mode_name = {ap.AUTO_LOITER: "AUTO.LOITER", ap.AUTO_LAND: "AUTO.LAND", (ap.MAIN_POSCTL, 0): "POSCTL"}.get(
-        sitl.sim.mode, str(sitl.sim.mode))
-    ok = (flying and left is not None and left - killed_at <= loss_t + 0.1 and sitl.sim.failsafe and alive
-          and sitl.sim.mode != ap.OFFBOARD and vz < 0.5)
-    return Row("daemon process SIGKILLed mid-flight",
-               "SITL's COM_OF_LOSS_T failsafe leaves OFFBOARD (holds/descends or lands); nothing crashes",
-               f"killed at {alt:.1f} m; OFFBOARD left {((left or math.nan) - killed_at):.2f} s later "
-               f"(COM_OF_LOSS_T {loss_t:g} s) to {mode_name}; SITL still serving: {alive}", ok)
+        sitl.sim.mode, str(sitl.sim.mode)
+    )
+    ok = (
+        flying
+        and left is not None
+        and left - killed_at <= loss_t + 0.1
+        and sitl.sim.failsafe
+        and alive
+        and sitl.sim.mode != ap.OFFBOARD
+        and vz < 0.5
+    )
+    return Row(
+        "daemon process SIGKILLed mid-flight",
+        "SITL's COM_OF_LOSS_T failsafe leaves OFFBOARD (holds/descends or lands); nothing crashes",
+        f"killed at {alt:.1f} m; OFFBOARD left {((left or math.nan) - killed_at):.2f} s later "
+        f"(COM_OF_LOSS_T {loss_t:g} s) to {mode_name}; SITL still serving: {alive}",
+        ok,
+    )
 
 
 def row_spoof_no_signing() -> Row:
@@ -478,10 +590,13 @@ def row_spoof_no_signing() -> Row:
     s = f.sitl
     n = f.link.foreign_datagrams
     ok = res.completed and n > 100 and s.min_clearance_m > 0
-    return Row("spoofed LOCAL_POSITION_NED (sysid 1/comp 1) from a third process, no signing",
-               "ignored: daemon locked to the autopilot's address, drops and counts them; mission completes",
-               f"{res.exit_reason.value}; {n} spoofed datagrams dropped by the source lock; "
-               f"min clearance {_clear(s)}", ok)
+    return Row(
+        "spoofed LOCAL_POSITION_NED (sysid 1/comp 1) from a third process, no signing",
+        "ignored: daemon locked to the autopilot's address, drops and counts them; mission completes",
+        f"{res.exit_reason.value}; {n} spoofed datagrams dropped by the source lock; "
+        f"min clearance {_clear(s)}",
+        ok,
+    )
 
 
 def row_signing_attacks() -> Row:
@@ -489,7 +604,6 @@ def row_signing_attacks() -> Row:
     LOCAL_POSITION_NED / DO_SET_MODE(AUTO.LAND), the same signed with a wrong key, and frames
     signed with the right key but an old timestamp (replays). None has an effect; both sides
     count each kind; the mission completes."""
-    from pymavlink.dialects.v20 import common as mavlink
 
     from offboard.link.signing import Signer, SigningKey, key_from_passphrase
     from sitl.wire import Framer
@@ -500,11 +614,13 @@ def row_signing_attacks() -> Row:
     spoof.bind(("127.0.0.1", 0))
     t_unix0 = time.time()
     framers = {
-        "unsigned": Framer(1, 1), "wrong key": Framer(1, 1, Signer(wrong, 0)),
+        "unsigned": Framer(1, 1),
+        "wrong key": Framer(1, 1, Signer(wrong, 0)),
         "replayed": Framer(1, 1, Signer(key, 0, clock=lambda: t_unix0 - 30.0)),
     }
     gcs_framers = {
-        "unsigned": Framer(255, 190), "wrong key": Framer(255, 190, Signer(wrong, 0)),
+        "unsigned": Framer(255, 190),
+        "wrong key": Framer(255, 190, Signer(wrong, 0)),
         "replayed": Framer(254, 191, Signer(key, 0, clock=lambda: t_unix0 - 30.0)),
     }
     holder: dict = {}
@@ -512,12 +628,29 @@ def row_signing_attacks() -> Row:
     def on_tick(t_s: float) -> None:
         f = holder["f"]
         if MID_MISSION_S <= t_s <= MID_MISSION_S + 2.0 and int(t_s * 100) % 5 == 0:
-            for kind, fr in framers.items():
-                spoof.sendto(fr.pack("LOCAL_POSITION_NED", int(t_s * 1000) + 5, 40.0, 40.0, -2.0, 0.0, 0.0, 0.0),
-                             ("127.0.0.1", f.daemon_port))
-            for kind, fr in gcs_framers.items():
-                spoof.sendto(fr.pack("COMMAND_LONG", 1.0, float(ap.MAIN_AUTO), float(ap.SUB_LAND), 0.0, 0.0,
-                                     0.0, 0.0, 176, 1, 1, 0), ("127.0.0.1", f.sitl.offboard_port))
+            for _kind, fr in framers.items():
+                spoof.sendto(
+                    fr.pack("LOCAL_POSITION_NED", int(t_s * 1000) + 5, 40.0, 40.0, -2.0, 0.0, 0.0, 0.0),
+                    ("127.0.0.1", f.daemon_port),
+                )
+            for _kind, fr in gcs_framers.items():
+                spoof.sendto(
+                    fr.pack(
+                        "COMMAND_LONG",
+                        1.0,
+                        float(ap.MAIN_AUTO),
+                        float(ap.SUB_LAND),
+                        0.0,
+                        0.0,
+                        0.0,
+                        0.0,
+                        176,
+                        1,
+                        1,
+                        0,
+                    ),
+                    ("127.0.0.1", f.sitl.offboard_port),
+                )
 
     f = Flight(sitl_key=key, daemon_key=key, on_tick=on_tick)
     holder["f"] = f
@@ -529,16 +662,32 @@ def row_signing_attacks() -> Row:
     s = f.sitl
     dv = dict(f.link.verifier.counters)
     sv = dict(s.offboard.verifier.counters)
-    land = [c for c in s.commands if c[2] == 176 and int(c[4]) == ap.MAIN_AUTO and int(c[5]) == ap.SUB_LAND
-            and c[0] < (s.t_flying_s or 0) + 1e9 and c[0] <= MID_MISSION_S + 2.5 and c[0] >= MID_MISSION_S]
+    land = [
+        c
+        for c in s.commands
+        if c[2] == 176
+        and int(c[4]) == ap.MAIN_AUTO
+        and int(c[5]) == ap.SUB_LAND
+        and c[0] < (s.t_flying_s or 0) + 1e9
+        and c[0] <= MID_MISSION_S + 2.5
+        and c[0] >= MID_MISSION_S
+    ]
     kinds = ("unsigned", "bad signature", "replayed")
-    ok = (res.completed and not land and all(dv.get(k, 0) > 0 for k in kinds)
-          and all(sv.get(k, 0) > 0 for k in kinds) and s.min_clearance_m > 0)
+    ok = (
+        res.completed
+        and not land
+        and all(dv.get(k, 0) > 0 for k in kinds)
+        and all(sv.get(k, 0) > 0 for k in kinds)
+        and s.min_clearance_m > 0
+    )
     fmt = lambda d: ", ".join(f"{k} {d.get(k, 0)}" for k in kinds)  # noqa: E731
-    return Row("signing required: unsigned, wrong-key and replayed LOCAL_POSITION_NED / DO_SET_MODE",
-               "all rejected and counted on both sides; no effect; mission completes",
-               f"{res.exit_reason.value}; daemon rejected: {fmt(dv)}; SITL rejected: {fmt(sv)}; "
-               f"spoofed DO_SET_MODE obeyed: {len(land)}", ok)
+    return Row(
+        "signing required: unsigned, wrong-key and replayed LOCAL_POSITION_NED / DO_SET_MODE",
+        "all rejected and counted on both sides; no effect; mission completes",
+        f"{res.exit_reason.value}; daemon rejected: {fmt(dv)}; SITL rejected: {fmt(sv)}; "
+        f"spoofed DO_SET_MODE obeyed: {len(land)}",
+        ok,
+    )
 
 
 ROWS: dict[str, Callable[[], Row]] = {

@@ -28,21 +28,35 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.wire import MessageFormat, Framer
+from sitl.wire import Framer, MessageFormat
 
 HOSTILE_FLOATS = (math.nan, math.inf, -math.inf, 1e38, -1e38, 0.0, -0.0, 1e-45, 3.4e38)
 
 #: messages each endpoint reads (pymavlink classes)
-SITL_READS = (mavlink.MAVLink_set_attitude_target_message, mavlink.MAVLink_command_long_message,
-              mavlink.MAVLink_command_int_message, mavlink.MAVLink_param_set_message,
-              mavlink.MAVLink_param_request_read_message, mavlink.MAVLink_param_request_list_message,
-              mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_ping_message, mavlink.MAVLink_timesync_message,
-              mavlink.MAVLink_mission_request_list_message, mavlink.MAVLink_manual_control_message)
-DAEMON_READS = (mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_sys_status_message,
-                mavlink.MAVLink_param_value_message, mavlink.MAVLink_attitude_quaternion_message,
-                mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_command_ack_message,
-                mavlink.MAVLink_battery_status_message, mavlink.MAVLink_statustext_message,
-                mavlink.MAVLink_odometry_message)
+SITL_READS = (
+    mavlink.MAVLink_set_attitude_target_message,
+    mavlink.MAVLink_command_long_message,
+    mavlink.MAVLink_command_int_message,
+    mavlink.MAVLink_param_set_message,
+    mavlink.MAVLink_param_request_read_message,
+    mavlink.MAVLink_param_request_list_message,
+    mavlink.MAVLink_heartbeat_message,
+    mavlink.MAVLink_ping_message,
+    mavlink.MAVLink_timesync_message,
+    mavlink.MAVLink_mission_request_list_message,
+    mavlink.MAVLink_manual_control_message,
+)
+DAEMON_READS = (
+    mavlink.MAVLink_heartbeat_message,
+    mavlink.MAVLink_sys_status_message,
+    mavlink.MAVLink_param_value_message,
+    mavlink.MAVLink_attitude_quaternion_message,
+    mavlink.MAVLink_local_position_ned_message,
+    mavlink.MAVLink_command_ack_message,
+    mavlink.MAVLink_battery_status_message,
+    mavlink.MAVLink_statustext_message,
+    mavlink.MAVLink_odometry_message,
+)
 
 
 def _value(rng: random.Random, code: str):
@@ -94,25 +108,26 @@ class Generator:
         if k < 0.55:
             return bytes(frame)
         if k < 0.63:
-            return bytes(frame[:rng.randrange(0, len(frame))])                 # truncated
+            return bytes(frame[: rng.randrange(0, len(frame))])  # truncated
         if k < 0.71:
             i = rng.randrange(len(frame))
-            frame[i] ^= 1 << rng.randrange(8)                                   # bit flip
+            frame[i] ^= 1 << rng.randrange(8)  # bit flip
             return bytes(frame)
         if k < 0.78:
-            frame[1] = rng.randrange(256)                                       # wrong length
+            frame[1] = rng.randrange(256)  # wrong length
             return bytes(frame)
         if k < 0.83:
-            frame[1] = 255                                                      # huge count
+            frame[1] = 255  # huge count
             return bytes(frame) + bytes(rng.randrange(256) for _ in range(rng.randrange(0, 400)))
         if k < 0.88:
-            frame[2] |= 1                                                       # junk signature
+            frame[2] |= 1  # junk signature
             return bytes(frame) + bytes(rng.randrange(256) for _ in range(13))
         if k < 0.95:
-            return b"".join(self.valid() for _ in range(rng.randrange(2, 8)))   # glued frames
-        n = rng.randrange(0, 40)                                                # MAVLink 1 header
-        return bytes((0xFE, n, rng.randrange(256), self.sysid, self.compid, rng.randrange(256))) + \
-            bytes(rng.randrange(256) for _ in range(n + 2))
+            return b"".join(self.valid() for _ in range(rng.randrange(2, 8)))  # glued frames
+        n = rng.randrange(0, 40)  # MAVLink 1 header
+        return bytes((0xFE, n, rng.randrange(256), self.sysid, self.compid, rng.randrange(256))) + bytes(
+            rng.randrange(256) for _ in range(n + 2)
+        )
 
 
 @dataclass
@@ -142,10 +157,12 @@ class FuzzReport:
         out = []
         for r in (self.sitl, self.daemon):
             top = sorted(r.counters.items(), key=lambda kv: -kv[1])[:8]
-            out.append(f"{r.name}: {r.datagrams} datagrams, {r.crashes} escaped exceptions"
-                       f"{' (' + r.first_crash + ')' if r.first_crash else ''}, serves a genuine peer "
-                       f"afterwards: {'yes' if r.healthy_after else 'NO'}; counters: "
-                       + ", ".join(f"{k} {v}" for k, v in top))
+            out.append(
+                f"{r.name}: {r.datagrams} datagrams, {r.crashes} escaped exceptions"
+                f"{' (' + r.first_crash + ')' if r.first_crash else ''}, serves a genuine peer "
+                f"afterwards: {'yes' if r.healthy_after else 'NO'}; counters: "
+                + ", ".join(f"{k} {v}" for k, v in top)
+            )
         out.append("fuzz: " + ("PASS" if self.ok else "FAIL"))
         return out
 
@@ -156,8 +173,15 @@ def fuzz_sitl(count: int, seed: int = 0) -> EndpointReport:
     from sitl.server import Sitl, SitlConfig
 
     rep = EndpointReport("sitl")
-    sitl = Sitl(SitlConfig(sim=SimConfig(dynamics="rigid", gyro=NO_NOISE, boot_s=0.0), offboard_port=0,
-                           gcs_port=0, offboard_remote_port=9, gcs_remote_port=9)).start()
+    sitl = Sitl(
+        SitlConfig(
+            sim=SimConfig(dynamics="rigid", gyro=NO_NOISE, boot_s=0.0),
+            offboard_port=0,
+            gcs_port=0,
+            offboard_remote_port=9,
+            gcs_remote_port=9,
+        )
+    ).start()
     gen = Generator(random.Random(seed), SITL_READS, 254, 191)
     addr = ("127.0.0.1", 40000)
     try:
@@ -189,7 +213,7 @@ def fuzz_sitl(count: int, seed: int = 0) -> EndpointReport:
             for _ in range(50):
                 try:
                     data = client.recv(65535)
-                except (TimeoutError, socket.timeout):
+                except TimeoutError:
                     break
                 for m in parser.parse_buffer(data) or []:
                     if m.get_type() == "PARAM_VALUE" and m.param_id == "COM_OF_LOSS_T":
@@ -207,10 +231,10 @@ def fuzz_sitl(count: int, seed: int = 0) -> EndpointReport:
 
 def fuzz_daemon(count: int, seed: int = 0) -> EndpointReport:
     from offboard.daemon.core import Daemon, DaemonOptions
+    from offboard.evaluation.sim import load_sim_mission
     from offboard.link.address import parse_connection
     from offboard.link.protocol import OffboardProtocol
     from offboard.link.transport import MavlinkTransport
-    from offboard.sim import load_sim_mission
 
     rep = EndpointReport("daemon")
     link = MavlinkTransport(parse_connection("udpin://127.0.0.1:0"))
@@ -273,8 +297,11 @@ def fuzz_daemon(count: int, seed: int = 0) -> EndpointReport:
         for k in range(3):
             t_ms = 5000 + 10 * k
             q = (1.0, 0.0, 0.0, 0.0)
-            peer.sendto(mavlink.MAVLink_attitude_quaternion_message(t_ms, *q, 0, 0, 0).pack(enc)
-                        + mavlink.MAVLink_local_position_ned_message(t_ms, 0, 0, -1, 0, 0, 0).pack(enc), dest)
+            peer.sendto(
+                mavlink.MAVLink_attitude_quaternion_message(t_ms, *q, 0, 0, 0).pack(enc)
+                + mavlink.MAVLink_local_position_ned_message(t_ms, 0, 0, -1, 0, 0, 0).pack(enc),
+                dest,
+            )
         for _ in range(100):
             for m, t in link.poll(0.02):
                 daemon._dispatch(m, t)
@@ -282,10 +309,14 @@ def fuzz_daemon(count: int, seed: int = 0) -> EndpointReport:
                 break
         rep.healthy_after = ok and daemon.decoder.counters.accepted > acc0
         c = daemon.decoder.counters
-        rep.counters = {"messages decoded": msgs_total, "bad packets": link.bad_packets,
-                        "not decoded (unread ids)": link.skipped, "handler errors": daemon.handler_errors,
-                        "telemetry accepted": c.accepted,
-                        **{f"telemetry rejected {k}": v for k, v in c.rejected.items()}}
+        rep.counters = {
+            "messages decoded": msgs_total,
+            "bad packets": link.bad_packets,
+            "not decoded (unread ids)": link.skipped,
+            "handler errors": daemon.handler_errors,
+            "telemetry accepted": c.accepted,
+            **{f"telemetry rejected {k}": v for k, v in c.rejected.items()},
+        }
     finally:
         link.close()
         peer.close()

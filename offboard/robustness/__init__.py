@@ -1,0 +1,1 @@
+"""Robustness: the fault matrix (`offboard faults`), the endpoint fuzzers and the soak run."""
