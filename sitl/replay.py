@@ -28,6 +28,7 @@ import argparse
 import itertools
 import json
 import math
+import sys
 from bisect import bisect_left
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -40,8 +41,11 @@ from offboard.frames import (
     q_enu_flu_from_q_ned_frd,
     q_ned_frd_from_q_enu_flu,
     quat_normalize,
+    quat_rotate,
     quat_to_euler_zyx,
 )
+from sitl import autopilot as ap
+from sitl.profiles import DEFAULT_PROFILE, PROFILES, check_profile, sim_config
 
 SEGMENT_LABELS = (
     "roll+10",
@@ -242,9 +246,6 @@ def replay(
     from the segment itself) applied as a constant force. The record carries one of ~0.3-0.5
     m/s^2 that wanders over seconds (EKF2's tilt/velocity error: its attitude and drag do not
     explain its velocity); 0 (the default) flies the model alone."""
-    from sitl import autopilot as ap
-    from sitl.profiles import sim_config
-
     check_record(record)
     cfg = sim_config(profile, dynamics=dynamics, boot_s=0.0, **overrides)
     sim = ap.Simulation(cfg)
@@ -383,8 +384,6 @@ def unexplained_accel_ned(
     """The record's mean horizontal acceleration (NED N, E) over [ta, tb] that its own attitude
     (thrust along the body axis, holding the weight) and the plant's drag do not explain:
     (v(tb) - v(ta) - integral of (g tilt_h - kv v) dt) / (tb - ta)."""
-    from offboard.frames import quat_rotate
-
     i0 = bisect_left(lpn_t, ta)
     i1 = bisect_left(lpn_t, tb)
     if i1 - i0 < 3:
@@ -459,8 +458,6 @@ def format_report(r: ReplayResult) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from sitl.profiles import DEFAULT_PROFILE, PROFILES
-
     p = argparse.ArgumentParser(
         prog="sitl replay",
         description="Replay a recorded PX4 SET_ATTITUDE_TARGET stream (e.g. "
@@ -495,8 +492,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from sitl.profiles import check_profile
-
     args = build_parser().parse_args(argv)
     try:
         check_profile(args.profile)
@@ -512,7 +507,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             bias_window_s=args.bias_window_s,
         )
     except OffboardError as exc:
-        print(f"sitl replay: error: {exc}", flush=True, file=__import__("sys").stderr)
+        print(f"sitl replay: error: {exc}", flush=True, file=sys.stderr)
         return exc.exit_code
     print(format_report(result))
     return 0

@@ -12,9 +12,11 @@ RMSE mean / max, min clearance (worst over the group), total zone-violation time
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import itertools
 import json
 import os
+import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,8 +24,13 @@ from typing import Any
 
 import numpy as np
 
+from offboard.control.params import resolve_preset_profile
 from offboard.errors import ConfigError
+from offboard.evaluation.engines import DEFAULT_MAX_RETRIES, failed_report, open_engine, require
+from offboard.evaluation.plots import _pyplot
 from offboard.evaluation.report import markdown_table, text_table
+from offboard.evaluation.sim import SimConfig, run_sim
+from sitl.faults import parse_fault_flags
 
 
 @dataclass(frozen=True)
@@ -45,8 +52,6 @@ class RunSpec:
     profile: str | None = None
 
     def __post_init__(self) -> None:
-        from offboard.control.params import resolve_preset_profile
-
         object.__setattr__(self, "preset", resolve_preset_profile(self.preset, self.profile)[0])
 
     def group_key(self) -> tuple:
@@ -64,8 +69,6 @@ class RunSpec:
         """The run's `FaultConfig` (None without faults); fault randomness follows `seed`."""
         if not self.faults:
             return None
-        from sitl.faults import parse_fault_flags
-
         return parse_fault_flags(list(self.faults), seed=self.seed)
 
 
@@ -146,7 +149,6 @@ def expand(
 
 def sim_worker(spec: RunSpec) -> dict[str, Any]:
     """Run one closed-loop sim for `spec` and return its report dict (in a worker process)."""
-    from offboard.evaluation.sim import SimConfig, run_sim
 
     cfg = SimConfig(
         mission=spec.mission,
@@ -172,8 +174,6 @@ def sim_worker(spec: RunSpec) -> dict[str, Any]:
 
 
 def _failed_report(spec: RunSpec, exc: BaseException) -> dict[str, Any]:
-    from offboard.evaluation.engines import failed_report
-
     return failed_report(spec, f"{type(exc).__name__}: {exc}")
 
 
@@ -198,8 +198,6 @@ RUNS_FILE = "campaign-runs.jsonl"
 def spec_key(spec: RunSpec) -> str:
     """The inputs a run's report depends on, as one JSON string: every RunSpec field, and for a
     mission file the SHA-256 of its text (an edited file is a different run)."""
-    import hashlib
-
     data = dataclasses.asdict(spec)
     path = Path(spec.mission)
     data["mission_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
@@ -271,10 +269,6 @@ def run_campaign(
     the campaign goes on. With a `store`, runs it already has are reused and not run again, and
     every run is added to it as it finishes. `on_done(done, total)` counts the runs actually
     run; `on_result(spec, report)` sees each of their reports as it arrives."""
-    import time
-
-    from offboard.evaluation.engines import DEFAULT_MAX_RETRIES, open_engine
-
     clock = clock or time.monotonic
     t0 = clock()
     reports: list[dict[str, Any] | None] = [None] * len(specs)
@@ -423,10 +417,8 @@ def write_parquet(reports: Sequence[Mapping[str, Any]], path: str | Path) -> Pat
     """One row per run (column `run`: its index in the campaign), one column per flattened
     report metric (`flatten_report`; a metric a run lacks is null). Needs pyarrow (extra
     `cluster`)."""
-    from offboard.evaluation.engines import require
-
     pa = require("pyarrow", "campaign.parquet")
-    import pyarrow.parquet as pq
+    import pyarrow.parquet as pq  # optional (extra `cluster`): `require` above named the install
 
     flat = [flatten_report(r) for r in reports]
     names: dict[str, None] = {}
@@ -456,8 +448,6 @@ def plot_campaign(reports: Sequence[Mapping[str, Any]], path: str | Path) -> Pat
     """campaign.png: per controller x mission, box plots (with every run as a dot) of RMSE,
     steady-state RMSE and minimum clearance over the seeds. A group with no value of a metric
     (e.g. clearance on a mission without zones) gets an empty slot. Needs matplotlib."""
-    from offboard.evaluation.plots import _pyplot
-
     plt = _pyplot()
     groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
     for r in reports:

@@ -30,6 +30,9 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink2
 
 from offboard.daemon.core import DaemonOptions, Stats
+from offboard.daemon.runner import open_link, run_mission
+from offboard.link.address import parse_connection
+from offboard.mission import loads_mission
 
 BENCH_MISSION = """
 name = "latency-bench"
@@ -142,10 +145,6 @@ def _fake_autopilot(daemon_port: int, rate_hz: float, stop_after_s: float, conn)
 
 def run_latency_benchmark(rate_hz: float = 250.0, duration_s: float = 10.0) -> LatencyBenchmark:
     """Fly a hover of `duration_s` against the fake autopilot; return both latency figures."""
-    from offboard.daemon.runner import open_link, run_mission
-    from offboard.link.address import parse_connection
-    from offboard.mission import loads_mission
-
     mission = loads_mission(BENCH_MISSION.format(hold_s=duration_s), "<latency bench>")
     options = DaemonOptions(arm=True, heartbeat_timeout_s=10.0, telemetry_rate_hz=rate_hz, status_line=False)
     link = open_link(parse_connection("udpin://127.0.0.1:0"), options, None)

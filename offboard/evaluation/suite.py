@@ -13,7 +13,9 @@ This is a benchmark, not a test: it prints numbers; nothing here asserts.
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,8 +55,6 @@ CONTROLLERS: tuple[tuple[str, str, str | None], ...] = (
 def available_controllers() -> tuple[tuple[str, str, str | None], ...]:
     """CONTROLLERS without linear MPC when osqp is not installed, without the NMPC when casadi
     is not."""
-    import importlib.util
-
     missing = {
         ctrl
         for ctrl, module in (("linear_mpc", "osqp"), ("nmpc", "casadi"))
@@ -443,8 +443,6 @@ def add_suite_arguments(parser) -> None:
 
 def run_from_args(args) -> int:
     """`offboard bench --suite`: run, print the tables, write suite.json / suite.md."""
-    import sys
-
     from offboard.evaluation.sim import ProgressBar
 
     controllers = available_controllers()

@@ -27,7 +27,11 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from offboard.control.params import PRESETS, resolve_preset_profile
+from offboard.control.position import PositionParams
 from offboard.errors import ConfigError
+from offboard.evaluation.campaign import expand, run_campaign, sim_worker
+from offboard.evaluation.engines import require
 
 OPS: dict[str, Callable[[float, float], bool]] = {
     ">=": lambda a, b: a >= b,
@@ -39,8 +43,6 @@ OPS: dict[str, Callable[[float, float], bool]] = {
 
 def tunable_params() -> tuple[str, ...]:
     """Numeric PositionParams fields (the daemon's [controller.position]) and rho_s."""
-    from offboard.control.position import PositionParams
-
     names = [
         f.name
         for f in dataclasses.fields(PositionParams)
@@ -195,11 +197,7 @@ def tune(
     on_trial: Callable[[TrialResult], None] | None = None,
 ) -> TuneResult:
     """Run the search on an entered engine (`offboard.evaluation.engines`); see the module docstring."""
-    from offboard.evaluation.engines import require
-
     optuna = require("optuna", "offboard tune")
-    from offboard.evaluation.campaign import expand, run_campaign, sim_worker
-
     if trials < 1:
         raise ConfigError("--trials", f"must be >= 1, got {trials}", "e.g. --trials 30")
     if direction not in ("minimize", "maximize"):
@@ -251,8 +249,6 @@ def tune(
         else:
             study.tell(trial, result.objective)
         done.append(result)
-    from offboard.control.params import resolve_preset_profile
-
     return TuneResult(tuple(done), base, objective, direction, resolve_preset_profile(preset, profile)[0])
 
 
@@ -273,8 +269,6 @@ def trials_table(result: TuneResult, top: int = 10) -> tuple[list[str], list[lis
     headers = ["trial"] + names + [f"{result.objective} mean", "feasible", "first violation"]
     rows = []
     items = result.ranked()[:top] + ([result.baseline] if result.baseline else [])
-    from offboard.control.params import PRESETS
-
     base = PRESETS[result.preset]
     defaults = {n: (base.attitude.rho_s if n == "rho_s" else getattr(base.position, n)) for n in names}
     for t in items:
