@@ -186,7 +186,7 @@ class RayEngine:
     def map(self, specs: Sequence[Any], worker: Worker, on_result: OnResult) -> None:
         ray = self._ray
         assert ray is not None and self._remote is not None, "use the engine as a context manager"
-        from ray.exceptions import RayError, RayTaskError
+        from ray.exceptions import RayError, RayTaskError  # lazy: ray is optional (extra `cluster`)
 
         refs = {
             self._remote.remote(worker, spec, ship_mission(spec.mission)): i for i, spec in enumerate(specs)

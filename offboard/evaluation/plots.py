@@ -36,6 +36,7 @@ class PlotLimits:
 
 
 def _pyplot():
+    # lazy: matplotlib is optional (extra `plot`) and costs ~0.3 s to import
     try:
         import matplotlib
 
