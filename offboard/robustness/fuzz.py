@@ -13,22 +13,40 @@ MAVLink 1 headers.
   dispatcher (`Daemon._dispatch`, the function every received message goes through) with the
   protocol in its streaming phase.
 
-Verdicts: no exception escapes either endpoint; the SITL plant stays finite with the torque in
-its box; afterwards each endpoint still serves a genuine peer (the SITL answers a
-PARAM_REQUEST_READ; the daemon accepts a genuine HEARTBEAT and a genuine state sample); the
-counters say what was dropped.
+Verdicts: no exception escapes either endpoint, and none is raised inside a message handler
+(both endpoints catch a handler's exception so that one bad message cannot stop them, and count
+it: the SITL's "<link>: error handling <type>: <exception>" counters, the daemon's
+`handler_errors`; a fuzzed input that makes a handler raise is a bug found, not a drop); the
+SITL plant stays finite with the torque in its box; afterwards each endpoint still serves a
+genuine peer (the SITL answers a PARAM_REQUEST_READ; the daemon accepts a genuine HEARTBEAT and
+a genuine state sample); the counters say what was dropped.
 """
 
 from __future__ import annotations
 
 import math
 import random
+import re
 import socket
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from offboard.daemon.core import HANDLED_MESSAGE_IDS, Daemon, DaemonOptions
+from offboard.evaluation.sim import load_sim_mission
+from offboard.link.address import parse_connection
+from offboard.link.protocol import OffboardProtocol
+from offboard.link.transport import MavlinkTransport
+from sitl.autopilot import SimConfig
+from sitl.sensors import NO_NOISE
+from sitl.server import Sitl, SitlConfig
 from sitl.wire import Framer, MessageFormat
+
+#: how each endpoint names an exception it caught in a message handler: part of the SITL's
+#: counter key (sitl/server.py, `Sitl.handle_datagram`), the daemon's event for the first one
+#: (offboard/daemon/intake.py, `_dispatch`)
+SITL_HANDLER_ERROR = ": error handling "
+DAEMON_HANDLER_ERROR = "ignored a malformed "
 
 HOSTILE_FLOATS = (math.nan, math.inf, -math.inf, 1e38, -1e38, 0.0, -0.0, 1e-45, 3.4e38)
 
@@ -71,8 +89,6 @@ def _value(rng: random.Random, code: str):
 
 
 def _payload(rng: random.Random, fmt: MessageFormat) -> bytes:
-    import re
-
     vals = []
     for count, code in re.findall(r"(\d*)([a-zA-Z])", fmt.struct.format.lstrip("<")):
         n = int(count) if count else 1
@@ -136,12 +152,15 @@ class EndpointReport:
     datagrams: int = 0
     crashes: int = 0
     first_crash: str = ""
+    #: exceptions a message handler raised that the endpoint caught and counted
+    handler_errors: int = 0
+    first_handler_error: str = ""
     healthy_after: bool = False
     counters: dict = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
-        return self.crashes == 0 and self.healthy_after
+        return self.crashes == 0 and self.handler_errors == 0 and self.healthy_after
 
 
 @dataclass
@@ -159,7 +178,13 @@ class FuzzReport:
             top = sorted(r.counters.items(), key=lambda kv: -kv[1])[:8]
             out.append(
                 f"{r.name}: {r.datagrams} datagrams, {r.crashes} escaped exceptions"
-                f"{' (' + r.first_crash + ')' if r.first_crash else ''}, serves a genuine peer "
+                f"{' (' + r.first_crash + ')' if r.first_crash else ''}"
+                + (
+                    f", {r.handler_errors} caught in handlers ({r.first_handler_error})"
+                    if r.handler_errors
+                    else ""
+                )
+                + ", serves a genuine peer "
                 f"afterwards: {'yes' if r.healthy_after else 'NO'}; counters: "
                 + ", ".join(f"{k} {v}" for k, v in top)
             )
@@ -168,10 +193,6 @@ class FuzzReport:
 
 
 def fuzz_sitl(count: int, seed: int = 0) -> EndpointReport:
-    from sitl.autopilot import SimConfig
-    from sitl.sensors import NO_NOISE
-    from sitl.server import Sitl, SitlConfig
-
     rep = EndpointReport("sitl")
     sitl = Sitl(
         SitlConfig(
@@ -224,18 +245,15 @@ def fuzz_sitl(count: int, seed: int = 0) -> EndpointReport:
             client.close()
         rep.healthy_after = finite and in_box and got
         rep.counters = {**sitl.counters, **sitl.sim.counters}
+        caught = {k: v for k, v in sitl.counters.items() if SITL_HANDLER_ERROR in k}
+        rep.handler_errors = sum(caught.values())
+        rep.first_handler_error = next(iter(caught), "")
     finally:
         sitl.stop()
     return rep
 
 
 def fuzz_daemon(count: int, seed: int = 0) -> EndpointReport:
-    from offboard.daemon.core import Daemon, DaemonOptions
-    from offboard.evaluation.sim import load_sim_mission
-    from offboard.link.address import parse_connection
-    from offboard.link.protocol import OffboardProtocol
-    from offboard.link.transport import MavlinkTransport
-
     rep = EndpointReport("daemon")
     link = MavlinkTransport(parse_connection("udpin://127.0.0.1:0"))
     peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -247,8 +265,6 @@ def fuzz_daemon(count: int, seed: int = 0) -> EndpointReport:
     daemon.target_system = 1
     link.set_target(1)
     daemon.proto = OffboardProtocol(daemon._protocol_config())
-    from offboard.daemon.core import HANDLED_MESSAGE_IDS
-
     link.set_message_filter(HANDLED_MESSAGE_IDS)
     daemon._build_controller(link.now())
     gen = Generator(random.Random(seed + 1), DAEMON_READS, 1, 1)
@@ -308,6 +324,8 @@ def fuzz_daemon(count: int, seed: int = 0) -> EndpointReport:
             if daemon.decoder.counters.accepted > acc0:
                 break
         rep.healthy_after = ok and daemon.decoder.counters.accepted > acc0
+        rep.handler_errors = daemon.handler_errors
+        rep.first_handler_error = next((e for e in daemon.events.lines if DAEMON_HANDLER_ERROR in e), "")
         c = daemon.decoder.counters
         rep.counters = {
             "messages decoded": msgs_total,
