@@ -22,6 +22,12 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from offboard.frames import euler_zyx_to_quat, q_ned_frd_from_q_enu_flu
+from sitl.autopilot import SimConfig, Simulation
+from sitl.profiles import sim_config
+from sitl.sensors import NO_NOISE
+from sitl.server import Sitl, SitlConfig
+
 MSGID_LPN = 32
 
 
@@ -96,9 +102,6 @@ def lockstep_rtf(
     """(real-time factor, simulated s, wall s, SITL CPU real-time factor) of a lockstep run
     against the scripted client. The CPU factor is simulated time per CPU second of the SITL
     process over the whole run: what the plant would reach with a core to itself."""
-    from sitl.profiles import sim_config
-    from sitl.server import Sitl, SitlConfig
-
     ctx = mp.get_context("fork")
     port_q, result_q = ctx.Queue(), ctx.Queue()
     n = 400 + int(round(sim_s / 0.01))
@@ -149,9 +152,6 @@ def plant_cost_us(
     profile: str = "paper",
 ) -> tuple[float, float]:
     """(median, p99) wall microseconds per control period, armed hover, telemetry sent."""
-    from sitl.profiles import sim_config
-    from sitl.server import Sitl, SitlConfig
-
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
     port = sink.getsockname()[1]
@@ -194,9 +194,6 @@ def derivative_effect(setpoint_hz: float = 100.0, seconds: float = 10.0) -> dict
     """RMS attitude error (rad, 3-D Euler error vs the continuous reference, after 2 s) of the
     predictive inner loop tracking roll 0.3 sin(pi t), pitch 0.2 sin(0.6 pi t + 1),
     yaw 0.5 sin(0.4 pi t) streamed at `setpoint_hz`, rigid plant, disturbances on, no noise."""
-    from offboard.frames import euler_zyx_to_quat, q_ned_frd_from_q_enu_flu
-    from sitl.autopilot import SimConfig, Simulation
-    from sitl.sensors import NO_NOISE
 
     def ref(t):
         return (
@@ -254,8 +251,6 @@ def main(argv=None) -> int:
     p.add_argument("--derivatives", action="store_true", help="also measure the setpoint-derivative effect")
     args = p.parse_args(argv)
     print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
-    from sitl.profiles import sim_config
-
     backends = ("jsbsim", "rigid") if args.dynamics == "both" else (args.dynamics,)
     profiles = ("px4-sih", "paper") if args.profile == "both" else (args.profile,)
     for prof in profiles:

@@ -10,6 +10,16 @@ import sys
 from collections.abc import Sequence
 
 from offboard.errors import ConfigError, OffboardError
+from offboard.link.signing import load_key
+from sitl.bench import main as bench_main
+from sitl.disturbances import WindParams
+from sitl.faults import parse_fault_flags
+from sitl.params import INDEX, SPECS
+from sitl.profiles import DEFAULT_PROFILE, PROFILES, check_profile, sim_config
+from sitl.replay import main as replay_main
+from sitl.sensors import NO_NOISE, GyroNoiseParams
+from sitl.server import Sitl, SitlConfig
+from sitl.vehicle import load_vehicle_model
 
 DESCRIPTION = """\
 PX4-compatible SITL quadrotor over MAVLink/UDP. With no arguments it serves instance 0 like a
@@ -22,8 +32,6 @@ PX4's inner loop; paper is the paper's idealised 1.5 kg plant with the predictiv
 
 
 def _params(values: list[str]) -> dict[str, float]:
-    from sitl.params import INDEX, SPECS
-
     out: dict[str, float] = {}
     for item in values:
         name, sep, val = item.partition("=")
@@ -45,8 +53,6 @@ def _params(values: list[str]) -> dict[str, float]:
 
 
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
-    from sitl.profiles import DEFAULT_PROFILE, PROFILES
-
     g = p.add_argument_group("plant")
     g.add_argument(
         "--profile",
@@ -142,11 +148,6 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def build_sim_config(args):
-    from sitl.disturbances import WindParams
-    from sitl.profiles import check_profile, sim_config
-    from sitl.sensors import NO_NOISE, GyroNoiseParams
-    from sitl.vehicle import load_vehicle_model
-
     profile = check_profile(getattr(args, "profile", "paper"))
     model = load_vehicle_model(args.model) if args.model else None
     wind = None
@@ -156,8 +157,6 @@ def build_sim_config(args):
         wind = WindParams(mean_enu_m_s=tuple(args.wind_enu_m_s), gust_sigma_m_s=args.wind_gust_m_s)
     faults = None
     if getattr(args, "fault", None):
-        from sitl.faults import parse_fault_flags
-
         faults = parse_fault_flags(args.fault, seed=args.seed)
     return sim_config(
         profile,
@@ -238,8 +237,6 @@ def build_serve_parser() -> argparse.ArgumentParser:
 
 
 def build_sitl_config(args):
-    from sitl.server import SitlConfig
-
     lat, lon, alt = args.home
     if not (
         math.isfinite(lat)
@@ -251,8 +248,6 @@ def build_sitl_config(args):
         raise ConfigError("--home", f"{args.home} is not a valid LAT_DEG LON_DEG ALT_M")
     key = None
     if getattr(args, "signing_key", None):
-        from offboard.link.signing import load_key
-
         key = load_key(args.signing_key)
     return SitlConfig(
         sim=build_sim_config(args),
@@ -275,8 +270,6 @@ def build_sitl_config(args):
 
 
 def serve(argv: Sequence[str]) -> int:
-    from sitl.server import Sitl
-
     args = build_serve_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr, format="sitl: %(message)s"
@@ -285,7 +278,7 @@ def serve(argv: Sequence[str]) -> int:
     print(sitl.ready_line(), flush=True)
 
     def _term(signum, frame):
-        sitl._stop.set()
+        sitl.request_stop()
 
     signal.signal(signal.SIGTERM, _term)
     try:
@@ -301,12 +294,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         if argv and argv[0] == "bench":
-            from sitl.bench import main as bench_main
-
             return bench_main(argv[1:])
         if argv and argv[0] == "replay":
-            from sitl.replay import main as replay_main
-
             return replay_main(argv[1:])
         return serve(argv)
     except OffboardError as exc:

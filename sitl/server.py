@@ -1,5 +1,9 @@
 """The SITL's MAVLink endpoint: two UDP links (offboard/API and ground station) in front of the
-emulated PX4 (`sitl.autopilot.Simulation`), with the clocks.
+emulated PX4 (`sitl.autopilot.Simulation`): configuration, lifecycle, stepping and the dispatch of
+what arrives (commands, parameters, setpoints, the mission protocol).
+
+Split by job: the links and their sockets are `sitl.link`, the streams and payloads
+`sitl.telemetry`, the clocks (the serving loops, realtime and lockstep) `sitl.clock`.
 
 Link behaviour (PX4-WIRE-FACTS.md): sysid = instance + 1, compid 1, MAVLink 2 from the first
 packet. Each link binds its port and, until it hears a client, sends to its default remote port;
@@ -15,10 +19,11 @@ EXTENDED_SYS_STATE also goes out at once when the landed state changes (the reco
 IN_AIR 0.13-0.21 s after arming in every run, sooner than its 5 Hz stream alone would).
 Every timestamp (time_boot_ms, time_usec) is simulated time.
 
-Clocks: `realtime` steps the plant one period every period / speed wall seconds. `lockstep`
-steps one period per SET_ATTITUDE_TARGET received on the offboard link and emits the telemetry
-due in it; commands, parameters and requests are answered at once without advancing time; when
-no setpoint has come for `lockstep_timeout_s` wall seconds, it advances on its own at real time.
+Clocks (`sitl.clock`): `realtime` steps the plant one period every period / speed wall seconds.
+`lockstep` steps one period per SET_ATTITUDE_TARGET received on the offboard link and emits the
+telemetry due in it; commands, parameters and requests are answered at once without advancing
+time; when no setpoint has come for `lockstep_timeout_s` wall seconds, it advances on its own at
+real time (`SitlConfig.free_run` refines that free run per situation).
 """
 
 from __future__ import annotations
@@ -30,91 +35,43 @@ import select
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from offboard.errors import ConfigError
-from offboard.frames import (
-    enu_to_ned,
-    euler_zyx_to_quat,
-    flu_to_frd,
-    q_ned_frd_from_q_enu_flu,
-    yaw_ned_from_enu,
-)
-from sitl import autopilot as ap
+from offboard.link.signing import Signer, Verifier
 from sitl.autopilot import SimConfig, Simulation
+from sitl.clock import FreeRun, serve_lockstep, serve_realtime
+from sitl.commands import Commands
 from sitl.faults import FaultyPipe
-from sitl.params import INDEX, SPECS, decode_value, encode_value
-from sitl.wire import FORMATS, Framer, crc_mcrf4xx
+from sitl.link import MAX_DATAGRAM, MSG_SET_ATTITUDE_TARGET, Link, _setpoint_time_ms
+from sitl.missions import MissionServer
+from sitl.params import SPECS
+from sitl.profiles import DEFAULT_PROFILE, sim_config
+from sitl.telemetry import MSG, NORMAL_RATES, ONBOARD_RATES, STREAMABLE, Telemetry
+from sitl.wire import FORMATS, crc_mcrf4xx
 
 log = logging.getLogger("sitl")
 
-# message ids
-MSG = {name: FORMATS[name].msgid for name in FORMATS}
-MSG_HEARTBEAT = 0
-MSG_SET_ATTITUDE_TARGET = 82
-MSG_AUTOPILOT_VERSION = 148
-MSG_HOME_POSITION = 242
-
-# commands
-CMD_NAV_RETURN_TO_LAUNCH = 20
-CMD_NAV_LAND = 21
-CMD_NAV_TAKEOFF = 22
-CMD_DO_SET_MODE = 176
-CMD_COMPONENT_ARM_DISARM = 400
-CMD_GET_MESSAGE_INTERVAL = 510
-CMD_SET_MESSAGE_INTERVAL = 511
-CMD_REQUEST_MESSAGE = 512
-CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+__all__ = [
+    "MAX_DATAGRAM",
+    "MSG",
+    "NORMAL_RATES",
+    "ONBOARD_RATES",
+    "STREAMABLE",
+    "FreeRun",
+    "Link",
+    "Sitl",
+    "SitlConfig",
+]
 
 MAV_TYPE_GCS = 6
-EARTH_RADIUS_M = 6378137.0
-
-#: AUTOPILOT_VERSION as recorded (capabilities 0xE8FF, version 1.17.0 dev)
-CAPABILITIES = 0xE8FF
-FLIGHT_SW_VERSION = 0x01110000
-
-#: default streams, Hz per simulated second (PX4 "onboard" on the offboard link, "normal" on GCS)
-ONBOARD_RATES = {
-    "HEARTBEAT": 1.0,
-    "ATTITUDE": 100.0,
-    "ATTITUDE_QUATERNION": 50.0,
-    "LOCAL_POSITION_NED": 30.0,
-    "ODOMETRY": 30.0,
-    "GLOBAL_POSITION_INT": 50.0,
-    "SYS_STATUS": 5.0,
-    "EXTENDED_SYS_STATE": 5.0,
-    "BATTERY_STATUS": 0.5,
-    "HOME_POSITION": 0.5,
-    "ATTITUDE_TARGET": 10.0,
-    "VFR_HUD": 10.0,
-    "GPS_RAW_INT": 8.0,
-}
-NORMAL_RATES = {
-    "HEARTBEAT": 1.0,
-    "ATTITUDE": 50.0,
-    "ATTITUDE_QUATERNION": 50.0,
-    "ATTITUDE_TARGET": 50.0,
-    "GLOBAL_POSITION_INT": 50.0,
-    "LOCAL_POSITION_NED": 50.0,
-    "GPS_RAW_INT": 5.0,
-    "VFR_HUD": 4.0,
-    "EXTENDED_SYS_STATE": 1.0,
-    "SYS_STATUS": 1.0,
-    "BATTERY_STATUS": 0.5,
-    "HOME_POSITION": 0.5,
-}
-STREAMABLE = set(ONBOARD_RATES) | set(NORMAL_RATES)
-
-NAN = float("nan")
-MAX_DATAGRAM = 1400  # bytes of MAVLink frames per UDP datagram
 _SAT = FORMATS["SET_ATTITUDE_TARGET"]
 
 
 def _default_sim() -> SimConfig:
-    from sitl.profiles import DEFAULT_PROFILE, sim_config
-
     return sim_config(DEFAULT_PROFILE)
 
 
@@ -143,6 +100,9 @@ class SitlConfig:
     #: MAVLink 2 signing (`offboard.link.signing.SigningKey`): with a key both links sign what
     #: they send and drop (and count) every unsigned, wrongly signed or replayed frame
     signing_key: object = None
+    #: lockstep: how the plant runs while no setpoint comes (`sitl.clock.FreeRun`; the default:
+    #: after `lockstep_timeout_s`, at real time; `offboard sim` uses `sitl.clock.SIM_FREE_RUN`)
+    free_run: FreeRun = field(default_factory=FreeRun)
 
     def __post_init__(self) -> None:
         if self.clock not in ("realtime", "lockstep"):
@@ -171,84 +131,7 @@ class SitlConfig:
         return self.instance + 1
 
 
-class Link:
-    def __init__(
-        self,
-        name: str,
-        sock: socket.socket,
-        default_remote: tuple[str, int],
-        sysid: int,
-        rates: dict[str, float],
-        signer=None,
-    ) -> None:
-        self.name = name
-        self.sock = sock
-        self.port = sock.getsockname()[1]
-        self.default_remote = default_remote
-        self.remote: tuple[str, int] | None = None
-        self.framer = Framer(sysid, 1, signer)
-        #: fault injection (sitl.faults): datagrams out through `down`, in through `up`
-        self.down: FaultyPipe | None = None
-        self.up: FaultyPipe | None = None
-        self.now_s = lambda: 0.0
-        self.released = 0
-        #: lockstep with downlink faults: time_boot_ms of the newest LOCAL_POSITION_NED
-        #: delivered, and of the newest one a setpoint has already advanced time for
-        self.newest_lpn_ms = -1
-        self.ticked_lpn_ms = -1
-        #: `offboard.link.signing.Verifier` when signing is required on this link
-        self.verifier = None
-        self.parser = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
-        self.parser.robust_parsing = True
-        self.gcs_heard = False
-        self.client_ids: tuple[int, int] | None = None
-        self.interval_s = {name: 1.0 / hz for name, hz in rates.items()}
-        self.default_interval_s = dict(self.interval_s)
-        self.next_due = dict.fromkeys(rates, 0.0)
-        self.tx_count = 0
-        self.landed_sent = None
-        self._out: list[bytes] = []
-        self._out_len = 0
-
-    def send(self, data: bytes) -> None:
-        """Queue one frame; frames are sent together, several per datagram, by `flush` (PX4
-        fills its UDP buffer the same way and sends it once per loop, up to the MTU)."""
-        if self._out_len + len(data) > MAX_DATAGRAM:
-            self.flush()
-        self._out.append(data)
-        self._out_len += len(data)
-        self.tx_count += 1
-
-    def flush(self) -> None:
-        if not self._out:
-            return
-        data = b"".join(self._out)
-        self._out.clear()
-        self._out_len = 0
-        if self.down is not None:
-            self.down.submit(data, self.now_s())
-            self.release()
-            return
-        self._sendto(data)
-
-    def release(self) -> None:
-        """Send the datagrams the downlink fault pipe has made due (fault injection only)."""
-        if self.down is not None:
-            for d in self.down.due(self.now_s()):
-                self.released += 1
-                ms = _lpn_time_ms(d)
-                if ms is not None and ms > self.newest_lpn_ms:
-                    self.newest_lpn_ms = ms
-                self._sendto(d)
-
-    def _sendto(self, data: bytes) -> None:
-        try:
-            self.sock.sendto(data, self.remote or self.default_remote)
-        except OSError:
-            pass  # nobody listening (ICMP unreachable) or buffer full: UDP drops, as PX4's would
-
-
-class Sitl:
+class Sitl(Commands, Telemetry):
     """The SITL server. `start()` binds, `serve_forever()` / `start_thread()` run it, `stop()` ends
     it; `step_period()` advances one control period by hand (for embedding)."""
 
@@ -274,8 +157,6 @@ class Sitl:
         self._cache = None
         self._pl_t = None
         self._pl_cache: dict[str, bytes] = {}
-        from sitl.missions import MissionServer
-
         #: mission, fence and rally plans and the mission-protocol server (sitl.missions)
         self.missions = MissionServer(self.cfg.sysid)
         self._mission_current_due_s = 0.0
@@ -292,8 +173,6 @@ class Sitl:
         gcs = self._bind(port(c.gcs_port, 18570), "--gcs-port")
         signers = [None, None]
         if c.signing_key is not None:
-            from offboard.link.signing import Signer, Verifier
-
             signers = [Signer(c.signing_key, link_id=0), Signer(c.signing_key, link_id=1)]
         self.offboard = Link(
             "offboard",
@@ -351,12 +230,20 @@ class Sitl:
         h = self.cfg.bind_host
         return f"SITL READY offboard={h}:{self.offboard_port} gcs={h}:{self.gcs_port} sysid={self.cfg.sysid}"
 
-    def start_thread(self) -> Sitl:
+    def start_thread(self, on_period: Callable[[float], None] | None = None) -> Sitl:
+        """Serve in a thread (`serve_forever(on_period)`) until `stop()`."""
         if not self.links:
             self.start()
-        self._thread = threading.Thread(target=self.serve_forever, name="sitl", daemon=True)
+        self._thread = threading.Thread(
+            target=self.serve_forever, args=(on_period,), name="sitl", daemon=True
+        )
         self._thread.start()
         return self
+
+    def request_stop(self) -> None:
+        """Make the serving loop return (from any thread, or from a hook it runs); `stop()` also
+        waits for the serving thread and closes the sockets."""
+        self._stop.set()
 
     def stop(self) -> None:
         self._stop.set()
@@ -381,83 +268,60 @@ class Sitl:
             log.warning("input problem: %s (counted; later ones silently)", what)
 
     # ------------------------------------------------------------------ main loops
-    def serve_forever(self) -> None:
+    def serve_forever(
+        self,
+        on_period: Callable[[float], None] | None = None,
+        should_stop: Callable[[], bool] | None = None,
+    ) -> None:
+        """Run the configured clock (`sitl.clock`) until `stop()` / `request_stop()` or, when
+        given, `should_stop()` returns True. Lockstep: `on_period(sim_t_s)` runs after each
+        period the loop advanced (see `sitl.clock.serve_lockstep`)."""
+        stop = self._stop.is_set
+        if should_stop is not None:
+            ask = should_stop
+
+            def stop() -> bool:
+                return self._stop.is_set() or ask()
+
         if self.cfg.clock == "lockstep":
-            self._serve_lockstep()
+            serve_lockstep(self, stop, on_period)
         else:
-            self._serve_realtime()
-
-    def _serve_realtime(self) -> None:
-        wall_period = self.period_s / self.cfg.speed
-        socks = [l.sock for l in self.links]
-        next_step = time.monotonic() + wall_period
-        while not self._stop.is_set():
-            now = time.monotonic()
-            if now >= next_step:
-                self.step_period()
-                next_step += wall_period
-                if now - next_step > 10 * wall_period:  # far behind: do not try to catch up
-                    next_step = now + wall_period
-                continue
-            try:
-                r, _, _ = select.select(socks, [], [], min(next_step - now, 0.05))
-            except (OSError, ValueError):
-                break
-            for s in r:
-                self._drain(s, lockstep=False)
-
-    def _serve_lockstep(self) -> None:
-        socks = [l.sock for l in self.links]
-        timeout = self.cfg.lockstep_timeout_s
-        last_setpoint = time.monotonic()
-        next_free = None
-        while not self._stop.is_set():
-            now = time.monotonic()
-            if next_free is None and now - last_setpoint >= timeout:
-                next_free = now  # silent client: run at real time
-            if next_free is not None and now >= next_free:
-                self.step_period()
-                next_free += self.period_s
-                if now - next_free > 10 * self.period_s:
-                    next_free = now + self.period_s
-                continue
-            wait = (next_free - now) if next_free is not None else (last_setpoint + timeout - now)
-            try:
-                r, _, _ = select.select(socks, [], [], max(min(wait, 0.05), 0.0))
-            except (OSError, ValueError):
-                break
-            for s in r:
-                if self._drain(s, lockstep=True):
-                    last_setpoint = time.monotonic()
-                    next_free = None
+            serve_realtime(self, stop)
 
     def poll(self, timeout_s: float = 0.0, step_on_setpoint: bool = False) -> int:
         """Handle every datagram waiting (waiting up to `timeout_s` for the first) without running
         a clock: for embedding and tests that drive time with `step_period()`. With
         `step_on_setpoint` each offboard SET_ATTITUDE_TARGET also steps one period (lockstep by
         hand). Returns the number of periods stepped."""
-        socks = [l.sock for l in self.links]
+        socks = [link.sock for link in self.links]
         steps0 = self.steps
         r, _, _ = select.select(socks, [], [], max(timeout_s, 0.0))
         for s in r:
             self._drain(s, lockstep=step_on_setpoint)
         return self.steps - steps0
 
-    def _drain(self, sock: socket.socket, lockstep: bool) -> bool:
-        """Read every queued datagram; returns True if a lockstep setpoint advanced time."""
+    def _drain(self, sock: socket.socket, lockstep: bool, per_read: bool = False) -> bool:
+        """Read every queued datagram; returns True if a lockstep setpoint advanced time. In
+        lockstep each offboard setpoint steps one period, or with `per_read` the whole read
+        steps one (`sitl.clock.FreeRun.step_per_read`)."""
         link = self.offboard if sock is self.offboard.sock else self.gcs
-        stepped = False
+        ticks = 0
         while True:
             try:
                 data, addr = sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
+                if sock.fileno() < 0:
+                    break  # closed by stop()
                 continue  # ICMP errors from earlier sends
             if self.handle_datagram(link, data, addr) and lockstep:
-                self.step_period()
-                stepped = True
-        return stepped
+                ticks += 1
+                if not per_read:
+                    self.step_period()
+        if per_read and ticks:
+            self.step_period()
+        return ticks > 0
 
     # ------------------------------------------------------------------ stepping
     def step_period(self) -> None:
@@ -494,10 +358,6 @@ class Sitl:
         self.gcs.flush()
         self.offboard.flush()
         self.offboard.release()
-
-    def _current_a(self) -> float:
-        s = self.sim
-        return 0.5 + (s._thrust_sp * s.model.thrust_max_n if s.armed else 0.0)
 
     # ------------------------------------------------------------------ input
     def handle_datagram(self, link: Link, data: bytes, addr) -> bool:
@@ -704,429 +564,3 @@ class Sitl:
         except OSError:
             # a ground station that went away must not stop the offboard link: counted, dropped
             self.count(f"{other.name}: heartbeat forward failed", warn=False)
-
-    # ------------------------------------------------------------------ commands
-    def _ack(self, link: Link, msg, command: int, result: int) -> None:
-        link.send(
-            link.framer.pack(
-                "COMMAND_ACK", command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
-            )
-        )
-
-    def _handle_command(self, link: Link, msg) -> None:
-        ts, tc = msg.target_system, msg.target_component
-        if ts == 0:
-            self._forward(link, msg)  # broadcast: forwarded, not answered (as recorded)
-            return
-        if not self._for_us(ts, tc):
-            self.count(f"{link.name}: command for another system/component")
-            return
-        cmd = msg.command
-        p = [msg.param1, msg.param2, msg.param3, msg.param4]
-        if msg.get_type() == "COMMAND_INT":
-            p += [msg.x / 1e7, msg.y / 1e7, msg.z]
-        else:
-            p += [msg.param5, msg.param6, msg.param7]
-        sim = self.sim
-        result = ap.RESULT_UNSUPPORTED
-        if cmd == CMD_COMPONENT_ARM_DISARM:
-            result = sim.arm_disarm(
-                p[0] > 0.5, int(round(p[1])) == ap.FORCE_MAGIC if math.isfinite(p[1]) else False
-            )
-        elif cmd == CMD_DO_SET_MODE:
-            if all(math.isfinite(v) for v in p[:3]):
-                result = sim.set_mode(int(p[0]), int(p[1]), int(p[2]))
-            else:
-                result = ap.RESULT_DENIED
-        elif cmd == CMD_NAV_TAKEOFF:
-            result = sim.takeoff(p[6], self.cfg.home_alt_m)
-        elif cmd == CMD_NAV_LAND:
-            result = sim.land()
-        elif cmd == CMD_SET_MESSAGE_INTERVAL:
-            result = self._set_interval(link, p[0], p[1])
-        elif cmd == CMD_GET_MESSAGE_INTERVAL:
-            name = self._stream_name(p[0])
-            if name is None:
-                result = ap.RESULT_DENIED
-            else:
-                iv = link.interval_s.get(name)
-                us = -1 if iv is None else int(round(iv * 1e6))
-                link.send(link.framer.pack("MESSAGE_INTERVAL", us, MSG[name]))
-                result = ap.RESULT_ACCEPTED
-        elif cmd == CMD_REQUEST_MESSAGE:
-            result = self._request_message(link, p[0])
-        elif cmd == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            result = self._request_message(link, MSG_AUTOPILOT_VERSION)
-        self._ack(link, msg, cmd, result)
-
-    def _stream_name(self, msgid: float) -> str | None:
-        if not math.isfinite(msgid):
-            return None
-        for name, mid in MSG.items():
-            if mid == int(msgid) and name in STREAMABLE:
-                return name
-        return None
-
-    def _set_interval(self, link: Link, msgid: float, interval_us: float) -> int:
-        name = self._stream_name(msgid)
-        if name is None or not math.isfinite(interval_us):
-            return ap.RESULT_DENIED
-        if interval_us < 0:
-            link.interval_s.pop(name, None)
-            link.next_due.pop(name, None)
-        elif interval_us == 0:
-            if name in link.default_interval_s:
-                link.interval_s[name] = link.default_interval_s[name]
-                link.next_due[name] = self.sim.t_s
-            else:
-                link.interval_s.pop(name, None)
-                link.next_due.pop(name, None)
-        else:
-            link.interval_s[name] = interval_us / 1e6
-            link.next_due[name] = self.sim.t_s
-        return ap.RESULT_ACCEPTED
-
-    def _request_message(self, link: Link, msgid: float) -> int:
-        if not math.isfinite(msgid):
-            return ap.RESULT_DENIED
-        mid = int(msgid)
-        if mid == MSG_AUTOPILOT_VERSION:
-            link.send(self._autopilot_version(link))
-            return ap.RESULT_ACCEPTED
-        name = self._stream_name(mid)
-        if name is None:
-            return ap.RESULT_UNSUPPORTED
-        link.send(self._encode(link, name))
-        return ap.RESULT_ACCEPTED
-
-    def _autopilot_version(self, link: Link) -> bytes:
-        uid = 0x5349544C00000000 | self.cfg.instance  # "SITL" + instance
-        custom = bytes(8)
-        return link.framer.pack(
-            "AUTOPILOT_VERSION",
-            CAPABILITIES,
-            uid,
-            FLIGHT_SW_VERSION,
-            FLIGHT_SW_VERSION,
-            0,
-            1,
-            0,
-            0,
-            *custom,
-            *custom,
-            *custom,
-            *bytes(18),
-        )
-
-    # ------------------------------------------------------------------ parameters
-    def _send_param(self, link: Link, index: int) -> None:
-        spec = SPECS[index]
-        value = encode_value(spec, self.sim.params[spec.name])
-        link.send(link.framer.pack("PARAM_VALUE", value, len(SPECS), index, spec.name.encode(), spec.type))
-
-    def _param_read(self, link: Link, msg) -> None:
-        if msg.param_index >= 0:
-            if msg.param_index < len(SPECS):
-                self._send_param(link, msg.param_index)
-            return
-        name = (
-            msg.param_id.rstrip("\x00")
-            if isinstance(msg.param_id, str)
-            else msg.param_id.decode(errors="replace")
-        )
-        i = INDEX.get(name)
-        if i is not None:
-            self._send_param(link, i)  # unknown names get no answer at all, as recorded
-
-    def _param_set(self, link: Link, msg) -> None:
-        name = (
-            msg.param_id.rstrip("\x00")
-            if isinstance(msg.param_id, str)
-            else msg.param_id.decode(errors="replace")
-        )
-        i = INDEX.get(name)
-        if i is None:
-            self.count("PARAM_SET of an unknown parameter")
-            return
-        v = decode_value(SPECS[i], msg.param_value, msg.param_type)
-        if v is None:
-            self.count(f"PARAM_SET {name}: value rejected")
-        else:
-            self.sim.params.values[name] = v
-        self._send_param(link, i)
-
-    # ------------------------------------------------------------------ telemetry
-    def _emit_telemetry(self) -> None:
-        t = self.sim.t_s + 1e-9
-        landed = self.sim.landed_state
-        encode = self._encode
-        fc = self.faults
-        frozen_link = self.offboard if fc is not None and fc.frozen(self.sim.t_s) else None
-        for link in self.links:
-            nd = link.next_due
-            if link is frozen_link:  # telemetry freeze: only HEARTBEAT goes out
-                for name, iv in link.interval_s.items():
-                    if t >= nd[name]:
-                        if name == "HEARTBEAT":
-                            link.send(encode(link, name))
-                        due = nd[name] + iv
-                        nd[name] = due if due > t else t - 1e-9 + iv
-                continue
-            if landed != link.landed_sent and "EXTENDED_SYS_STATE" in link.interval_s:
-                nd["EXTENDED_SYS_STATE"] = t - 1e-9  # a landed-state change goes out at once
-            if t < min(nd.values(), default=t + 1.0):
-                continue
-            for name, iv in link.interval_s.items():
-                due = nd[name]
-                if t >= due:
-                    link.send(encode(link, name))
-                    if name == "EXTENDED_SYS_STATE":
-                        link.landed_sent = landed
-                    due += iv
-                    nd[name] = due if due > t else t - 1e-9 + iv
-
-    def _flush_statustext(self) -> None:
-        texts = self.sim.statustexts
-        if not texts:
-            return
-        targets = [l for l in self.links if l.gcs_heard]
-        for sev, text in texts:
-            raw = text.encode()
-            if len(raw) <= 50:
-                chunks, sid = [raw], 0
-            else:
-                self._statustext_id = self._statustext_id % 65535 + 1
-                sid = self._statustext_id
-                chunks = [raw[i : i + 50] for i in range(0, len(raw), 50)]
-            for seq, chunk in enumerate(chunks):
-                for link in targets:
-                    link.send(link.framer.pack("STATUSTEXT", sev, chunk, sid, seq))
-            log.info("STATUSTEXT %d %s", sev, text)
-        texts.clear()
-
-    def _geo(self, p_enu):
-        lat = self.cfg.home_lat_deg + math.degrees(p_enu[1] / EARTH_RADIUS_M)
-        lon = self.cfg.home_lon_deg + math.degrees(p_enu[0] / (EARTH_RADIUS_M * math.cos(self._lat0)))
-        return int(round(lat * 1e7)), int(round(lon * 1e7)), self.cfg.home_alt_m + p_enu[2]
-
-    def _cached(self):
-        """NED/FRD views of the state on the wire, computed once per simulated instant:
-        (q_ned_frd, (roll, pitch, yaw) NED, p_ned, v_ned, omega_frd)."""
-        sim = self.sim
-        if self._cache_t != sim.t_s:
-            s = sim.wire_state  # the estimate (sitl.estimator) when the profile has one, else truth
-            roll, pitch, yaw = s.euler_rad
-            # R_ned_frd = Rz(pi/2 - yaw_enu) Ry(-pitch_enu) Rx(roll): see offboard.frames
-            yaw_ned = 0.5 * math.pi - yaw
-            if yaw_ned >= math.pi:
-                yaw_ned -= 2.0 * math.pi
-            eul = (roll, -pitch, yaw_ned)
-            q = euler_zyx_to_quat(roll, -pitch, yaw_ned)
-            pe, ve = s.p_enu_m, s.v_enu_m_s
-            om = sim.omega_meas
-            self._cache = (q, eul, (pe[1], pe[0], -pe[2]), (ve[1], ve[0], -ve[2]), (om[0], -om[1], -om[2]))
-            self._cache_t = sim.t_s
-        return self._cache
-
-    def _encode(self, link: Link, name: str) -> bytes:
-        """Frame of telemetry message `name` for `link`; the payload is packed once per simulated
-        instant and shared by both links (cache dropped whenever input is handled)."""
-        t = self.sim.t_s
-        if self._pl_t != t:
-            self._pl_cache.clear()
-            self._pl_t = t
-        pl = self._pl_cache.get(name)
-        if pl is None:
-            pl = self._pl_cache[name] = self._payload(name)
-        return link.framer.frame(FORMATS[name], pl)
-
-    def _payload(self, name: str) -> bytes:
-        """Packed payload of telemetry message `name` for the current state (link-independent)."""
-        sim = self.sim
-        s = sim.state
-        t = sim.t_s
-        ms = int(t * 1000.0 + 1e-6)
-        if name == "ATTITUDE":
-            q, (r, p, y), _, _, om = self._cached()
-            return _P("ATTITUDE", ms, r, p, y, om[0], om[1], om[2])
-        if name == "LOCAL_POSITION_NED":
-            _, _, p, v, _ = self._cached()
-            return _P("LOCAL_POSITION_NED", ms, p[0], p[1], p[2], v[0], v[1], v[2])
-        if name == "ATTITUDE_QUATERNION":
-            q, _, _, _, om = self._cached()
-            return _P(
-                "ATTITUDE_QUATERNION", ms, q[0], q[1], q[2], q[3], om[0], om[1], om[2], 0.0, 0.0, 0.0, 0.0
-            )
-        if name == "ODOMETRY":
-            q, _, p, v, om = self._cached()
-            cov = (NAN,) * 21
-            return _P(
-                "ODOMETRY",
-                int(t * 1e6),
-                p[0],
-                p[1],
-                p[2],
-                q[0],
-                q[1],
-                q[2],
-                q[3],
-                v[0],
-                v[1],
-                v[2],
-                om[0],
-                om[1],
-                om[2],
-                *cov,
-                *cov,
-                1,
-                1,
-                0,
-                8,
-                100,
-            )
-        if name == "GLOBAL_POSITION_INT":
-            lat, lon, alt = self._geo(s.p_enu_m)
-            v = self._cached()[3]
-            hdg = int(round(math.degrees(yaw_ned_from_enu(s.euler_rad[2])) * 100.0)) % 36000
-            return _P(
-                "GLOBAL_POSITION_INT",
-                ms,
-                lat,
-                lon,
-                int(round(alt * 1000)),
-                int(round(s.p_enu_m[2] * 1000)),
-                _i16(v[0] * 100),
-                _i16(v[1] * 100),
-                _i16(v[2] * 100),
-                hdg,
-            )
-        if name == "HEARTBEAT":
-            return _P("HEARTBEAT", sim.custom_mode(), 2, 12, sim.base_mode(), sim.system_status(), 3)
-        if name == "SYS_STATUS":
-            v_mv, cur_ca, rem = self._battery()
-            return _P(
-                "SYS_STATUS", 50348079, 50413615, 320915519, 120, v_mv, cur_ca, 0, 0, 0, 0, 0, 0, rem, 0, 0, 1
-            )
-        if name == "EXTENDED_SYS_STATE":
-            return _P("EXTENDED_SYS_STATE", 0, sim.landed_state)
-        if name == "BATTERY_STATUS":
-            v_mv, cur_ca, rem = self._battery()
-            volts = (v_mv,) + (65535,) * 9
-            return _P(
-                "BATTERY_STATUS",
-                int(self._consumed_mah),
-                -1,
-                32767,
-                *volts,
-                cur_ca,
-                0,
-                1,
-                1,
-                rem,
-                0,
-                1,
-                0,
-                0,
-                0,
-                0,
-                0,
-                0,
-            )
-        if name == "HOME_POSITION":
-            lat, lon, alt = self._geo(sim.home_enu_m)
-            h = enu_to_ned(sim.home_enu_m)
-            tu = getattr(self, "_home_time_us", 0)
-            return _P(
-                "HOME_POSITION",
-                lat,
-                lon,
-                int(round(alt * 1000)),
-                h[0],
-                h[1],
-                h[2],
-                1.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                tu,
-            )
-        if name == "ATTITUDE_TARGET":
-            sp = sim.last_setpoint
-            if sim.mode == ap.OFFBOARD and sp is not None:
-                q, thrust = sp.q_ned_frd_echo, sp.thrust_norm
-                r = flu_to_frd(sp.rates_flu_rad_s) if sp.rates_flu_rad_s is not None else (0.0, 0.0, 0.0)
-            else:
-                q, thrust = q_ned_frd_from_q_enu_flu(sim._att_sp), (sim._thrust_sp if sim.armed else 0.0)
-                r = (0.0, 0.0, 0.0)
-            return _P("ATTITUDE_TARGET", ms, q[0], q[1], q[2], q[3], r[0], r[1], r[2], thrust, 0)
-        if name == "VFR_HUD":
-            v = s.v_enu_m_s
-            hdg = int(round(math.degrees(yaw_ned_from_enu(s.euler_rad[2])))) % 360
-            thr = int(round(sim._thrust_sp * 100)) if sim.armed else 0
-            return _P(
-                "VFR_HUD", 0.0, math.hypot(v[0], v[1]), self.cfg.home_alt_m + s.p_enu_m[2], v[2], hdg, thr
-            )
-        if name == "GPS_RAW_INT":
-            lat, lon, alt = self._geo(s.p_enu_m)
-            v = s.v_enu_m_s
-            vel = int(round(math.hypot(v[0], v[1]) * 100))
-            cog = int(round(math.degrees(math.atan2(v[0], v[1])) * 100)) % 36000 if vel > 0 else 65535
-            return _P(
-                "GPS_RAW_INT",
-                int(t * 1e6),
-                lat,
-                lon,
-                int(round(alt * 1000)),
-                70,
-                110,
-                min(vel, 65534),
-                cog,
-                3,
-                10,
-                int(round(alt * 1000)),
-                900,
-                1780,
-                400,
-                0,
-                0,
-            )
-        raise KeyError(name)
-
-    def _battery(self) -> tuple[int, int, int]:
-        soc = max(0.0, 1.0 - self._consumed_mah / self.cfg.battery_capacity_mah)
-        v = 14.0 + 2.2 * soc - 0.01 * self._current_a()
-        return int(round(v * 1000)), int(round(self._current_a() * 100)), int(round(soc * 100))
-
-
-def _lpn_time_ms(data: bytes) -> int | None:
-    """Largest time_boot_ms of the LOCAL_POSITION_NED frames in a datagram (header scan)."""
-    best = None
-    i, n = 0, len(data)
-    while i + 10 <= n and data[i] == 0xFD:
-        if data[i + 7] == 32 and not data[i + 8] and not data[i + 9]:
-            ms = int.from_bytes((data[i + 10 : i + 14] + bytes(4))[:4], "little")
-            best = ms if best is None or ms > best else best
-        i += 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-    return best
-
-
-def _setpoint_time_ms(data: bytes) -> int | None:
-    """time_boot_ms of the first SET_ATTITUDE_TARGET frame in a datagram (None: none)."""
-    i, n = 0, len(data)
-    while i + 10 <= n and data[i] == 0xFD:
-        if data[i + 7] == MSG_SET_ATTITUDE_TARGET and not data[i + 8] and not data[i + 9]:
-            return int.from_bytes((data[i + 10 : i + 14] + bytes(4))[:4], "little")
-        i += 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-    return None
-
-
-def _P(name: str, *values) -> bytes:
-    return FORMATS[name].struct.pack(*values)
-
-
-def _i16(x: float) -> int:
-    x = int(round(x))
-    return -32768 if x < -32768 else (32767 if x > 32767 else x)

@@ -1,0 +1,149 @@
+"""The SITL's clocks: the serving loops that decide when the plant advances.
+
+`realtime` steps the plant one period every period / speed wall seconds and answers every datagram
+in between. `lockstep` steps one period per SET_ATTITUDE_TARGET received on the offboard link
+(with `FreeRun.step_per_read`, one per read of the socket however many were queued) and emits the
+telemetry due in it; commands, parameters and requests are answered at once without advancing
+time. When no setpoint comes, the plant runs on its own ("free run"), after a silence and at a
+speed that `FreeRun` sets per situation:
+
+* before the client's first setpoint: after `lockstep_timeout_s`, at real time;
+* the client has flown OFFBOARD and the autopilot now flies itself (e.g. AUTO.LAND after the
+  mission): after `FreeRun.after_offboard_s`, at `FreeRun.after_offboard_speed` x real time;
+* otherwise (a client silent in OFFBOARD has stopped: the offboard-loss failsafe must get to
+  run): after `FreeRun.stalled_s`, at real time.
+
+The defaults make every case `lockstep_timeout_s` at real time (what `sitl --clock lockstep`
+serves); `offboard sim` and the fault matrix run the same loop with `SIM_FREE_RUN`.
+
+This is the only lockstep loop: `Sitl.serve_forever()` runs it, and every embedding (`offboard sim`,
+`offboard.robustness.reliability`, tests) goes through `serve_forever()`.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from offboard.errors import ConfigError
+from sitl.autopilot import OFFBOARD
+
+if TYPE_CHECKING:
+    from sitl.server import Sitl
+
+
+@dataclass(frozen=True, slots=True)
+class FreeRun:
+    """How the lockstep clock runs the plant while no setpoint comes (see the module doc).
+    Wall-clock seconds of silence; None = `SitlConfig.lockstep_timeout_s`."""
+
+    #: silence before the free run once the client has flown OFFBOARD and the autopilot flies
+    #: itself
+    after_offboard_s: float | None = None
+    #: x real time of that free run. Bounded on purpose: an unbounded free run floods the
+    #: client with telemetry faster than it can decode it.
+    after_offboard_speed: float = 1.0
+    #: silence before the real-time run of a client that has sent setpoints (in OFFBOARD, or not
+    #: yet there)
+    stalled_s: float | None = None
+    #: one period per read of the socket, however many setpoints were queued: with the client
+    #: answering every state sample one to one there is never more than one; more means it is
+    #: answering old samples (a backlog), and stepping once lets it catch up instead of keeping
+    #: that delay for the rest of the flight. False: one period per setpoint.
+    step_per_read: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("after_offboard_s", "stalled_s"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"free_run.{name}", f"must be a positive number of seconds, got {v!r}")
+        v = self.after_offboard_speed
+        if not (math.isfinite(v) and v > 0):
+            raise ConfigError("free_run.after_offboard_speed", f"must be a positive factor, got {v!r}")
+
+
+#: The free run of `offboard sim` and the fault matrix: 20x real time 50 ms after the daemon has
+#: left OFFBOARD (the autopilot's own landing then takes ~1 wall second instead of ~15); a
+#: client silent in OFFBOARD for 2 s has stopped (1x, so that the failsafe runs); one period
+#: per read (no backlog). Before the first setpoint: `lockstep_timeout_s` (0.2 s) at 1x, so the
+#: hand-over to lockstep happens at the first state sample, deterministically; a slow
+#: controller step (tens of ms) never advances the plant on its own.
+SIM_FREE_RUN = FreeRun(after_offboard_s=0.05, after_offboard_speed=20.0, stalled_s=2.0, step_per_read=True)
+
+
+def serve_realtime(sitl: Sitl, should_stop: Callable[[], bool]) -> None:
+    """One period every period / speed wall seconds (never catching up more than 10 behind)."""
+    wall_period = sitl.period_s / sitl.cfg.speed
+    socks = [link.sock for link in sitl.links]
+    next_step = time.monotonic() + wall_period
+    while not should_stop():
+        now = time.monotonic()
+        if now >= next_step:
+            sitl.step_period()
+            next_step += wall_period
+            if now - next_step > 10 * wall_period:  # far behind: do not try to catch up
+                next_step = now + wall_period
+            continue
+        try:
+            r, _, _ = select.select(socks, [], [], min(next_step - now, 0.05))
+        except (OSError, ValueError):
+            break
+        for s in r:
+            sitl._drain(s, lockstep=False)
+
+
+def serve_lockstep(
+    sitl: Sitl, should_stop: Callable[[], bool], on_period: Callable[[float], None] | None = None
+) -> None:
+    """The lockstep clock (module doc). `on_period(sim_t_s)` runs after each free-run period and
+    after each read that advanced time (for a caller that acts at simulated instants)."""
+    cfg = sitl.cfg
+    sim = sitl.sim
+    fr = cfg.free_run
+    socks = [link.sock for link in sitl.links]
+    timeout_s = cfg.lockstep_timeout_s
+    stalled_s = timeout_s if fr.stalled_s is None else fr.stalled_s
+    after_offboard_s = timeout_s if fr.after_offboard_s is None else fr.after_offboard_s
+    fast_period = sitl.period_s / fr.after_offboard_speed
+    per_read = fr.step_per_read
+    last_setpoint = time.monotonic()
+    next_free: float | None = None
+    period = sitl.period_s
+    seen_setpoint = False
+    was_offboard = False
+    while not should_stop():
+        now = time.monotonic()
+        if sim.mode == OFFBOARD:
+            was_offboard = True
+        fast = seen_setpoint and was_offboard and sim.mode != OFFBOARD
+        wait_s = after_offboard_s if fast else stalled_s if seen_setpoint else timeout_s
+        if next_free is None and now - last_setpoint >= wait_s:
+            period = fast_period if fast else sitl.period_s
+            next_free = now  # silent client: run on its own
+        if next_free is not None and now >= next_free:
+            sitl.step_period()
+            next_free += period
+            if now - next_free > 10 * period:
+                next_free = now + period
+            if on_period is not None:
+                on_period(sim.t_s)
+            continue
+        wait = (next_free - now) if next_free is not None else (last_setpoint + wait_s - now)
+        try:
+            r, _, _ = select.select(socks, [], [], max(min(wait, 0.05), 0.0))
+        except (OSError, ValueError):
+            break
+        stepped = False
+        for s in r:
+            if sitl._drain(s, lockstep=True, per_read=per_read):
+                stepped = True
+        if stepped:
+            seen_setpoint = True
+            last_setpoint = time.monotonic()
+            next_free = None
+            if on_period is not None:
+                on_period(sim.t_s)
