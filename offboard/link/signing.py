@@ -31,8 +31,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from offboard.errors import ConfigError
+from offboard.link.address import ConnectionSpec
+from offboard.link.messages import MAVLinkMessage
+from offboard.link.transport import MavlinkTransport
 
 #: 2015-01-01 00:00:00 UTC in Unix seconds (the MAVLink signing epoch)
 SIGNING_EPOCH_UNIX_S = 1420070400
@@ -194,60 +198,61 @@ class Verifier:
         return b"".join(out)
 
 
-def _secure_transport_class():
-    from offboard.link.transport import MavlinkTransport
+class SecureTransport(MavlinkTransport):
+    """`MavlinkTransport` that (1) once `set_target(sysid)` has been called (the daemon does
+    so at the autopilot's first HEARTBEAT) accepts datagrams only from the address that
+    system was first heard from, dropping and counting all others per source address
+    (`foreign_datagrams`, `foreign_sources`), and (2) with a key, signs everything it sends
+    and drops every incoming frame that is unsigned, wrongly signed or replayed (counted in
+    `verifier.counters`)."""
 
-    class SecureTransport(MavlinkTransport):
-        """`MavlinkTransport` that (1) once `set_target(sysid)` has been called (the daemon does
-        so at the autopilot's first HEARTBEAT) accepts datagrams only from the address that
-        system was first heard from, dropping and counting all others per source address
-        (`foreign_datagrams`, `foreign_sources`), and (2) with a key, signs everything it sends
-        and drops every incoming frame that is unsigned, wrongly signed or replayed (counted in
-        `verifier.counters`)."""
+    def __init__(
+        self, spec: ConnectionSpec, key: SigningKey | None = None, link_id: int = 0, **kw: Any
+    ) -> None:
+        super().__init__(spec, **kw)
+        self.verifier: Verifier | None = None
+        self.foreign_datagrams = 0
+        self.foreign_sources: dict[str, int] = {}
+        self._locked_addr: object = None
+        if key is not None:
+            if not self._datagrams:
+                self.close()
+                raise ConfigError(
+                    "--signing-key",
+                    f"signing is supported on UDP links only, not {spec.kind}",
+                    "use udpin:// or udpout://",
+                )
+            s = self.mav.signing
+            s.secret_key = key.secret
+            s.link_id = link_id & 0xFF
+            s.sign_outgoing = True
+            s.timestamp = signing_timestamp(time.time())
+            self.verifier = Verifier(key)
 
-        def __init__(self, spec, key: SigningKey | None = None, link_id: int = 0, **kw) -> None:
-            super().__init__(spec, **kw)
-            self.verifier = None
-            self.foreign_datagrams = 0
-            self.foreign_sources: dict[str, int] = {}
-            self._locked_addr = None
-            if key is not None:
-                if not self._datagrams:
-                    self.close()
-                    raise ConfigError(
-                        "--signing-key",
-                        f"signing is supported on UDP links only, not {spec.kind}",
-                        "use udpin:// or udpout://",
-                    )
-                s = self.mav.signing
-                s.secret_key = key.secret
-                s.link_id = link_id & 0xFF
-                s.sign_outgoing = True
-                s.timestamp = signing_timestamp(time.time())
-                self.verifier = Verifier(key)
+    @property
+    def locked_address(self) -> object:
+        return self._locked_addr
 
-        @property
-        def locked_address(self):
-            return self._locked_addr
-
-        def _parse_datagram(self, data, addr, t_recv, out) -> None:
-            # signature first, so an unsigned frame can never latch an address
-            if self.verifier is not None:
-                data = self.verifier.filter(data)
-                if not data:
-                    return
-            if self._locked_addr is None and self._target is not None:
-                self._locked_addr = self._addr_by_system.get(self._target)
-            if self._locked_addr is not None and addr != self._locked_addr:
-                self.foreign_datagrams += 1
-                key = f"{addr[0]}:{addr[1]}" if isinstance(addr, tuple) else str(addr)
-                self.foreign_sources[key] = self.foreign_sources.get(key, 0) + 1
+    def _parse_datagram(
+        self, data: bytes, addr: object, t_recv: float, out: list[tuple[MAVLinkMessage, float]]
+    ) -> None:
+        # signature first, so an unsigned frame can never latch an address
+        if self.verifier is not None:
+            data = self.verifier.filter(data)
+            if not data:
                 return
-            super()._parse_datagram(data, addr, t_recv, out)
+        if self._locked_addr is None and self._target is not None:
+            self._locked_addr = self._addr_by_system.get(self._target)
+        if self._locked_addr is not None and addr != self._locked_addr:
+            self.foreign_datagrams += 1
+            key = f"{addr[0]}:{addr[1]}" if isinstance(addr, tuple) else str(addr)
+            self.foreign_sources[key] = self.foreign_sources.get(key, 0) + 1
+            return
+        super()._parse_datagram(data, addr, t_recv, out)
 
-    return SecureTransport
 
-
-def secure_transport(spec, key: SigningKey | None = None, link_id: int = 0, **kw):
-    """A `SecureTransport` (source lock, optional signing; see `_secure_transport_class`)."""
-    return _secure_transport_class()(spec, key, link_id, **kw)
+def secure_transport(
+    spec: ConnectionSpec, key: SigningKey | None = None, link_id: int = 0, **kw: Any
+) -> SecureTransport:
+    """A `SecureTransport` (source lock, optional signing)."""
+    return SecureTransport(spec, key, link_id, **kw)

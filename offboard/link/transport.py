@@ -11,6 +11,12 @@ timestamp in microseconds since the Unix epoch, then the raw packet bytes.
 UDP listening (`udpin`) learns the peer from the traffic, per MAVLink system: after
 `set_target(sysid)` everything goes to the address that system was first heard from (PX4 does
 the same with its client), so other systems on the port never receive our setpoints.
+
+TCP keeps what the kernel would not take in a send buffer (at most `TCP_SEND_BUFFER_MAX_BYTES`),
+flushed in order before anything newer; a whole frame that does not fit is dropped and counted
+(`dropped_frames`), never a part of one, so the byte stream stays framed. Serial ports are opened
+with pyserial (Linux, macOS and Windows alike); a write is completed across short writes or fails
+with a `LinkError` after `SERIAL_WRITE_TIMEOUT_S`.
 """
 
 from __future__ import annotations
@@ -20,12 +26,12 @@ import os
 import select
 import socket
 import struct
-import termios
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import BinaryIO, Protocol
+from typing import Any, BinaryIO, Protocol
 
+import serial
 from pymavlink.dialects.v20 import common as mavlink2
 
 from offboard.errors import LinkError
@@ -34,6 +40,12 @@ from offboard.link.messages import MAVLinkMessage
 
 UDP_MAX_PACKET = 65535
 _MAX_READS_PER_POLL = 256
+#: bytes a TCP link holds back while the kernel's send buffer is full (~1 s of the daemon's own
+#: traffic at 50 Hz many times over; beyond it whole new frames are dropped and counted)
+TCP_SEND_BUFFER_MAX_BYTES = 64 * 1024
+#: how long one serial write may take to get all its bytes out before it fails (a 280-byte frame
+#: takes 49 ms at 57600 baud; a port that stays full this long is not being drained)
+SERIAL_WRITE_TIMEOUT_S = 1.0
 
 
 class _FastDecode:
@@ -47,7 +59,7 @@ class _FastDecode:
 
     __slots__ = ("cls", "crc_extra", "msgid", "plan", "size", "unpack")
 
-    def __init__(self, cls: type) -> None:
+    def __init__(self, cls: Any) -> None:  # a pymavlink message class (untyped)
         self.cls = cls
         self.msgid = cls.id
         self.size = cls.unpacker.size
@@ -120,10 +132,28 @@ class Link(Protocol):
 
 
 class _Endpoint(Protocol):
-    def fileno(self) -> int: ...
+    #: whole frames dropped on send (TCP: send buffer full; UDP: the peer unreachable)
+    dropped_frames: int
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block up to `timeout_s` until there is something to read; True if there is."""
+        ...
+
     def read(self) -> tuple[bytes, object]: ...
     def write(self, data: bytes, addr: object) -> None: ...
+    def flush(self) -> None:
+        """Send what earlier writes left behind (TCP's send buffer); no-op elsewhere."""
+        ...
+
     def close(self) -> None: ...
+
+
+def _readable(fd: int, timeout_s: float) -> bool:
+    try:
+        ready, _, _ = select.select([fd], [], [], max(0.0, timeout_s))
+    except InterruptedError:
+        return False
+    return bool(ready)
 
 
 def _bind_error(spec: ConnectionSpec, exc: OSError) -> LinkError:
@@ -137,6 +167,7 @@ def _bind_error(spec: ConnectionSpec, exc: OSError) -> LinkError:
 
 class _UdpIn:
     def __init__(self, spec: ConnectionSpec) -> None:
+        self.dropped_frames = 0
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind((spec.host, spec.port))
@@ -145,8 +176,8 @@ class _UdpIn:
             raise _bind_error(spec, exc) from None
         self.sock.setblocking(False)
 
-    def fileno(self) -> int:
-        return self.sock.fileno()
+    def wait(self, timeout_s: float) -> bool:
+        return _readable(self.sock.fileno(), timeout_s)
 
     def read(self) -> tuple[bytes, object]:
         try:
@@ -157,12 +188,16 @@ class _UdpIn:
             return b"", None
 
     def write(self, data: bytes, addr: object) -> None:
-        if addr is None:
-            return
+        if not isinstance(addr, tuple):
+            return  # no peer heard yet
         try:
             self.sock.sendto(data, addr)
         except OSError:
-            pass  # an unreachable peer must not stop the control loop; loss shows up as no acks
+            # an unreachable peer must not stop the control loop; loss shows up as no acks
+            self.dropped_frames += 1
+
+    def flush(self) -> None:
+        return
 
     def close(self) -> None:
         self.sock.close()
@@ -170,6 +205,7 @@ class _UdpIn:
 
 class _UdpOut(_UdpIn):
     def __init__(self, spec: ConnectionSpec) -> None:
+        self.dropped_frames = 0
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.addr = (socket.gethostbyname(spec.host), spec.port)
@@ -184,15 +220,29 @@ class _UdpOut(_UdpIn):
 
 
 class _Stream:
-    """TCP (client or accepted server connection)."""
+    """A byte stream socket (TCP client or accepted server connection), non-blocking, with a
+    send buffer: bytes the kernel does not take now are kept and sent, in order, before anything
+    written later (at the next write or poll). The buffer holds at most `max_pending_bytes`; a
+    frame that would overflow it is dropped whole and counted in `dropped_frames` /
+    `dropped_bytes` (the rest of a frame the kernel took in part is always kept, so the peer
+    never sees a cut frame)."""
 
-    def __init__(self, sock: socket.socket) -> None:
+    def __init__(self, sock: socket.socket, max_pending_bytes: int = TCP_SEND_BUFFER_MAX_BYTES) -> None:
         self.sock = sock
         self.sock.setblocking(False)
-        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        if sock.family in (socket.AF_INET, socket.AF_INET6):
+            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.max_pending_bytes = max_pending_bytes
+        self._pending = bytearray()
+        self.dropped_frames = 0
+        self.dropped_bytes = 0
 
-    def fileno(self) -> int:
-        return self.sock.fileno()
+    @property
+    def pending_bytes(self) -> int:
+        return len(self._pending)
+
+    def wait(self, timeout_s: float) -> bool:
+        return _readable(self.sock.fileno(), timeout_s)
 
     def read(self) -> tuple[bytes, object]:
         try:
@@ -205,13 +255,37 @@ class _Stream:
             raise LinkError("TCP connection closed by the autopilot")
         return data, None
 
+    def _send(self, data: bytes | bytearray | memoryview) -> int:
+        """Bytes of `data` the kernel took now (0 when its buffer is full)."""
+        while True:
+            try:
+                return self.sock.send(data)
+            except BlockingIOError:
+                return 0
+            except InterruptedError:
+                continue
+            except OSError as exc:
+                raise LinkError(f"TCP connection lost: {exc.strerror}") from None
+
+    def flush(self) -> None:
+        while self._pending:
+            n = self._send(self._pending)
+            if n == 0:
+                return
+            del self._pending[:n]
+
     def write(self, data: bytes, addr: object) -> None:
-        try:
-            self.sock.sendall(data)
-        except BlockingIOError:
-            pass
-        except OSError as exc:
-            raise LinkError(f"TCP connection lost: {exc.strerror}") from None
+        self.flush()
+        if not self._pending:
+            n = self._send(data)
+            if n < len(data):
+                self._pending += data[n:]
+            return
+        if len(self._pending) + len(data) > self.max_pending_bytes:
+            self.dropped_frames += 1
+            self.dropped_bytes += len(data)
+            return
+        self._pending += data
 
     def close(self) -> None:
         self.sock.close()
@@ -246,53 +320,138 @@ def _tcp_server(spec: ConnectionSpec, timeout_s: float) -> _Stream:
     return _Stream(sock)
 
 
-class _Serial:
-    def __init__(self, spec: ConnectionSpec) -> None:
-        try:
-            self.fd = os.open(spec.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        except OSError as exc:
-            raise LinkError(
-                f"cannot open {spec.device}: {exc.strerror} (check the device name "
-                "and that you may use it, e.g. the dialout group)"
-            ) from None
-        try:
-            attrs = termios.tcgetattr(self.fd)
-            speed = getattr(termios, f"B{spec.baud}")
-            # raw 8N1, no flow control
-            attrs[0] = 0
-            attrs[1] = 0
-            attrs[2] = termios.CS8 | termios.CREAD | termios.CLOCAL
-            attrs[3] = 0
-            attrs[4] = speed
-            attrs[5] = speed
-            attrs[6][termios.VMIN] = 0
-            attrs[6][termios.VTIME] = 0
-            termios.tcsetattr(self.fd, termios.TCSANOW, attrs)
-        except (termios.error, AttributeError) as exc:
-            os.close(self.fd)
-            raise LinkError(f"cannot configure {spec.device} at {spec.baud} baud: {exc}") from None
+class _SerialPort(Protocol):
+    """The part of a pyserial port `_Serial` uses (a test may hand in a fake)."""
 
-    def fileno(self) -> int:
-        return self.fd
+    timeout: float | None
+
+    @property
+    def in_waiting(self) -> int: ...
+    def fileno(self) -> int: ...
+    def read(self, size: int = 1) -> bytes: ...
+    def write(self, b: bytes | bytearray | memoryview, /) -> int | None: ...
+    def close(self) -> None: ...
+
+
+def _open_error(device: str, baud: int, exc: serial.SerialException) -> LinkError:
+    code = exc.errno
+    if code in (errno.EBUSY, errno.EAGAIN) or "exclusively lock" in str(exc):
+        return LinkError(
+            f"cannot open {device}: the port is busy (another program holds it: QGroundControl, "
+            "MAVProxy, ModemManager or a second offboard; stop it and retry)"
+        )
+    if code is not None and code > 0:
+        return LinkError(
+            f"cannot open {device}: {os.strerror(code)} (check the device name "
+            "and that you may use it, e.g. the dialout group)"
+        )
+    return LinkError(f"cannot open {device} at {baud} baud: {exc} (check the device name and the baud rate)")
+
+
+def _open_serial(spec: ConnectionSpec) -> _SerialPort:
+    """The port `spec.device` names (a device path, COM3, or a pyserial URL such as loop://),
+    raw 8N1 without flow control, non-blocking reads, locked against a second user (POSIX)."""
+    try:
+        port: _SerialPort = serial.serial_for_url(
+            spec.device,
+            baudrate=spec.baud,
+            timeout=0,
+            write_timeout=SERIAL_WRITE_TIMEOUT_S,
+            exclusive=True,
+        )
+    except serial.SerialException as exc:
+        raise _open_error(spec.device, spec.baud, exc) from None
+    except ValueError as exc:  # pyserial: a baud rate or setting the port does not take
+        raise LinkError(f"cannot configure {spec.device} at {spec.baud} baud: {exc}") from None
+    return port
+
+
+class _Serial:
+    """A serial port through pyserial. Writes go out whole: the loop below completes a short
+    write (pyserial's POSIX backend loops itself, other backends and fakes may not) until every
+    byte is out or `write_timeout_s` has passed (then a `LinkError` naming the device)."""
+
+    def __init__(
+        self,
+        spec: ConnectionSpec,
+        open_port: Callable[[ConnectionSpec], _SerialPort] = _open_serial,
+        write_timeout_s: float = SERIAL_WRITE_TIMEOUT_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.device = spec.device
+        self.dropped_frames = 0
+        self.write_timeout_s = write_timeout_s
+        self._clock = clock
+        self.port = open_port(spec)
+        self._unread = b""
+        try:
+            self._fd: int | None = self.port.fileno()
+        except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation is both
+            self._fd = None  # URL ports, Windows: wait in a timed read instead of select()
+
+    def _error(self, what: str, exc: Exception) -> LinkError:
+        return LinkError(
+            f"serial port {self.device}: {what} failed: {exc} (was the autopilot unplugged or "
+            "rebooted? reconnect it and start again)"
+        )
+
+    def wait(self, timeout_s: float) -> bool:
+        if self._unread:
+            return True
+        if self._fd is not None:
+            return _readable(self._fd, timeout_s)
+        port = self.port
+        try:
+            if port.in_waiting:
+                return True
+            timeout_s = max(0.0, timeout_s)
+            if port.timeout != timeout_s:
+                port.timeout = timeout_s
+            self._unread = port.read(1)
+        except serial.SerialException as exc:
+            raise self._error("read", exc) from None
+        return bool(self._unread)
 
     def read(self) -> tuple[bytes, object]:
         try:
-            return os.read(self.fd, 4096), None
-        except BlockingIOError:
-            return b"", None
-        except OSError as exc:
-            raise LinkError(f"serial port error: {exc.strerror}") from None
+            n = self.port.in_waiting
+            data = self.port.read(n) if n else b""
+        except serial.SerialException as exc:
+            raise self._error("read", exc) from None
+        if self._unread:
+            data, self._unread = self._unread + data, b""
+        return data, None
 
     def write(self, data: bytes, addr: object) -> None:
-        try:
-            os.write(self.fd, data)
-        except BlockingIOError:
-            pass
-        except OSError as exc:
-            raise LinkError(f"serial port error: {exc.strerror}") from None
+        view = memoryview(data)
+        deadline = self._clock() + self.write_timeout_s
+        while view:
+            try:
+                n = self.port.write(view)
+            except serial.SerialTimeoutException:
+                n = 0
+                deadline = self._clock()  # pyserial already waited write_timeout_s
+            except serial.SerialException as exc:
+                raise self._error("write", exc) from None
+            if n is None:  # pyserial's URL backends return None for "all of it"
+                n = len(view)
+            view = view[n:]
+            if not view:
+                return
+            if self._clock() >= deadline:
+                raise LinkError(
+                    f"serial port {self.device}: {len(data) - len(view)} of {len(data)} bytes "
+                    f"written in {self.write_timeout_s:g} s, the port is not draining (check "
+                    "that the baud rate matches the autopilot's and flow control is off)"
+                )
+            if n == 0:
+                time.sleep(0.0005)  # full output buffer: let the UART drain a little
+
+    def flush(self) -> None:
+        return
 
     def close(self) -> None:
-        os.close(self.fd)
+        self.port.close()
 
 
 class MavlinkTransport:
@@ -341,7 +500,12 @@ class MavlinkTransport:
 
     @property
     def source_system(self) -> int:
-        return self.mav.srcSystem
+        return int(self.mav.srcSystem)
+
+    @property
+    def dropped_frames(self) -> int:
+        """Frames sent into a full TCP send buffer (or at an unreachable UDP peer) and dropped."""
+        return self._ep.dropped_frames
 
     @property
     def local_address(self) -> tuple[str, int] | None:
@@ -449,12 +613,8 @@ class MavlinkTransport:
 
     def poll(self, timeout_s: float) -> list[tuple[MAVLinkMessage, float]]:
         out: list[tuple[MAVLinkMessage, float]] = []
-        fd = self._ep.fileno()
-        try:
-            ready, _, _ = select.select([fd], [], [], max(0.0, timeout_s))
-        except InterruptedError:
-            return out
-        if not ready:
+        self._ep.flush()
+        if not self._ep.wait(timeout_s):
             return out
         for _ in range(_MAX_READS_PER_POLL):
             data, addr = self._ep.read()
