@@ -37,6 +37,7 @@ PITCH_SIGNS_FLU = (-1.0, 1.0, -1.0, 1.0)  # FRD (+1, -1, +1, -1)
 YAW_SIGNS_FLU = (-1.0, -1.0, 1.0, 1.0)  # FRD (+1, +1, -1, -1)
 MINIMUM_YAW_MARGIN = 0.15
 _SAT_EPS = 1e-6
+_I_FACTOR_RATE = 400.0 * _DEG  # RateControl's i_factor: 1 - (e / 400 deg/s)^2
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,57 +74,90 @@ def _biquad_coeffs(fs_hz: float, fc_hz: float) -> tuple[float, float, float, flo
     )
 
 
-def _gain(d, a, hi: float = 1.0) -> float:
-    """PX4 computeDesaturationGain for actuator limits [0, hi] (`a` is modified by callers)."""
-    k_min = k_max = 0.0
-    for i in range(4):
-        di = d[i]
-        if -0.2 < di < 0.2:
-            continue
-        ai = a[i]
-        if ai < 0.0:
-            k = -ai / di
-            if k < k_min:
-                k_min = k
-            if k > k_max:
-                k_max = k
-        if ai > hi:
-            k = (hi - ai) / di
-            if k < k_min:
-                k_min = k
-            if k > k_max:
-                k_max = k
-    return k_min + k_max
-
-
-def _desaturate(a: list, d, increase_only: bool = False, hi: float = 1.0) -> None:
-    g = _gain(d, a, hi)
-    if increase_only and g < 0.0:
-        return
-    for i in range(4):
-        a[i] += g * d[i]
-    g = 0.5 * _gain(d, a, hi)
-    for i in range(4):
-        a[i] += g * d[i]
-
-
 _THRUST_Z = (-1.0, -1.0, -1.0, -1.0)  # PX4's mix column for thrust_body z (= -thrust)
 _ROLL_MIX = tuple(_K_RP * s for s in ROLL_SIGNS)
 _PITCH_MIX = tuple(_K_RP * s for s in PITCH_SIGNS_FLU)
+_YAW_HI = 1.0 + MINIMUM_YAW_MARGIN
+
+
+def _gain(d, a0: float, a1: float, a2: float, a3: float, hi: float) -> float:
+    """PX4 computeDesaturationGain for actuator limits [0, hi]. PX4 skips entries with
+    |d_i| < 0.2; every column here has |d_i| >= 1/sqrt(2), so none is skipped. Unrolled over
+    the four rotors (measured: 4x cheaper than the loop over lists, the allocator runs at 400 Hz)."""
+    k_min = k_max = 0.0
+    if a0 < 0.0 or a0 > hi:
+        k = (-a0 if a0 < 0.0 else hi - a0) / d[0]
+        if k < k_min:
+            k_min = k
+        if k > k_max:
+            k_max = k
+    if a1 < 0.0 or a1 > hi:
+        k = (-a1 if a1 < 0.0 else hi - a1) / d[1]
+        if k < k_min:
+            k_min = k
+        if k > k_max:
+            k_max = k
+    if a2 < 0.0 or a2 > hi:
+        k = (-a2 if a2 < 0.0 else hi - a2) / d[2]
+        if k < k_min:
+            k_min = k
+        if k > k_max:
+            k_max = k
+    if a3 < 0.0 or a3 > hi:
+        k = (-a3 if a3 < 0.0 else hi - a3) / d[3]
+        if k < k_min:
+            k_min = k
+        if k > k_max:
+            k_max = k
+    return k_min + k_max
+
+
+def _desaturate(
+    a0: float, a1: float, a2: float, a3: float, d, increase_only: bool = False, hi: float = 1.0
+) -> tuple[float, float, float, float]:
+    """PX4 desaturateWithGain twice (the second pass with half the gain) along column `d`;
+    `increase_only`: a negative gain is not applied (thrust is only ever reduced)."""
+    g = _gain(d, a0, a1, a2, a3, hi)
+    if g == 0.0 or (increase_only and g < 0.0):  # within limits: PX4 adds 0 * d
+        return a0, a1, a2, a3
+    a0 += g * d[0]
+    a1 += g * d[1]
+    a2 += g * d[2]
+    a3 += g * d[3]
+    g = 0.5 * _gain(d, a0, a1, a2, a3, hi)
+    return a0 + g * d[0], a1 + g * d[1], a2 + g * d[2], a3 + g * d[3]
 
 
 def allocate_quad_x(thrust: float, roll: float, pitch: float, yaw: float) -> list[float]:
     """Normalized thrust (0..1) and FLU normalized torques -> rotor commands in [0, 1]
-    (PX4 sequential desaturation, MC_AIRMODE 0)."""
-    a = [thrust + _ROLL_MIX[i] * roll + _PITCH_MIX[i] * pitch for i in range(4)]
-    _desaturate(a, _THRUST_Z, True)  # only reduce thrust
-    _desaturate(a, _ROLL_MIX)
-    _desaturate(a, _PITCH_MIX)
-    for i in range(4):
-        a[i] += YAW_SIGNS_FLU[i] * yaw
-    _desaturate(a, YAW_SIGNS_FLU, hi=1.0 + MINIMUM_YAW_MARGIN)
-    _desaturate(a, _THRUST_Z, True)
-    return [0.0 if x < 0.0 else (1.0 if x > 1.0 else x) for x in a]
+    (PX4 sequential desaturation, MC_AIRMODE 0).
+
+    Hot path (4 calls per 10 ms period): the mix is unrolled, and a command already within its
+    limits skips the desaturation passes, whose gain is then exactly 0 (measured: 10 us -> 1.5 us
+    per call in hover)."""
+    rm, pm = _ROLL_MIX, _PITCH_MIX
+    a0 = thrust + rm[0] * roll + pm[0] * pitch
+    a1 = thrust + rm[1] * roll + pm[1] * pitch
+    a2 = thrust + rm[2] * roll + pm[2] * pitch
+    a3 = thrust + rm[3] * roll + pm[3] * pitch
+    if not (0.0 <= a0 <= 1.0 and 0.0 <= a1 <= 1.0 and 0.0 <= a2 <= 1.0 and 0.0 <= a3 <= 1.0):
+        a0, a1, a2, a3 = _desaturate(a0, a1, a2, a3, _THRUST_Z, True)  # only reduce thrust
+        a0, a1, a2, a3 = _desaturate(a0, a1, a2, a3, rm)
+        a0, a1, a2, a3 = _desaturate(a0, a1, a2, a3, pm)
+    ys = YAW_SIGNS_FLU
+    a0 += ys[0] * yaw
+    a1 += ys[1] * yaw
+    a2 += ys[2] * yaw
+    a3 += ys[3] * yaw
+    if not (0.0 <= a0 <= 1.0 and 0.0 <= a1 <= 1.0 and 0.0 <= a2 <= 1.0 and 0.0 <= a3 <= 1.0):
+        a0, a1, a2, a3 = _desaturate(a0, a1, a2, a3, ys, hi=_YAW_HI)
+        a0, a1, a2, a3 = _desaturate(a0, a1, a2, a3, _THRUST_Z, True)
+    return [
+        0.0 if a0 < 0.0 else (1.0 if a0 > 1.0 else a0),
+        0.0 if a1 < 0.0 else (1.0 if a1 > 1.0 else a1),
+        0.0 if a2 < 0.0 else (1.0 if a2 > 1.0 else a2),
+        0.0 if a3 < 0.0 else (1.0 if a3 > 1.0 else a3),
+    ]
 
 
 def allocated_torque(u) -> Vec3:
@@ -173,6 +207,7 @@ class Px4RateLoop:
         self._kd = tuple(k[i] * att.rate_d[i] for i in range(3))
         self._kff = tuple(k[i] * inner.rate_ff[i] for i in range(3))
         self._lim = att.rate_int_lim
+        self._inv_dt = 1.0 / dt_s
         self.reset()
 
     def reset(self, omega: Vec3 | None = None) -> None:
@@ -180,62 +215,80 @@ class Px4RateLoop:
         self.sat_pos = [False, False, False]
         self.sat_neg = [False, False, False]
         self._yaw_out = 0.0
-        self._gd = None  # filter delay elements, set on first sample
-        self.omega_filt: Vec3 = (0.0, 0.0, 0.0) if omega is None else tuple(omega)
-        self._prev_raw = None
+        self._gd: list[float] | None = None  # filter delay elements, set on first sample
+        self._dgd = [0.0] * 6
+        self.omega_filt: Vec3 = (0.0, 0.0, 0.0) if omega is None else (omega[0], omega[1], omega[2])
+        self._prev_raw: Vec3 = (0.0, 0.0, 0.0)
 
-    def _init_filters(self, om) -> None:
+    def _init_filters(self, om: Vec3) -> None:
         _b0, _b1, _b2, a1, a2 = self._g
         # steady-state delay element for input x: d = x / (1 + a1 + a2)
-        self._gd = [[om[i] / (1.0 + a1 + a2)] * 2 for i in range(3)]
-        self._dgd = [[0.0, 0.0] for _ in range(3)]
-        self._prev_raw = tuple(om)
+        self._gd = [om[i // 2] / (1.0 + a1 + a2) for i in range(6)]  # (d0, d1) per axis
+        self._dgd = [0.0] * 6
+        self._prev_raw = (om[0], om[1], om[2])
 
     def filter_gyro(self, om: Vec3) -> tuple[Vec3, Vec3]:
-        """(filtered rates, filtered angular acceleration) from a raw gyro sample."""
-        if self._gd is None:
+        """(filtered rates, filtered angular acceleration) from a raw gyro sample.
+
+        Hot path (400 Hz): the three axes are unrolled over flat lists of delay elements
+        (measured: 2.0 us -> 1.2 us per call against the loop over per-axis lists)."""
+        gd = self._gd
+        if gd is None:
             self._init_filters(om)
+            gd = self._gd
+            assert gd is not None
         b0, b1, b2, a1, a2 = self._g
         c0, c1, c2, e1, e2 = self._dg
-        inv_dt = 1.0 / self.dt_s
-        w = [0.0, 0.0, 0.0]
-        acc = [0.0, 0.0, 0.0]
-        prev = self._prev_raw
-        for i in range(3):
-            d = self._gd[i]
-            x0 = om[i] - d[0] * a1 - d[1] * a2
-            w[i] = x0 * b0 + d[0] * b1 + d[1] * b2
-            d[1] = d[0]
-            d[0] = x0
-            dd = self._dgd[i]
-            y0 = (om[i] - prev[i]) * inv_dt - dd[0] * e1 - dd[1] * e2
-            acc[i] = y0 * c0 + dd[0] * c1 + dd[1] * c2
-            dd[1] = dd[0]
-            dd[0] = y0
-        self._prev_raw = (om[0], om[1], om[2])
-        self.omega_filt = (w[0], w[1], w[2])
-        return self.omega_filt, (acc[0], acc[1], acc[2])
+        inv_dt = self._inv_dt
+        dd = self._dgd
+        o0, o1, o2 = om
+        p0, p1, p2 = self._prev_raw
+        # gyro: 2-pole Butterworth (PX4 LowPassFilter2p, direct form II)
+        x0 = o0 - gd[0] * a1 - gd[1] * a2
+        x1 = o1 - gd[2] * a1 - gd[3] * a2
+        x2 = o2 - gd[4] * a1 - gd[5] * a2
+        w = (
+            x0 * b0 + gd[0] * b1 + gd[1] * b2,
+            x1 * b0 + gd[2] * b1 + gd[3] * b2,
+            x2 * b0 + gd[4] * b1 + gd[5] * b2,
+        )
+        gd[1], gd[0], gd[3], gd[2], gd[5], gd[4] = gd[0], x0, gd[2], x1, gd[4], x2
+        # D term: the raw gyro differentiated, then the same filter at IMU_DGYRO_CUTOFF
+        y0 = (o0 - p0) * inv_dt - dd[0] * e1 - dd[1] * e2
+        y1 = (o1 - p1) * inv_dt - dd[2] * e1 - dd[3] * e2
+        y2 = (o2 - p2) * inv_dt - dd[4] * e1 - dd[5] * e2
+        acc = (
+            y0 * c0 + dd[0] * c1 + dd[1] * c2,
+            y1 * c0 + dd[2] * c1 + dd[3] * c2,
+            y2 * c0 + dd[4] * c1 + dd[5] * c2,
+        )
+        dd[1], dd[0], dd[3], dd[2], dd[5], dd[4] = dd[0], y0, dd[2], y1, dd[4], y2
+        self._prev_raw = (o0, o1, o2)
+        self.omega_filt = w
+        return w, acc
 
     def update(self, rate: Vec3, accel: Vec3, rate_sp: Vec3, landed: bool) -> Vec3:
         """RateControl::update + the yaw torque filter -> normalized FLU torque."""
         kp, ki, kd, kff, lim = self._kp, self._ki, self._kd, self._kff, self._lim
         dt = self.dt_s
         integ = self.integral
+        sat_pos, sat_neg = self.sat_pos, self.sat_neg
         out = [0.0, 0.0, 0.0]
         for i in range(3):
             e = rate_sp[i] - rate[i]
             out[i] = kp[i] * e + integ[i] - kd[i] * accel[i] + kff[i] * rate_sp[i]
             if not landed:
-                if self.sat_pos[i] and e > 0.0:
+                if sat_pos[i] and e > 0.0:
                     e = 0.0
-                if self.sat_neg[i] and e < 0.0:
+                if sat_neg[i] and e < 0.0:
                     e = 0.0
-                f = e / (400.0 * _DEG)
+                f = e / _I_FACTOR_RATE
                 f = 1.0 - f * f
                 if f < 0.0:
                     f = 0.0
                 v = integ[i] + f * ki[i] * e * dt
-                integ[i] = -lim[i] if v < -lim[i] else (lim[i] if v > lim[i] else v)
+                li = lim[i]
+                integ[i] = -li if v < -li else (li if v > li else v)
         self._yaw_out += self._yaw_alpha * (out[2] - self._yaw_out)
         return (out[0], out[1], self._yaw_out)
 
