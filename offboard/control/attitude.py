@@ -48,7 +48,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from offboard.errors import ConfigError
+from offboard.control.fields import build_dataclass, positive_float, positive_vec3
 from offboard.frames import Vec3
 
 #: |pitch| at which T(phi, theta) is evaluated at most (rad): 89 deg.
@@ -57,36 +57,6 @@ _COS_GUARD = math.cos(PITCH_GUARD_RAD)
 _SIN_GUARD = math.sin(PITCH_GUARD_RAD)
 _TWO_PI = 2.0 * math.pi
 _PI = math.pi
-
-
-def _positive_vec3(value: object, field_name: str, unit: str) -> Vec3:
-    try:
-        items = [float(v) for v in value]  # type: ignore[union-attr]
-    except (TypeError, ValueError):
-        raise ConfigError(
-            field_name, f"{value!r} is not three numbers", f"give [x, y, z] in {unit}, each > 0"
-        ) from None
-    if len(items) != 3:
-        raise ConfigError(
-            field_name, f"has {len(items)} components, expected 3", f"give [x, y, z] in {unit}, each > 0"
-        )
-    for i, v in enumerate(items):
-        if not (math.isfinite(v) and v > 0.0):
-            raise ConfigError(
-                f"{field_name}[{i}]", f"{v} is not a positive finite number", f"give a value > 0 in {unit}"
-            )
-    return (items[0], items[1], items[2])
-
-
-def positive_float(value: object, field_name: str, unit: str) -> float:
-    """`value` as a finite float > 0, or ConfigError naming `field_name`."""
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise ConfigError(field_name, f"{value!r} is not a number", f"give a value > 0 in {unit}") from None
-    if not (math.isfinite(v) and v > 0.0):
-        raise ConfigError(field_name, f"{v} is not a positive finite number", f"give a value > 0 in {unit}")
-    return v
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,16 +72,14 @@ class AttitudeParams:
     def __post_init__(self) -> None:
         object.__setattr__(self, "rho_s", positive_float(self.rho_s, "rho_s", "s"))
         object.__setattr__(
-            self, "inertia_kg_m2", _positive_vec3(self.inertia_kg_m2, "inertia_kg_m2", "kg m^2")
+            self, "inertia_kg_m2", positive_vec3(self.inertia_kg_m2, "inertia_kg_m2", "kg m^2")
         )
-        object.__setattr__(self, "torque_max_nm", _positive_vec3(self.torque_max_nm, "torque_max_nm", "N m"))
+        object.__setattr__(self, "torque_max_nm", positive_vec3(self.torque_max_nm, "torque_max_nm", "N m"))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, object], prefix: str = "") -> AttitudeParams:
         """Build from a mapping with exactly the field names; unknown keys are a ConfigError
         naming the key (`prefix` is prepended to field names in messages, e.g. "attitude.")."""
-        from offboard.control.params import build_dataclass  # local: params imports us
-
         return build_dataclass(cls, data, prefix)
 
 

@@ -1,52 +1,24 @@
-"""Parameter loading helpers shared by the control parameter dataclasses.
+"""Controller parameters (both loops), the presets and their loading from TOML.
 
-`build_dataclass(cls, mapping, prefix)` builds a frozen parameter dataclass from a mapping (a
-parsed TOML table or a dict), rejecting unknown keys with a ConfigError that names the key and
-lists the known ones, and re-raising validation errors with the full dotted field name.
+`ControllerParams.from_dict` / `load_params` reject unknown keys at any level with a ConfigError
+naming the dotted key; the dataclass building itself is `offboard.control.fields.build_dataclass`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any
 
+from offboard.control.attitude import AttitudeParams
+from offboard.control.fields import (
+    build_dataclass as build_dataclass,  # re-exported for offboard.daemon.config
+)
+from offboard.control.position import PositionParams
 from offboard.errors import ConfigError
-
-T = TypeVar("T")
-
-
-def build_dataclass(cls: type[T], data: Any, prefix: str = "") -> T:
-    """Construct `cls` from `data`; unknown or missing keys are ConfigErrors naming the key."""
-    where = prefix.rstrip(".") or cls.__name__
-    if not isinstance(data, Mapping):
-        raise ConfigError(
-            where,
-            f"expected a table of settings, got {type(data).__name__}",
-            "write it as a TOML table / dict of key = value",
-        )
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
-    for key in data:
-        if key not in fields:
-            raise ConfigError(f"{prefix}{key}", "unknown key", "known keys: " + ", ".join(sorted(fields)))
-    for name, f in fields.items():
-        if name not in data and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:  # type: ignore[misc]
-            raise ConfigError(f"{prefix}{name}", "missing", "add this key")
-    try:
-        return cls(**dict(data))
-    except ConfigError as exc:
-        raise ConfigError(f"{prefix}{exc.field}", exc.problem, exc.fix) from None
-    except TypeError as exc:  # e.g. a list where a number belongs, caught by a constructor
-        raise ConfigError(where, str(exc), "check the value types") from None
-
-
-# ---------------------------------------------------------------------------------------------
-# Controller parameters, presets, loading
-# ---------------------------------------------------------------------------------------------
-
-from offboard.control.attitude import AttitudeParams  # noqa: E402
-from offboard.control.position import PositionParams  # noqa: E402
+from offboard.geometry import SphereZone
 
 #: The airframe DESIGN.md's reference simulation used (kg m^2, body FLU): also the SITL default.
 DEFAULT_INERTIA_KG_M2 = (0.029, 0.029, 0.055)
@@ -114,8 +86,6 @@ def _override(base: Any, data: Any, prefix: str) -> Any:
 
 def load_params(path: str) -> ControllerParams:
     """Read a TOML file (see `ControllerParams.from_dict`); errors name the file and key."""
-    import tomllib
-
     try:
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
@@ -128,8 +98,6 @@ def load_params(path: str) -> ControllerParams:
 
 def paper_zones():
     """The paper's two spherical no-fly zones (D = 5 m) as `SphereZone`s."""
-    from offboard.geometry import SphereZone
-
     return tuple(
         SphereZone(c, PAPER_ZONE_RADIUS_M, f"paper_obs{i + 1}")
         for i, c in enumerate(PAPER_ZONE_CENTERS_ENU_M)

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 from functools import partial
 from typing import NamedTuple
 
-from offboard.control.attitude import positive_float
+from offboard.control.fields import build_dataclass, positive_float
 from offboard.control.limits import tilt_rows
 from offboard.control.qp import FEAS_TOL, project, project3
 from offboard.control.setpoint import attitude_from_thrust
@@ -220,8 +220,6 @@ class PositionParams:
     @classmethod
     def from_dict(cls, data: Mapping[str, object], prefix: str = "") -> PositionParams:
         """From a mapping of the public fields; unknown keys are a ConfigError naming the key."""
-        from offboard.control.params import build_dataclass
-
         return build_dataclass(cls, data, prefix)
 
 

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 from offboard.errors import ConfigError, MissionError
 from offboard.frames import Vec3, deg_to_rad, yaw_enu_from_ned, yaw_ned_from_enu
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone
-from offboard.mission.loader import ALL_ALTITUDES_M, MAX_MAGNITUDE, MissionSpec
 from offboard.mission.model import Geofence, Mission, Waypoint
+from offboard.mission.spec import ALL_ALTITUDES_M, MAX_MAGNITUDE, MissionSpec
 
 #: PX4's CONSTANTS_RADIUS_OF_EARTH (m).
 EARTH_RADIUS_M = 6371000.0
@@ -421,6 +421,8 @@ def _item(
     z_m: float,
     frame: int = MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
 ):
+    # at call time: only the offboard upload builds wire items, and importing the link layer (and
+    # pymavlink's dialect, ~30 ms) would make every `import offboard.mission` pay for it
     from offboard.link.mission_protocol import MissionItem
 
     x = y = 0

@@ -11,17 +11,23 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from offboard.errors import ConfigError, MissionError
 from offboard.frames import Vec3, deg_to_rad, ned_to_enu, yaw_enu_from_ned
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone, signed_distance
+from offboard.mission.bundled import bundled_mission_names, bundled_mission_path
 from offboard.mission.limits import VehicleLimits
 from offboard.mission.model import Geofence, Mission, Waypoint
 from offboard.mission.parametric import HelixTrajectory, LemniscateTrajectory, LineTrajectory, StepTrajectory
+from offboard.mission.qgc import parse_plan
 from offboard.mission.routing import NoPathError, route, segment_clearance
+from offboard.mission.spec import (
+    ALL_ALTITUDES_M,
+    MAX_MAGNITUDE,
+    MissionSpec,
+)
 from offboard.mission.trajectory import PathVertex, WaypointTrajectory
 
 FRAMES = ("enu", "ned")
@@ -61,14 +67,6 @@ TRAJECTORY_KEYS = {
 }
 GEOFENCE_KEYS = {"max_distance_m", "max_altitude_m", "circles", "polygons"}
 
-#: Defaults of the optional top-level keys.
-DEFAULT_MARGIN_M = 1.0
-DEFAULT_CORNER_CUT_M = 0.5
-DEFAULT_SPEED_M_S = 5.0  # PX4 MPC_XY_CRUISE
-#: Height band given to zones that have none (QGroundControl fence areas): all altitudes.
-ALL_ALTITUDES_M = (-10000.0, 10000.0)
-#: Largest magnitude any number in a mission may have (beyond it: a typo, and overflow risk).
-MAX_MAGNITUDE = 1e7
 #: Sampling step of the reference when checking clearance, limits and the geofence.
 CHECK_DT_S = 0.02
 
@@ -138,33 +136,6 @@ class _Reader:
 def _show(value: Any) -> str:
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
-
-
-# ---------------------------------------------------------------------------------------------
-# The intermediate, frame-resolved description both loaders produce
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass
-class MissionSpec:
-    """A parsed mission in ENU before assembly. `waypoint_items` names each waypoint's item in
-    the source file (for error messages)."""
-
-    name: str
-    frame: str
-    waypoints: list[Waypoint] = field(default_factory=list)
-    waypoint_items: list[str] = field(default_factory=list)
-    zones: list[Zone] = field(default_factory=list)
-    zone_items: list[str] = field(default_factory=list)
-    trajectory: dict[str, Any] | None = None
-    on_complete: str = "hold"
-    geofence: Geofence | None = None
-    route: bool = True
-    margin_m: float = DEFAULT_MARGIN_M
-    corner_cut_m: float = DEFAULT_CORNER_CUT_M
-    speed_m_s: float = DEFAULT_SPEED_M_S
-    accel_m_s2: float | None = None
-    warnings: list[str] = field(default_factory=list)
 
 
 class _Frame:
@@ -746,8 +717,6 @@ def loads_mission(text: str, source: str = "<string>", limits: VehicleLimits | N
 def load_mission(path: str | Path, limits: VehicleLimits | None = None) -> Mission:
     """Load, validate, route and build a mission from a `.toml` or QGroundControl `.plan` file.
     A bare name without a file of that name (e.g. ``"default"``) loads the bundled mission."""
-    from offboard.mission.bundled import bundled_mission_names, bundled_mission_path
-
     limits = limits or VehicleLimits()
     p = Path(path)
     if not p.exists() and p.suffix == "" and str(path) in bundled_mission_names():
@@ -769,8 +738,6 @@ def load_mission(path: str | Path, limits: VehicleLimits | None = None) -> Missi
     except UnicodeDecodeError:
         raise MissionError(source, "", "is not UTF-8 text") from None
     if p.suffix.lower() == ".plan":
-        from offboard.mission.qgc import parse_plan
-
         spec = parse_plan(text, source)
     elif p.suffix.lower() == ".toml":
         spec = parse_toml(text, source)

@@ -55,7 +55,7 @@ from offboard.mission.items import (  # noqa: F401  (re-exported: the .plan impo
     add_mission_items,
     project_ne,
 )
-from offboard.mission.loader import MAX_MAGNITUDE, MissionSpec
+from offboard.mission.spec import MAX_MAGNITUDE, MissionSpec
 
 
 def _num(source: str, value: Any, item: str) -> float:

@@ -35,8 +35,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from offboard.control.baselines.smpc import constrained_command
 from offboard.errors import ConfigError
 from offboard.frames import GRAVITY_M_S2
+from offboard.geometry import signed_distance
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,7 +80,7 @@ class LinearMPCParams:
 
 
 def _require_osqp():
-    try:
+    try:  # optional: OSQP (and the SciPy it brings) come with the mpc extra, not the base install
         import osqp
         import scipy.sparse as sp
     except ImportError as exc:
@@ -171,8 +173,6 @@ class LinearMPC:
         v_d_enu_m_s: Sequence[float],
     ) -> tuple[np.ndarray, dict]:
         """u (m/s², ENU) for the current error; diagnostics {status, active_zones}."""
-        from offboard.geometry import signed_distance
-
         par, n, t = self.params, self.params.horizon_steps, self.params.step_s
         x0 = np.r_[np.asarray(e_m, float), np.asarray(ed_m_s, float)]
         a_d = np.asarray(a_d_m_s2, float)
@@ -234,8 +234,6 @@ class LinearMPCController:
         self.last_diagnostics: dict = {}
 
     def step(self, state, ref):
-        from offboard.control.baselines.smpc import constrained_command
-
         e = np.subtract(state.p_enu_m, ref.p_enu_m)
         ed = np.subtract(state.v_enu_m_s, ref.v_enu_m_s)
         u, diag = self.mpc.solve(e, ed, ref.a_enu_m_s2, state.p_enu_m, ref.p_enu_m, ref.v_enu_m_s)

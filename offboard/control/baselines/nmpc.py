@@ -85,8 +85,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from offboard.control.interface import ControlOutput, Diagnostics, invalid_output
+from offboard.control.position import PositionParams
+from offboard.control.setpoint import attitude_from_thrust
+from offboard.control.types import AttitudeTarget, Reference, VehicleState
 from offboard.errors import ConfigError
 from offboard.frames import GRAVITY_M_S2
+from offboard.geometry import CylinderZone, PolygonZone, SphereZone, min_clearance, signed_distance
 
 SOLVERS = ("sqp_qrqp", "ipopt", "sqp_osqp")
 #: where along the brake fallback's stopping path from the last node (fractions of
@@ -170,7 +175,7 @@ class NMPCParams:
 
 
 def require_casadi():
-    try:
+    try:  # optional: CasADi comes with the nmpc extra, not the base install
         import casadi
     except ImportError as exc:
         raise ConfigError(
@@ -206,7 +211,6 @@ def _convex_hull(points: Sequence[tuple[float, float]]) -> list[tuple[float, flo
 def zone_function(ca, zone, p, margin_m: float, sharpness_per_m: float):
     """CasADi expression h(p) >= 0 exactly outside `zone` grown by `margin_m` (inner
     approximation for the smooth maximum; see the module docstring)."""
-    from offboard.geometry import CylinderZone, PolygonZone, SphereZone
 
     def smooth_max(pieces):
         v = ca.vertcat(*pieces)
@@ -242,7 +246,8 @@ def discretise(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exact ZOH discretisation (A, B, E) of one axis-block of the model: x = [p, v(, a)] per
     axis (3 axes stacked as [p(3), v(3)(, a(3))]), input u (3), constant disturbance d (3)."""
-    from scipy.linalg import expm  # scipy ships with casadi's test extra; see pyproject
+    # optional: SciPy comes with the nmpc extra (pyproject), not with the base install
+    from scipy.linalg import expm
 
     lag = lag_tau_s > 0.0
     n1 = 3 if lag else 2
@@ -452,8 +457,6 @@ class NMPC:
         p = np.r_[x0, d, refs.ravel()]
         lbg = self.lbg.copy()
         if self.zones:
-            from offboard.geometry import signed_distance
-
             base = self.n_dyn + self.n_in
             for i, zone in enumerate(self.zones):
                 if signed_distance(zone, tuple(p_now))[0] > par.zone_horizon_m:
@@ -577,11 +580,6 @@ class NMPCController:
 
     # -- one step -----------------------------------------------------------------------
     def update(self, state, ref):
-        from offboard.control.interface import ControlOutput, Diagnostics, invalid_output
-        from offboard.control.setpoint import attitude_from_thrust
-        from offboard.control.types import AttitudeTarget
-        from offboard.geometry import min_clearance
-
         try:
             p = np.asarray(state.p_enu_m, float)
             v = np.asarray(state.v_enu_m_s, float)
@@ -723,10 +721,6 @@ def solver_benchmark(
 ) -> dict[str, dict]:
     """Closed loop on the model itself (with the 10 ms sample, a sphere straight ahead, a 5 m/s
     line reference through it): per-step solve time (median, p99) and failures per solver."""
-    from offboard.control.position import PositionParams
-    from offboard.control.types import Reference, VehicleState
-    from offboard.geometry import SphereZone, min_clearance
-
     out: dict[str, dict] = {}
     zone = SphereZone((12.0, 0.0, 5.0), 3.0, "ball")
     for solver in solvers:

@@ -65,7 +65,15 @@ import math
 from dataclasses import dataclass
 
 from offboard.control.types import AttitudeTarget, Reference, VehicleState
-from offboard.frames import GRAVITY_M_S2, Quat, Vec3, quat_conjugate, quat_multiply, quat_rotate
+from offboard.frames import (
+    GRAVITY_M_S2,
+    Quat,
+    Vec3,
+    quat_conjugate,
+    quat_multiply,
+    quat_rotate,
+    rotmat_to_quat,
+)
 
 _DEG = math.pi / 180.0
 
@@ -332,8 +340,6 @@ def attitude_from_thrust_dir(t_enu: Vec3, yaw_enu_rad: float) -> Quat:
     nx = math.sqrt(bx[0] ** 2 + bx[1] ** 2 + bx[2] ** 2)
     bx = (bx[0] / nx, bx[1] / nx, bx[2] / nx)
     by = (bz[1] * bx[2] - bz[2] * bx[1], bz[2] * bx[0] - bz[0] * bx[2], bz[0] * bx[1] - bz[1] * bx[0])
-    from offboard.frames import rotmat_to_quat
-
     return rotmat_to_quat(((bx[0], by[0], bz[0]), (bx[1], by[1], bz[1]), (bx[2], by[2], bz[2])))
 
 

@@ -56,6 +56,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from offboard.control.position import position_step
+from offboard.control.types import Reference
 from offboard.errors import ConfigError
 
 
@@ -249,9 +251,6 @@ def constrained_command(state, ref, u_enu_m_s2, position_params, zones):
     demand, so the same exact projection and the same attitude/thrust setpoint construction are
     applied to it (zone rows depend on the state only, in the default barrier mode). Returns the
     control core's PositionOutput."""
-    from offboard.control.position import position_step
-    from offboard.control.types import Reference
-
     shim = Reference(
         p_enu_m=state.p_enu_m,
         v_enu_m_s=state.v_enu_m_s,
