@@ -22,7 +22,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -279,6 +279,63 @@ class Row:
     expected: str
     measured: str
     passed: bool
+    #: the measured quantities behind `measured` and `passed` (exit code and reason, clearance,
+    #: counts, delays, modes), by name, so that a test can state its own expected values
+    facts: Mapping[str, Any] = field(default_factory=dict)
+
+
+def _link_facts(sitl: ObservedSitl) -> dict[str, int]:
+    """Counts of the SITL's fault pipes: {down,up}_{sent,lost,duplicated,reordered}."""
+    out: dict[str, int] = {}
+    for label, pipe in (("down", sitl.offboard.down), ("up", sitl.offboard.up)):
+        if pipe is not None:
+            st = pipe.stats()
+            out |= {
+                f"{label}_sent": st.sent,
+                f"{label}_lost": st.lost,
+                f"{label}_duplicated": st.duplicated,
+                f"{label}_reordered": st.reordered,
+            }
+    return out
+
+
+def _result_facts(res, sitl: ObservedSitl) -> dict[str, Any]:
+    """The daemon's exit and the SITL's account of the flight."""
+    return {
+        "completed": res.completed,
+        "exit_reason": res.exit_reason.value,
+        "exit_code": res.exit_reason.exit_code,
+        "min_clearance_m": sitl.min_clearance_m,
+        "max_alt_m": sitl.max_alt_m,
+        "t_end_s": sitl.sim.t_s,
+        "sitl_mode": sitl.sim.mode,
+        "sitl_armed": sitl.sim.armed,
+        "watchdog_resends": res.watchdog_resends,
+    }
+
+
+def _max_err_m(res, t_from_s: float, t_to_s: float) -> float:
+    """Largest 3-D position error the daemon recorded between two simulated times (0 if none)."""
+    return max((r.err_m for r in res.records if t_from_s <= r.t_s <= t_to_s), default=0.0)
+
+
+def commands_in_window(
+    commands: list[tuple[float, str, int, float, float, float]],
+    command: int,
+    params: Mapping[int, int],
+    t_from_s: float,
+    t_to_s: float,
+) -> list[tuple[float, str, int, float, float, float]]:
+    """The commands (as `ObservedSitl.commands` records them: t_s, link, id, param1..3) with id
+    `command`, param n == `params[n]` (as integers; n in 1..3) for each n given, that reached the
+    SITL at a simulated time in [t_from_s, t_to_s]."""
+    return [
+        c
+        for c in commands
+        if c[2] == command
+        and all(int(c[2 + n]) == v for n, v in params.items())
+        and t_from_s <= c[0] <= t_to_s
+    ]
 
 
 def _clear(sitl: ObservedSitl) -> str:
@@ -290,6 +347,9 @@ def _completes(name: str, faults: FaultConfig | None, detail: str = "", **kw) ->
     res = f.finish()
     s = f.sitl
     ok = res.completed and s.min_clearance_m > 0.0 and s.max_alt_m > 1.0
+    facts = _result_facts(res, s) | _link_facts(s)
+    facts["max_err_after_mid_m"] = _max_err_m(res, MID_MISSION_S, MID_MISSION_S + 5.0)
+    facts["max_err_before_mid_m"] = _max_err_m(res, MID_MISSION_S - 5.0, MID_MISSION_S)
     extra = ""
     if s.offboard.down is not None or s.offboard.up is not None:
         parts = []
@@ -304,6 +364,7 @@ def _completes(name: str, faults: FaultConfig | None, detail: str = "", **kw) ->
         f"{res.exit_reason.value}; min clearance {_clear(s)}; daemon watchdog resends "
         f"{res.watchdog_resends}{extra}",
         ok,
+        facts,
     )
 
 
@@ -365,9 +426,7 @@ def row_telemetry_freeze() -> Row:
     res = f.finish()
     s = f.sitl
     delay, _ = _hold_delay(res)
-    hold_cmds = [
-        c for c in s.commands if c[2] == 176 and int(c[4]) == ap.MAIN_AUTO and int(c[5]) == ap.SUB_LOITER
-    ]
+    hold_cmds = commands_in_window(s.commands, 176, {2: ap.MAIN_AUTO, 3: ap.SUB_LOITER}, freeze_at, math.inf)
     in_hold = s.sim.mode == ap.AUTO_LOITER and s.sim.armed and s.sim.state.p_enu_m[2] > 1.0
     ok = (
         res.exit_reason.value == "telemetry lost"
@@ -376,15 +435,23 @@ def row_telemetry_freeze() -> Row:
         and bool(hold_cmds)
         and in_hold
     )
+    facts = _result_facts(res, s) | {
+        "hold_delay_s": delay,
+        "hold_commands": len(hold_cmds),
+        "alt_end_m": s.sim.state.p_enu_m[2],
+    }
     return Row(
         "telemetry freeze mid-mission (HEARTBEAT continues)",
         "daemon stops commanding, asks for hold <= 0.5 s after the last sample; vehicle holds",
-        f"{res.exit_reason.value}; hold asked {delay * 1000:.0f} ms after the last sample"
-        if delay is not None
-        else f"{res.exit_reason.value}; no failsafe decision logged"
+        (
+            f"{res.exit_reason.value}; hold asked {delay * 1000:.0f} ms after the last sample"
+            if delay is not None
+            else f"{res.exit_reason.value}; no failsafe decision logged"
+        )
         + f"; SITL mode {'AUTO.LOITER' if s.sim.mode == ap.AUTO_LOITER else s.sim.mode}, "
         f"alt {s.sim.state.p_enu_m[2]:.1f} m",
         ok,
+        facts,
     )
 
 
@@ -452,6 +519,15 @@ def row_pilot_takeover() -> Row:
         f"{len(fought)}; SITL mode at the end: "
         f"{'AUTO.LOITER' if s.sim.mode == ap.AUTO_LOITER else s.sim.mode}",
         ok,
+        _result_facts(res, s)
+        | {
+            "takeover_sent_s": sent["t"],
+            "mode_changed_s": changed,
+            "heartbeat_showing_it_s": hb_t,
+            "setpoints_after_heartbeat": len(after),
+            "last_setpoint_after_heartbeat_s": late_s,
+            "mode_requests_after": len(fought),
+        },
     )
 
 
@@ -483,6 +559,12 @@ def row_sitl_restart() -> Row:
         f"stopped at sim t = {old_t:.1f} s; daemon: {res.exit_reason.value}: {res.detail}; "
         f"OFFBOARD/ARM requests to the new SITL: {len(offboard_or_arm)}",
         ok,
+        _result_facts(res, s)
+        | {
+            "stopped_at_s": old_t,
+            "offboard_or_arm_requests": len(offboard_or_arm),
+            "commands_to_new_sitl": len(s.commands),
+        },
     )
 
 
@@ -534,6 +616,8 @@ def row_daemon_killed() -> Row:
         while time.monotonic() < deadline and sitl.sim.mode == ap.OFFBOARD:
             time.sleep(0.02)
         left = next((t for t, mode, _a in sitl.modes if t >= killed_at and mode != ap.OFFBOARD), None)
+        sp = sitl.sim.last_setpoint
+        last_sp_s = sp.t_s if sp is not None else None
         time.sleep(1.0)
         alive = th.is_alive()
         vz = sitl.sim.state.v_enu_m_s[2]
@@ -562,6 +646,18 @@ def row_daemon_killed() -> Row:
         f"killed at {alt:.1f} m; OFFBOARD left {((left or math.nan) - killed_at):.2f} s later "
         f"(COM_OF_LOSS_T {loss_t:g} s) to {mode_name}; SITL still serving: {alive}",
         ok,
+        {
+            "flying_when_killed": flying,
+            "alt_when_killed_m": alt,
+            "killed_at_s": killed_at,
+            "com_of_loss_t_s": loss_t,
+            "last_setpoint_s": last_sp_s,
+            "left_offboard_s": left,
+            "sitl_mode": sitl.sim.mode,
+            "sitl_failsafe": sitl.sim.failsafe,
+            "sitl_serving": alive,
+            "v_up_end_m_s": vz,
+        },
     )
 
 
@@ -573,12 +669,13 @@ def row_spoof_no_signing() -> Row:
     enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     spoof = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     spoof.bind(("127.0.0.1", 0))
-    holder: dict = {}
+    holder: dict = {"sent": 0}
 
     def on_tick(t_s: float) -> None:
         if MID_MISSION_S <= t_s <= MID_MISSION_S + 3.0:
             m = mavlink.MAVLink_local_position_ned_message(int(t_s * 1000) + 5, 40.0, 40.0, -2.0, 0, 0, 0)
             spoof.sendto(m.pack(enc), ("127.0.0.1", holder["f"].daemon_port))
+            holder["sent"] += 1
 
     f = Flight(on_tick=on_tick)
     holder["f"] = f
@@ -596,6 +693,7 @@ def row_spoof_no_signing() -> Row:
         f"{res.exit_reason.value}; {n} spoofed datagrams dropped by the source lock; "
         f"min clearance {_clear(s)}",
         ok,
+        _result_facts(res, s) | {"spoofed_sent": holder["sent"], "spoofed_dropped": n},
     )
 
 
@@ -623,11 +721,12 @@ def row_signing_attacks() -> Row:
         "wrong key": Framer(255, 190, Signer(wrong, 0)),
         "replayed": Framer(254, 191, Signer(key, 0, clock=lambda: t_unix0 - 30.0)),
     }
-    holder: dict = {}
+    holder: dict = {"rounds": 0}
 
     def on_tick(t_s: float) -> None:
         f = holder["f"]
         if MID_MISSION_S <= t_s <= MID_MISSION_S + 2.0 and int(t_s * 100) % 5 == 0:
+            holder["rounds"] += 1  # one datagram of each kind to each end
             for _kind, fr in framers.items():
                 spoof.sendto(
                     fr.pack("LOCAL_POSITION_NED", int(t_s * 1000) + 5, 40.0, 40.0, -2.0, 0.0, 0.0, 0.0),
@@ -662,20 +761,16 @@ def row_signing_attacks() -> Row:
     s = f.sitl
     dv = dict(f.link.verifier.counters)
     sv = dict(s.offboard.verifier.counters)
-    land = [
-        c
-        for c in s.commands
-        if c[2] == 176
-        and int(c[4]) == ap.MAIN_AUTO
-        and int(c[5]) == ap.SUB_LAND
-        and c[0] < (s.t_flying_s or 0) + 1e9
-        and c[0] <= MID_MISSION_S + 2.5
-        and c[0] >= MID_MISSION_S
-    ]
+    # DO_SET_MODE AUTO.LAND taken by the SITL while the spoofer sent (plus 0.5 s): the
+    # mission's own landing comes later
+    window = (MID_MISSION_S, MID_MISSION_S + 2.5)
+    land = commands_in_window(s.commands, 176, {2: ap.MAIN_AUTO, 3: ap.SUB_LAND}, *window)
+    land_modes = [t for t, mode, _a in s.modes if mode == ap.AUTO_LAND and window[0] <= t <= window[1]]
     kinds = ("unsigned", "bad signature", "replayed")
     ok = (
         res.completed
         and not land
+        and not land_modes
         and all(dv.get(k, 0) > 0 for k in kinds)
         and all(sv.get(k, 0) > 0 for k in kinds)
         and s.min_clearance_m > 0
@@ -687,6 +782,14 @@ def row_signing_attacks() -> Row:
         f"{res.exit_reason.value}; daemon rejected: {fmt(dv)}; SITL rejected: {fmt(sv)}; "
         f"spoofed DO_SET_MODE obeyed: {len(land)}",
         ok,
+        _result_facts(res, s)
+        | {
+            "spoof_rounds": holder["rounds"],
+            "land_commands_taken": len(land),
+            "land_mode_entries": len(land_modes),
+        }
+        | {f"daemon_rejected_{k}": dv.get(k, 0) for k in kinds}
+        | {f"sitl_rejected_{k}": sv.get(k, 0) for k in kinds},
     )
 
 
