@@ -1,18 +1,19 @@
 """A pure closed-loop simulation of the paper's rigid-body quadrotor under the dual-loop law.
 
-Plant (paper eq. 2-5, ENU/FLU): m v' = R e3 (f_T + delta(t)) - m g e3, J Omega' = -Omega x J Omega
-+ tau + tau_d(t), p' = v, q' = 1/2 q (0, Omega). Integrated by plain-float RK4 at the inner
-rate (attitude law and torque held over a step), quaternion renormalised each step.
+Plant (paper eqs. 2-5, ENU/FLU): m v' = R e3 (f_T + delta(t)) - m g e3, J Omega' = -Omega x J Omega
++ tau + tau_d(t), p' = v, xi' = T(phi, theta) Omega. Integrated by the SITL's rigid-body RK4
+(`sitl.dynamics.rigid.rk4_step`, the project's one integrator of these equations) at the inner
+rate, attitude law and torque held over a step; no ground (the flights start at 10 m).
 
 Loops: the outer law (`position_step`, as a `PositionLaw`) at `outer_hz` gives q_d and the normalized thrust t; the
 thrust force is f_T = m g t / t_h (the hover-thrust model PX4 uses). The inner law
 (`attitude_step`) at `inner_hz` tracks xi_d = Euler(q_d) with xi_d', xi_d'' from finite
 differences of the received setpoints, extrapolated between them (`SetpointDerivatives`).
 
-Disturbances (section 5 of the paper) and gyro noise are optional: white rate noise of density
-`gyro_noise_rad_s_sqrt_hz` plus a constant bias `gyro_bias_rad_s`, seeded. No clocks, no I/O:
-everything is a function of its arguments. Used by the tests, `offboard bench` and the
-README's parameter study (`python -m offboard.evaluation.closed_loop`).
+Disturbances (section 5 of the paper, `sitl.disturbances`) and gyro noise are optional: white
+rate noise of density `gyro_noise_rad_s_sqrt_hz` plus a constant bias `gyro_bias_rad_s`, seeded.
+No clocks, no I/O: everything is a function of its arguments. Used by the tests, `offboard bench`
+and the README's parameter study (`python -m offboard.evaluation.closed_loop`).
 """
 
 from __future__ import annotations
@@ -25,8 +26,10 @@ from dataclasses import dataclass
 from offboard.control.attitude import AttitudeParams, attitude_step
 from offboard.control.position import PositionLaw, PositionParams
 from offboard.control.types import Reference, VehicleState
-from offboard.frames import GRAVITY_M_S2, quat_to_euler_zyx, wrap_pi
+from offboard.frames import GRAVITY_M_S2, euler_zyx_to_quat, quat_to_euler_zyx, wrap_pi
 from offboard.geometry import Zone, min_clearance
+from sitl.disturbances import thrust_disturbance_n, torque_disturbance_nm
+from sitl.dynamics.rigid import rk4_step
 
 Vec3 = tuple[float, float, float]
 
@@ -96,66 +99,6 @@ class SimResult:
         return min(self.clearance_m) if self.clearance_m else math.inf
 
 
-def paper_thrust_disturbance_n(t: float) -> float:
-    """delta(t) = 0.06 sin(2 pi t) + 0.06 sin(pi t) N (paper, section 5)."""
-    return 0.06 * math.sin(2.0 * math.pi * t) + 0.06 * math.sin(math.pi * t)
-
-
-def paper_torque_disturbance_nm(t: float) -> Vec3:
-    """tau_d (paper, section 5), N m."""
-    return (
-        0.002 * (math.sin(t) + math.sin(0.5 * t)),
-        0.002 * (math.cos(0.5 * t) - math.cos(0.8 * t)),
-        0.002 * (math.sin(t) * math.cos(0.8 * t)),
-    )
-
-
-def _deriv(state, f_t, tau, m, J, dist_f, dist_tau):
-    _px, _py, _pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = state
-    # body z in ENU: third column of R(q)
-    bx = 2.0 * (qx * qz + qw * qy)
-    by = 2.0 * (qy * qz - qw * qx)
-    bz = 1.0 - 2.0 * (qx * qx + qy * qy)
-    a = (f_t + dist_f) / m
-    jx, jy, jz = J
-    hx, hy, hz = jx * wx, jy * wy, jz * wz
-    tx = tau[0] + dist_tau[0] - (wy * hz - wz * hy)
-    ty = tau[1] + dist_tau[1] - (wz * hx - wx * hz)
-    tz = tau[2] + dist_tau[2] - (wx * hy - wy * hx)
-    return (
-        vx,
-        vy,
-        vz,
-        a * bx,
-        a * by,
-        a * bz - GRAVITY_M_S2,
-        0.5 * (-qx * wx - qy * wy - qz * wz),
-        0.5 * (qw * wx + qy * wz - qz * wy),
-        0.5 * (qw * wy - qx * wz + qz * wx),
-        0.5 * (qw * wz + qx * wy - qy * wx),
-        tx / jx,
-        ty / jy,
-        tz / jz,
-    )
-
-
-def rk4_step(state, dt, f_t, tau, m, J, dist_f=0.0, dist_tau=(0.0, 0.0, 0.0)):
-    """One RK4 step of the rigid body with inputs held; returns the new 13-state tuple
-    (p, v, q [w, x, y, z] renormalised, Omega)."""
-    k1 = _deriv(state, f_t, tau, m, J, dist_f, dist_tau)
-    s2 = tuple(s + 0.5 * dt * k for s, k in zip(state, k1))
-    k2 = _deriv(s2, f_t, tau, m, J, dist_f, dist_tau)
-    s3 = tuple(s + 0.5 * dt * k for s, k in zip(state, k2))
-    k3 = _deriv(s3, f_t, tau, m, J, dist_f, dist_tau)
-    s4 = tuple(s + dt * k for s, k in zip(state, k3))
-    k4 = _deriv(s4, f_t, tau, m, J, dist_f, dist_tau)
-    new = [s + dt / 6.0 * (a + 2.0 * b + 2.0 * c + d) for s, a, b, c, d in zip(state, k1, k2, k3, k4)]
-    n = math.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)
-    for i in range(6, 10):
-        new[i] /= n
-    return tuple(new)
-
-
 def simulate(
     reference: Callable[[float], Reference],
     position: PositionParams,
@@ -180,7 +123,10 @@ def simulate(
     r0 = reference(0.0)
     p0 = start.p_enu_m if start else r0.p_enu_m
     v0 = start.v_enu_m_s if start else r0.v_enu_m_s
-    state = tuple(p0) + tuple(v0) + (1.0, 0.0, 0.0, 0.0) + (0.0, 0.0, 0.0)
+    xi0 = quat_to_euler_zyx(start.q_enu_flu) if start else (0.0, 0.0, 0.0)
+    om0 = start.omega_flu_rad_s if start else (0.0, 0.0, 0.0)
+    # x = (p ENU, v ENU, xi = (phi, theta, psi), Omega FLU), as `rk4_step` integrates it
+    state = [*p0, *v0, *xi0, *om0]
     n_inner = int(round(inner_hz / outer_hz))
     dt = 1.0 / inner_hz
     t_h = position.hover_thrust_norm
@@ -194,7 +140,7 @@ def simulate(
     f_t = m * GRAVITY_M_S2
     for k in range(steps + 1):
         t = k / outer_hz
-        p = state[0:3]
+        p = (state[0], state[1], state[2])
         ref = reference(t)
         ts.append(t)
         ps.append(p)
@@ -205,28 +151,29 @@ def simulate(
             break
         if k == steps:
             break
-        q = state[6:10]
-        om = state[10:13]
-        vs = VehicleState(t, p, state[3:6], q, om)
+        q = euler_zyx_to_quat(state[6], state[7], state[8])
+        vs = VehicleState(t, p, (state[3], state[4], state[5]), q, (state[9], state[10], state[11]))
         out = law.step(vs, ref)
         sp.update(t, quat_to_euler_zyx(out.q_enu_flu))
         f_t = m * GRAVITY_M_S2 * out.thrust_norm / t_h
         for j in range(n_inner):
             ti = t + j * dt
-            q = state[6:10]
-            om = state[10:13]
+            om = state[9:12]
             gyro = tuple(
                 om[i] + gyro_bias_rad_s[i] + (rng.gauss(0.0, noise_sigma) if noise_sigma else 0.0)
                 for i in range(3)
             )
             xi_d, xi_d1, xi_d2 = sp.at(ti)
-            att = attitude_step(quat_to_euler_zyx(q), gyro, xi_d, xi_d1, xi_d2, attitude)
-            tau = att.torque_flu_nm
-            tau_sq += tau[0] ** 2 + tau[1] ** 2 + tau[2] ** 2
+            att = attitude_step((state[6], state[7], state[8]), gyro, xi_d, xi_d1, xi_d2, attitude)
+            tx, ty, tz = att.torque_flu_nm
+            tau_sq += tx * tx + ty * ty + tz * tz
             n_tau += 1
-            df = paper_thrust_disturbance_n(ti) if disturbances else 0.0
-            dtau = paper_torque_disturbance_nm(ti) if disturbances else (0.0, 0.0, 0.0)
-            state = rk4_step(state, dt, f_t, tau, m, J, df, dtau)
+            f = f_t
+            if disturbances:
+                f += thrust_disturbance_n(ti)
+                d = torque_disturbance_nm(ti)
+                tx, ty, tz = tx + d[0], ty + d[1], tz + d[2]
+            state = rk4_step(state, dt, f, tx, ty, tz, 0.0, 0.0, 0.0, m, J)
     return SimResult(
         tuple(ts), tuple(ps), tuple(prs), tuple(cls), math.sqrt(tau_sq / max(n_tau, 1)), diverged
     )

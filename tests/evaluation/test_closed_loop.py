@@ -1,9 +1,11 @@
 """Tests of the closed-loop simulation (offboard.evaluation.closed_loop) and of the measured facts the
 default parameters rest on.
 
-Evidence: analytic rigid-body motions for the plant (constant thrust: z = 1/2 a t^2; constant
-yaw torque from rest: psi = tau t^2 / (2 J)); for the closed loop, the figures of the parameter
-study (README "Control core") as regression bounds.
+Evidence: analytic rigid-body motions for the plant, the project's one RK4 of eqs. 2-5
+(`sitl.dynamics.rigid.rk4_step`, which the study steps with: constant thrust: z = 1/2 a t^2;
+constant yaw torque from rest: psi = tau t^2 / (2 J)); for the closed loop, the figures of the
+parameter study (README "Control core") as regression bounds, and the paper's section-5
+disturbances by hand.
 """
 
 from __future__ import annotations
@@ -14,19 +16,21 @@ import pytest
 
 from offboard.control.params import IDEALISED, PAPER
 from offboard.control.position import PositionParams
-from offboard.evaluation.closed_loop import SetpointDerivatives, helix, rk4_step, simulate, straight_line
-from offboard.frames import GRAVITY_M_S2, quat_to_euler_zyx
+from offboard.evaluation.closed_loop import SetpointDerivatives, helix, simulate, straight_line
+from offboard.frames import GRAVITY_M_S2
 from offboard.geometry import SphereZone
+from sitl.disturbances import thrust_disturbance_n, torque_disturbance_nm
+from sitl.dynamics.rigid import rk4_step
 
 M, J = 1.5, (0.029, 0.029, 0.055)
-REST = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+REST = [0.0] * 12  # p, v, xi = (phi, theta, psi), Omega
 
 
 def test_plant_constant_thrust_is_uniform_acceleration():
     """Level attitude, f = 2 m g for 1 s: z = 1/2 g t^2 = 4.903325 m, v_z = g (1e-9)."""
     s = REST
     for _ in range(500):
-        s = rk4_step(s, 0.002, 2 * M * GRAVITY_M_S2, (0.0, 0.0, 0.0), M, J)
+        s = rk4_step(s, 0.002, 2 * M * GRAVITY_M_S2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, M, J)
     assert s[2] == pytest.approx(0.5 * GRAVITY_M_S2, abs=1e-9)
     assert s[5] == pytest.approx(GRAVITY_M_S2, abs=1e-9)
 
@@ -36,9 +40,28 @@ def test_plant_constant_yaw_torque():
     psi = tau t^2 / (2 J) = 0.1 rad (1e-9)."""
     s = REST
     for _ in range(500):
-        s = rk4_step(s, 0.002, M * GRAVITY_M_S2, (0.0, 0.0, 0.011), M, J)
-    assert s[12] == pytest.approx(0.2, abs=1e-12)
-    assert quat_to_euler_zyx(s[6:10])[2] == pytest.approx(0.1, abs=1e-9)
+        s = rk4_step(s, 0.002, M * GRAVITY_M_S2, 0.0, 0.0, 0.011, 0.0, 0.0, 0.0, M, J)
+    assert s[11] == pytest.approx(0.2, abs=1e-12)
+    assert s[8] == pytest.approx(0.1, abs=1e-9)
+    assert s[2] == pytest.approx(0.0, abs=1e-12)  # hover thrust, level: no climb
+
+
+def test_paper_disturbances_by_hand():
+    """Section 5: delta(t) = 0.06 (sin 2 pi t + sin pi t) N, tau_d(t) = 0.002 (sin t + sin t/2,
+    cos t/2 - cos 0.8 t, sin t cos 0.8 t) N m. At t = 0.5 s: delta = 0.06 (0 + 1) = 0.06 N; at
+    t = 0.25 s: delta = 0.06 (1 + sin(pi/4)) = 0.1024264 N; at t = pi s: tau_d =
+    0.002 (0 + 1, 0 - cos 0.8 pi, 0) = (0.002, 0.0016180, 0)."""
+    assert thrust_disturbance_n(0.5) == pytest.approx(0.06, abs=1e-12)
+    assert thrust_disturbance_n(0.25) == pytest.approx(0.06 * (1.0 + math.sqrt(0.5)), abs=1e-12)
+    assert torque_disturbance_nm(math.pi) == pytest.approx((0.002, 0.0016180340, 0.0), abs=1e-10)
+
+
+def test_disturbances_act_on_the_study():
+    """The same helix without the paper's disturbances tracks better (study: 7.4 mm with them),
+    so the study does apply them."""
+    on = simulate(helix(2.0), IDEALISED.position, IDEALISED.attitude, t_end_s=8.0)
+    off = simulate(helix(2.0), IDEALISED.position, IDEALISED.attitude, t_end_s=8.0, disturbances=False)
+    assert off.rmse_m(5.0) < 0.8 * on.rmse_m(5.0)
 
 
 def test_setpoint_derivatives_of_a_parabola():
