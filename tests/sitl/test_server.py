@@ -6,10 +6,12 @@ import itertools
 import math
 import struct
 import time
+import types
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+import sitl.clock
 from sitl.server import Sitl, SitlConfig
 from sitl.wire import Framer, crc_mcrf4xx
 from tests.sitl.helpers import Client, hand_stepped_sitl, quick_sim, run_for, step
@@ -127,9 +129,26 @@ def test_lockstep_same_seed_same_inputs_identical_telemetry():
     assert a != c
 
 
-def test_lockstep_silent_client_advances_at_real_time():
-    """Lockstep without any setpoint: after lockstep_timeout_s it runs at real time (so that the
-    offboard-loss failsafe and a silent client cannot hang it)."""
+class DrivenClock:
+    """Stands in for `time` and `select` in sitl.clock, so that a test drives the serving loops'
+    clock: no wall time passes; each select() advances the clock by its timeout (at least 1 us,
+    so that the loop always moves on) and reports no datagram."""
+
+    def __init__(self, monkeypatch) -> None:
+        self.now_s = 1000.0
+        monkeypatch.setattr(sitl.clock, "time", types.SimpleNamespace(monotonic=lambda: self.now_s))
+        monkeypatch.setattr(sitl.clock, "select", types.SimpleNamespace(select=self._select))
+
+    def _select(self, r, w, x, timeout_s):
+        self.now_s += max(timeout_s, 1e-6)
+        return [], [], []
+
+
+def test_lockstep_silent_client_advances_at_real_time(monkeypatch):
+    """Lockstep without any setpoint: nothing advances for lockstep_timeout_s (0.1 s), then it
+    runs at real time (so that the offboard-loss failsafe and a silent client cannot hang it):
+    the first period at 0.1 s, 1 s of simulated time by 1.09 s of the (driven) clock."""
+    clock = DrivenClock(monkeypatch)
     sitl = Sitl(
         SitlConfig(
             sim=quick_sim(),
@@ -141,23 +160,40 @@ def test_lockstep_silent_client_advances_at_real_time():
             gcs_remote_port=9,
         )
     )
+    first_step = []
+
+    def stop() -> bool:
+        if sitl.sim.t_s > 0 and not first_step:
+            first_step.append(clock.now_s - t0)
+        return sitl.sim.t_s >= 1.0 - 1e-9 or clock.now_s - t0 > 10.0
+
     try:
-        sitl.start_thread()
-        time.sleep(1.0)
-        t = sitl.sim.t_s
+        sitl.start()
+        t0 = clock.now_s
+        sitl.serve_forever(should_stop=stop)
+        elapsed = clock.now_s - t0
     finally:
         sitl.stop()
-    assert 0.5 <= t <= 1.0
+    assert first_step == [pytest.approx(0.1, abs=1e-5)]
+    assert sitl.sim.t_s == pytest.approx(1.0, abs=1e-9)
+    assert elapsed == pytest.approx(0.1 + 0.99, abs=1e-4)
 
 
-def test_realtime_speed_factor():
-    """Realtime clock with --speed 4: about 4 simulated seconds per wall second (loose bounds:
-    the test machine is shared)."""
+def test_realtime_speed_factor(monkeypatch):
+    """Realtime clock with --speed 4: 4 simulated seconds per second of the (driven) clock,
+    2 s simulated in 0.5 s; with --speed 1, 1 s in 1 s."""
+    for speed, sim_s in ((4.0, 2.0), (1.0, 1.0)):
+        assert _realtime_run(monkeypatch, speed, sim_s) == pytest.approx(sim_s / speed, abs=1e-4)
+
+
+def _realtime_run(monkeypatch, speed: float, sim_s: float) -> float:
+    """Seconds of the driven clock the realtime loop takes to simulate `sim_s`."""
+    clock = DrivenClock(monkeypatch)
     sitl = Sitl(
         SitlConfig(
             sim=quick_sim(),
             clock="realtime",
-            speed=4.0,
+            speed=speed,
             offboard_port=0,
             gcs_port=0,
             offboard_remote_port=9,
@@ -165,13 +201,14 @@ def test_realtime_speed_factor():
         )
     )
     try:
-        sitl.start_thread()
-        t0w, t0s = time.monotonic(), sitl.sim.t_s
-        time.sleep(1.0)
-        rate = (sitl.sim.t_s - t0s) / (time.monotonic() - t0w)
+        sitl.start()
+        t0 = clock.now_s
+        sitl.serve_forever(should_stop=lambda: sitl.sim.t_s >= sim_s - 1e-9 or clock.now_s - t0 > 10.0)
+        elapsed = clock.now_s - t0
     finally:
         sitl.stop()
-    assert 2.0 <= rate <= 4.2
+    assert sitl.sim.t_s == pytest.approx(sim_s, abs=1e-9)
+    return elapsed
 
 
 # ------------------------------------------------------------------------ bad input
