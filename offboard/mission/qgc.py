@@ -88,6 +88,27 @@ def _param(params: Sequence[Any], i: int, source: str, item: str) -> float | Non
 
 def parse_plan(text: str, source: str) -> MissionSpec:
     """Parse a QGroundControl plan into a `MissionSpec` (ENU around the planned home)."""
+    doc = _plan_document(text, source)
+    mission = doc.get("mission")
+    if not isinstance(mission, Mapping):
+        raise MissionError(source, "mission", "missing or not an object")
+    home = _planned_home(mission, source)
+    spec = MissionSpec(name=source.rsplit("/", 1)[-1].rsplit(".", 1)[0], frame="geodetic")
+    if "hoverSpeed" in mission:
+        speed = _num(source, mission["hoverSpeed"], "mission.hoverSpeed")
+        if speed > 0.0:
+            spec.speed_m_s = speed
+    add_mission_items(spec, _plan_items(mission, source), home, source, "mission.items")
+    add_fence_shapes(spec, _fence_shapes(doc, source), home, source)
+    rally = doc.get("rallyPoints", {})
+    points = rally.get("points") if isinstance(rally, Mapping) else None
+    if isinstance(points, list) and points:
+        spec.warnings.append(f"rallyPoints: {len(points)} rally point(s) ignored")
+    return spec
+
+
+def _plan_document(text: str, source: str) -> Mapping[str, Any]:
+    """The plan's top-level JSON object, checked to be a QGC Plan."""
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -102,9 +123,11 @@ def parse_plan(text: str, source: str) -> MissionSpec:
             "fileType",
             f'{doc.get("fileType")!r} is not "Plan" (save the mission from QGroundControl\'s Plan view)',
         )
-    mission = doc.get("mission")
-    if not isinstance(mission, Mapping):
-        raise MissionError(source, "mission", "missing or not an object")
+    return doc
+
+
+def _planned_home(mission: Mapping[str, Any], source: str) -> Home:
+    """`mission.plannedHomePosition` as the projection's origin."""
     home = mission.get("plannedHomePosition")
     if not isinstance(home, list) or len(home) != 3:
         raise MissionError(
@@ -117,51 +140,50 @@ def parse_plan(text: str, source: str) -> MissionSpec:
             "mission.plannedHomePosition",
             f"({h_lat}, {h_lon}) is not a latitude/longitude in degrees",
         )
-    spec = MissionSpec(name=source.rsplit("/", 1)[-1].rsplit(".", 1)[0], frame="geodetic")
-    if "hoverSpeed" in mission:
-        speed = _num(source, mission["hoverSpeed"], "mission.hoverSpeed")
-        if speed > 0.0:
-            spec.speed_m_s = speed
+    return Home(h_lat, h_lon, h_alt)
 
-    home = Home(h_lat, h_lon, h_alt)
+
+def _plan_items(mission: Mapping[str, Any], source: str) -> list[PlanItem]:
+    """`mission.items` as `PlanItem`s (simple items only; DO commands' parameters not read)."""
     items = mission.get("items")
     if not isinstance(items, list):
         raise MissionError(source, "mission.items", "missing or not a list")
-    plan_items: list[PlanItem] = []
-    for j, it in enumerate(items):
-        item = f"mission.items[{j}]"
-        if not isinstance(it, Mapping):
-            raise MissionError(source, item, "not an object")
-        kind = it.get("type")
-        if kind == "ComplexItem":
-            raise MissionError(
-                source,
-                item,
-                f"complex item {it.get('complexItemType', '?')!r} is not "
-                "supported (only simple items: waypoints, takeoff, land, loiter, speed)",
-            )
-        if kind != "SimpleItem":
-            raise MissionError(source, f"{item}.type", f'{kind!r} is not "SimpleItem"')
-        cmd = it.get("command")
-        if isinstance(cmd, bool) or not isinstance(cmd, int):
-            raise MissionError(source, f"{item}.command", f"expected a MAV_CMD number, got {cmd!r}")
-        params = it.get("params")
-        if not isinstance(params, list) or len(params) != 7:
-            raise MissionError(source, f"{item}.params", "expected a list of 7 parameters")
-        ignored = cmd >= MAV_CMD_DO_FIRST and cmd != MAV_CMD_DO_CHANGE_SPEED
-        values = tuple(None if ignored else _param(params, i, source, item) for i in range(7))
-        frame = it.get("frame")
-        plan_items.append(
-            PlanItem(
-                item,
-                cmd,
-                frame if isinstance(frame, int) else None,
-                values,
-                tuple(f"{item}.params[{i}]" for i in range(7)),
-            )
-        )
-    add_mission_items(spec, plan_items, home, source, "mission.items")
+    return [_plan_item(it, f"mission.items[{j}]", source) for j, it in enumerate(items)]
 
+
+def _plan_item(it: object, item: str, source: str) -> PlanItem:
+    if not isinstance(it, Mapping):
+        raise MissionError(source, item, "not an object")
+    kind = it.get("type")
+    if kind == "ComplexItem":
+        raise MissionError(
+            source,
+            item,
+            f"complex item {it.get('complexItemType', '?')!r} is not "
+            "supported (only simple items: waypoints, takeoff, land, loiter, speed)",
+        )
+    if kind != "SimpleItem":
+        raise MissionError(source, f"{item}.type", f'{kind!r} is not "SimpleItem"')
+    cmd = it.get("command")
+    if isinstance(cmd, bool) or not isinstance(cmd, int):
+        raise MissionError(source, f"{item}.command", f"expected a MAV_CMD number, got {cmd!r}")
+    params = it.get("params")
+    if not isinstance(params, list) or len(params) != 7:
+        raise MissionError(source, f"{item}.params", "expected a list of 7 parameters")
+    ignored = cmd >= MAV_CMD_DO_FIRST and cmd != MAV_CMD_DO_CHANGE_SPEED
+    values = tuple(None if ignored else _param(params, i, source, item) for i in range(7))
+    frame = it.get("frame")
+    return PlanItem(
+        item,
+        cmd,
+        frame if isinstance(frame, int) else None,
+        values,
+        tuple(f"{item}.params[{i}]" for i in range(7)),
+    )
+
+
+def _fence_shapes(doc: Mapping[str, Any], source: str) -> list[FenceShape]:
+    """`geoFence.circles` and `geoFence.polygons` as `FenceShape`s (latitude/longitude)."""
     fence = doc.get("geoFence", {})
     if not isinstance(fence, Mapping):
         raise MissionError(source, "geoFence", "not an object")
@@ -175,41 +197,38 @@ def parse_plan(text: str, source: str) -> MissionSpec:
             if not isinstance(e, Mapping) or not isinstance(e.get("inclusion"), bool):
                 raise MissionError(source, item, 'expected an object with "inclusion": true/false')
             if key == "circles":
-                circ = e.get("circle")
-                if (
-                    not isinstance(circ, Mapping)
-                    or not isinstance(circ.get("center"), list)
-                    or len(circ["center"]) != 2
-                ):
-                    raise MissionError(
-                        source, f"{item}.circle", 'expected {"center": [lat, lon], "radius": metres}'
-                    )
-                center = (
-                    _num(source, circ["center"][0], f"{item}.circle.center[0]"),
-                    _num(source, circ["center"][1], f"{item}.circle.center[1]"),
-                )
-                r = _num(source, circ.get("radius"), f"{item}.circle.radius")
-                if r <= 0.0:
-                    raise MissionError(source, f"{item}.circle.radius", f"{r:g} m must be positive")
-                shapes.append(FenceShape(item, e["inclusion"], center, r))
+                shapes.append(_fence_circle(e, item, source))
             else:
-                poly = e.get("polygon")
-                if not isinstance(poly, list) or len(poly) < 3:
-                    raise MissionError(source, f"{item}.polygon", "expected at least 3 [lat, lon] vertices")
-                verts = []
-                for k, v in enumerate(poly):
-                    if not isinstance(v, list) or len(v) != 2:
-                        raise MissionError(source, f"{item}.polygon[{k}]", "expected [lat, lon]")
-                    verts.append(
-                        (
-                            _num(source, v[0], f"{item}.polygon[{k}][0]"),
-                            _num(source, v[1], f"{item}.polygon[{k}][1]"),
-                        )
-                    )
-                shapes.append(FenceShape(item, e["inclusion"], vertices_deg=tuple(verts)))
-    add_fence_shapes(spec, shapes, home, source)
-    rally = doc.get("rallyPoints", {})
-    points = rally.get("points") if isinstance(rally, Mapping) else None
-    if isinstance(points, list) and points:
-        spec.warnings.append(f"rallyPoints: {len(points)} rally point(s) ignored")
-    return spec
+                shapes.append(_fence_polygon(e, item, source))
+    return shapes
+
+
+def _fence_circle(e: Mapping[str, Any], item: str, source: str) -> FenceShape:
+    circ = e.get("circle")
+    if not isinstance(circ, Mapping) or not isinstance(circ.get("center"), list) or len(circ["center"]) != 2:
+        raise MissionError(source, f"{item}.circle", 'expected {"center": [lat, lon], "radius": metres}')
+    center = (
+        _num(source, circ["center"][0], f"{item}.circle.center[0]"),
+        _num(source, circ["center"][1], f"{item}.circle.center[1]"),
+    )
+    r = _num(source, circ.get("radius"), f"{item}.circle.radius")
+    if r <= 0.0:
+        raise MissionError(source, f"{item}.circle.radius", f"{r:g} m must be positive")
+    return FenceShape(item, e["inclusion"], center, r)
+
+
+def _fence_polygon(e: Mapping[str, Any], item: str, source: str) -> FenceShape:
+    poly = e.get("polygon")
+    if not isinstance(poly, list) or len(poly) < 3:
+        raise MissionError(source, f"{item}.polygon", "expected at least 3 [lat, lon] vertices")
+    verts: list[tuple[float, float]] = []
+    for k, v in enumerate(poly):
+        if not isinstance(v, list) or len(v) != 2:
+            raise MissionError(source, f"{item}.polygon[{k}]", "expected [lat, lon]")
+        verts.append(
+            (
+                _num(source, v[0], f"{item}.polygon[{k}][0]"),
+                _num(source, v[1], f"{item}.polygon[{k}][1]"),
+            )
+        )
+    return FenceShape(item, e["inclusion"], vertices_deg=tuple(verts))
