@@ -1,0 +1,49 @@
+"""What the daemon is asked to do (`DaemonOptions`) and the autopilot values it reads."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from offboard.daemon.plan import TakeoffSettings
+from offboard.daemon.supervisor import SupervisorConfig
+from offboard.link.protocol import ProtocolConfig
+
+#: Parameters read from the autopilot, and what each one sets.
+AUTOPILOT_PARAMS = ("MPC_THR_HOVER", "MPC_TILTMAX_AIR", "COM_OF_LOSS_T")
+
+STATE_SOURCES = ("local", "odometry")
+
+
+@dataclass(frozen=True, slots=True)
+class DaemonOptions:
+    """Everything `run_mission` needs besides the link, the mission and the controller.
+    Times in seconds (wall clock unless noted), rates in Hz."""
+
+    arm: bool = False
+    sysid: int | None = None
+    source_system: int = 254
+    source_component: int = 191
+    heartbeat_timeout_s: float = 10.0
+    telemetry_rate_hz: float = 100.0
+    state_source: str = "local"
+    first_state_timeout_s: float = 5.0
+    gcs_heartbeat: bool = False
+    read_params: bool = True
+    #: thrust of the level setpoints streamed while the vehicle is disarmed (PX4 ignores them
+    #: until armed; they let PX4 accept OFFBOARD and arming)
+    ground_idle_thrust: float = 0.1
+    takeoff: TakeoffSettings = field(default_factory=TakeoffSettings)
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
+    log_dir: Path | None = None
+    status_line: bool | None = None
+    echo_events: bool = False
+    keep_records: bool = False
+    #: wall-clock cap on the whole run (None: none); hitting it is an interrupt (hold, exit 0)
+    max_wall_s: float | None = None
+    #: after a pilot takeover, pause instead of exiting and resume when OFFBOARD is selected again
+    resume_after_takeover: bool = False
+    #: MAVLink 2 signing key (offboard.link.signing.SigningKey; repr hidden) for `open_link`
+    signing_key: Any = field(default=None, repr=False)
