@@ -46,11 +46,11 @@ class Estimator:
         self.p = params
         self._n_pv = int(round(params.pos_vel_delay_s / dt_s))
         self._n_att = int(round(params.att_delay_s / dt_s))
-        self._buf: deque = deque(maxlen=max(self._n_pv, self._n_att) + 1)
+        self._buf: deque[PlantState] = deque(maxlen=max(self._n_pv, self._n_att) + 1)
         self._rng = random.Random(seed ^ 0xE5E5E5)
         self._noisy = params.pos_noise_m > 0.0 or params.vel_noise_m_s > 0.0 or params.att_noise_rad > 0.0
-        self._cache_t = None
-        self._cache = None
+        self._cache_t: float | None = None
+        self._cache: PlantState | None = None
 
     def reset(self, state: PlantState) -> None:
         """Forget the history: the estimate restarts at `state` (after the plant was set)."""
@@ -64,7 +64,7 @@ class Estimator:
     def estimate(self) -> PlantState:
         buf = self._buf
         now = buf[-1]
-        if self._cache_t == now.t_s:
+        if self._cache_t == now.t_s and self._cache is not None:
             return self._cache
         n = len(buf)
         pv = buf[max(n - 1 - self._n_pv, 0)]

@@ -40,10 +40,10 @@ class SetpointDerivatives:
     The first sample has zero derivatives."""
 
     def __init__(self) -> None:
-        self._t = None
-        self._xi = (0.0, 0.0, 0.0)
-        self._d1 = (0.0, 0.0, 0.0)
-        self._d2 = (0.0, 0.0, 0.0)
+        self._t: float | None = None
+        self._xi: Vec3 = (0.0, 0.0, 0.0)
+        self._d1: Vec3 = (0.0, 0.0, 0.0)
+        self._d2: Vec3 = (0.0, 0.0, 0.0)
 
     def update(self, t_s: float, xi_d: Sequence[float]) -> None:
         if self._t is None or t_s <= self._t:
@@ -61,9 +61,12 @@ class SetpointDerivatives:
             return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
         dt = t_s - self._t
         x, d1, d2 = self._xi, self._d1, self._d2
-        xi = tuple(x[i] + d1[i] * dt + 0.5 * d2[i] * dt * dt for i in range(3))
-        xi = (xi[0], xi[1], wrap_pi(xi[2]))
-        return xi, tuple(d1[i] + d2[i] * dt for i in range(3)), d2  # type: ignore[return-value]
+        xi = (
+            x[0] + d1[0] * dt + 0.5 * d2[0] * dt * dt,
+            x[1] + d1[1] * dt + 0.5 * d2[1] * dt * dt,
+            wrap_pi(x[2] + d1[2] * dt + 0.5 * d2[2] * dt * dt),
+        )
+        return xi, (d1[0] + d2[0] * dt, d1[1] + d2[1] * dt, d1[2] + d2[2] * dt), d2
 
 
 @dataclass(frozen=True, slots=True)
