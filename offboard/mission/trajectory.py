@@ -168,51 +168,61 @@ class WaypointTrajectory:
         self.end_enu_m: Vec3 = tuple(map(float, vertices[-1].p_enu_m))  # type: ignore[assignment]
         accel = float(accel_m_s2)
         self.accel_m_s2 = accel
-
-        # --- legs: geometry and rest-to-rest profiles ------------------------------------
-        dirs: list[Vec3] = []
-        profiles: list[LegProfile] = []
-        for k in range(n_legs):
-            delta = _sub(vertices[k + 1].p_enu_m, vertices[k].p_enu_m)
-            length = _norm(delta)
-            if length <= 1e-9:
-                raise ValueError(f"leg {k} has zero length")
-            d = (delta[0] / length, delta[1] / length, delta[2] / length)
-            v = float(leg_speeds_m_s[k])
-            if d[2] > 1e-12:
-                v = min(v, max_climb_m_s / d[2])
-            elif d[2] < -1e-12:
-                v = min(v, max_descent_m_s / -d[2])
-            dirs.append(d)
-            profiles.append(LegProfile.plan(length, v, accel, jerk_m_s3))
+        dirs, profiles = _leg_profiles(
+            vertices, leg_speeds_m_s, accel, jerk_m_s3, max_climb_m_s, max_descent_m_s
+        )
         self.leg_lengths_m = tuple(p.length_m for p in profiles)
         self.leg_cruise_m_s = tuple(p.cruise_m_s for p in profiles)
         self.path_length_m = float(sum(self.leg_lengths_m))
+        psi_init, unwrapped = _leg_headings(vertices, dirs, initial_yaw_enu_rad)
+        starts, yaw_windows, self.duration_s = self._schedule(
+            vertices, profiles, dirs, corner_caps_m, psi_init, unwrapped, accel, float(yaw_rate_rad_s)
+        )
+        self.leg_start_s = tuple(starts)
+        self.leg_duration_s = tuple(p.duration_s for p in profiles)
+        self._profiles = tuple(profiles)
+        self._dirs = tuple(dirs)
+        self._leg_wp = tuple(int(w) for w in leg_waypoints)
+        # flat tuples for the hot path
+        self._legs = tuple(
+            (
+                starts[k],
+                p.duration_s,
+                p.length_m,
+                p.cruise_m_s,
+                p.accel_time_s,
+                p.cruise_time_s,
+                vertices[k].p_enu_m[0],
+                vertices[k].p_enu_m[1],
+                vertices[k].p_enu_m[2],
+                dirs[k][0],
+                dirs[k][1],
+                dirs[k][2],
+            )
+            for k, p in enumerate(profiles)
+        )
+        self._yaw_t0 = tuple(w[0] for w in yaw_windows)
+        self._yaw_win = tuple(yaw_windows)
+        self.initial_yaw_enu_rad = wrap_pi(psi_init)
+        self.final_yaw_enu_rad = wrap_pi(unwrapped[-1] if unwrapped else psi_init)
+        self._psi_init = psi_init
+        self._start_ref = Reference(self.start_enu_m, yaw_enu_rad=self.initial_yaw_enu_rad)
+        self._end_ref = Reference(self.end_enu_m, yaw_enu_rad=self.final_yaw_enu_rad)
 
-        # --- headings per leg ------------------------------------------------------------
-        headings: list[float | None] = []
-        for k in range(n_legs):
-            given = vertices[k + 1].yaw_enu_rad
-            if given is not None:
-                headings.append(float(given))
-            elif math.hypot(dirs[k][0], dirs[k][1]) > 1e-6:
-                headings.append(math.atan2(dirs[k][1], dirs[k][0]))
-            else:
-                headings.append(None)
-        first = vertices[0].yaw_enu_rad if vertices[0].yaw_enu_rad is not None else initial_yaw_enu_rad
-        known = [h for h in headings if h is not None]
-        fallback = first if first is not None else (known[0] if known else 0.0)
-        psi_init = first if first is not None else fallback
-        prev = psi_init
-        unwrapped: list[float] = []
-        for h in headings:
-            target = prev if h is None else h
-            cur = prev + wrap_pi(target - prev)  # shortest turn, unwrapped
-            unwrapped.append(cur)
-            prev = cur
-        yaw_rate = float(yaw_rate_rad_s)
-
-        # --- timing: holds, corner overlaps, yaw pauses -----------------------------------
+    def _schedule(
+        self,
+        vertices: Sequence[PathVertex],
+        profiles: Sequence[LegProfile],
+        dirs: Sequence[Vec3],
+        corner_caps_m: Sequence[float],
+        psi_init: float,
+        unwrapped: Sequence[float],
+        accel: float,
+        yaw_rate: float,
+    ) -> tuple[list[float], list[tuple[float, float, float, float]], float]:
+        """(leg start times, yaw windows (t0, t1, psi0, dpsi), duration): holds, corner overlaps
+        and the pauses the heading needs to turn at `yaw_rate`."""
+        n_legs = len(profiles)
         starts: list[float] = []
         yaw_windows: list[tuple[float, float, float, float]] = []  # (t0, t1, psi0, dpsi)
         hold0 = float(vertices[0].hold_s)
@@ -254,39 +264,10 @@ class WaypointTrajectory:
                     w0 = min(max(mid - 0.5 * need, lo), hi - need)
                     yaw_windows.append((w0, w0 + need, unwrapped[i - 1], d_psi))
             end_last = starts[-1] + profiles[-1].duration_s
-            self.duration_s = end_last + float(vertices[-1].hold_s)
+            duration = end_last + float(vertices[-1].hold_s)
         else:
-            self.duration_s = hold0
-        self.leg_start_s = tuple(starts)
-        self.leg_duration_s = tuple(p.duration_s for p in profiles)
-        self._profiles = tuple(profiles)
-        self._dirs = tuple(dirs)
-        self._leg_wp = tuple(int(w) for w in leg_waypoints)
-        # flat tuples for the hot path
-        self._legs = tuple(
-            (
-                starts[k],
-                p.duration_s,
-                p.length_m,
-                p.cruise_m_s,
-                p.accel_time_s,
-                p.cruise_time_s,
-                vertices[k].p_enu_m[0],
-                vertices[k].p_enu_m[1],
-                vertices[k].p_enu_m[2],
-                dirs[k][0],
-                dirs[k][1],
-                dirs[k][2],
-            )
-            for k, p in enumerate(profiles)
-        )
-        self._yaw_t0 = tuple(w[0] for w in yaw_windows)
-        self._yaw_win = tuple(yaw_windows)
-        self.initial_yaw_enu_rad = wrap_pi(psi_init)
-        self.final_yaw_enu_rad = wrap_pi(unwrapped[-1] if unwrapped else psi_init)
-        self._psi_init = psi_init
-        self._start_ref = Reference(self.start_enu_m, yaw_enu_rad=self.initial_yaw_enu_rad)
-        self._end_ref = Reference(self.end_enu_m, yaw_enu_rad=self.final_yaw_enu_rad)
+            duration = hold0
+        return starts, yaw_windows, duration
 
     # ------------------------------------------------------------------------------------
     @staticmethod
@@ -402,6 +383,62 @@ class WaypointTrajectory:
             return 1
         k = bisect_right(self.leg_start_s, t_s) - 1
         return self._leg_wp[k] + 1
+
+
+def _leg_profiles(
+    vertices: Sequence[PathVertex],
+    leg_speeds_m_s: Sequence[float],
+    accel: float,
+    jerk_m_s3: float,
+    max_climb_m_s: float,
+    max_descent_m_s: float,
+) -> tuple[list[Vec3], list[LegProfile]]:
+    """Per leg: the unit direction and the rest-to-rest profile (cruise speed capped by the
+    climb / descent limits along the leg)."""
+    dirs: list[Vec3] = []
+    profiles: list[LegProfile] = []
+    for k in range(len(vertices) - 1):
+        delta = _sub(vertices[k + 1].p_enu_m, vertices[k].p_enu_m)
+        length = _norm(delta)
+        if length <= 1e-9:
+            raise ValueError(f"leg {k} has zero length")
+        d = (delta[0] / length, delta[1] / length, delta[2] / length)
+        v = float(leg_speeds_m_s[k])
+        if d[2] > 1e-12:
+            v = min(v, max_climb_m_s / d[2])
+        elif d[2] < -1e-12:
+            v = min(v, max_descent_m_s / -d[2])
+        dirs.append(d)
+        profiles.append(LegProfile.plan(length, v, accel, jerk_m_s3))
+    return dirs, profiles
+
+
+def _leg_headings(
+    vertices: Sequence[PathVertex], dirs: Sequence[Vec3], initial_yaw_enu_rad: float | None
+) -> tuple[float, list[float]]:
+    """(initial heading, heading of each leg unwrapped along the path): a vertex's given yaw,
+    else along-track, else (a vertical leg) the previous one."""
+    headings: list[float | None] = []
+    for k in range(len(dirs)):
+        given = vertices[k + 1].yaw_enu_rad
+        if given is not None:
+            headings.append(float(given))
+        elif math.hypot(dirs[k][0], dirs[k][1]) > 1e-6:
+            headings.append(math.atan2(dirs[k][1], dirs[k][0]))
+        else:
+            headings.append(None)
+    first = vertices[0].yaw_enu_rad if vertices[0].yaw_enu_rad is not None else initial_yaw_enu_rad
+    known = [h for h in headings if h is not None]
+    fallback = first if first is not None else (known[0] if known else 0.0)
+    psi_init = first if first is not None else fallback
+    prev = psi_init
+    unwrapped: list[float] = []
+    for h in headings:
+        target = prev if h is None else h
+        cur = prev + wrap_pi(target - prev)  # shortest turn, unwrapped
+        unwrapped.append(cur)
+        prev = cur
+    return psi_init, unwrapped
 
 
 def _profile(
