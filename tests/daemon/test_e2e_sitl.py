@@ -60,8 +60,14 @@ class Relay:
         self.sitl_addr = None
         self.cut_downlink = False
         self.log: list[tuple[float, str, object]] = []
+        #: with watch_heartbeats: (wall time forwarded to the daemon, custom_mode) of each
+        #: HEARTBEAT from the SITL
+        self.watch_heartbeats = False
+        self.down_heartbeats: list[tuple[float, int]] = []
         self._parse_up = mavlink2.MAVLink(None)
         self._parse_up.robust_parsing = True
+        self._parse_down = mavlink2.MAVLink(None)
+        self._parse_down.robust_parsing = True
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -83,6 +89,11 @@ class Relay:
             if addr == self.sitl_addr:
                 if not self.cut_downlink:
                     sock.sendto(data, self.daemon_addr)
+                    if self.watch_heartbeats:
+                        now = time.monotonic()
+                        for m in self._parse_down.parse_buffer(data) or []:
+                            if m.get_type() == "HEARTBEAT":
+                                self.down_heartbeats.append((now, m.custom_mode))
             else:
                 now = time.monotonic()
                 for m in self._parse_up.parse_buffer(data) or []:
@@ -122,6 +133,22 @@ def _fly(link, mission, options, **kw):
     return run_mission(link, mission, options=options, **kw)
 
 
+def _wait_for(cond, timeout_s: float = 30.0) -> bool:
+    """Poll `cond` every 20 ms (wall) until it holds or `timeout_s` passes; whether it held."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return cond()
+
+
+def _along_leg_m(sitl) -> float:
+    """How far east the SITL's own plant is (the LONG mission's leg runs east at 2 m altitude)."""
+    p = sitl.sim.state.p_enu_m
+    return p[0] if p[2] > 1.5 else 0.0
+
+
 @pytest.mark.timeout(90)
 def test_short_mission_realtime_holds_at_end():
     """Real time: take-off, a 3 m leg, hold. Completed; the SITL's plant is within 0.3 m of the
@@ -156,9 +183,10 @@ def test_short_mission_lockstep_lands():
 def test_pilot_takeover_against_sitl():
     """A ground station switches the SITL to Hold (AUTO.LOITER; the SITL has no RC, so manual
     modes are refused in flight) mid-mission, in lockstep: the daemon exits PILOT_TAKEOVER within
-    about one heartbeat, sends nothing after it saw the mode, and never asked for any mode but
-    OFFBOARD."""
+    about one heartbeat, sends at most the one setpoint already in flight after the relay passed
+    it the HEARTBEAT showing the mode, and never asked for any mode but OFFBOARD."""
     relay = Relay()
+    relay.watch_heartbeats = True
     mission = loads_mission(LONG)
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", 0))
@@ -170,13 +198,8 @@ def test_pilot_takeover_against_sitl():
             holder["d"] = daemon
 
         def pilot():
-            while (
-                "d" not in holder
-                or holder["d"].plan is None
-                or holder["d"]._last_state is None
-                or holder["d"]._last_state.t_s < holder["d"].plan.takeoff_end_s + 2.0
-            ):
-                time.sleep(0.02)
+            if not _wait_for(lambda: _along_leg_m(sitl) >= 1.5):
+                return  # the test fails on the exit reason
             holder["t"] = time.monotonic()
             gcs.sendto(
                 mavlink2.MAVLink_command_long_message(1, 1, 176, 0, 129, 4, 3, 0, 0, 0, 0).pack(enc),
@@ -193,9 +216,12 @@ def test_pilot_takeover_against_sitl():
     assert r.detail == "mode changed to AUTO.LOITER by someone else; stopped commanding"
     assert mode == (4, 3)
     assert t_end - holder["t"] < 2.5
-    # (the relay thread may log a datagram sent just before the daemon returned a little late)
-    after = [kind for t, kind, m in relay.log if t > t_end + 0.2 and kind != "HEARTBEAT"]
-    assert after == []
+    # the first HEARTBEAT showing AUTO.LOITER (custom_mode: main mode in byte 2, sub mode in 3)
+    t_hb = next(
+        t for t, cm in relay.down_heartbeats if t >= holder["t"] and (cm >> 16) & 0xFFFF == (3 << 8) | 4
+    )
+    after = [kind for t, kind, m in relay.log if t > t_hb and kind == "SET_ATTITUDE_TARGET"]
+    assert len(after) <= 1  # the reply to a sample it read before that HEARTBEAT
     assert not any(
         kind == "COMMAND_LONG" and m.command == 176 and m.param2 != 6.0 for _, kind, m in relay.log
     )
@@ -211,13 +237,8 @@ def test_telemetry_loss_against_sitl():
         holder = {}
 
         def cut():
-            while (
-                "d" not in holder
-                or holder["d"].plan is None
-                or holder["d"]._last_state is None
-                or holder["d"]._last_state.t_s < holder["d"].plan.takeoff_end_s + 1.0
-            ):
-                time.sleep(0.02)
+            if not _wait_for(lambda: _along_leg_m(sitl) >= 0.5):
+                return  # the test fails on the exit reason
             holder["t"] = time.monotonic()
             relay.cut_downlink = True
 
@@ -249,30 +270,26 @@ def test_resume_after_takeover_against_sitl():
     gcs.bind(("127.0.0.1", 0))
     enc = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
     relay = Relay()
+    relay.watch_heartbeats = True
     with sitl_and_link("lockstep", relay) as (sitl, link, options):
         holder = {}
 
         def pilot():
-            def at_mission_time(t_m):
-                while True:
-                    d = holder.get("d")
-                    if (
-                        d is not None
-                        and d.plan is not None
-                        and d._last_state is not None
-                        and d.plan.mission_time(d._last_state.t_s) >= t_m
-                    ):
-                        return
-                    time.sleep(0.02)
-
-            at_mission_time(3.0)
+            if not _wait_for(lambda: _along_leg_m(sitl) >= 2.0):
+                return  # the test fails: no "resuming" event
             holder["takeover_at"] = time.monotonic()
             gcs.sendto(
                 mavlink2.MAVLink_command_long_message(1, 1, 176, 0, 129, 4, 3, 0, 0, 0, 0).pack(enc),
                 ("127.0.0.1", sitl.gcs_port),
             )
-            while holder["d"].proto.phase.value != "paused":
-                time.sleep(0.02)
+            # the daemon has been passed the HEARTBEAT showing Hold (it pauses on it), and 0.5 s more
+            if not _wait_for(
+                lambda: any(
+                    t >= holder["takeover_at"] and (cm >> 16) & 0xFFFF == (3 << 8) | 4
+                    for t, cm in relay.down_heartbeats
+                )
+            ):
+                return
             holder["paused_at"] = time.monotonic()
             time.sleep(0.5)
             holder["resume_at"] = time.monotonic()
