@@ -22,7 +22,7 @@ from offboard.mission.limits import VehicleLimits
 from offboard.mission.model import Geofence, Mission, Waypoint
 from offboard.mission.parametric import HelixTrajectory, LemniscateTrajectory, LineTrajectory, StepTrajectory
 from offboard.mission.qgc import parse_plan
-from offboard.mission.routing import NoPathError, route, segment_clearance
+from offboard.mission.routing import Detour, NoPathError, route, segment_clearance
 from offboard.mission.spec import (
     ALL_ALTITUDES_M,
     MAX_MAGNITUDE,
@@ -403,19 +403,7 @@ def assemble(spec: MissionSpec, source: str, limits: VehicleLimits) -> Mission:
     reference."""
     rd = _Reader(source)
     zones = tuple(spec.zones)
-    if spec.speed_m_s > limits.max_speed_m_s:
-        raise rd.error(
-            "speed_m_s",
-            f"{spec.speed_m_s:g} m/s is above the vehicle limit "
-            f"{limits.max_speed_m_s:g} m/s (VehicleLimits.max_speed_m_s)",
-        )
-    accel = limits.plan_accel_m_s2 if spec.accel_m_s2 is None else spec.accel_m_s2
-    if accel > limits.max_accel_m_s2:
-        raise rd.error(
-            "accel_m_s2",
-            f"{accel:g} m/s^2 is above the tilt-limited "
-            f"{limits.max_accel_m_s2:.2f} m/s^2 (g tan {limits.max_tilt_deg:g} deg)",
-        )
+    accel = _plan_accel(rd, spec, limits)
     warnings = list(spec.warnings)
     common = dict(
         name=spec.name,
@@ -432,100 +420,18 @@ def assemble(spec: MissionSpec, source: str, limits: VehicleLimits) -> Mission:
         limits=limits,
     )
     if spec.trajectory is not None:
-        traj = _build_parametric(rd, spec.trajectory)
-        _check_parametric(rd, spec, traj, limits, warnings)
+        ptraj = _build_parametric(rd, spec.trajectory)
+        _check_parametric(rd, spec, ptraj, limits, warnings)
         return Mission(
-            trajectory=traj, trajectory_spec=dict(spec.trajectory), warnings=tuple(warnings), **common
+            trajectory=ptraj, trajectory_spec=dict(spec.trajectory), warnings=tuple(warnings), **common
         )
 
     wps = spec.waypoints
-    items = spec.waypoint_items
-    for i, w in enumerate(wps):
-        if w.speed_m_s is not None and w.speed_m_s > limits.max_speed_m_s:
-            raise rd.error(
-                f"{items[i]}.speed_m_s",
-                f"{w.speed_m_s:g} m/s is above the vehicle "
-                f"limit {limits.max_speed_m_s:g} m/s (VehicleLimits.max_speed_m_s)",
-            )
-        what = "the start" if i == 0 else "the waypoint"
-        for zone in zones:
-            d = signed_distance(zone, w.position_enu_m)[0]
-            if d < 0.0:
-                raise rd.error(
-                    _pos_item(items[i]),
-                    f"{_fmt(w.position_enu_m)} (ENU) is inside "
-                    f"no-fly zone {_zone_label(zone)} ({-d:.2f} m deep): move {what} "
-                    "out of the zone",
-                )
-            if spec.route and d < spec.margin_m:
-                raise rd.error(
-                    _pos_item(items[i]),
-                    f"{_fmt(w.position_enu_m)} (ENU) is {d:.2f} m "
-                    f"from no-fly zone {_zone_label(zone)}, closer than margin_m = "
-                    f"{spec.margin_m:g} m: move {what} or lower margin_m",
-                )
-        if not all(math.isfinite(c) for c in w.position_enu_m):
-            raise rd.error(_pos_item(items[i]), f"{w.position_enu_m} is not finite")
-        reach = max(math.hypot(w.position_enu_m[0], w.position_enu_m[1]), abs(w.position_enu_m[2]))
-        if reach > limits.max_range_m:
-            raise rd.error(
-                _pos_item(items[i]),
-                f"{_fmt(w.position_enu_m)} (ENU) is {reach:.0f} m "
-                f"from the origin, beyond VehicleLimits.max_range_m = "
-                f"{limits.max_range_m:g} m (a typo in a coordinate?)",
-            )
-        if spec.geofence is not None:
-            breach = spec.geofence.breach(w.position_enu_m)
-            if breach:
-                raise rd.error(
-                    _pos_item(items[i]), f"{_fmt(w.position_enu_m)} (ENU) is outside the geofence: {breach}"
-                )
-        if i and math.dist(w.position_enu_m, wps[i - 1].position_enu_m) < 1e-6:
-            raise rd.error(
-                _pos_item(items[i]),
-                "repeats the previous waypoint's position: "
-                "remove it (use hold_s on the previous one to hover longer)",
-            )
-
-    points = [w.position_enu_m for w in wps]
-    if spec.route and zones:
-        try:
-            legs, detours = route(points, zones, spec.margin_m, spec.corner_cut_m)
-        except NoPathError as exc:
-            k = exc.leg  # type: ignore[attr-defined]
-            names = ", ".join(f"'{n}'" for n in exc.zone_names) or "the zones"
-            raise rd.error(
-                f"{items[k]} -> {items[k + 1]}",
-                f"no path around no-fly zone(s) "
-                f"{names} with margin {spec.margin_m:g} m: move the waypoints or the "
-                "zones, or lower margin_m",
-            ) from None
-    else:
-        legs = [[points[k], points[k + 1]] for k in range(len(points) - 1)]
-        detours = []
-    vertices = [PathVertex(wps[0].position_enu_m, 0, wps[0].hold_s, wps[0].yaw_enu_rad)]
-    leg_speeds: list[float] = []
-    leg_wps: list[int] = []
-    for k, pts in enumerate(legs):
-        target = wps[k + 1]
-        speed = target.speed_m_s if target.speed_m_s is not None else spec.speed_m_s
-        for j, p in enumerate(pts[1:], start=1):
-            last = j == len(pts) - 1
-            vertices.append(
-                PathVertex(p, k + 1 if last else None, target.hold_s if last else 0.0, target.yaw_enu_rad)
-            )
-            leg_speeds.append(speed)
-            leg_wps.append(k + 1)
-    for d in detours:
-        if spec.geofence is not None:
-            for p in d.points_enu_m:
-                breach = spec.geofence.breach(p)
-                if breach:
-                    raise rd.error(
-                        f"{items[d.leg]} -> {items[d.leg + 1]}",
-                        f"the detour around {', '.join(d.zones)} leaves the geofence "
-                        f"at {_fmt(p)} ({breach}): move the waypoints or the zones",
-                    )
+    for i in range(len(wps)):
+        _check_waypoint(rd, spec, zones, limits, i)
+    legs, detours = _route_legs(rd, spec, zones)
+    vertices, leg_speeds, leg_wps = _path_vertices(spec, legs)
+    _check_detours_in_fence(rd, spec, detours)
     caps = _corner_caps(vertices, zones, spec)
     traj = WaypointTrajectory(
         vertices,
@@ -558,6 +464,138 @@ def assemble(spec: MissionSpec, source: str, limits: VehicleLimits) -> Mission:
         warnings=tuple(warnings),
         **common,
     )
+
+
+def _plan_accel(rd: _Reader, spec: MissionSpec, limits: VehicleLimits) -> float:
+    """The planning acceleration (the mission's accel_m_s2 or the vehicle's), after checking it
+    and the mission's speed against the vehicle limits."""
+    if spec.speed_m_s > limits.max_speed_m_s:
+        raise rd.error(
+            "speed_m_s",
+            f"{spec.speed_m_s:g} m/s is above the vehicle limit "
+            f"{limits.max_speed_m_s:g} m/s (VehicleLimits.max_speed_m_s)",
+        )
+    accel = limits.plan_accel_m_s2 if spec.accel_m_s2 is None else spec.accel_m_s2
+    if accel > limits.max_accel_m_s2:
+        raise rd.error(
+            "accel_m_s2",
+            f"{accel:g} m/s^2 is above the tilt-limited "
+            f"{limits.max_accel_m_s2:.2f} m/s^2 (g tan {limits.max_tilt_deg:g} deg)",
+        )
+    return accel
+
+
+def _check_waypoint(
+    rd: _Reader, spec: MissionSpec, zones: Sequence[Zone], limits: VehicleLimits, i: int
+) -> None:
+    """Waypoint `i` (0 = the start): speed, out of every zone by the margin, finite, in range,
+    inside the geofence, not a repeat of the previous one."""
+    wps, items = spec.waypoints, spec.waypoint_items
+    w = wps[i]
+    if w.speed_m_s is not None and w.speed_m_s > limits.max_speed_m_s:
+        raise rd.error(
+            f"{items[i]}.speed_m_s",
+            f"{w.speed_m_s:g} m/s is above the vehicle "
+            f"limit {limits.max_speed_m_s:g} m/s (VehicleLimits.max_speed_m_s)",
+        )
+    what = "the start" if i == 0 else "the waypoint"
+    for zone in zones:
+        d = signed_distance(zone, w.position_enu_m)[0]
+        if d < 0.0:
+            raise rd.error(
+                _pos_item(items[i]),
+                f"{_fmt(w.position_enu_m)} (ENU) is inside "
+                f"no-fly zone {_zone_label(zone)} ({-d:.2f} m deep): move {what} "
+                "out of the zone",
+            )
+        if spec.route and d < spec.margin_m:
+            raise rd.error(
+                _pos_item(items[i]),
+                f"{_fmt(w.position_enu_m)} (ENU) is {d:.2f} m "
+                f"from no-fly zone {_zone_label(zone)}, closer than margin_m = "
+                f"{spec.margin_m:g} m: move {what} or lower margin_m",
+            )
+    if not all(math.isfinite(c) for c in w.position_enu_m):
+        raise rd.error(_pos_item(items[i]), f"{w.position_enu_m} is not finite")
+    reach = max(math.hypot(w.position_enu_m[0], w.position_enu_m[1]), abs(w.position_enu_m[2]))
+    if reach > limits.max_range_m:
+        raise rd.error(
+            _pos_item(items[i]),
+            f"{_fmt(w.position_enu_m)} (ENU) is {reach:.0f} m "
+            f"from the origin, beyond VehicleLimits.max_range_m = "
+            f"{limits.max_range_m:g} m (a typo in a coordinate?)",
+        )
+    if spec.geofence is not None:
+        breach = spec.geofence.breach(w.position_enu_m)
+        if breach:
+            raise rd.error(
+                _pos_item(items[i]), f"{_fmt(w.position_enu_m)} (ENU) is outside the geofence: {breach}"
+            )
+    if i and math.dist(w.position_enu_m, wps[i - 1].position_enu_m) < 1e-6:
+        raise rd.error(
+            _pos_item(items[i]),
+            "repeats the previous waypoint's position: "
+            "remove it (use hold_s on the previous one to hover longer)",
+        )
+
+
+def _route_legs(
+    rd: _Reader, spec: MissionSpec, zones: Sequence[Zone]
+) -> tuple[list[list[Vec3]], list[Detour]]:
+    """(polyline of each leg, detours): routed around the zones when routing is on, else the
+    straight legs."""
+    points = [w.position_enu_m for w in spec.waypoints]
+    if spec.route and zones:
+        try:
+            return route(points, zones, spec.margin_m, spec.corner_cut_m)
+        except NoPathError as exc:
+            k = exc.leg
+            items = spec.waypoint_items
+            names = ", ".join(f"'{n}'" for n in exc.zone_names) or "the zones"
+            raise rd.error(
+                f"{items[k]} -> {items[k + 1]}",
+                f"no path around no-fly zone(s) "
+                f"{names} with margin {spec.margin_m:g} m: move the waypoints or the "
+                "zones, or lower margin_m",
+            ) from None
+    return [[points[k], points[k + 1]] for k in range(len(points) - 1)], []
+
+
+def _path_vertices(
+    spec: MissionSpec, legs: Sequence[Sequence[Vec3]]
+) -> tuple[list[PathVertex], list[float], list[int]]:
+    """(vertices, cruise speed of each polyline leg, the waypoint each polyline leg flies to):
+    a leg's detour points take its target waypoint's speed and yaw; only the target holds."""
+    wps = spec.waypoints
+    vertices = [PathVertex(wps[0].position_enu_m, 0, wps[0].hold_s, wps[0].yaw_enu_rad)]
+    leg_speeds: list[float] = []
+    leg_wps: list[int] = []
+    for k, pts in enumerate(legs):
+        target = wps[k + 1]
+        speed = target.speed_m_s if target.speed_m_s is not None else spec.speed_m_s
+        for j, p in enumerate(pts[1:], start=1):
+            last = j == len(pts) - 1
+            vertices.append(
+                PathVertex(p, k + 1 if last else None, target.hold_s if last else 0.0, target.yaw_enu_rad)
+            )
+            leg_speeds.append(speed)
+            leg_wps.append(k + 1)
+    return vertices, leg_speeds, leg_wps
+
+
+def _check_detours_in_fence(rd: _Reader, spec: MissionSpec, detours: Sequence[Detour]) -> None:
+    if spec.geofence is None:
+        return
+    items = spec.waypoint_items
+    for d in detours:
+        for p in d.points_enu_m:
+            breach = spec.geofence.breach(p)
+            if breach:
+                raise rd.error(
+                    f"{items[d.leg]} -> {items[d.leg + 1]}",
+                    f"the detour around {', '.join(d.zones)} leaves the geofence "
+                    f"at {_fmt(p)} ({breach}): move the waypoints or the zones",
+                )
 
 
 def _pos_item(item: str) -> str:

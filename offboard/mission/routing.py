@@ -50,10 +50,12 @@ _TOL = 1e-9
 
 
 class NoPathError(Exception):
-    """No route around the zones (carries the names of the zones in the way)."""
+    """No route around the zones (carries the names of the zones in the way, and, once `route`
+    has seen it, the index of the leg: -1 before)."""
 
-    def __init__(self, zone_names: Sequence[str]) -> None:
+    def __init__(self, zone_names: Sequence[str], leg: int = -1) -> None:
         self.zone_names = tuple(zone_names)
+        self.leg = leg
         super().__init__(", ".join(zone_names))
 
 
@@ -448,7 +450,7 @@ def route(
         try:
             pts = route_leg(a, b, zones, margin_m, allowance_m)
         except NoPathError as exc:
-            exc.leg = k  # type: ignore[attr-defined]
+            exc.leg = k
             raise
         legs.append(pts)
         if len(pts) > 2:
