@@ -25,15 +25,25 @@ from __future__ import annotations
 import math
 import select
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 from offboard.errors import ConfigError
 from sitl.autopilot import OFFBOARD
 
-if TYPE_CHECKING:
-    from sitl.server import Sitl
+
+class Sitl(Protocol):
+    """What the clocks use of `sitl.server.Sitl` (a protocol: the server imports this module)."""
+
+    cfg: Any
+    sim: Any
+    links: Sequence[Any]
+    period_s: float
+
+    def step_period(self) -> None: ...
+
+    def _drain(self, sock: Any, lockstep: bool, per_read: bool = False) -> bool: ...
 
 
 @dataclass(frozen=True, slots=True)

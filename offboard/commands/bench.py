@@ -37,6 +37,7 @@ import time
 from collections.abc import Callable
 
 from offboard.errors import ConfigError
+from offboard.evaluation.progress import ProgressBar
 
 STATES_PER_CASE = 1000
 
@@ -284,13 +285,10 @@ def run_cases(names: list[str], steps: int, seed: int, show_progress: bool = Tru
         desc, builder = CASES[name]
         step, args, stats = builder(seed)
 
-        def progress(i: int, name: str = name) -> None:
-            print(f"\r  {name}: {100 * i // steps:3d}%", end="", file=sys.stderr, flush=True)
-
+        bar = ProgressBar(steps, f"  {name}", unit="steps", enabled=show_progress)
         gc_on = name in GC_ON_CASES
-        ns = sorted(time_steps(step, args, steps, progress if show_progress else None, gc_on))
-        if show_progress:
-            print("\r" + " " * 40 + "\r", end="", file=sys.stderr, flush=True)
+        ns = sorted(time_steps(step, args, steps, bar.update if show_progress else None, gc_on))
+        bar.close()
         results[name] = {
             "description": desc,
             "median_us": percentile(ns, 50) / 1e3,

@@ -147,7 +147,7 @@ def run(args) -> int:
         run_campaign,
         write_outputs,
     )
-    from offboard.evaluation.sim import ProgressBar
+    from offboard.evaluation.progress import ProgressBar
 
     if args.workers < 1:
         raise ConfigError("--workers", f"must be >= 1, got {args.workers}", "e.g. --workers 2")

@@ -9,6 +9,7 @@ import sys
 import time
 
 from offboard.errors import ConfigError
+from offboard.evaluation.progress import ProgressBar
 
 HELP = """\
 Fault matrix: each row flies the bundled default mission (or part of it) with the daemon against
@@ -72,14 +73,13 @@ def run(args) -> int:
     if bad:
         raise ConfigError("--only", f"unknown row {bad[0]!r}", "known: " + ", ".join(ROWS))
     rows = []
+    bar = ProgressBar(len(names), "faults", unit="rows")
     for n in names:
         t0 = time.perf_counter()
         row = ROWS[n]()
         rows.append(row)
-        print(
-            f"faults: {n}: {'PASS' if row.passed else 'FAIL'} ({time.perf_counter() - t0:.1f} s)",
-            file=sys.stderr,
-            flush=True,
-        )
+        bar.update(len(rows))
+        bar.note(f"faults: {n}: {'PASS' if row.passed else 'FAIL'} ({time.perf_counter() - t0:.1f} s)")
+    bar.close()
     print(markdown(rows))
     return 0 if all(r.passed for r in rows) else 1

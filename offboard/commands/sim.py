@@ -3,10 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
-from offboard.evaluation.sim import CONTROLLERS, DYNAMICS, PRESETS
+from offboard.errors import ConfigError
+from offboard.evaluation import plots
+from offboard.evaluation.progress import ProgressBar
+from offboard.evaluation.report import _fmt, markdown_table, summary_table, text_table
+from offboard.evaluation.sim import CONTROLLERS, DYNAMICS, PRESETS, SimConfig, continuous_yaw, run_sim
+from offboard.link.signing import load_key
+from sitl.faults import parse_fault_flags
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -207,8 +214,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def parse_overrides(items) -> dict[str, float]:
-    from offboard.errors import ConfigError
-
     out: dict[str, float] = {}
     for item in items:
         key, sep, value = item.partition("=")
@@ -226,19 +231,13 @@ def faults_and_key(args):
     own parsers (`sitl.faults.parse_fault_flags`, `offboard.link.signing.load_key`)."""
     faults = key = None
     if args.fault:
-        from sitl.faults import parse_fault_flags
-
         faults = parse_fault_flags(args.fault, seed=args.seed)
     if args.signing_key:
-        from offboard.link.signing import load_key
-
         key = load_key(args.signing_key)
     return faults, key
 
 
 def parse_compare(text: str) -> list[tuple[str, str]]:
-    from offboard.errors import ConfigError
-
     out = []
     for item in (x.strip() for x in text.split(",")):
         if not item:
@@ -259,7 +258,6 @@ def parse_compare(text: str) -> list[tuple[str, str]]:
 
 def table1(reports) -> str:
     """The paper's Table 1 layout: one column per run."""
-    from offboard.evaluation.report import _fmt
 
     def vec(v):
         return "-" if v is None else "[" + ", ".join(f"{x:.4f}" for x in v) + "]"
@@ -283,8 +281,6 @@ def table1(reports) -> str:
         ("completed", lambda r: _fmt(r["completed"])),
     ]
     headers = ["metric"] + [r["controller"] for r in reports]
-    from offboard.evaluation.report import text_table
-
     return text_table(headers, [[label] + [fn(r) for r in reports] for label, fn in rows])
 
 
@@ -309,7 +305,6 @@ PAPER_TABLE1 = {
 
 def table1_markdown(reports, with_paper: bool) -> str:
     """Table 1 in Markdown: the paper's two columns (when `with_paper`) and one per report."""
-    from offboard.evaluation.report import markdown_table
 
     def f(x, nd=4):
         return "-" if x is None else f"{x:.{nd}f}"
@@ -365,10 +360,6 @@ def table1_markdown(reports, with_paper: bool) -> str:
 
 
 def run_compare(args, specs) -> int:
-    import json
-
-    from offboard.evaluation.sim import ProgressBar, SimConfig, run_sim
-
     faults, key = faults_and_key(args)
     results = []
     for ctrl, preset in specs:
@@ -400,15 +391,12 @@ def run_compare(args, specs) -> int:
         args.report.parent.mkdir(parents=True, exist_ok=True)
         args.report.write_text(json.dumps(reports, indent=2) + "\n")
     if args.plot:
-        from offboard.evaluation.plots import PlotLimits, plot_flight
-        from offboard.evaluation.sim import continuous_yaw
-
         first = results[0]
-        plot_flight(
+        plots.plot_flight(
             {r.report["controller"]: continuous_yaw(r.trace) for r in results},
             args.plot,
             zones=first.zones,
-            limits=PlotLimits(
+            limits=plots.PlotLimits(
                 torque_limit_nm=first.torque_limit_nm, thrust_min_n=0.0, thrust_max_n=first.thrust_max_n
             ),
             title=f"{reports[0]['mission']}: "
@@ -427,9 +415,6 @@ def run_compare(args, specs) -> int:
 
 
 def run(args) -> int:
-    from offboard.evaluation.report import summary_table
-    from offboard.evaluation.sim import ProgressBar, SimConfig, run_sim
-
     if args.compare:
         return run_compare(args, parse_compare(args.compare))
     faults, key = faults_and_key(args)

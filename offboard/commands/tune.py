@@ -117,8 +117,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     from offboard.errors import ConfigError
     from offboard.evaluation.engines import open_engine
+    from offboard.evaluation.progress import ProgressBar
     from offboard.evaluation.report import text_table
-    from offboard.evaluation.sim import ProgressBar
     from offboard.evaluation.tune import config_block, parse_param, parse_require, trials_table, tune
 
     ranges = [parse_param(t) for t in args.param]

@@ -443,7 +443,7 @@ def add_suite_arguments(parser) -> None:
 
 def run_from_args(args) -> int:
     """`offboard bench --suite`: run, print the tables, write suite.json / suite.md."""
-    from offboard.evaluation.sim import ProgressBar
+    from offboard.evaluation.progress import ProgressBar
 
     controllers = available_controllers()
     n = len(SCENARIOS) * len(controllers)

@@ -23,6 +23,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
+from offboard.evaluation.progress import ProgressBar
+
 MEM_GROWTH_MAX_MB = 5.0
 STEP_GROWTH_MAX = 1.5
 #: samples before this much simulated time are warm-up: the daemon's statistics window
@@ -139,6 +141,7 @@ def run_soak(
         mission=mission, seed=seed, keep_records=False, timeout_s=sim_s + 3600.0, battery_mah=200_000.0
     )
     t0 = time.perf_counter()
+    bar = None if progress is None else ProgressBar(sim_s / 60.0, "soak", unit="min", stream=progress)
     flight.start()
     samples: list = []
     next_t = sample_every_s
@@ -149,14 +152,15 @@ def run_soak(
         steps = list(d._steps)[-2000:] if d is not None else []  # the latest steps
         med = statistics.median(steps) * 1e6 if steps else math.nan
         samples.append((flight.sitl.sim.t_s, rss_mb(), med, len(steps)))
-        if progress is not None:
-            print(
+        if bar is not None:
+            bar.update(flight.sitl.sim.t_s / 60.0)
+            bar.note(
                 f"soak: {flight.sitl.sim.t_s / 60:.0f} min simulated, RSS {samples[-1][1]:.1f} MB, "
-                f"step {med:.0f} us",
-                file=progress,
-                flush=True,
+                f"step {med:.0f} us"
             )
         next_t += sample_every_s
+    if bar is not None:
+        bar.close()
     res = flight.finish(timeout_s=600.0)
     wall = time.perf_counter() - t0
     samples = [s for s in samples if s[3] > 0]

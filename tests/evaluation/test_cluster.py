@@ -25,7 +25,7 @@ from tests.evaluation._workers import (
 REPO = Path(__file__).resolve().parents[2]
 #: report fields measured on the wall clock: they differ between any two runs. sim_time_s is
 #: one too: it counts the autopilot's own landing after the mission, when the plant free-runs
-#: at 20x real time (offboard.evaluation.sim.FREE_RUN_SPEED) until the daemon stops the SITL, so its last
+#: at 20x real time (sitl.clock.SIM_FREE_RUN) until the daemon stops the SITL, so its last
 #: hundredths of a second depend on the wall clock (two local campaigns differ by up to 0.08 s);
 #: every metric of the mission itself is a function of the seed.
 WALL_CLOCK_KEYS = ("wall_time_s", "realtime_factor", "controller_step_us", "latency_ms", "sim_time_s")

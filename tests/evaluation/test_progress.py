@@ -1,10 +1,11 @@
-"""The terminal progress bar of `offboard sim` / `campaign` (clock injected)."""
+"""The one progress display of the long commands (`offboard.evaluation.progress`; clock injected)."""
 
 from __future__ import annotations
 
 import io
 
-from offboard.evaluation.sim import ProgressBar
+from offboard.evaluation import sim
+from offboard.evaluation.progress import ProgressBar
 
 
 def test_render_shows_fraction_count_and_eta():
@@ -33,3 +34,32 @@ def test_enabled_bar_redraws_in_place_and_clears():
     bar.update(10)
     bar.close()
     assert out.getvalue() == "\r\x1b[2Ksim [##########] 100%  10/10\r\x1b[2K"
+
+
+def test_sim_reexports_the_one_bar():
+    """`offboard.evaluation.sim.ProgressBar` (imported by older callers) is the same class."""
+    assert sim.ProgressBar is ProgressBar
+
+
+def test_note_off_a_terminal_is_a_plain_line():
+    """Off a terminal the bar is silent but a note is printed as a plain line (a log keeps the
+    soak samples and the fault rows)."""
+    out = io.StringIO()
+    bar = ProgressBar(3, "faults", stream=out)
+    bar.update(1)
+    bar.note("faults: loss: PASS (1.0 s)")
+    bar.close()
+    assert out.getvalue() == "faults: loss: PASS (1.0 s)\n"
+
+
+def test_note_on_a_terminal_goes_above_the_bar():
+    """On a terminal: clear the bar's line, print the note, redraw the bar; close clears it."""
+    out = io.StringIO()
+    t = [0.0]
+    bar = ProgressBar(2, "faults", stream=out, enabled=True, width=4, clock=lambda: t[0])
+    t[0] = 1.0
+    bar.update(1)
+    bar.note("row 1 PASS")
+    bar.close()
+    drawn = "faults [##..]  50%  1.0/2.0  ETA 1 s"
+    assert out.getvalue() == "\r\x1b[2K" + drawn + "\r\x1b[2Krow 1 PASS\n" + drawn + "\r\x1b[2K"
