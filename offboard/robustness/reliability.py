@@ -27,6 +27,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from sitl import autopilot as ap
+from sitl.clock import SIM_FREE_RUN
 from sitl.faults import FaultConfig, LinkFaults
 from sitl.server import Sitl, SitlConfig
 
@@ -106,9 +107,8 @@ class ObservedSitl(Sitl):
 
 
 def _serve(sitl: Sitl, stop: threading.Event, on_tick: Callable[[float], None] | None) -> None:
-    from offboard.evaluation.sim import serve_lockstep_fast
-
-    serve_lockstep_fast(sitl, stop.is_set, on_tick=on_tick)
+    # the SITL's own lockstep clock, with `offboard sim`'s free run (SitlConfig.free_run)
+    sitl.serve_forever(on_period=on_tick, should_stop=stop.is_set)
 
 
 @dataclass
@@ -154,6 +154,7 @@ class Flight:
             gcs_remote_port=gcs_port,
             clock="lockstep",
             lockstep_period_s=0.01,
+            free_run=SIM_FREE_RUN,
             signing_key=self.sitl_key,
             battery_capacity_mah=self.battery_mah,
         )
