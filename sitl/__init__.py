@@ -25,7 +25,7 @@ Contract with the offboard daemon and other clients (kept exactly)
   After SET_MESSAGE_INTERVAL(LOCAL_POSITION_NED, 10000 us) exactly one LOCAL_POSITION_NED goes
   out per 10 ms period. Same seed and same inputs give identical telemetry.
 * Every time_boot_ms / time_usec is simulated time.
-* PX4 facts honoured (PX4-WIRE-FACTS.md): mode encodings, arming and offboard rules,
+* PX4 facts honoured (docs/PX4-WIRE-FACTS.md): mode encodings, arming and offboard rules,
   COM_OF_LOSS_T failsafe with COM_OBL_RC_ACT, landed states, COM_DISARM_LAND, STATUSTEXT texts
   (only to links that heard a GCS-type heartbeat, 50-char chunks), REQUEST_MESSAGE answers
   before the ACK, INT32 parameters bytewise. The simulation starts facing north, landed, with a

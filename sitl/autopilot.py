@@ -3,7 +3,7 @@ cascade for hold/land/takeoff, and the inner attitude loop, over the plant dynam
 
 Pure: no sockets and no clocks. `Simulation.advance(dt)` moves simulated time; commands and
 setpoints come in as calls; what PX4 would say comes out as `statustexts` (drained by the MAVLink
-endpoint). Everything follows PX4-WIRE-FACTS.md where it records a behaviour:
+endpoint). Everything follows docs/PX4-WIRE-FACTS.md where it records a behaviour:
 
 * HEARTBEAT: custom_mode = main << 16 | sub << 24; base_mode = CUSTOM (1) | STABILIZE (16) always,
   + GUIDED|AUTO (8|4) in AUTO modes, + MANUAL_INPUT (64) in manual modes, + ARMED (128); OFFBOARD

@@ -5,7 +5,7 @@ what arrives (commands, parameters, setpoints, the mission protocol).
 Split by job: the links and their sockets are `sitl.link`, the streams and payloads
 `sitl.telemetry`, the clocks (the serving loops, realtime and lockstep) `sitl.clock`.
 
-Link behaviour (PX4-WIRE-FACTS.md): sysid = instance + 1, compid 1, MAVLink 2 from the first
+Link behaviour (docs/PX4-WIRE-FACTS.md): sysid = instance + 1, compid 1, MAVLink 2 from the first
 packet. Each link binds its port and, until it hears a client, sends to its default remote port;
 it latches the first client address it hears and keeps sending there (a second source port gets
 nothing back, though its messages are still handled). ACKs and requested messages go only to the

@@ -1,5 +1,5 @@
 """The offset-free, lag-aware predictive position law: the paper's law when the inner loop is an
-autopilot (DESIGN.md sec. 3b; README "Control core").
+autopilot (docs/DESIGN.md sec. 3b; README "Control core").
 
 On a real PX4 the attitude loop is PX4's, not the paper's, and the vehicle has drag: the
 acceleration the vehicle achieves lags the command, and part of it is not commanded at all. Two

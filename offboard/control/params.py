@@ -20,7 +20,7 @@ from offboard.control.position import PositionParams
 from offboard.errors import ConfigError
 from offboard.geometry import SphereZone
 
-#: The airframe DESIGN.md's reference simulation used (kg m^2, body FLU): also the SITL default.
+#: The airframe docs/DESIGN.md's reference simulation used (kg m^2, body FLU): also the SITL default.
 DEFAULT_INERTIA_KG_M2 = (0.029, 0.029, 0.055)
 #: The paper's torque limit (N m, each axis).
 PAPER_TORQUE_MAX_NM = (0.2, 0.2, 0.2)

@@ -11,7 +11,7 @@ p(t+h) = p + h v + (h^2/2) u.
   * Cylinder / polygon prism: the same idea through the signed distance d and its outward
     gradient n at p + h v: d + (h^2/2) n^T u >= 0, i.e. b = -2 d / h^2.
 
-``barrier`` (exponential control barrier function of relative degree 2, DESIGN.md sec. 3):
+``barrier`` (exponential control barrier function of relative degree 2, docs/DESIGN.md sec. 3):
 H'' + k1 H' + k0 H >= 0 with k0 = w^2, k1 = 2 w (a critically damped "braking" response of
 rate w = `barrier_omega_rad_s`); linear in u because H'' contains u.
   * Sphere: H = |p - o|^2 - D^2 (squared distance), H' = 2 r^T v, H'' = 2|v|^2 + 2 r^T u with

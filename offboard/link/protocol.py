@@ -5,7 +5,7 @@ passes in; vehicle time comes with state samples); outputs are the MAVLink messa
 order. Nothing here reads a clock or touches a socket, so tests drive it with exact times and
 assert the exact messages.
 
-Sequence (DESIGN.md section 4, PX4-WIRE-FACTS.md sections 5-8)::
+Sequence (docs/DESIGN.md section 4, docs/PX4-WIRE-FACTS.md sections 5-8)::
 
     SETUP            HEARTBEAT (then 1 Hz); SET_MESSAGE_INTERVAL for LOCAL_POSITION_NED and
                      ATTITUDE_QUATERNION (one at a time, each awaiting its COMMAND_ACK);

@@ -1,4 +1,4 @@
-"""PX4's MAVLink conventions as named constants (DESIGN.md section 4, PX4-WIRE-FACTS.md).
+"""PX4's MAVLink conventions as named constants (docs/DESIGN.md section 4, docs/PX4-WIRE-FACTS.md).
 
 Pure data and small pure functions: modes (custom_mode = main << 16 | sub << 24), commands,
 COMMAND_ACK results, SET_ATTITUDE_TARGET type_mask bits, parameter decoding.
@@ -151,7 +151,7 @@ MODE_RTL = Px4Mode(MAIN_AUTO, SUB_AUTO_RTL)
 
 def decode_param_value(value: float, param_type: int) -> float:
     """A PARAM_VALUE's value as a number. PX4 encodes integers bytewise (the int's bits sent as
-    a float; PX4-WIRE-FACTS.md section 2), so integers are re-read from the float's bytes."""
+    a float; docs/PX4-WIRE-FACTS.md section 2), so integers are re-read from the float's bytes."""
     if param_type == MAV_PARAM_TYPE_REAL32:
         return float(value)
     raw = struct.pack("<f", value)

@@ -1,6 +1,6 @@
 """JSBSim backend: the shipped quadrotor aircraft on a non-rotating spherical planet.
 
-Facts this relies on (DESIGN.md section 5): JSBSim's default Earth is WGS84, rotating, with J2
+Facts this relies on (docs/DESIGN.md section 5): JSBSim's default Earth is WGS84, rotating, with J2
 gravity; we load a planet with rotation 0, J2 0, a sphere of Earth's radius and GM chosen so that
 g = 9.80665 m/s^2 at the ground, and spherical gravity (`simulation/gravity-model` 0): locally
 a flat, non-rotating world (curvature error < 1 mm within 100 m). JSBSim applies inputs one step

@@ -132,7 +132,7 @@ def test_observer_removes_a_constant_disturbance_offset():
 
 def test_drag_estimate_converges_and_removes_the_lag_on_a_circle():
     """On a circle (r 3 m, 2 m/s) with drag 1/s, lag 0.13 s and 45 ms dead time (the real PX4's
-    figures, DESIGN.md 3b), the paper's law (h 0.8) lags by ~0.5 m; the offset-free law with
+    figures, docs/DESIGN.md 3b), the paper's law (h 0.8) lags by ~0.5 m; the offset-free law with
     the online drag estimate ends within 10 % of the true coefficient and tracks to < 20 mm."""
     ref = _circle()
     plant = dict(tau=0.13, dead=0.045, drag=1.0, dt_c=0.01, p0=(3.0, 0.0, 5.0), v0=(0.0, 2.0, 0.0))

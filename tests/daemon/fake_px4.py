@@ -1,7 +1,7 @@
 """A small scripted fake PX4 and a `Link` to it, in simulated time (no sockets, no sleeping).
 
-Written for the daemon tests from PX4's documented and recorded behaviour (DESIGN.md section 4,
-PX4-WIRE-FACTS.md), independently of the daemon's code:
+Written for the daemon tests from PX4's documented and recorded behaviour (docs/DESIGN.md section 4,
+docs/PX4-WIRE-FACTS.md), independently of the daemon's code:
 
 * HEARTBEAT at 1 Hz from 1/1 (autopilot 12, type 2), custom_mode = main << 16 | sub << 24,
   base_mode 1 (+128 armed);

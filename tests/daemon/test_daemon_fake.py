@@ -1,6 +1,6 @@
 """The daemon end to end against a scripted fake PX4 in simulated time (tests/daemon/fake_px4.py).
 
-Evidence: the fake implements PX4's documented rules (DESIGN.md section 4, PX4-WIRE-FACTS.md) and
+Evidence: the fake implements PX4's documented rules (docs/DESIGN.md section 4, docs/PX4-WIRE-FACTS.md) and
 its own point-mass physics independently of the daemon; assertions are on the exact messages the
 fake received (with the simulated times they arrived) and on where the fake's vehicle ended up."""
 

@@ -1,7 +1,7 @@
 """The daemon end to end against the bundled SITL over UDP on loopback (free ports).
 
 Evidence: the SITL is an independent PX4 emulation (its own modes, arming rules, plant and
-attitude loop, written to PX4-WIRE-FACTS.md); assertions are on the SITL's own plant state and
+attitude loop, written to docs/PX4-WIRE-FACTS.md); assertions are on the SITL's own plant state and
 mode, and on the traffic a UDP relay between the two saw. Kept short: tens of seconds wall."""
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """The PX4 offboard protocol state machine against exact expected messages.
 
 Evidence: the expected messages (type, every field, order, times) are written out from the
-MAVLink common message definitions and the PX4 conventions recorded in DESIGN.md section 4 /
-PX4-WIRE-FACTS.md (DO_SET_MODE param1 = 1 + 128 when armed, custom main/sub modes, type_mask 7,
+MAVLink common message definitions and the PX4 conventions recorded in docs/DESIGN.md section 4 /
+docs/PX4-WIRE-FACTS.md (DO_SET_MODE param1 = 1 + 128 when armed, custom main/sub modes, type_mask 7,
 SET_MESSAGE_INTERVAL in microseconds), not computed by the code under test."""
 
 import pytest

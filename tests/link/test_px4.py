@@ -1,5 +1,5 @@
 """PX4 conventions: mode encoding and parameter decoding, against values recorded from a real
-PX4 (PX4-WIRE-FACTS.md sections 1, 2, 5, 7, 8)."""
+PX4 (docs/PX4-WIRE-FACTS.md sections 1, 2, 5, 7, 8)."""
 
 import struct
 

@@ -1,5 +1,5 @@
 """The emulated PX4 as a pure state machine (`sitl.autopilot.Simulation`, no sockets): rules
-from PX4-WIRE-FACTS.md (the recorded PX4 is the evidence) and the inner-loop choices."""
+from docs/PX4-WIRE-FACTS.md (the recorded PX4 is the evidence) and the inner-loop choices."""
 
 from __future__ import annotations
 

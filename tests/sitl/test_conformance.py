@@ -1,6 +1,6 @@
-"""Replays the PX4-WIRE-FACTS scenario (sections 0-10) against the SITL over UDP and checks the
-facts a client can tell, with the expected values read from /work/shared/px4-wire-facts.json
-(the recorded real PX4 is the independent evidence). The SITL is stepped by hand in simulated
+"""Replays the docs/PX4-WIRE-FACTS.md scenario (sections 0-10) against the SITL over UDP and checks the
+facts a client can tell, with the expected values read from tests/sitl/data/px4-wire-facts.json
+(a copy of the recorded real PX4 is the independent evidence). The SITL is stepped by hand in simulated
 time, so the scenario is deterministic and takes a few seconds of wall time."""
 
 from __future__ import annotations
