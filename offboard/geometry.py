@@ -40,7 +40,7 @@ _UP: Vec3 = (0.0, 0.0, 1.0)
 
 def _finite(value: object, field_name: str) -> float:
     try:
-        x = float(value)  # type: ignore[arg-type]
+        x = float(value)  # type: ignore[arg-type] # any object: a non-number is the TypeError below
     except (TypeError, ValueError):
         raise ConfigError(field_name, f"{value!r} is not a number", "give a number in metres") from None
     if not math.isfinite(x):
@@ -50,7 +50,7 @@ def _finite(value: object, field_name: str) -> float:
 
 def _vec(value: object, n: int, field_name: str) -> tuple[float, ...]:
     try:
-        items = list(value)  # type: ignore[call-overload]
+        items = list(value)  # type: ignore[call-overload] # any object: a non-iterable is the TypeError below
     except TypeError:
         raise ConfigError(
             field_name,
@@ -118,13 +118,15 @@ class CylinderZone:
         object.__setattr__(self, "name", str(self.name))
 
 
-def _segments_cross(a: Vec2, b: Vec2, c: Vec2, d: Vec2) -> bool:
-    """True when closed segments ab and cd share a point."""
+def _segments_cross(a: Sequence[float], b: Sequence[float], c: Sequence[float], d: Sequence[float]) -> bool:
+    """True when closed segments ab and cd share a point (2-D points)."""
 
-    def orient(p: Vec2, q: Vec2, r: Vec2) -> float:
+    def orient(p: Sequence[float], q: Sequence[float], r: Sequence[float]) -> float:
         return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
 
-    def on_seg(p: Vec2, q: Vec2, r: Vec2) -> bool:  # r collinear with pq: is it within?
+    def on_seg(
+        p: Sequence[float], q: Sequence[float], r: Sequence[float]
+    ) -> bool:  # r collinear with pq: is it within?
         return min(p[0], q[0]) <= r[0] <= max(p[0], q[0]) and min(p[1], q[1]) <= r[1] <= max(p[1], q[1])
 
     o1, o2, o3, o4 = orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b)

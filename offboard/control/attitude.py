@@ -110,12 +110,19 @@ _PATTERNS = tuple(
 )
 
 
-def _try_pattern(pat, tu, lo, hi, G, tol):
+def _try_pattern(
+    pat: Sequence[int],
+    tu: Sequence[float],
+    lo: Sequence[float],
+    hi: Sequence[float],
+    G: Sequence[Sequence[float]],
+    tol: Sequence[float],
+) -> tuple[Vec3, Vec3, bool, float]:
     """Solve the equality-constrained subproblem of active set `pat` and check KKT.
 
     Returns (tau, grad, ok, cost) where grad = G (tau - tu)."""
     d = [0.0, 0.0, 0.0]
-    free = []
+    free: list[int] = []
     for i in range(3):
         s = pat[i]
         if s < 0:
@@ -227,6 +234,7 @@ def box_lsq(
             out[i] = lo[i]
         elif out[i] > hi[i]:
             out[i] = hi[i]
+    # pat is a tuple(...) over range(3), three ints, which mypy sees as tuple[int, ...]
     return (out[0], out[1], out[2]), (lam[0], lam[1], lam[2]), pat  # type: ignore[return-value]
 
 

@@ -98,10 +98,13 @@ def hover_output(
     )
 
 
-def invalid_output(hover_thrust_norm: float, zones, state: object, ref: object) -> ControlOutput:
+def invalid_output(
+    hover_thrust_norm: float, zones: Iterable[Zone], state: object, ref: object
+) -> ControlOutput:
     """The answer to input a controller could not use: a level hover command flagged invalid,
     with the clearance at the state's position when it can be computed (NaN otherwise)."""
     try:
+        # `state` is whatever the caller could not use: a missing p_enu_m is caught below
         clearance = min_clearance(zones, state.p_enu_m)  # type: ignore[attr-defined]
     except Exception:
         clearance = math.nan

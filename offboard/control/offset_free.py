@@ -60,6 +60,7 @@ from offboard.control.position import (
     _row_labels,
 )
 from offboard.control.types import Reference, VehicleState
+from offboard.frames import Vec3
 from offboard.geometry import Zone
 
 #: a gap in the samples longer than this restarts the observer's velocity estimate (s)
@@ -158,7 +159,9 @@ class OffsetFreeLaw:
         self._span, self._span_k = span, k
         return k
 
-    def _pred_weights(self, hist: list, t_eff: float, t: float) -> list[tuple[float, float, float]]:
+    def _pred_weights(
+        self, hist: list[tuple[float, float, float, float]], t_eff: float, t: float
+    ) -> list[tuple[float, float, float]]:
         """Weights (position, velocity, acceleration) of the achieved acceleration a(t_eff)
         (entry 0) and of each setpoint in `hist` (entries 1..n; setpoint k acts from its send
         time, shifted by the delay, until the next one) in the state predicted from t_eff to t
@@ -171,7 +174,7 @@ class OffsetFreeLaw:
             return self._w
         # propagate one basis input at a time through the segments (exact per segment)
         bounds = [t_eff] + [hist[k][0] for k in range(1, n)] + [t]
-        W = []
+        W: list[tuple[float, float, float]] = []
         for j in range(n + 1):  # j = 0: a(t_eff); j >= 1: setpoint j - 1
             P = V = 0.0
             A = 1.0 if j == 0 else 0.0
@@ -224,7 +227,20 @@ class OffsetFreeLaw:
         except (ArithmeticError, TypeError, ValueError, IndexError, AttributeError):
             return _invalid_yaw(getattr(ref, "yaw_enu_rad", 0.0), p), _ZERO
 
-    def _step(self, t, px, py, pz, vx, vy, vz, pd, vd, ad, yaw):
+    def _step(
+        self,
+        t: float,
+        px: float,
+        py: float,
+        pz: float,
+        vx: float,
+        vy: float,
+        vz: float,
+        pd: Vec3,
+        vd: Vec3,
+        ad: Vec3,
+        yaw: float,
+    ) -> tuple[PositionOutput, Vec3]:
         """The step on finite scalars. Written out per axis and with the state in locals: it runs
         in every control period of the daemon, and `offboard bench` (case `update`) holds the
         whole call to <= 25 us; loops over axes and small helper calls cost ~1 us each."""

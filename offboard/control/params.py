@@ -96,7 +96,7 @@ def load_params(path: str) -> ControllerParams:
     return ControllerParams.from_dict(data)
 
 
-def paper_zones():
+def paper_zones() -> tuple[SphereZone, ...]:
     """The paper's two spherical no-fly zones (D = 5 m) as `SphereZone`s."""
     return tuple(
         SphereZone(c, PAPER_ZONE_RADIUS_M, f"paper_obs{i + 1}")

@@ -38,7 +38,7 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import partial
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from offboard.control.fields import build_dataclass, positive_float
 from offboard.control.limits import tilt_rows
@@ -108,14 +108,16 @@ class PositionParams:
     drag_adapt: float = 0.0
     drag_max_per_s: float = 3.0
     # derived (not part of init/equality)
-    _tilt_rows: tuple = field(init=False, repr=False, compare=False, default=())
+    _tilt_rows: tuple[tuple[float, float, float, float], ...] = field(
+        init=False, repr=False, compare=False, default=()
+    )
     _t_min: float = field(init=False, repr=False, compare=False, default=0.0)
     _t_max: float = field(init=False, repr=False, compare=False, default=0.0)
     _tan_tilt: float = field(init=False, repr=False, compare=False, default=0.0)
     _cos_sector: float = field(init=False, repr=False, compare=False, default=0.0)
     _sector: float = field(init=False, repr=False, compare=False, default=0.0)
-    _limit_a: tuple = field(init=False, repr=False, compare=False, default=())
-    _limit_b: tuple = field(init=False, repr=False, compare=False, default=())
+    _limit_a: tuple[Vec3, ...] = field(init=False, repr=False, compare=False, default=())
+    _limit_b: tuple[float, ...] = field(init=False, repr=False, compare=False, default=())
     _barrier_brake: float = field(init=False, repr=False, compare=False, default=0.0)
 
     def __post_init__(self) -> None:
@@ -264,14 +266,18 @@ class PositionOutput(NamedTuple):
 
 _new_output = tuple.__new__  # PositionOutput without NamedTuple.__new__'s Python frame
 
+#: One zone's row constants, prepared by `_compile_zones`: (kind, label, ...), the rest depending
+#: on the kind (a flat tuple, unpacked in the step: cheaper than an object per kind there).
+CompiledZone = tuple[Any, ...]
 
-def _compile_zones(zones: Sequence[Zone], params: PositionParams) -> tuple[tuple, ...]:
+
+def _compile_zones(zones: Sequence[Zone], params: PositionParams) -> tuple[CompiledZone, ...]:
     """Per-zone constants of the rows, computed once per configuration: (kind, label, ...).
 
     kind 0: barrier sphere (ox, oy, oz, radius, D = radius + margin, D^2); kind 1: barrier
     cylinder (cx, cy, radius, z_centre, half height); kind 2: barrier polygon prism (zone, z_centre, half height);
     kind 3: any zone in one_step mode (zone, through `zones.zone_row`)."""
-    out = []
+    out: list[CompiledZone] = []
     barrier = params.zone_mode == "barrier"
     margin = params.zone_margin_m
     for i, zone in enumerate(zones):
@@ -323,7 +329,7 @@ class PositionLaw:
         )
 
 
-def _row_labels(compiled: tuple[tuple, ...], params: PositionParams) -> tuple[str, ...]:
+def _row_labels(compiled: tuple[CompiledZone, ...], params: PositionParams) -> tuple[str, ...]:
     """Label of every row of the stage-1 problem: zones, minimum thrust, tilt facets."""
     return tuple(c[1] for c in compiled) + ("thrust_min",) + ("tilt",) * params.tilt_facets
 
@@ -362,7 +368,7 @@ def _invalid_yaw(yaw: object, params: PositionParams) -> PositionOutput:
 
 def _position_step(
     params: PositionParams,
-    compiled: tuple[tuple, ...],
+    compiled: tuple[CompiledZone, ...],
     row_labels: tuple[str, ...],
     state: VehicleState,
     ref: Reference,
@@ -391,7 +397,7 @@ def _position_step(
 
 def _constrain(
     params: PositionParams,
-    compiled: tuple[tuple, ...],
+    compiled: tuple[CompiledZone, ...],
     row_labels: tuple[str, ...],
     px: float,
     py: float,
@@ -461,7 +467,7 @@ def _constrain(
                 sy = uy * f
 
         # 2. zone rows (n^T u >= b, unit n), the clearance, and the slack of u_sat in every row
-        ra: list[tuple[float, float, float]] = []
+        ra: list[Sequence[float]] = []
         rb: list[float] = []
         clearance = math.inf
         worst = 0.0  # smallest slack n^T u_sat - b over the zone rows, in row iworst
@@ -555,7 +561,7 @@ def _constrain(
         if worst >= -FEAS_TOL:
             # u_sat meets every zone row; presaturate made it meet the limit rows and the ball:
             # it is the projection (the QP would return it unchanged after one scan)
-            x = (sx, sy, sz)
+            x: tuple[float, ...] = (sx, sy, sz)
             tx, ty, tz = sx, sy, sz + g
             q = attitude_from_thrust(tx, ty, tz, yaw)
             t_norm = params.hover_thrust_norm * math.sqrt(tx * tx + ty * ty + tz * tz) / g

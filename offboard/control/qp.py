@@ -27,6 +27,8 @@ import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
+from offboard.frames import Vec3
+
 #: feasibility tolerance on a_i^T x - b_i (units of x)
 FEAS_TOL = 1e-9
 
@@ -156,8 +158,8 @@ def project3(
     x: float,
     y: float,
     z: float,
-    A: list,
-    B: list,
+    A: list[Sequence[float]],
+    B: list[float],
     k: int,
     lazy_c: float,
     lazy_g: float,
@@ -182,7 +184,8 @@ def project3(
     cuts = 0
     use_ball = ball_c is not None and ball_r < math.inf
     if use_ball:
-        bcx, bcy, bcz = ball_c[0], ball_c[1], ball_c[2]
+        # use_ball implies ball_c is not None; a narrowing `assert` would cost time on the hot path
+        bcx, bcy, bcz = ball_c[0], ball_c[1], ball_c[2]  # type: ignore[index]
         ball_thr = ball_r * (1.0 + 1e-12) + tol
         ball_thr2 = ball_thr * ball_thr
     lazy = k < m0
@@ -243,7 +246,7 @@ def project3(
             # primal direction w = a_p - N r and dual direction r (N = active normals)
             q = len(active)
             if q == 0:
-                r = ()
+                r: tuple[float, ...] = ()
                 w0, w1, w2 = a0, a1, a2
             elif q == 1:
                 c0, c1, c2 = A[active[0]]
@@ -321,7 +324,8 @@ def project3(
         rr = ball_r * (1.0 + 1e-12)
         if nt2 > rr * rr:
             if exact_ball:
-                return _ball_search((x0, y0, z0), A[:m0], B[:m0], ball_c, ball_r, max_iter)
+                # ball_c is not None here (use_ball)
+                return _ball_search((x0, y0, z0), A[:m0], B[:m0], ball_c, ball_r, max_iter)  # type: ignore[arg-type]
             tz = min(tz, ball_r)
             hxy = math.hypot(tx, ty)
             f = math.sqrt(max(ball_r * ball_r - tz * tz, 0.0)) / hxy if hxy > 0.0 else 0.0
@@ -339,8 +343,15 @@ def project3(
 
 
 def _polish_on_ball(
-    x0: tuple, x: tuple, A: list, B: list, active: list, m0: int, c: tuple, r: float
-) -> tuple:
+    x0: Vec3,
+    x: Vec3,
+    A: Sequence[Sequence[float]],
+    B: Sequence[float],
+    active: Sequence[int],
+    m0: int,
+    c: Vec3,
+    r: float,
+) -> Vec3:
     """The exact projection for the final active set when a ball cut is in it.
 
     Tangent cuts are an outer approximation: the dual loop stops once x is within
@@ -437,6 +448,7 @@ def _project_n(
     iterations = 0
     cuts = 0
     use_ball = ball_c is not None and math.isfinite(ball_r)
+    bc: Sequence[float] = ball_c if ball_c is not None else (0.0, 0.0, 0.0)  # read only when use_ball
     while True:
         # most violated inactive row
         p = -1
@@ -450,13 +462,13 @@ def _project_n(
                 worst = s
                 p = i
         if p < 0 and use_ball and cuts < max_cuts:
-            tx, ty, tz = x[0] + ball_c[0], x[1] + ball_c[1], x[2] + ball_c[2]
+            tx, ty, tz = x[0] + bc[0], x[1] + bc[1], x[2] + bc[2]
             nt = math.sqrt(tx * tx + ty * ty + tz * tz)
             if nt > ball_r * (1.0 + 1e-12) + FEAS_TOL:
                 # tangent cut: -(t/|t|)^T (x + c) >= -R
                 cut = [-tx / nt, -ty / nt, -tz / nt] + [0.0] * (n - 3)
                 A.append(cut)
-                B.append(-ball_r + (tx * ball_c[0] + ty * ball_c[1] + tz * ball_c[2]) / nt)
+                B.append(-ball_r + (tx * bc[0] + ty * bc[1] + tz * bc[2]) / nt)
                 cuts += 1
                 p = len(A) - 1
         if p < 0:
@@ -518,16 +530,16 @@ def _project_n(
             del active[kdrop]
             del lam[kdrop]
     if use_ball:
-        tx, ty, tz = x[0] + ball_c[0], x[1] + ball_c[1], x[2] + ball_c[2]
+        tx, ty, tz = x[0] + bc[0], x[1] + bc[1], x[2] + bc[2]
         nt = math.sqrt(tx * tx + ty * ty + tz * tz)
         if nt > ball_r * (1.0 + 1e-12):
             if exact_ball:
-                return _ball_search(x0, rows_a, rows_b, ball_c, ball_r, max_iter)
+                return _ball_search(x0, rows_a, rows_b, bc, ball_r, max_iter)
             # vertical priority (PX4): keep the third component of x + c, shorten the first two
             tz = min(tz, ball_r)
             hxy = math.hypot(tx, ty)
             f = math.sqrt(max(ball_r * ball_r - tz * tz, 0.0)) / hxy if hxy > 0.0 else 0.0
-            x[0], x[1], x[2] = tx * f - ball_c[0], ty * f - ball_c[1], tz - ball_c[2]
+            x[0], x[1], x[2] = tx * f - bc[0], ty * f - bc[1], tz - bc[2]
             lam_out = tuple(v if v > 0.0 else 0.0 for v in lam)
             return QPResult(tuple(x), tuple(active), lam_out, True, iterations, True)
     lam_out = tuple(v if v > 0.0 else 0.0 for v in lam)
@@ -549,10 +561,11 @@ def _ball_search(
     n = len(x0)
     m0 = len(rows_a)
 
-    def solve(mu: float):
+    def solve(mu: float) -> tuple[list[float], QPResult, float]:
         s = math.sqrt(1.0 + mu)
         y0 = [(x0[k] - mu * c[k]) / (1.0 + mu) * s if k < 3 else x0[k] for k in range(n)]
-        A2, B2 = [], []
+        A2: list[list[float]] = []
+        B2: list[float] = []
         for a, b in zip(rows_a, rows_b):
             a2 = [a[k] / s if k < 3 else a[k] for k in range(n)]
             na = math.sqrt(sum(v * v for v in a2))
@@ -595,7 +608,7 @@ def _ball_search(
     s = math.sqrt(1.0 + mu)
     # stationarity in x: x - x0 = sum lambda_i a_i - mu (x + c), with lambda_i = lambda_y,i / |a_i/D|;
     # the ball's multiplier per unit radial normal is mu R
-    lams = []
+    lams: list[float] = []
     for j, lam_y in zip(r.active, r.multipliers):
         a = rows_a[j]
         na = math.sqrt(sum((a[k] / s if k < 3 else a[k]) ** 2 for k in range(n)))

@@ -30,15 +30,30 @@ u = a_d - K x_0 (the first step of the unconstrained problem) is used and flagge
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from types import ModuleType
+from typing import TypedDict
 
 import numpy as np
+import numpy.typing as npt
 
 from offboard.control.baselines.smpc import constrained_command
+from offboard.control.position import PositionOutput, PositionParams
+from offboard.control.types import Reference, VehicleState
 from offboard.errors import ConfigError
 from offboard.frames import GRAVITY_M_S2
-from offboard.geometry import signed_distance
+from offboard.geometry import Zone, signed_distance
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class MPCDiagnostics(TypedDict):
+    """What `LinearMPC.solve` says besides u: OSQP's status ("fallback: ..." when the PD
+    fallback replaced an unusable solution) and the indices of the zones within the horizon."""
+
+    status: str
+    zones_considered: list[int]
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,7 +94,7 @@ class LinearMPCParams:
             )
 
 
-def _require_osqp():
+def _require_osqp() -> tuple[ModuleType, ModuleType]:
     try:  # optional: OSQP (and the SciPy it brings) come with the mpc extra, not the base install
         import osqp
         import scipy.sparse as sp
@@ -95,7 +110,7 @@ def _require_osqp():
 class LinearMPC:
     """The OSQP problem, set up once for a fixed number of zones; `solve` per step."""
 
-    def __init__(self, params: LinearMPCParams, zones: Sequence[object] = ()) -> None:
+    def __init__(self, params: LinearMPCParams, zones: Sequence[Zone] = ()) -> None:
         osqp, sp = _require_osqp()
         self.params = params
         self.zones = tuple(zones)
@@ -118,7 +133,8 @@ class LinearMPC:
         a_box = sp.hstack([sp.csc_matrix((nu, nx)), sp.identity(nu)])
         nz = len(self.zones)
         # Zone rows: one per zone per step, touching e_j (the first 3 entries of x_j).
-        rows, cols = [], []
+        rows: list[int] = []
+        cols: list[int] = []
         for i in range(nz):
             for j in range(n):
                 for k in range(3):
@@ -157,7 +173,7 @@ class LinearMPC:
             self._zone_data_idx[idx] = start + pos
         self.last_status = ""
 
-    def accel_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+    def accel_bounds(self) -> tuple[FloatArray, FloatArray]:
         """(u_min, u_max) of the acceleration box, m/s²."""
         p = self.params
         h = GRAVITY_M_S2 * math.tan(p.tilt_max_rad) / math.sqrt(2.0)
@@ -165,13 +181,13 @@ class LinearMPC:
 
     def solve(
         self,
-        e_m: Sequence[float],
-        ed_m_s: Sequence[float],
+        e_m: Sequence[float] | FloatArray,
+        ed_m_s: Sequence[float] | FloatArray,
         a_d_m_s2: Sequence[float],
         p_enu_m: Sequence[float],
         p_d_enu_m: Sequence[float],
         v_d_enu_m_s: Sequence[float],
-    ) -> tuple[np.ndarray, dict]:
+    ) -> tuple[FloatArray, MPCDiagnostics]:
         """u (m/s², ENU) for the current error; diagnostics {status, active_zones}."""
         par, n, t = self.params, self.params.horizon_steps, self.params.step_s
         x0 = np.r_[np.asarray(e_m, float), np.asarray(ed_m_s, float)]
@@ -191,9 +207,9 @@ class LinearMPC:
         p0 = np.asarray(p_enu_m, float)
         pd0 = np.asarray(p_d_enu_m, float)
         vd = np.asarray(v_d_enu_m_s, float)
-        active = []
+        active: list[int] = []
         for i, zone in enumerate(self.zones):
-            d0, grad = signed_distance(zone, p0)
+            d0, grad = signed_distance(zone, p_enu_m)
             g = np.asarray(grad, float)
             for j in range(n):
                 tj = (j + 1) * t
@@ -226,14 +242,16 @@ class LinearMPCController:
     and zone barrier rows via `smpc.constrained_command`), so it never commands more than the
     same limits allow. `step(state, ref)` returns the control core's PositionOutput."""
 
-    def __init__(self, params: LinearMPCParams, position_params, zones=()) -> None:
+    def __init__(
+        self, params: LinearMPCParams, position_params: PositionParams, zones: Iterable[Zone] = ()
+    ) -> None:
         self.params = params
         self.position_params = position_params
         self.zones = tuple(zones)
         self.mpc = LinearMPC(params, self.zones)
-        self.last_diagnostics: dict = {}
+        self.last_diagnostics: MPCDiagnostics | None = None
 
-    def step(self, state, ref):
+    def step(self, state: VehicleState, ref: Reference) -> PositionOutput:
         e = np.subtract(state.p_enu_m, ref.p_enu_m)
         ed = np.subtract(state.v_enu_m_s, ref.v_enu_m_s)
         u, diag = self.mpc.solve(e, ed, ref.a_enu_m_s2, state.p_enu_m, ref.p_enu_m, ref.v_enu_m_s)

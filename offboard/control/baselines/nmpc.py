@@ -80,10 +80,13 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from types import ModuleType
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from offboard.control.interface import ControlOutput, Diagnostics, invalid_output
 from offboard.control.position import PositionParams
@@ -91,7 +94,11 @@ from offboard.control.setpoint import attitude_from_thrust
 from offboard.control.types import AttitudeTarget, Reference, VehicleState
 from offboard.errors import ConfigError
 from offboard.frames import GRAVITY_M_S2
-from offboard.geometry import CylinderZone, PolygonZone, SphereZone, min_clearance, signed_distance
+from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone, min_clearance, signed_distance
+
+FloatArray = npt.NDArray[np.float64]
+#: A CasADi symbolic expression (SX); typed Any: the module comes from `require_casadi` at run time
+CasadiExpr = Any
 
 SOLVERS = ("sqp_qrqp", "ipopt", "sqp_osqp")
 #: where along the brake fallback's stopping path from the last node (fractions of
@@ -100,7 +107,7 @@ BRAKE_POINTS = (0.25, 0.5, 0.75, 1.0)
 #: node 1's zone slack above which the step is reported infeasible (the model says the vehicle
 #: enters a zone by more than this within one step; the daemon holds after 0.1 s of it)
 INFEASIBLE_SLACK_M = 0.1
-_EXTRA_OPTS: dict = {}
+_EXTRA_OPTS: dict[str, dict[str, object]] = {}
 
 
 @dataclass(frozen=True, slots=True)
@@ -174,7 +181,7 @@ class NMPCParams:
             )
 
 
-def require_casadi():
+def require_casadi() -> ModuleType:
     try:  # optional: CasADi comes with the nmpc extra, not the base install
         import casadi
     except ImportError as exc:
@@ -192,15 +199,15 @@ def _convex_hull(points: Sequence[tuple[float, float]]) -> list[tuple[float, flo
     if len(pts) <= 2:
         return pts
 
-    def cross(o, a, b):
+    def cross(o: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
         return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
 
-    lower: list = []
+    lower: list[tuple[float, float]] = []
     for p in pts:
         while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
             lower.pop()
         lower.append(p)
-    upper: list = []
+    upper: list[tuple[float, float]] = []
     for p in reversed(pts):
         while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
             upper.pop()
@@ -208,11 +215,13 @@ def _convex_hull(points: Sequence[tuple[float, float]]) -> list[tuple[float, flo
     return lower[:-1] + upper[:-1]
 
 
-def zone_function(ca, zone, p, margin_m: float, sharpness_per_m: float):
+def zone_function(
+    ca: ModuleType, zone: Zone, p: CasadiExpr, margin_m: float, sharpness_per_m: float
+) -> CasadiExpr:
     """CasADi expression h(p) >= 0 exactly outside `zone` grown by `margin_m` (inner
     approximation for the smooth maximum; see the module docstring)."""
 
-    def smooth_max(pieces):
+    def smooth_max(pieces: list[CasadiExpr]) -> CasadiExpr:
         v = ca.vertcat(*pieces)
         k = sharpness_per_m
         return ca.logsumexp(k * v) / k - math.log(len(pieces)) / k
@@ -243,7 +252,7 @@ def zone_function(ca, zone, p, margin_m: float, sharpness_per_m: float):
 
 def discretise(
     lag_tau_s: float, drag_per_s: float, step_s: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Exact ZOH discretisation (A, B, E) of one axis-block of the model: x = [p, v(, a)] per
     axis (3 axes stacked as [p(3), v(3)(, a(3))]), input u (3), constant disturbance d (3)."""
     # optional: SciPy comes with the nmpc extra (pyproject), not with the base install
@@ -280,7 +289,7 @@ class NMPC:
     def __init__(
         self,
         params: NMPCParams,
-        zones: Sequence[object] = (),
+        zones: Sequence[Zone] = (),
         *,
         hover_thrust_norm: float = 0.5,
         thrust_min_norm: float = 0.12,
@@ -364,13 +373,13 @@ class NMPC:
         self.lbw, self.ubw = lbw, ubw
         self.lbg = np.r_[np.zeros(self.n_dyn), np.tile([0.0, -np.inf], n), np.zeros(self.n_zone)]
         self.ubg = np.r_[np.zeros(self.n_dyn), np.tile([np.inf, 0.0], n), np.full(self.n_zone, np.inf)]
-        self._w0 = None
-        self._lam_x0 = None
-        self._lam_g0 = None
+        self._w0: FloatArray | None = None
+        self._lam_x0: FloatArray | None = None
+        self._lam_g0: FloatArray | None = None
         self.last_status = ""
         self.last_iterations = 0
 
-    def _make_solver(self, max_iter: int):
+    def _make_solver(self, max_iter: int) -> CasadiExpr:
         ca, par = self.ca, self.params
         if par.solver == "ipopt":
             opts = {
@@ -424,16 +433,18 @@ class NMPC:
     def reset(self) -> None:
         self._w0 = self._lam_x0 = self._lam_g0 = None
 
-    def initial_guess(self, x0: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+    def initial_guess(self, x0: FloatArray, u: FloatArray, d: FloatArray) -> FloatArray:
         """Roll the model out with constant input u (a cold start)."""
         n = self.params.horizon_steps
-        xs, x = [], x0
+        xs: list[FloatArray] = []
+        x = x0
         for _ in range(n):
             x = self.A @ x + self.B @ u + self.E @ d
             xs.append(x)
-        return np.r_[np.concatenate(xs), np.tile(u, n), np.zeros(self.n_w - self._ix_s)]
+        w: FloatArray = np.r_[np.concatenate(xs), np.tile(u, n), np.zeros(self.n_w - self._ix_s)]
+        return w
 
-    def shift(self, w: np.ndarray, k: int, d: np.ndarray) -> np.ndarray:
+    def shift(self, w: FloatArray, k: int, d: FloatArray) -> FloatArray:
         """A solution vector moved k steps ahead in time (the tail repeats the last input)."""
         if k <= 0:
             return w
@@ -447,11 +458,12 @@ class NMPC:
             xp = Xn[j - 1] if j > 0 else X[-1]
             Xn[j] = self.A @ xp + self.B @ Un[j] + self.E @ d
         Sn = w[self._ix_s :].copy()
-        return np.r_[Xn.ravel(), Un.ravel(), Sn]
+        shifted: FloatArray = np.r_[Xn.ravel(), Un.ravel(), Sn]
+        return shifted
 
     def solve(
-        self, x0: np.ndarray, d: np.ndarray, refs: np.ndarray, p_now: np.ndarray, warm: np.ndarray | None
-    ) -> tuple[bool, np.ndarray, dict]:
+        self, x0: FloatArray, d: FloatArray, refs: FloatArray, p_now: FloatArray, warm: FloatArray | None
+    ) -> tuple[bool, FloatArray, dict[str, object]]:
         """(converged, solution vector, info). `refs`: (N, 9) rows p_d, v_d, u_d."""
         par, _n = self.params, self.params.horizon_steps
         p = np.r_[x0, d, refs.ravel()]
@@ -483,13 +495,13 @@ class NMPC:
             self._lam_x0 = self._lam_g0 = None
         return ok, w, {"status": self.last_status, "iterations": self.last_iterations}
 
-    def inputs(self, w: np.ndarray) -> np.ndarray:
+    def inputs(self, w: FloatArray) -> FloatArray:
         return w[self._ix_u : self._ix_s].reshape(self.params.horizon_steps, 3)
 
-    def states(self, w: np.ndarray) -> np.ndarray:
+    def states(self, w: FloatArray) -> FloatArray:
         return w[: self._ix_u].reshape(self.params.horizon_steps, self.nx)
 
-    def slacks(self, w: np.ndarray) -> np.ndarray:
+    def slacks(self, w: FloatArray) -> FloatArray:
         return (
             w[self._ix_s :].reshape(len(self.zones), self.n_rows)
             if self.zones
@@ -503,7 +515,9 @@ class NMPCController:
     `position_params`: the law's PositionParams (hover thrust, thrust range, tilt limit and zone
     margin, with the autopilot's MPC_THR_HOVER / MPC_TILTMAX_AIR applied by the factory)."""
 
-    def __init__(self, params: NMPCParams, position_params, zones=()) -> None:
+    def __init__(
+        self, params: NMPCParams, position_params: PositionParams, zones: Iterable[Zone] = ()
+    ) -> None:
         self.params = params
         self.position_params = position_params
         self.zones = tuple(zones)
@@ -519,7 +533,7 @@ class NMPCController:
             zone_margin_m=pp.zone_margin_m,
         )
         # the model over one 10 ms sample (observer, delay prediction) is built per dt on demand
-        self._dt_cache: dict[float, tuple] = {}
+        self._dt_cache: dict[float, tuple[FloatArray, FloatArray, FloatArray]] = {}
         self.solver_failures = 0
         self.fallback_steps = 0
         self.solves = 0
@@ -528,20 +542,20 @@ class NMPCController:
     # -- state --------------------------------------------------------------------------
     def reset(self) -> None:
         self.mpc.reset()
-        self._plan_w: np.ndarray | None = None  # the last converged plan
+        self._plan_w: FloatArray | None = None  # the last converged plan
         self._plan_t_s = math.nan  # ... the time its node 0 applies from
-        self._iter_w: np.ndarray | None = None  # the latest iterate (the warm start)
+        self._iter_w: FloatArray | None = None  # the latest iterate (the warm start)
         self._iter_t_s = math.nan
         self._t_prev: float | None = None
-        self._x_model: np.ndarray | None = None  # model state after the previous command
+        self._x_model: FloatArray | None = None  # model state after the previous command
         self._u_prev = np.zeros(3)
         self._d = np.zeros(3)
         self._z0: float | None = None
         self._airborne = False
         self._last_solve_t = -math.inf
-        self.last_info: dict = {}
+        self.last_info: dict[str, object] = {}
 
-    def _model_dt(self, dt: float):
+    def _model_dt(self, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         key = round(dt, 4)
         m = self._dt_cache.get(key)
         if m is None:
@@ -551,7 +565,7 @@ class NMPCController:
             self._dt_cache[key] = m
         return m
 
-    def _plan_input(self, t_s: float) -> tuple[np.ndarray | None, int]:
+    def _plan_input(self, t_s: float) -> tuple[FloatArray | None, int]:
         """The last converged plan's input at time t_s (None when there is none / it ran out)."""
         if self._plan_w is None:
             return None, 0
@@ -560,10 +574,10 @@ class NMPCController:
             return None, k
         return self.mpc.inputs(self._plan_w)[k], k
 
-    def _brake(self, v: np.ndarray) -> np.ndarray:
+    def _brake(self, v: FloatArray) -> FloatArray:
         return self._limit(-v / self.params.brake_time_s - self._d + self.params.drag_per_s * v)
 
-    def _limit(self, u: np.ndarray) -> np.ndarray:
+    def _limit(self, u: FloatArray) -> FloatArray:
         """Project u into the tilt cone and thrust range (as the problem's constraints)."""
         g = GRAVITY_M_S2
         m = self.mpc
@@ -579,7 +593,7 @@ class NMPCController:
         return np.array([t[0], t[1], t[2] - g])
 
     # -- one step -----------------------------------------------------------------------
-    def update(self, state, ref):
+    def update(self, state: VehicleState, ref: Reference) -> ControlOutput:
         try:
             p = np.asarray(state.p_enu_m, float)
             v = np.asarray(state.v_enu_m_s, float)
@@ -621,7 +635,7 @@ class NMPCController:
         except Exception:
             return invalid_output(self.hover_thrust_norm, self.zones, state, ref)
 
-    def _observe(self, t_s: float, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def _observe(self, t_s: float, p: FloatArray, v: FloatArray) -> FloatArray:
         """Advance the model state to this sample; update the disturbance estimate; return the
         model state x at t_s (measured p, v; modelled a)."""
         par = self.params
@@ -646,9 +660,12 @@ class NMPCController:
             else:
                 a = self._x_model[6:9] if self.mpc.lag else np.zeros(3)
         self._t_prev = t_s
-        return np.r_[p, v, a] if self.mpc.lag else np.r_[p, v]
+        x: FloatArray = np.r_[p, v, a] if self.mpc.lag else np.r_[p, v]
+        return x
 
-    def _step(self, t_s, p, v, pd, vd, ad):
+    def _step(
+        self, t_s: float, p: FloatArray, v: FloatArray, pd: FloatArray, vd: FloatArray, ad: FloatArray
+    ) -> tuple[FloatArray, tuple[str, ...], bool, float]:
         par, mpc = self.params, self.mpc
         n, T = par.horizon_steps, par.step_s
         x = self._observe(t_s, p, v)
@@ -718,10 +735,10 @@ class NMPCController:
 
 def solver_benchmark(
     steps: int = 200, solvers: Sequence[str] = SOLVERS, horizon: int = 20, seed: int = 0
-) -> dict[str, dict]:
+) -> dict[str, dict[str, float]]:
     """Closed loop on the model itself (with the 10 ms sample, a sphere straight ahead, a 5 m/s
     line reference through it): per-step solve time (median, p99) and failures per solver."""
-    out: dict[str, dict] = {}
+    out: dict[str, dict[str, float]] = {}
     zone = SphereZone((12.0, 0.0, 5.0), 3.0, "ball")
     for solver in solvers:
         par = NMPCParams(

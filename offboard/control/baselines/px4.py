@@ -279,7 +279,7 @@ def velocity_control(
     dt = dt_s if _finite(dt_s) else _DT_MIN_S
     dt = _clip(dt, _DT_MIN_S, _DT_MAX_S)
     # velocity low pass (MPC_VEL_LP) and the low-passed derivative (MPC_VELD_LP) for the D term
-    v_raw = tuple(float(x) for x in state.v_enu_m_s)
+    v_raw = (float(state.v_enu_m_s[0]), float(state.v_enu_m_s[1]), float(state.v_enu_m_s[2]))
     if s.vel_prev_enu is None:
         # first update: the filters taken as settled on the current velocity (PX4 runs them
         # continuously, whatever the mode), so no derivative spike
@@ -287,10 +287,17 @@ def velocity_control(
         vel_dot = (0.0, 0.0, 0.0)
     else:
         a_v = _lp_alpha(p.vel_lp_hz, dt, 1.0)
-        v = tuple(s.vel_prev_enu[i] + a_v * (v_raw[i] - s.vel_prev_enu[i]) for i in range(3))
+        vp, vd = s.vel_prev_enu, s.vel_dot_enu
+        v = (
+            vp[0] + a_v * (v_raw[0] - vp[0]),
+            vp[1] + a_v * (v_raw[1] - vp[1]),
+            vp[2] + a_v * (v_raw[2] - vp[2]),
+        )
         a_d = _lp_alpha(p.vel_deriv_lp_hz, dt, 0.0)
-        vel_dot = tuple(
-            s.vel_dot_enu[i] + a_d * ((v[i] - s.vel_prev_enu[i]) / dt - s.vel_dot_enu[i]) for i in range(3)
+        vel_dot = (
+            vd[0] + a_d * ((v[0] - vp[0]) / dt - vd[0]),
+            vd[1] + a_d * ((v[1] - vp[1]) / dt - vd[1]),
+            vd[2] + a_d * ((v[2] - vp[2]) / dt - vd[2]),
         )
     kp = (p.xy_vel_p, p.xy_vel_p, p.z_vel_p)
     ki = (p.xy_vel_i, p.xy_vel_i, p.z_vel_i)
@@ -299,7 +306,11 @@ def velocity_control(
     vi = (s.vel_int_enu[0], s.vel_int_enu[1], _clip(s.vel_int_enu[2], -GRAVITY_M_S2, GRAVITY_M_S2))
     err = [vel_sp[i] - v[i] for i in range(3)]
     acc_pid = [kp[i] * err[i] + vi[i] - kd[i] * vel_dot[i] for i in range(3)]
-    acc_sp = tuple(_add_if_not_nan(acc_ff[i], acc_pid[i]) for i in range(3))
+    acc_sp = (
+        _add_if_not_nan(acc_ff[0], acc_pid[0]),
+        _add_if_not_nan(acc_ff[1], acc_pid[1]),
+        _add_if_not_nan(acc_ff[2], acc_pid[2]),
+    )
     thr = _acceleration_control(acc_sp, p)
     # vertical anti-windup (before the saturation): no integration further into a thrust limit
     if (thr[2] <= _thrust_min(p) and err[2] <= 0.0) or (thr[2] >= p.thr_max and err[2] >= 0.0):

@@ -52,13 +52,18 @@ exact projection), so the comparison isolates the tracking law. That wrapping is
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
-from offboard.control.position import position_step
-from offboard.control.types import Reference
+from offboard.control.position import PositionOutput, PositionParams, position_step
+from offboard.control.types import Reference, VehicleState
 from offboard.errors import ConfigError
+from offboard.geometry import Zone
+
+FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,9 +122,9 @@ class SMPCParams:
 class SMPCGains:
     """Horizon quantities precomputed from the params (j = 1..P)."""
 
-    free_e: np.ndarray  #: C A^j, coefficient on e_k   (P,)
-    free_ed: np.ndarray  #: C A^j, coefficient on ė_k   (P,)
-    g: tuple  #: g_j = Σ_{i<j} C A^i B       (P,)
+    free_e: FloatArray  #: C A^j, coefficient on e_k   (P,)
+    free_ed: FloatArray  #: C A^j, coefficient on ė_k   (P,)
+    g: tuple[float, ...]  #: g_j = Σ_{i<j} C A^i B       (P,)
     denom: float  #: Σ g_j² + λ
     one_e: float  #: one-step prediction ŝ_{k+1}: coefficient on e_k
     one_ed: float  #: ... on ė_k
@@ -153,7 +158,7 @@ def smpc_gains(params: SMPCParams) -> SMPCGains:
     )
 
 
-def reaching_reference(s0: np.ndarray, params: SMPCParams) -> np.ndarray:
+def reaching_reference(s0: FloatArray, params: SMPCParams) -> FloatArray:
     """s^r_{k+1..k+P} from the reaching law, per axis: shape (P, n) for s0 of shape (n,)."""
     s0 = np.asarray(s0, dtype=float)
     out = np.empty((params.horizon_steps, s0.shape[0]))
@@ -170,7 +175,7 @@ def _reaching(s: float, params: SMPCParams) -> list[float]:
         params.boundary_layer_m_s,
     )
     a, b = 1.0 - q * t, eps * t
-    out = []
+    out: list[float] = []
     for _ in range(params.horizon_steps):
         if phi > 0:
             sw = s / phi
@@ -187,18 +192,18 @@ class SMPCMemory:
     """What one SMPC step hands the next: the model-only prediction of s and the disturbance
     estimate d̂ (m/s²), per axis."""
 
-    s_pred: np.ndarray
-    d_hat_m_s2: np.ndarray
+    s_pred: FloatArray
+    d_hat_m_s2: FloatArray
 
 
 def smpc_step(
-    e_m: np.ndarray,
-    ed_m_s: np.ndarray,
-    a_d_m_s2: np.ndarray,
+    e_m: Sequence[float] | FloatArray,
+    ed_m_s: Sequence[float] | FloatArray,
+    a_d_m_s2: Sequence[float] | FloatArray,
     memory: SMPCMemory | None,
     params: SMPCParams,
     gains: SMPCGains | None = None,
-) -> tuple[np.ndarray, np.ndarray, SMPCMemory]:
+) -> tuple[FloatArray, FloatArray, SMPCMemory]:
     """One SMPC step for all axes at once.
 
     Returns (u_m_s2, s, memory): the acceleration command, the sliding variable now, and the
@@ -209,7 +214,10 @@ def smpc_step(
     c = params.surface_slope_1_s
     tc = params.correction_time_constant_s
     g = gains.g
-    us, ss, sp, dh = [], [], [], []
+    us: list[float] = []
+    ss: list[float] = []
+    sp: list[float] = []
+    dh: list[float] = []
     for i in range(len(e_m)):
         e, ed, ad = float(e_m[i]), float(ed_m_s[i]), float(a_d_m_s2[i])
         s = c * e + ed
@@ -231,7 +239,13 @@ def smpc_step(
     return (np.array(us), np.array(ss), SMPCMemory(s_pred=np.array(sp), d_hat_m_s2=np.array(dh)))
 
 
-def applied_memory(memory: SMPCMemory, e_m, ed_m_s, w_applied_m_s2, gains: SMPCGains) -> SMPCMemory:
+def applied_memory(
+    memory: SMPCMemory,
+    e_m: Iterable[float],
+    ed_m_s: Iterable[float],
+    w_applied_m_s2: Iterable[float],
+    gains: SMPCGains,
+) -> SMPCMemory:
     """The memory with the one-step prediction recomputed from the acceleration that was
     actually applied (after the constraint stage), so that a zone or tilt limit holding the
     command back is not mistaken for a disturbance (anti-windup of the correction)."""
@@ -242,7 +256,13 @@ def applied_memory(memory: SMPCMemory, e_m, ed_m_s, w_applied_m_s2, gains: SMPCG
     return SMPCMemory(s_pred=np.array(sp), d_hat_m_s2=memory.d_hat_m_s2)
 
 
-def constrained_command(state, ref, u_enu_m_s2, position_params, zones):
+def constrained_command(
+    state: VehicleState,
+    ref: Reference,
+    u_enu_m_s2: Sequence[float] | FloatArray,
+    position_params: PositionParams,
+    zones: Sequence[Zone],
+) -> PositionOutput:
     """The predictive controller's constraint stage applied to an arbitrary acceleration demand.
 
     `offboard.control.position.position_step` computes u* = a_d - (2/h²)e - (2/h)ė and then
@@ -269,18 +289,20 @@ class SMPCController:
     forgets it. Never raises on bad numbers: a non-finite demand becomes the core's invalid
     (level hover) output."""
 
-    def __init__(self, params: SMPCParams, position_params, zones=()) -> None:
+    def __init__(
+        self, params: SMPCParams, position_params: PositionParams, zones: Iterable[Zone] = ()
+    ) -> None:
         self.params = params
         self.position_params = position_params
         self.zones = tuple(zones)
         self._gains = smpc_gains(params)
         self._memory: SMPCMemory | None = None
-        self.last_s: np.ndarray | None = None
+        self.last_s: FloatArray | None = None
 
     def reset(self) -> None:
         self._memory = None
 
-    def step(self, state, ref):
+    def step(self, state: VehicleState, ref: Reference) -> PositionOutput:
         e = np.subtract(state.p_enu_m, ref.p_enu_m)
         ed = np.subtract(state.v_enu_m_s, ref.v_enu_m_s)
         u, s, mem = smpc_step(e, ed, ref.a_enu_m_s2, self._memory, self.params, self._gains)
