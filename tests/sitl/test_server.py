@@ -12,6 +12,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 import sitl.clock
+from offboard.errors import ConfigError
+from sitl.clock import SIM_FREE_RUN, FreeRun
 from sitl.server import Sitl, SitlConfig
 from sitl.wire import Framer, crc_mcrf4xx
 from tests.sitl.helpers import Client, hand_stepped_sitl, quick_sim, run_for, step
@@ -361,3 +363,90 @@ def test_ping_and_timesync_requests_answered():
             (123456, 7, 254, 191)
         ]
         assert [(m.tc1, m.ts1) for m in ts] == [(int(sitl.sim.t_s * 1e9), 987654321)]
+
+
+# ------------------------------------------------------------------------ the lockstep free run
+def _lockstep_read_of(n_setpoints: int, free_run: FreeRun) -> int:
+    """Periods the lockstep clock steps for `n_setpoints` SET_ATTITUDE_TARGET queued on the
+    offboard socket and read in one go (the loop stops after that read; no free run: 5 s)."""
+    sitl = Sitl(
+        SitlConfig(
+            sim=quick_sim(),
+            clock="lockstep",
+            lockstep_timeout_s=5.0,
+            free_run=free_run,
+            offboard_port=0,
+            gcs_port=0,
+            offboard_remote_port=9,
+            gcs_remote_port=9,
+        )
+    ).start()
+    client = Client(255, 190, sitl.offboard_port)
+    try:
+        for _ in range(n_setpoints):
+            client.setpoint()
+        time.sleep(0.05)  # all of them queued before the first read (loopback)
+        deadline = time.monotonic() + 5.0
+        sitl.serve_forever(
+            on_period=lambda _t: sitl.request_stop(), should_stop=lambda: time.monotonic() > deadline
+        )
+        return sitl.steps
+    finally:
+        sitl.stop()
+        client.close()
+
+
+def test_lockstep_one_period_per_setpoint_or_per_read():
+    """Three setpoints queued: `sitl`'s default steps three periods, `FreeRun.step_per_read`
+    (offboard sim's SIM_FREE_RUN) one for the whole read (a client's backlog is not kept)."""
+    assert _lockstep_read_of(3, FreeRun()) == 3
+    assert _lockstep_read_of(3, FreeRun(step_per_read=True)) == 1
+    assert SIM_FREE_RUN.step_per_read
+
+
+def test_lockstep_free_run_after_offboard_at_its_speed(monkeypatch):
+    """Once the client has flown OFFBOARD and the autopilot flies itself (AUTO.LAND after the
+    mission), a silent client's plant runs free after `after_offboard_s` at
+    `after_offboard_speed` x real time: with SIM_FREE_RUN the first free period 0.05 s after the
+    last setpoint, then 10 ms periods at 20x (0.5 ms of the driven clock each)."""
+    clock = DrivenClock(monkeypatch)
+    srv = Sitl(
+        SitlConfig(
+            sim=quick_sim(),
+            clock="lockstep",
+            free_run=SIM_FREE_RUN,
+            offboard_port=0,
+            gcs_port=0,
+            offboard_remote_port=9,
+            gcs_remote_port=9,
+        )
+    ).start()
+    # what the loop reads first: one setpoint (the offboard socket ready, the read "ticks"), in
+    # OFFBOARD; then nothing (the driven clock's select)
+    reads = iter([True])
+    monkeypatch.setattr(srv, "_drain", lambda s, lockstep, per_read=False: next(reads, False))
+    monkeypatch.setattr(sitl.clock, "select", types.SimpleNamespace(select=lambda r, w, x, t: (r, [], [])))
+    srv.sim.mode = sitl.clock.OFFBOARD
+    at: list[float] = []  # the driven clock at the setpoint's read, then at each free period
+
+    def on_period(t_s: float) -> None:
+        if not at:  # the setpoint's read: the autopilot now lands on its own
+            srv.sim.mode = (4, 6)
+            monkeypatch.setattr(sitl.clock, "select", types.SimpleNamespace(select=clock._select))
+        at.append(clock.now_s)
+
+    try:
+        srv.serve_forever(on_period=on_period, should_stop=lambda: srv.sim.t_s >= 1.0 - 1e-9)
+    finally:
+        srv.stop()
+    assert at[1] - at[0] == pytest.approx(0.05, abs=1e-5)  # the silence before the free run
+    assert len(at) == 1 + 100  # the read (no period stepped here) and 100 free periods to 1 s
+    assert at[-1] - at[1] == pytest.approx(99 * 0.01 / 20.0, abs=1e-5)
+
+
+def test_free_run_rejects_nonsense():
+    """A free run that cannot run (non-positive speed or silence) is refused, naming the field."""
+    with pytest.raises(ConfigError, match="after_offboard_speed"):
+        FreeRun(after_offboard_speed=0.0)
+    with pytest.raises(ConfigError, match="stalled_s"):
+        FreeRun(stalled_s=-1.0)
