@@ -10,6 +10,9 @@ import time
 
 from offboard.errors import ConfigError
 from offboard.evaluation.progress import ProgressBar
+from offboard.robustness.fuzz import fuzz_both
+from offboard.robustness.reliability import ROWS, markdown
+from offboard.robustness.soak import run_soak
 
 HELP = """\
 Fault matrix: each row flies the bundled default mission (or part of it) with the daemon against
@@ -19,8 +22,6 @@ row passes, 1 otherwise. Rows: """
 
 
 def add_parser(sub) -> None:
-    from offboard.robustness.reliability import ROWS
-
     p = sub.add_parser(
         "faults",
         help="fault matrix, fuzzing and soak of the daemon + SITL",
@@ -47,8 +48,6 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     if args.what == "fuzz":
-        from offboard.robustness.fuzz import fuzz_both
-
         if args.count <= 0:
             raise ConfigError("--count", f"must be positive, got {args.count}")
         t0 = time.perf_counter()
@@ -58,16 +57,12 @@ def run(args) -> int:
         print(f"wall {time.perf_counter() - t0:.1f} s")
         return 0 if report.ok else 1
     if args.what == "soak":
-        from offboard.robustness.soak import run_soak
-
         if not (args.sim_hours > 0):
             raise ConfigError("--sim-hours", f"must be positive, got {args.sim_hours}")
         res = run_soak(args.sim_hours * 3600.0, seed=args.seed, progress=sys.stderr)
         for line in res.lines():
             print(line)
         return 0 if res.ok else 1
-    from offboard.robustness.reliability import ROWS, markdown
-
     names = args.only or list(ROWS)
     bad = [n for n in names if n not in ROWS]
     if bad:

@@ -26,10 +26,29 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from pymavlink.dialects.v20 import common as mavlink
+
+from offboard.daemon.core import DaemonOptions
+from offboard.daemon.runner import run_mission
+from offboard.daemon.supervisor import SupervisorConfig
+from offboard.evaluation.sim import (
+    SimConfig,
+    controller_params_for,
+    load_sim_mission,
+    make_controller_factory,
+    preboot,
+)
+from offboard.geometry import signed_distance
+from offboard.link.address import parse_connection
+from offboard.link.protocol import ProtocolConfig
+from offboard.link.signing import Signer, SigningKey, key_from_passphrase, secure_transport
 from sitl import autopilot as ap
 from sitl.clock import SIM_FREE_RUN
 from sitl.faults import FaultConfig, LinkFaults
+from sitl.profiles import DEFAULT_PROFILE, sim_config
+from sitl.sensors import GyroNoiseParams
 from sitl.server import Sitl, SitlConfig
+from sitl.wire import Framer
 
 #: simulated time of a point well inside the default mission (take-off ends ~7 s after boot)
 MID_MISSION_S = 14.0
@@ -47,8 +66,6 @@ class ObservedSitl(Sitl):
 
     def __init__(self, config: SitlConfig, zones: tuple = ()) -> None:
         super().__init__(config)
-        from offboard.geometry import signed_distance
-
         self._sd = signed_distance
         self.zones = zones
         self.setpoint_times: list[float] = []
@@ -135,9 +152,6 @@ class Flight:
     _threads: list = field(default_factory=list)
 
     def sitl_config(self, daemon_port: int, gcs_port: int, offboard_port: int = 0) -> SitlConfig:
-        from sitl.profiles import DEFAULT_PROFILE, sim_config
-        from sitl.sensors import GyroNoiseParams
-
         # the default plant profile (px4-sih), which the daemon's default law is tuned for
         sim = sim_config(
             DEFAULT_PROFILE,
@@ -160,19 +174,6 @@ class Flight:
         )
 
     def start(self) -> Flight:
-        from offboard.daemon.core import DaemonOptions
-        from offboard.daemon.runner import run_mission
-        from offboard.daemon.supervisor import SupervisorConfig
-        from offboard.evaluation.sim import (
-            SimConfig,
-            controller_params_for,
-            load_sim_mission,
-            make_controller_factory,
-            preboot,
-        )
-        from offboard.link.address import parse_connection
-        from offboard.link.protocol import ProtocolConfig
-        from offboard.link.signing import secure_transport
 
         mission = load_sim_mission(self.mission) if isinstance(self.mission, str) else self.mission
         self.mission_obj = mission
@@ -462,7 +463,6 @@ def row_pilot_takeover() -> Row:
     HEARTBEAT that shows it, and must not fight the mode."""
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", 0))
-    from pymavlink.dialects.v20 import common as mavlink
 
     enc = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     sent = {"t": None}
@@ -665,7 +665,6 @@ def row_daemon_killed() -> Row:
 def row_spoof_no_signing() -> Row:
     """A third process floods the daemon with LOCAL_POSITION_NED claiming to be system 1 / comp 1
     (position 40 m off): the daemon's source lock drops them (counted); the mission completes."""
-    from pymavlink.dialects.v20 import common as mavlink
 
     enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     spoof = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -703,9 +702,6 @@ def row_signing_attacks() -> Row:
     LOCAL_POSITION_NED / DO_SET_MODE(AUTO.LAND), the same signed with a wrong key, and frames
     signed with the right key but an old timestamp (replays). None has an effect; both sides
     count each kind; the mission completes."""
-
-    from offboard.link.signing import Signer, SigningKey, key_from_passphrase
-    from sitl.wire import Framer
 
     key = key_from_passphrase("reliability matrix key")
     wrong = SigningKey(bytes(32), "wrong")

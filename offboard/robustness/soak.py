@@ -23,7 +23,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
+from offboard.control.types import Reference
 from offboard.evaluation.progress import ProgressBar
+from offboard.evaluation.sim import load_sim_mission
+from offboard.robustness.reliability import Flight
 
 MEM_GROWTH_MAX_MB = 5.0
 STEP_GROWTH_MAX = 1.5
@@ -49,8 +52,6 @@ class PingPong:
         return (self._d - r if backwards else r), backwards
 
     def sample(self, t_s: float):
-        from offboard.control.types import Reference
-
         tau, back = self._local(t_s)
         r = self._inner.sample(tau)
         if not back:
@@ -130,9 +131,6 @@ class SoakResult:
 def run_soak(
     sim_s: float, seed: int = 0, sample_every_s: float = 300.0, progress: TextIO | None = None
 ) -> SoakResult:
-    from offboard.evaluation.sim import load_sim_mission
-    from offboard.robustness.reliability import Flight
-
     base = load_sim_mission("default")
     mission = dataclasses.replace(base, trajectory=PingPong(base.trajectory, sim_s))
     # a 200 Ah battery: the soak is about the software, not about the battery failsafe (which a

@@ -8,6 +8,7 @@ import math
 import tomllib
 from pathlib import Path
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -102,3 +103,26 @@ def test_mutated_plans_load_or_raise_mission_error(pick, value, delete):
         assert exc.source == "fuzz.plan" and exc.problem
         return
     assert math.isfinite(mission.duration_s)
+
+
+# The long mission-loader fuzz (`pytest -m fuzz_full`, excluded by default): the same two
+# properties over 10,000 mutations each (the default suite runs 300); ~1 min of CPU each, several
+# minutes of wall on a loaded 2-core machine, hence their own timeout.
+@pytest.mark.fuzz_full
+@pytest.mark.timeout(1800)
+@settings(max_examples=10_000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    base=st.sampled_from(range(len(BASES))), pick=st.integers(0, 10_000), value=values, delete=st.booleans()
+)
+def test_mutated_missions_load_or_raise_mission_error_full(base, pick, value, delete):
+    """10,000 random changes to the bundled missions: a Mission or a MissionError, nothing else."""
+    test_mutated_missions_load_or_raise_mission_error.hypothesis.inner_test(base, pick, value, delete)
+
+
+@pytest.mark.fuzz_full
+@pytest.mark.timeout(1800)
+@settings(max_examples=10_000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(pick=st.integers(0, 10_000), value=values, delete=st.booleans())
+def test_mutated_plans_load_or_raise_mission_error_full(pick, value, delete):
+    """10,000 random changes to the hand-written .plan: a Mission or a MissionError, nothing else."""
+    test_mutated_plans_load_or_raise_mission_error.hypothesis.inner_test(pick, value, delete)
