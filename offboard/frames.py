@@ -43,6 +43,11 @@ GRAVITY_M_S2 = 9.80665
 # ---------------------------------------------------------------------------------------------
 
 
+def vec3(v: Sequence[float]) -> Vec3:
+    """The first three components of `v` (a list from TOML, a tuple, a numpy row) as floats."""
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
 def enu_to_ned(v_enu: Sequence[float]) -> Vec3:
     """Vector (position, velocity, acceleration) from ENU to NED."""
     return (float(v_enu[1]), float(v_enu[0]), -float(v_enu[2]))

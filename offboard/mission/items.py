@@ -20,11 +20,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from offboard.errors import ConfigError, MissionError
 from offboard.frames import Vec3, deg_to_rad, yaw_enu_from_ned, yaw_ned_from_enu
-from offboard.geometry import CylinderZone, PolygonZone, SphereZone
+from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone
 from offboard.mission.model import Geofence, Mission, Waypoint
+
+if TYPE_CHECKING:  # the wire items are only built at call time (see `_item`)
+    from offboard.link.mission_protocol import MissionItem
 from offboard.mission.spec import ALL_ALTITUDES_M, MAX_MAGNITUDE, MissionSpec
 
 #: PX4's CONSTANTS_RADIUS_OF_EARTH (m).
@@ -312,10 +316,10 @@ def _nan_none(v: float) -> float | None:
     return None if not math.isfinite(v) else float(v)
 
 
-def wire_plan_items(items: Sequence, plan: str = "mission") -> list[PlanItem]:
+def wire_plan_items(items: Sequence[MissionItem], plan: str = "mission") -> list[PlanItem]:
     """`MissionItem`s -> `PlanItem`s labelled ``mission[seq=N]``; latitude/longitude in degrees
     for the global frames."""
-    out = []
+    out: list[PlanItem] = []
     for it in items:
         label = f"{plan}[seq={it.seq}]"
         glob = it.frame in GLOBAL_FRAMES or it.frame in (10, 11)
@@ -326,7 +330,7 @@ def wire_plan_items(items: Sequence, plan: str = "mission") -> list[PlanItem]:
     return out
 
 
-def fence_items_to_shapes(items: Sequence, source: str) -> list[FenceShape]:
+def fence_items_to_shapes(items: Sequence[MissionItem], source: str) -> list[FenceShape]:
     """Wire fence items -> shapes: polygon vertices (5001/5002, param1 = vertex count, the
     vertices of one polygon consecutive) and circles (5003/5004, param1 = radius m). A polygon is
     named by its first vertex's item."""
@@ -387,9 +391,9 @@ def fence_items_to_shapes(items: Sequence, source: str) -> list[FenceShape]:
 
 
 def spec_from_items(
-    mission_items: Sequence,
-    fence_items: Sequence,
-    rally_items: Sequence,
+    mission_items: Sequence[MissionItem],
+    fence_items: Sequence[MissionItem],
+    rally_items: Sequence[MissionItem],
     home: Home,
     source: str,
     name: str = "autopilot",
@@ -416,11 +420,11 @@ def _item(
     seq: int,
     mission_type: int,
     command: int,
-    params,
+    params: Sequence[float | None],
     lat_lon: tuple[float, float] | None,
     z_m: float,
     frame: int = MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-):
+) -> MissionItem:
     # at call time: only the offboard upload builds wire items, and importing the link layer (and
     # pymavlink's dialect, ~30 ms) would make every `import offboard.mission` pay for it
     from offboard.link.mission_protocol import MissionItem
@@ -428,11 +432,11 @@ def _item(
     x = y = 0
     if lat_lon is not None:
         x, y = int(round(lat_lon[0] * 1e7)), int(round(lat_lon[1] * 1e7))
-    p = tuple(float("nan") if v is None else float(v) for v in params)
-    return MissionItem(seq, frame, command, p, x, y, float(z_m), mission_type)
+    p1, p2, p3, p4 = (float("nan") if v is None else float(v) for v in params)
+    return MissionItem(seq, frame, command, (p1, p2, p3, p4), x, y, float(z_m), mission_type)
 
 
-def mission_to_items(mission: Mission, home: Home) -> tuple[list, list, list[str]]:
+def mission_to_items(mission: Mission, home: Home) -> tuple[list[MissionItem], list[MissionItem], list[str]]:
     """(mission items, fence items, warnings) of a loaded mission: a NAV_TAKEOFF to the start,
     DO_CHANGE_SPEED where the speed changes, NAV_WAYPOINT (param1 hold, param4 yaw deg from
     north, NaN = along-track), NAV_LAND when it lands; zones as exclusion fences (cylinders and
@@ -441,9 +445,11 @@ def mission_to_items(mission: Mission, home: Home) -> tuple[list, list, list[str
     origin; max_altitude_m has no fence item)."""
     warnings: list[str] = []
     oz = home.origin_enu_m[2]
-    m_items: list = []
+    m_items: list[MissionItem] = []
 
-    def add(command, params, p_enu=None, z=0.0):
+    def add(
+        command: int, params: Sequence[float | None], p_enu: Sequence[float] | None = None, z: float = 0.0
+    ) -> None:
         ll = None if p_enu is None else home.geodetic(p_enu[0], p_enu[1])
         m_items.append(_item(len(m_items), 0, command, params, ll, z))
 
@@ -458,7 +464,7 @@ def mission_to_items(mission: Mission, home: Home) -> tuple[list, list, list[str
     add(MAV_CMD_DO_CHANGE_SPEED, (1.0, mission.speed_m_s, -1.0, 0.0))
     speed = mission.speed_m_s
 
-    def yaw_deg(w: Waypoint):
+    def yaw_deg(w: Waypoint) -> float | None:
         return None if w.yaw_enu_rad is None else math.degrees(yaw_ned_from_enu(w.yaw_enu_rad))
 
     w0 = wps[0]
@@ -482,9 +488,9 @@ def mission_to_items(mission: Mission, home: Home) -> tuple[list, list, list[str
         last = wps[-1].position_enu_m
         add(MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, None), last, 0.0)
 
-    f_items: list = []
+    f_items: list[MissionItem] = []
 
-    def fence(command, param1, p_xy):
+    def fence(command: int, param1: float, p_xy: Sequence[float]) -> None:
         f_items.append(
             _item(
                 len(f_items),
@@ -497,7 +503,7 @@ def mission_to_items(mission: Mission, home: Home) -> tuple[list, list, list[str
             )
         )
 
-    def area(zone, inclusion: bool):
+    def area(zone: Zone, inclusion: bool) -> None:
         if isinstance(zone, SphereZone):
             warnings.append(
                 f"zone '{zone.name}': a sphere becomes a circle of its radius "

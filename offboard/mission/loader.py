@@ -11,15 +11,17 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping, Sequence
+from collections.abc import Set as AbstractSet
 from pathlib import Path
 from typing import Any
 
+from offboard.control.types import Reference
 from offboard.errors import ConfigError, MissionError
 from offboard.frames import Vec3, deg_to_rad, ned_to_enu, yaw_enu_from_ned
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone, signed_distance
 from offboard.mission.bundled import bundled_mission_names, bundled_mission_path
 from offboard.mission.limits import VehicleLimits
-from offboard.mission.model import Geofence, Mission, Waypoint
+from offboard.mission.model import Geofence, Mission, Trajectory, Waypoint
 from offboard.mission.parametric import HelixTrajectory, LemniscateTrajectory, LineTrajectory, StepTrajectory
 from offboard.mission.qgc import parse_plan
 from offboard.mission.routing import Detour, NoPathError, route, segment_clearance
@@ -84,7 +86,7 @@ class _Reader:
         return MissionError(self.source, item, problem)
 
     def table(
-        self, obj: Any, item: str, allowed: set[str], required: set[str] = frozenset()
+        self, obj: Any, item: str, allowed: AbstractSet[str], required: AbstractSet[str] = frozenset()
     ) -> Mapping[str, Any]:
         if not isinstance(obj, Mapping):
             raise self.error(item, f"expected a table, got {_show(obj)}")
@@ -125,7 +127,7 @@ class _Reader:
     def choice(self, value: Any, item: str, options: Sequence[str]) -> str:
         if value not in options:
             raise self.error(item, f"{_show(value)} is not one of {', '.join(map(repr, options))}")
-        return value
+        return str(value)  # one of the (str) options
 
     def boolean(self, value: Any, item: str) -> bool:
         if not isinstance(value, bool):
@@ -290,7 +292,10 @@ def _parse_trajectory(rd: _Reader, fr: _Frame, t: Any) -> dict[str, Any]:
     required, optional = TRAJECTORY_KEYS[kind]
     rd.table(t, "trajectory", required | optional, required)
     out: dict[str, Any] = {"kind": kind}
-    num = lambda key, **kw: rd.number(t[key], f"trajectory.{key}", **kw)  # noqa: E731
+
+    def num(key: str, *, positive: bool = False, nonneg: bool = False, unit: str = "") -> float:
+        return rd.number(t[key], f"trajectory.{key}", positive=positive, nonneg=nonneg, unit=unit)
+
     out["duration_s"] = num("duration_s", positive=True, unit="s")
     if "yaw_deg" in t:
         out["yaw_enu_rad"] = fr.yaw(num("yaw_deg", unit="deg"))
@@ -405,7 +410,8 @@ def assemble(spec: MissionSpec, source: str, limits: VehicleLimits) -> Mission:
     zones = tuple(spec.zones)
     accel = _plan_accel(rd, spec, limits)
     warnings = list(spec.warnings)
-    common = dict(
+    # the Mission fields both kinds share (the values are of as many types as the fields)
+    common: dict[str, Any] = dict(
         name=spec.name,
         source=source,
         frame=spec.frame,
@@ -421,7 +427,7 @@ def assemble(spec: MissionSpec, source: str, limits: VehicleLimits) -> Mission:
     )
     if spec.trajectory is not None:
         ptraj = _build_parametric(rd, spec.trajectory)
-        _check_parametric(rd, spec, ptraj, limits, warnings)
+        _check_parametric(rd, spec, spec.trajectory, ptraj, limits, warnings)
         return Mission(
             trajectory=ptraj, trajectory_spec=dict(spec.trajectory), warnings=tuple(warnings), **common
         )
@@ -623,7 +629,9 @@ def _corner_caps(vertices: Sequence[PathVertex], zones: Sequence[Zone], spec: Mi
     return caps
 
 
-def _build_parametric(rd: _Reader, t: Mapping[str, Any]):
+def _build_parametric(
+    rd: _Reader, t: Mapping[str, Any]
+) -> HelixTrajectory | LemniscateTrajectory | LineTrajectory | StepTrajectory:
     kind = t["kind"]
     ramp = t.get("ramp_s", 0.0)
     yaw = t.get("yaw_enu_rad")
@@ -640,12 +648,12 @@ def _build_parametric(rd: _Reader, t: Mapping[str, Any]):
     return StepTrajectory(t["start_enu_m"], t["step_enu_m"], t["step_at_s"], t["duration_s"], yaw)
 
 
-def _samples(traj) -> list:
+def _samples(traj: Trajectory) -> list[Reference]:
     n = max(2, int(math.ceil(traj.duration_s / CHECK_DT_S)) + 1)
     return [traj.sample(traj.duration_s * i / (n - 1)) for i in range(n)]
 
 
-def _check_duration(rd: _Reader, item: str, traj, limits: VehicleLimits) -> None:
+def _check_duration(rd: _Reader, item: str, traj: Trajectory, limits: VehicleLimits) -> None:
     if traj.duration_s > limits.max_duration_s:
         raise rd.error(
             item,
@@ -655,15 +663,20 @@ def _check_duration(rd: _Reader, item: str, traj, limits: VehicleLimits) -> None
 
 
 def _check_parametric(
-    rd: _Reader, spec: MissionSpec, traj, limits: VehicleLimits, warnings: list[str]
+    rd: _Reader,
+    spec: MissionSpec,
+    tspec: Mapping[str, Any],
+    traj: Trajectory,
+    limits: VehicleLimits,
+    warnings: list[str],
 ) -> None:
     _check_duration(rd, "trajectory.duration_s", traj, limits)
     refs = _samples(traj)
-    start_key = "trajectory.start_m" if "start_enu_m" in spec.trajectory else "trajectory.center_m"
+    start_key = "trajectory.start_m" if "start_enu_m" in tspec else "trajectory.center_m"
     v_peak = max(math.sqrt(sum(c * c for c in r.v_enu_m_s)) for r in refs)
     if v_peak > limits.max_speed_m_s * (1 + 1e-9):
         raise rd.error(
-            "trajectory.speed_m_s" if "speed_m_s" in spec.trajectory else "trajectory.velocity_m_s",
+            "trajectory.speed_m_s" if "speed_m_s" in tspec else "trajectory.velocity_m_s",
             f"the reference reaches {v_peak:.2f} m/s, above the vehicle limit "
             f"{limits.max_speed_m_s:g} m/s (VehicleLimits.max_speed_m_s)",
         )
@@ -729,7 +742,7 @@ def _check_parametric(
             )
 
 
-def _warn_unrouted(traj, zones: Sequence[Zone], warnings: list[str], spec: MissionSpec) -> None:
+def _warn_unrouted(traj: Trajectory, zones: Sequence[Zone], warnings: list[str], spec: MissionSpec) -> None:
     refs = _samples(traj)
     for zone in zones:
         d = min(signed_distance(zone, r.p_enu_m)[0] for r in refs)

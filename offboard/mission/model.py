@@ -15,13 +15,26 @@ from offboard.mission.routing import Detour
 
 
 class Trajectory(Protocol):
-    """What the daemon flies: see `offboard.mission.trajectory`."""
+    """What the daemon flies: see `offboard.mission.trajectory` (read-only members: plain
+    attributes, class attributes and properties all satisfy them)."""
 
-    kind: str
-    duration_s: float
-    start_enu_m: Vec3
-    end_enu_m: Vec3
-    waypoint_count: int
+    @property
+    def kind(self) -> str: ...
+
+    @property
+    def duration_s(self) -> float: ...
+
+    @property
+    def start_enu_m(self) -> Vec3: ...
+
+    @property
+    def end_enu_m(self) -> Vec3: ...
+
+    @property
+    def path_length_m(self) -> float: ...
+
+    @property
+    def waypoint_count(self) -> int: ...
 
     def sample(self, t_s: float) -> Reference: ...
 
@@ -78,7 +91,7 @@ class Mission:
     name: str
     source: str
     frame: str
-    trajectory: Any
+    trajectory: Trajectory
     zones: tuple[Zone, ...] = ()
     waypoints: tuple[Waypoint, ...] = ()
     trajectory_spec: dict[str, Any] | None = None

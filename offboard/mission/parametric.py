@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 
 from offboard.control.types import Reference
-from offboard.frames import Vec3, wrap_pi
+from offboard.frames import Vec3, vec3, wrap_pi
 from offboard.mission.trajectory import _integral_s, smoothstep5
 
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
@@ -123,7 +123,7 @@ class HelixTrajectory(_Parametric):
         ramp_s: float = 0.0,
         yaw_enu_rad: float | None = None,
     ) -> None:
-        self.center_enu_m = tuple(map(float, center_enu_m))
+        self.center_enu_m = vec3(center_enu_m)
         self.radius_m = float(radius_m)
         self.speed_m_s = float(speed_m_s)
         self.climb_m_s = float(climb_m_s)
@@ -157,7 +157,7 @@ class LemniscateTrajectory(_Parametric):
         ramp_s: float = 0.0,
         yaw_enu_rad: float | None = None,
     ) -> None:
-        self.center_enu_m = tuple(map(float, center_enu_m))
+        self.center_enu_m = vec3(center_enu_m)
         self.radius_m = float(radius_m)
         self.speed_m_s = float(speed_m_s)
         self.omega_rad_s = self.speed_m_s / (self.radius_m * math.sqrt(2.0))
@@ -189,8 +189,8 @@ class LineTrajectory(_Parametric):
         ramp_s: float = 0.0,
         yaw_enu_rad: float | None = None,
     ) -> None:
-        self.origin_enu_m = tuple(map(float, start_enu_m))
-        self.velocity_enu_m_s = tuple(map(float, velocity_enu_m_s))
+        self.origin_enu_m = vec3(start_enu_m)
+        self.velocity_enu_m_s = vec3(velocity_enu_m_s)
         super().__init__(duration_s, ramp_s, yaw_enu_rad)
 
     def _curve(self, tau: float) -> tuple[Vec3, Vec3, Vec3]:
@@ -216,8 +216,8 @@ class StepTrajectory:
     ) -> None:
         if not 0.0 <= step_at_s < duration_s:
             raise ValueError("the step must come before the end")
-        self.start_enu_m: Vec3 = tuple(map(float, start_enu_m))  # type: ignore[assignment]
-        self.step_enu_m: Vec3 = tuple(map(float, step_enu_m))  # type: ignore[assignment]
+        self.start_enu_m: Vec3 = vec3(start_enu_m)
+        self.step_enu_m: Vec3 = vec3(step_enu_m)
         self.end_enu_m: Vec3 = (
             self.start_enu_m[0] + self.step_enu_m[0],
             self.start_enu_m[1] + self.step_enu_m[1],

@@ -38,7 +38,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from offboard.frames import Vec3
+from offboard.frames import Vec3, vec3
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone, min_clearance, signed_distance
 
 Vec2 = tuple[float, float]
@@ -367,14 +367,14 @@ def _plan_25d(a: Vec3, b: Vec3, zones: Sequence[Zone], r: float) -> list[Vec3] |
     if path is None:
         return None
     pts = _lift(path, a[2], b[2])
-    pts[0], pts[-1] = tuple(a), tuple(b)  # exact ends
+    pts[0], pts[-1] = vec3(a), vec3(b)  # exact ends
     return pts
 
 
 def route_leg(a: Vec3, b: Vec3, zones: Sequence[Zone], margin_m: float, allowance_m: float) -> list[Vec3]:
     """Points from a to b (inclusive) whose polyline keeps >= margin_m from every zone.
     Raises NoPathError."""
-    a, b = tuple(map(float, a)), tuple(map(float, b))  # type: ignore[assignment]
+    a, b = vec3(a), vec3(b)
     if segment_clearance(a, b, zones, target_m=margin_m) >= margin_m:
         return [a, b]
     radii = [margin_m + allowance_m, margin_m] if allowance_m > 0.0 else [margin_m]

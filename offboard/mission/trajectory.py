@@ -38,7 +38,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from offboard.control.types import Reference
-from offboard.frames import Vec3, wrap_pi
+from offboard.frames import Vec3, vec3, wrap_pi
 
 #: Peak of S'(x) = 30 x^2 (1 - x)^2 (at x = 1/2).
 _S1_PEAK = 1.875
@@ -164,8 +164,8 @@ class WaypointTrajectory:
             raise ValueError("one speed and waypoint per leg, one corner cap per vertex")
         self.vertices = tuple(vertices)
         self.waypoint_count = int(waypoint_count)
-        self.start_enu_m: Vec3 = tuple(map(float, vertices[0].p_enu_m))  # type: ignore[assignment]
-        self.end_enu_m: Vec3 = tuple(map(float, vertices[-1].p_enu_m))  # type: ignore[assignment]
+        self.start_enu_m: Vec3 = vec3(vertices[0].p_enu_m)
+        self.end_enu_m: Vec3 = vec3(vertices[-1].p_enu_m)
         accel = float(accel_m_s2)
         self.accel_m_s2 = accel
         dirs, profiles = _leg_profiles(
