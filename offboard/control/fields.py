@@ -32,7 +32,7 @@ def build_dataclass(cls: type[T], data: object, prefix: str = "") -> T:
             "write it as a TOML table / dict of key = value",
         )
     # `cls` is a dataclass by contract; a TypeVar cannot say so (DataclassInstance is not public)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type] # see above
     for key in data:
         if key not in fields:
             raise ConfigError(f"{prefix}{key}", "unknown key", "known keys: " + ", ".join(sorted(fields)))
@@ -51,7 +51,7 @@ def build_dataclass(cls: type[T], data: object, prefix: str = "") -> T:
 def positive_vec3(value: object, field_name: str, unit: str) -> Vec3:
     """`value` as three finite floats > 0, or ConfigError naming `field_name` (and the index)."""
     try:
-        items = [float(v) for v in value]  # type: ignore[attr-defined] # any iterable; TypeError below
+        items = [float(v) for v in value]  # type: ignore[attr-defined] # any object: TypeError below
     except (TypeError, ValueError):
         raise ConfigError(
             field_name, f"{value!r} is not three numbers", f"give [x, y, z] in {unit}, each > 0"
@@ -71,7 +71,7 @@ def positive_vec3(value: object, field_name: str, unit: str) -> Vec3:
 def positive_float(value: object, field_name: str, unit: str) -> float:
     """`value` as a finite float > 0, or ConfigError naming `field_name`."""
     try:
-        v = float(value)  # type: ignore[arg-type] # any object; TypeError / ValueError below
+        v = float(value)  # type: ignore[arg-type] # any object: TypeError / ValueError below
     except (TypeError, ValueError):
         raise ConfigError(field_name, f"{value!r} is not a number", f"give a value > 0 in {unit}") from None
     if not (math.isfinite(v) and v > 0.0):

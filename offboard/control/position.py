@@ -227,7 +227,7 @@ class PositionParams:
 
 def _nonneg(value: object, name: str, unit: str) -> float:
     try:
-        v = float(value)  # type: ignore[arg-type]
+        v = float(value)  # type: ignore[arg-type] # any object: a non-number is the TypeError below
     except (TypeError, ValueError):
         raise ConfigError(name, f"{value!r} is not a number", f"give {unit} >= 0") from None
     if isinstance(value, bool) or not (math.isfinite(v) and v >= 0.0):

@@ -129,7 +129,8 @@ def ack_opaque_id(msg: MAVLinkMessage) -> int:
 def current_plan_ids(msg: MAVLinkMessage) -> tuple[int, int, int]:
     """MISSION_CURRENT (mission_id, fence_id, rally_points_id) (wire: seq u16, total u16,
     mission_state, mission_mode, then the three u32 at byte 6)."""
-    return extension_u32(msg, 6, 3)  # type: ignore[return-value]
+    a, b, c = extension_u32(msg, 6, 3)
+    return a, b, c
 
 
 @dataclass(frozen=True, slots=True)

@@ -34,27 +34,17 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from offboard.errors import MissionError
-from offboard.mission.items import (  # noqa: F401  (re-exported: the .plan importer's names)
-    EARTH_RADIUS_M,
+from offboard.mission.items import EARTH_RADIUS_M as EARTH_RADIUS_M  # re-exported: the projection
+from offboard.mission.items import (
     MAV_CMD_DO_CHANGE_SPEED,
     MAV_CMD_DO_FIRST,
-    MAV_CMD_NAV_LAND,
-    MAV_CMD_NAV_LOITER_TIME,
-    MAV_CMD_NAV_LOITER_UNLIM,
-    MAV_CMD_NAV_RETURN_TO_LAUNCH,
-    MAV_CMD_NAV_TAKEOFF,
-    MAV_CMD_NAV_WAYPOINT,
-    MAV_FRAME_GLOBAL,
-    MAV_FRAME_GLOBAL_INT,
-    MAV_FRAME_GLOBAL_RELATIVE_ALT,
-    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
     FenceShape,
     Home,
     PlanItem,
     add_fence_shapes,
     add_mission_items,
-    project_ne,
 )
+from offboard.mission.items import project_ne as project_ne  # re-exported: the projection
 from offboard.mission.spec import MAX_MAGNITUDE, MissionSpec
 
 
