@@ -374,7 +374,8 @@ def _position_step(
     ref: Reference,
 ) -> PositionOutput:
     """The outer step on prepared zones (`PositionLaw.step` is this function with the first
-    three arguments bound). Never raises: bad input gives `_invalid`'s hover command."""
+    three arguments bound). Never raises: bad input gives `_invalid`'s hover command. Unrolled
+    per axis, like `_constrain` (see there for the measured reason): the daemon's per-step path."""
     try:
         h = params.h_s
         px, py, pz = state.p_enu_m
