@@ -22,6 +22,7 @@ import shutil
 import tempfile
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 from offboard.frames import GRAVITY_M_S2, Vec3, euler_zyx_to_quat, quat_to_euler_zyx
 from sitl.dynamics import PlantState
@@ -138,10 +139,17 @@ class JsbsimDynamics:
         # landed rest height: CG above ground minus the static compression of the four feet
         self._rest_m = model.gear_height_m - model.mass_kg * GRAVITY_M_S2 / (4.0 * _FOOT_SPRING_N_M)
         pm = fdm.get_property_manager()
-        self._in = [pm.get_node("fcs/" + n).set_double_value for n in _INPUTS]
-        self._out = [pm.get_node(n).get_double_value for n in _OUTPUTS]
-        self._last_in = [None] * len(_INPUTS)
-        self._h_agl = pm.get_node("position/h-agl-ft").get_double_value
+
+        def node(name: str) -> Any:
+            n = pm.get_node(name)
+            if n is None:
+                raise RuntimeError(f"JSBSim has no property {name!r} (quadrotor model not loaded?)")
+            return n
+
+        self._in = tuple(node("fcs/" + n).set_double_value for n in _INPUTS)
+        self._out = tuple(node(n).get_double_value for n in _OUTPUTS)
+        self._last_in: list[float | None] = [None] * len(_INPUTS)
+        self._h_agl = node("position/h-agl-ft").get_double_value
         self._near_ground_m = model.gear_height_m + 0.05
         self.reset()
 
@@ -227,13 +235,32 @@ class JsbsimDynamics:
         if dt_s != self.dt_s:
             self.dt_s = dt_s
             f.set_dt(dt_s / SUBSTEPS)
-        vals = (thrust_n, tx, -ty, -tz, fy, fx, -fz)
-        last = self._last_in
-        for i in range(7):
-            v = vals[i]
-            if v != last[i]:
-                self._in[i](v)
-                last[i] = v
+        # inputs (FRD torque, NED force) set only when they changed; unrolled (400 Hz hot path)
+        last, put = self._last_in, self._in
+        if thrust_n != last[0]:
+            put[0](thrust_n)
+            last[0] = thrust_n
+        if tx != last[1]:
+            put[1](tx)
+            last[1] = tx
+        v = -ty
+        if v != last[2]:
+            put[2](v)
+            last[2] = v
+        v = -tz
+        if v != last[3]:
+            put[3](v)
+            last[3] = v
+        if fy != last[4]:
+            put[4](fy)
+            last[4] = fy
+        if fx != last[5]:
+            put[5](fx)
+            last[5] = fx
+        v = -fz
+        if v != last[6]:
+            put[6](v)
+            last[6] = v
         # recompute the accelerations with these inputs, then integrate (no one-step lag).
         # Not while a foot is within 5 cm of the ground: a run with integration suspended makes
         # JSBSim's contact forces inject energy (measured: a 0.5 m drop bounces to 1.7 m), so
@@ -248,7 +275,9 @@ class JsbsimDynamics:
         self.t_s += dt_s
 
     def state(self) -> PlantState:
-        (n_ft, e_ft, h_ft, vn, ve, vd, phi, theta, psi, p, q, r, fz_gear_lbf) = [g() for g in self._out]
+        g = self._out  # the getters called directly (a comprehension is a call more per state)
+        n_ft, e_ft, h_ft, vn, ve, vd = g[0](), g[1](), g[2](), g[3](), g[4](), g[5]()
+        phi, theta, psi, p, q, r, fz_gear_lbf = g[6](), g[7](), g[8](), g[9](), g[10](), g[11](), g[12]()
         half = 0.5 * self.dt_s
         v0 = self._v0_ned_fps
         n = (n_ft - self._start_ne_ft[0] + half * (vn - v0[0])) * FT
