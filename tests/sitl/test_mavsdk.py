@@ -85,10 +85,15 @@ def test_mavsdk_arms_flies_offboard_and_holds():
         offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.55))
         offboard.start()
         assert wait_until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 5.0)
-        time.sleep(1.5)
-        climb = tel.position_velocity_ned()
-        assert climb.position.down_m < -0.5  # climbed
-        assert climb.velocity.down_m_s < -0.5
+        # it climbs: 0.5 m up and rising faster than 0.5 m/s (a bounded wait, not a fixed sleep:
+        # the real-time SITL runs slower on a loaded machine)
+        climb = wait_until(
+            lambda: (lambda pv: pv if pv.position.down_m < -0.5 and pv.velocity.down_m_s < -0.5 else None)(
+                tel.position_velocity_ned()
+            ),
+            10.0,
+        )
+        assert climb is not None
 
         offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.5))
         # the new setpoint has reached the SITL (MAVSDK streams it at 20 Hz), then telemetry
