@@ -205,3 +205,44 @@ def test_hold_failsafe_then_land_reverts_to_user_mode():
             break
     assert not sim.armed and sim.mode == ap.OFFBOARD
     assert [t for _, t in sim.statustexts][-2:] == ["Landing detected", "Disarmed by landing"]
+
+
+class _Overdriven(Simulation):
+    """An inner law gone wrong: it asks 2.5x the paper airframe's 0.2 N m torque box on every
+    axis and 3x full thrust, whatever the setpoint."""
+
+    def _attitude_control(self, s, om, dt):
+        return (0.5, -0.5, 0.5)
+
+    def _outer_step(self, dt):
+        super()._outer_step(dt)
+        self._thrust_sp = 3.0
+
+
+def test_plant_clamps_torque_and_thrust_to_the_airframe_and_counts_it():
+    """Plant-side evidence, not the law's word: the paper airframe (m 1.5 kg, hover 0.5: thrust
+    max 2 m g = 29.42 N; box 0.2 N m; Jz 0.055 kg m^2; no damping, disturbances off) applies at
+    most its limits. 0.3 s armed at 300 Hz = 90 steps: every step clamped on each axis and in
+    thrust; the applied torque is (0.2, -0.2, 0.2) N m, and the plant's own yaw rate is
+    tau t / Jz = 0.2 * 0.3 / 0.055 = 1.0909 rad/s (Jx = Jy: no gyroscopic term on z), not the
+    2.727 rad/s the asked 0.5 N m would give."""
+    sim = _Overdriven(SimConfig(dynamics="rigid", boot_s=0.0, disturbances=False, gyro=NO_NOISE))
+    applied = []
+    sim.after_inner_step = lambda s: applied.append((s.torque_applied_flu_nm, s.thrust_applied_n))
+    assert sim.arm_disarm(True, False) == ap.RESULT_ACCEPTED
+    sim.advance(0.3)
+    assert len(applied) == 90
+    assert sim.saturation.torque_clamped_steps == [90, 90, 90]
+    assert sim.saturation.thrust_clamped_steps == 90
+    assert all(tau == (0.2, -0.2, 0.2) for tau, _ in applied)
+    assert all(f == pytest.approx(2.0 * 1.5 * 9.80665) for _, f in applied)
+    assert sim.state.omega_flu_rad_s[2] == pytest.approx(0.2 * 0.3 / 0.055, rel=1e-9)
+
+
+def test_plant_counts_no_saturation_when_the_law_stays_inside_the_box():
+    """A normal offboard climb and hover (the predictive law's own box is the airframe's): no
+    step clamped, and the applied torque equals the commanded one."""
+    sim = flying_offboard(gyro=NO_NOISE)
+    assert sim.saturation.torque_clamped_steps == [0, 0, 0]
+    assert sim.saturation.thrust_clamped_steps == 0
+    assert sim.torque_applied_flu_nm == sim.torque_cmd

@@ -82,7 +82,12 @@ def _check(sitl: Sitl, datagrams) -> None:
         sitl.step_period()
     s = sitl.sim.state
     assert all(math.isfinite(x) for x in s.p_enu_m + s.v_enu_m_s + s.q_enu_flu + s.omega_flu_rad_s)
-    assert all(abs(t) <= m + 1e-12 for t, m in zip(sitl.sim.torque_cmd, sitl.sim.model.torque_max_nm))
+    # plant side: what the actuators applied, within the airframe's box, and the inner law never
+    # asked beyond it (the plant clamps and counts whatever it is sent)
+    sim = sitl.sim
+    assert all(abs(t) <= m for t, m in zip(sim.torque_applied_flu_nm, sim.actuator_limits.torque_max_flu_nm))
+    assert sim.saturation.torque_clamped_steps == [0, 0, 0]
+    assert sim.saturation.thrust_clamped_steps == 0
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,275 @@
+"""The emulated PX4's control loops over the plant: the position cascade for hold, land and
+take-off (`_outer_step`, at outer_hz), the inner attitude loop (`_inner_step`, at inner_hz:
+the paper's predictive law or PX4's attitude/rate controller turn the attitude setpoint into
+body torque, with the true attitude and a noisy gyro), the rotor model's PX4 inner loop, and
+the plant step with its actuator limits, external forces and faults."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import replace
+
+from offboard.control.attitude import attitude_step
+from offboard.control.baselines.px4 import (
+    Px4PositionParams,
+    attitude_from_thrust_dir,
+    px4_attitude_rate_sp,
+    px4_rate_control,
+    velocity_control,
+)
+from offboard.control.types import VehicleState
+from offboard.frames import Vec3, deg_to_rad, quat_to_euler_zyx
+from sitl.commander import Commander
+from sitl.disturbances import thrust_disturbance_n, torque_disturbance_nm
+from sitl.px4_modes import AUTO_LAND, AUTO_LOITER, AUTO_TAKEOFF, MANUAL_MODES, OFFBOARD
+from sitl.px4_sih import allocate_quad_x, allocated_torque, rotor_wrench
+from sitl.setpoints import SetpointIntake
+
+
+class InnerLoop(Commander, SetpointIntake):
+    """Outer and inner control loops and the plant step."""
+
+    # ------------------------------------------------------------------ time
+    def advance(self, duration_s: float) -> None:
+        n = int(round(duration_s / self.dt_s))
+        for _ in range(max(n, 1) if duration_s > 0 else 0):
+            self._inner_step()
+
+    def _outer_step(self, dt: float) -> None:
+        """Mode-dependent attitude/thrust setpoint (runs at outer_hz)."""
+        s = self.state
+        mode = self.mode
+        if mode == OFFBOARD:
+            sp = self.last_setpoint
+            if sp is None:
+                self._thrust_sp = 0.0
+                return
+            self._thrust_sp = sp.thrust_norm
+            if sp.q_enu_flu is not None:
+                self._att_sp = sp.q_enu_flu
+                self._rates_sp = None
+                self._yaw_rate_sp = sp.rates_flu_rad_s[2] if sp.rates_flu_rad_s is not None else 0.0
+            else:
+                self._rates_sp = sp.rates_flu_rad_s
+            return
+        self._rates_sp = None
+        p = self.params
+        pp = self._position_params()
+        vs = VehicleState(self.t_s, s.p_enu_m, s.v_enu_m_s, s.q_enu_flu, self.omega_meas)
+        tx, ty, tz = self._hold_target
+        px, py, pz = s.p_enu_m
+        vx = pp.xy_p * (tx - px)
+        vy = pp.xy_p * (ty - py)
+        n = math.hypot(vx, vy)
+        if n > pp.xy_vel_max_m_s:
+            vx, vy = vx * pp.xy_vel_max_m_s / n, vy * pp.xy_vel_max_m_s / n
+        if mode == AUTO_LAND or mode in MANUAL_MODES:
+            agl = pz - self.home_enu_m[2]
+            vz = -(p["MPC_LAND_CRWL"] if agl < 1.0 else p["MPC_LAND_SPEED"])
+        elif mode == AUTO_TAKEOFF:
+            vz = min(p["MPC_TKO_SPEED"], max(-pp.z_vel_max_dn_m_s, pp.z_p * (tz - pz)))
+            if abs(tz - pz) < 0.1:
+                self._enter_mode(AUTO_LOITER, user=False)
+                self._hold_target = (tx, ty, tz)
+        else:
+            vz = min(max(pp.z_p * (tz - pz), -pp.z_vel_max_dn_m_s), pp.z_vel_max_up_m_s)
+        att, _, self._pos_state = velocity_control(
+            vs, (vx, vy, vz), (0.0, 0.0, 0.0), self._hold_yaw, pp, self._pos_state, dt
+        )
+        if mode == AUTO_LAND or mode in MANUAL_MODES:
+            if s.on_ground:
+                self._touched_down = True
+            if self._touched_down:
+                # ground contact while descending: cut thrust and stay down (PX4's land detector
+                # ramps the thrust to zero at "ground contact")
+                att = replace(
+                    att, q_enu_flu=attitude_from_thrust_dir((0.0, 0.0, 1.0), self._hold_yaw), thrust_norm=0.0
+                )
+        else:
+            self._touched_down = False
+        self._att_sp = att.q_enu_flu
+        self._thrust_sp = att.thrust_norm
+        self._yaw_rate_sp = 0.0
+        if self.cfg.attitude_controller == "predictive":
+            self._record_xi(self.t_s, quat_to_euler_zyx(att.q_enu_flu))
+
+    def _position_params(self) -> Px4PositionParams:
+        p = self.params
+        key = (
+            p["MPC_THR_HOVER"],
+            p["MPC_THR_MIN"],
+            p["MPC_THR_MAX"],
+            p["MPC_TILTMAX_AIR"],
+            p["MPC_XY_VEL_MAX"],
+            p["MPC_Z_VEL_MAX_UP"],
+            p["MPC_Z_VEL_MAX_DN"],
+        )
+        if getattr(self, "_pp_key", None) != key:
+            self._pp_key = key
+            self._pp = Px4PositionParams(
+                thr_hover=key[0],
+                thr_min=key[1],
+                thr_max=key[2],
+                tilt_max_rad=deg_to_rad(key[3]),
+                xy_vel_max_m_s=key[4],
+                z_vel_max_up_m_s=key[5],
+                z_vel_max_dn_m_s=key[6],
+            )
+        return self._pp
+
+    def _inner_step(self) -> None:
+        dt = self.dt_s
+        m = self.model
+        if self.t_s + 1e-12 >= self._outer_due:
+            # supervisor (failsafes, land detector) and position loop at outer_hz
+            self._outer_due = self.t_s + self._outer_period - 1e-12
+            self._supervise()
+            if self.armed:
+                self._outer_step(self._outer_period)
+        s = self.state
+        w = s.omega_flu_rad_s
+        self.omega_meas = om = self.gyro.measure(w[0], w[1], w[2], dt)
+        fc = self.cfg.faults
+        if fc is not None:
+            b = fc.gyro_bias(self.t_s)
+            if b is not None:
+                self.omega_meas = om = (om[0] + b[0], om[1] + b[1], om[2] + b[2])
+        if self._px4_loop is not None:
+            f, tx, ty, tz = self._clamp_to_limits(*self._rotor_step(s, om, dt))
+        else:
+            if not self.armed:
+                f_cmd = 0.0
+                tau = (0.0, 0.0, 0.0)
+            else:
+                f_cmd = self._thrust_sp * m.thrust_max_n
+                tau = self._attitude_control(s, om, dt)
+            self.torque_cmd = tau
+            # the actuators saturate the command (whatever the inner law asked), then lag
+            f_cmd, tx, ty, tz = self._clamp_to_limits(f_cmd, tau[0], tau[1], tau[2])
+            if m.motor_tau_s > 0.0:
+                a = 1.0 - math.exp(-dt / m.motor_tau_s)
+                self._f_act += (f_cmd - self._f_act) * a
+                ta = self._tau_act
+                self._tau_act = (
+                    ta[0] + (tx - ta[0]) * a,
+                    ta[1] + (ty - ta[1]) * a,
+                    ta[2] + (tz - ta[2]) * a,
+                )
+                f = self._f_act
+                tx, ty, tz = self._tau_act
+            else:
+                f = f_cmd
+        self.thrust_applied_n = f
+        self.torque_applied_flu_nm = (tx, ty, tz)
+        kw = m.angular_damping_nm_per_rad_s
+        if kw > 0.0:  # SIH angular damper -k omega (true body rates)
+            w = s.omega_flu_rad_s
+            tx, ty, tz = tx - kw * w[0], ty - kw * w[1], tz - kw * w[2]
+        if self.cfg.disturbances and self.armed:
+            t = self.t_s
+            f = f + thrust_disturbance_n(t)
+            d = torque_disturbance_nm(t)
+            tx, ty, tz = tx + d[0], ty + d[1], tz + d[2]
+        fx = fy = fz = 0.0
+        kv = m.drag_n_per_m_s
+        if kv > 0.0:  # SIH first-order drag on airspeed, always on (the model's coefficient)
+            v = s.v_enu_m_s
+            if self.wind is not None:
+                w = self.wind.velocity_enu_m_s(dt)
+                fx, fy, fz = -kv * (v[0] - w[0]), -kv * (v[1] - w[1]), -kv * (v[2] - w[2])
+            else:
+                fx, fy, fz = -kv * v[0], -kv * v[1], -kv * v[2]
+        elif self.wind is not None:
+            fx, fy, fz = self.wind.force_enu_n(s.v_enu_m_s, dt)
+        xf = self.external_force_enu_n
+        if xf is not None:  # a force the model does not explain (sitl.replay: the record's)
+            fx, fy, fz = fx + xf[0], fy + xf[1], fz + xf[2]
+        if fc is not None:
+            f = f * fc.thrust_scale(self.t_s)
+            g = fc.gust_force_enu_n(self.t_s)
+            if g is not None:
+                fx, fy, fz = fx + g[0], fy + g[1], fz + g[2]
+        self.dyn.step(max(f, 0.0), tx, ty, tz, dt, fx, fy, fz)
+        self._n_steps += 1
+        self.t_s = self._n_steps * dt
+        self.state = self.dyn.state()
+        if self.estimator is not None:
+            self.estimator.push(self.state)
+        if self.after_inner_step is not None:
+            self.after_inner_step(self)
+
+    def _clamp_to_limits(
+        self, f: float, tx: float, ty: float, tz: float
+    ) -> tuple[float, float, float, float]:
+        """The plant's own actuator limits (`actuator_limits`): thrust into [0, thrust max],
+        each FLU torque into +-its limit, whatever the inner loop commanded; each clamp is
+        counted in `saturation` (steps, per axis). Unrolled: it runs on every inner step."""
+        lim = self.actuator_limits
+        sat = self.saturation
+        lx, ly, lz = lim.torque_max_flu_nm
+        if tx > lx or tx < -lx:
+            tx = lx if tx > 0.0 else -lx
+            sat.torque_clamped_steps[0] += 1
+        if ty > ly or ty < -ly:
+            ty = ly if ty > 0.0 else -ly
+            sat.torque_clamped_steps[1] += 1
+        if tz > lz or tz < -lz:
+            tz = lz if tz > 0.0 else -lz
+            sat.torque_clamped_steps[2] += 1
+        f_max = lim.thrust_max_n
+        if f > f_max or f < 0.0:
+            f = f_max if f > 0.0 else 0.0
+            sat.thrust_clamped_steps += 1
+        return f, tx, ty, tz
+
+    def _rotor_step(self, s, om: Vec3, dt: float) -> tuple[float, float, float, float]:
+        """Rotor model: PX4's inner loop (sitl.px4_sih) -> rotor commands -> SIH rotor lag ->
+        (collective thrust N, FLU torque N m)."""
+        m = self.model
+        loop = self._px4_loop
+        assert loop is not None  # the rotor model's loop (sim_state builds it with the rotors)
+        rate_f, acc_f = loop.filter_gyro(om)
+        per = m.rotor_torque_per_unit_nm
+        u_sp: Sequence[float]
+        if not self.armed:
+            u_sp = (0.0, 0.0, 0.0, 0.0)
+            tn = (0.0, 0.0, 0.0)
+            loop.integral = [0.0, 0.0, 0.0]
+        else:
+            if self._rates_sp is None and self.attitude_controller == "predictive":
+                xi_d, xi_d_dot, xi_d_ddot = self._xi_reference()
+                tau = attitude_step(
+                    s.euler_rad, om, xi_d, xi_d_dot, xi_d_ddot, self._att_params
+                ).torque_flu_nm
+                tn = (tau[0] / per[0], tau[1] / per[1], tau[2] / per[2])
+            else:
+                if self._rates_sp is not None:
+                    rate_sp = self._rates_sp
+                else:
+                    rate_sp = px4_attitude_rate_sp(s.q_enu_flu, self._att_sp, self._yaw_rate_sp, self.px4_att)
+                tn = loop.update(rate_f, acc_f, rate_sp, s.on_ground)
+            u_sp = allocate_quad_x(self._thrust_sp, tn[0], tn[1], tn[2])
+            loop.report_allocation(tn, allocated_torque(u_sp))
+        self.torque_cmd = (tn[0] * per[0], tn[1] * per[1], tn[2] * per[2])
+        k = dt / m.motor_tau_s if m.motor_tau_s > dt else 1.0  # SIH: u += dt / SIH_T_TAU (u_sp - u)
+        u = self._rotor_u
+        for i in range(4):
+            u[i] += k * (u_sp[i] - u[i])
+        return rotor_wrench(u, m.rotor_thrust_max_n, m.arm_length_m, m.rotor_yaw_torque_max_nm)
+
+    def _attitude_control(self, s, om: Vec3, dt: float) -> Vec3:
+        m = self.model
+        if self._rates_sp is not None:
+            rate_sp = self._rates_sp
+        elif self.attitude_controller == "predictive":
+            xi_d, xi_d_dot, xi_d_ddot = self._xi_reference()
+            out = attitude_step(s.euler_rad, om, xi_d, xi_d_dot, xi_d_ddot, self._att_params)
+            t = out.torque_flu_nm
+            return (t[0], t[1], t[2])
+        else:
+            rate_sp = px4_attitude_rate_sp(s.q_enu_flu, self._att_sp, self._yaw_rate_sp, self.px4_att)
+        tau, self._rate_state = px4_rate_control(
+            om, rate_sp, m.inertia_kg_m2, m.torque_max_nm, self.px4_att, self._rate_state, dt
+        )
+        return tau

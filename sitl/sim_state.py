@@ -1,0 +1,224 @@
+"""The emulated autopilot's configuration (`SimConfig`) and state (`SimulationState`): the plant,
+the sensors, the modes and arming, the setpoint stream and the inner loop's memory, with the
+bookkeeping every part of `sitl.autopilot.Simulation` uses (counters, status texts) and the
+public views of the state."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+from offboard.control.attitude import AttitudeParams
+from offboard.control.baselines.px4 import Px4AttitudeParams, Px4PositionState, Px4RateState
+from offboard.errors import ConfigError
+from offboard.frames import Quat, Vec3, deg_to_rad, yaw_enu_from_ned
+from sitl.disturbances import Wind, WindParams
+from sitl.dynamics import make_dynamics
+from sitl.estimator import Estimator, EstimatorParams
+from sitl.faults import FaultConfig
+from sitl.params import ParamStore
+from sitl.px4_modes import AUTO_LOITER, LANDED_ON_GROUND
+from sitl.px4_sih import Px4InnerParams, Px4RateLoop
+from sitl.sensors import Gyro, GyroNoiseParams
+from sitl.vehicle import VehicleModel
+
+
+@dataclass(frozen=True, slots=True)
+class SimConfig:
+    """Everything the plant and the emulated autopilot need (documented defaults)."""
+
+    model: VehicleModel = field(default_factory=VehicleModel)
+    dynamics: str = "jsbsim"
+    inner_hz: float = 300.0
+    attitude_controller: str = "predictive"  # or "px4"
+    rho_s: float = 0.2  # predictive inner horizon
+    setpoint_derivatives: str = "fd"  # "fd" (finite differences) or "zero"
+    disturbances: bool = True
+    gyro: GyroNoiseParams = field(default_factory=GyroNoiseParams)
+    wind: WindParams | None = None
+    seed: int = 0
+    boot_s: float = 3.0
+    land_detect_s: float = 2.0
+    outer_hz: float = 100.0
+    params: dict = field(default_factory=dict)
+    initial_yaw_ned_deg: float = 0.0  # PX4 SITL starts facing north
+    faults: FaultConfig | None = None  # sitl.faults: injected faults (None: none)
+    estimator: EstimatorParams | None = None  # sitl.estimator: wire state delay/noise (None: truth)
+    px4_inner: Px4InnerParams = field(default_factory=Px4InnerParams)  # rotor model + px4 controller
+
+    def __post_init__(self) -> None:
+        if self.attitude_controller not in ("predictive", "px4"):
+            raise ConfigError(
+                "--attitude-controller",
+                f"unknown controller {self.attitude_controller!r}",
+                "choose predictive or px4",
+            )
+        if self.setpoint_derivatives not in ("fd", "zero"):
+            raise ConfigError(
+                "--setpoint-derivatives",
+                f"unknown estimator {self.setpoint_derivatives!r}",
+                "choose fd or zero",
+            )
+        if not (math.isfinite(self.inner_hz) and self.inner_hz >= 250.0):
+            raise ConfigError("--inner-hz", f"must be >= 250 Hz, got {self.inner_hz!r}", "the default is 300")
+        if not (math.isfinite(self.rho_s) and self.rho_s > 0.0):
+            raise ConfigError(
+                "--rho-s", f"must be positive, got {self.rho_s!r}", "0.2 s is the tested default"
+            )
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """An accepted SET_ATTITUDE_TARGET in the control frame."""
+
+    t_s: float
+    q_enu_flu: Quat | None  # None: attitude ignored (rate control)
+    rates_flu_rad_s: Vec3 | None  # None: rates ignored
+    thrust_norm: float
+    q_ned_frd_echo: Quat
+    type_mask: int
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorLimits:
+    """What the airframe's actuators can apply: |torque_i| <= `torque_max_flu_nm[i]` and
+    0 <= thrust <= `thrust_max_n`. The collective model: its torque box and m g / hover thrust;
+    the rotor model: two rotors full and two off (2 L T_max roll/pitch, 2 Q_max yaw), 4 T_max."""
+
+    torque_max_flu_nm: Vec3
+    thrust_max_n: float
+
+    @classmethod
+    def of(cls, model: VehicleModel) -> ActuatorLimits:
+        if model.has_rotors:
+            lt = model.arm_length_m * model.rotor_thrust_max_n
+            return cls((2.0 * lt, 2.0 * lt, 2.0 * model.rotor_yaw_torque_max_nm), model.thrust_max_n)
+        return cls(model.torque_max_nm, model.thrust_max_n)
+
+
+@dataclass(slots=True)
+class Saturation:
+    """Plant-side actuator saturation: inner steps whose torque command was clamped, per FLU
+    axis, and whose thrust command was clamped (counters: mutable)."""
+
+    torque_clamped_steps: list[int] = field(default_factory=lambda: [0, 0, 0])
+    thrust_clamped_steps: int = 0
+
+
+class SimulationState:
+    """Everything the emulated autopilot and its plant hold; see `sitl.autopilot.Simulation`."""
+
+    def __init__(self, cfg: SimConfig) -> None:
+        self.cfg = cfg
+        self.model = cfg.model
+        self.dt_s = 1.0 / cfg.inner_hz
+        self.params = ParamStore({"MPC_THR_HOVER": cfg.model.hover_thrust, **cfg.params})
+        self.dyn = make_dynamics(cfg.dynamics, cfg.model, self.dt_s)
+        self.dyn.reset((0.0, 0.0, 0.0), yaw_enu_from_ned(deg_to_rad(cfg.initial_yaw_ned_deg)))
+        self.gyro = Gyro(cfg.gyro, cfg.seed)
+        self.wind = Wind(cfg.wind, cfg.seed) if cfg.wind is not None else None
+        self.attitude_controller = cfg.attitude_controller
+        self._att_params = AttitudeParams(
+            rho_s=cfg.rho_s, inertia_kg_m2=cfg.model.inertia_kg_m2, torque_max_nm=cfg.model.torque_max_nm
+        )
+        self.px4_att = Px4AttitudeParams()
+        self._px4_loop = None
+        if cfg.model.has_rotors:  # PX4's inner loop on the rotor model: its MC_ROLL_P / MC_PITCH_P too
+            self.px4_att = replace(self.px4_att, roll_p=cfg.px4_inner.roll_p, pitch_p=cfg.px4_inner.pitch_p)
+            self._px4_loop = Px4RateLoop(self.px4_att, cfg.px4_inner, self.dt_s)
+        self._rotor_u = [0.0, 0.0, 0.0, 0.0]
+        self.t_s = 0.0
+        self._n_steps = 0  # sim time = steps * dt (no accumulated rounding in time_boot_ms)
+        self.statustexts: list[tuple[int, str]] = []
+        self.counters: dict[str, int] = {}
+        # autopilot state
+        self.armed = False
+        self.mode = AUTO_LOITER
+        self.user_mode = AUTO_LOITER
+        self.failsafe = False
+        self.landed_state = LANDED_ON_GROUND
+        self.armed_at_s = -1.0
+        self._takeoff_announced = True
+        self._was_airborne = False
+        self._ground_since_s: float | None = None
+        self._landed_at_s: float | None = None
+        self.last_setpoint: Setpoint | None = None
+        self.home_enu_m: Vec3 = (0.0, 0.0, 0.0)
+        self._hold_target: Vec3 = (0.0, 0.0, 0.0)
+        self._hold_yaw = 0.0
+        self._takeoff_alt_m = 0.0
+        self._touched_down = False
+        # control state
+        self._pos_state = Px4PositionState()
+        self._rate_state = Px4RateState()
+        self._outer_period = 1.0 / cfg.outer_hz
+        self._outer_due = 0.0
+        self._att_sp: Quat = (1.0, 0.0, 0.0, 0.0)
+        self._thrust_sp = 0.0
+        self._yaw_rate_sp = 0.0
+        self._rates_sp: Vec3 | None = None
+        self._xi_hist: list[tuple[float, Vec3]] = []  # (t, xi_d) of the last setpoints
+        self._xi_rate: Vec3 = (0.0, 0.0, 0.0)
+        self._xi_acc: Vec3 = (0.0, 0.0, 0.0)
+        self._xi_t0 = 0.0
+        self._xi0: Vec3 = (0.0, 0.0, 0.0)
+        self._last_stamp_ms: int | None = None
+        self._stamps_ok = True
+        self._xi_src = "arrival"
+        self._f_act = 0.0
+        self._tau_act = (0.0, 0.0, 0.0)
+        self.omega_meas: Vec3 = (0.0, 0.0, 0.0)
+        #: what the inner law commanded (FLU, N m), before the actuators' limits
+        self.torque_cmd: Vec3 = (0.0, 0.0, 0.0)
+        #: what the airframe can apply, enforced by the plant itself (`saturation` counts it)
+        self.actuator_limits = ActuatorLimits.of(cfg.model)
+        self.saturation = Saturation()
+        #: what the actuators applied to the plant on the last step: torque (FLU, N m) and
+        #: collective thrust (N), within `actuator_limits` (before damping, disturbances, faults)
+        self.torque_applied_flu_nm: Vec3 = (0.0, 0.0, 0.0)
+        self.thrust_applied_n = 0.0
+        #: called with this Simulation after every inner-loop step (recorders, plots); None = off
+        self.after_inner_step = None
+        #: a constant world-frame force (N, ENU) added to the plant's; None = off (the default)
+        self.external_force_enu_n: Vec3 | None = None
+        self.state = self.dyn.state()
+        self.estimator = Estimator(cfg.estimator, self.dt_s, cfg.seed) if cfg.estimator is not None else None
+        if self.estimator is not None:
+            self.estimator.reset(self.state)
+
+    @property
+    def wire_state(self):
+        """The state the MAVLink telemetry reports: the estimate (sitl.estimator), or the truth."""
+        return self.state if self.estimator is None else self.estimator.estimate()
+
+    @property
+    def rotor_commands(self) -> tuple[float, float, float, float]:
+        """Rotor model: the lagged rotor commands u_i in [0, 1] (PX4 numbering); zeros otherwise."""
+        u = self._rotor_u
+        return (u[0], u[1], u[2], u[3])
+
+    def set_plant_state(self, p_enu_m: Vec3, v_enu_m_s: Vec3, q_enu_flu: Quat, omega_flu_rad_s: Vec3) -> None:
+        """Put the plant in the given (airborne) state; the estimate restarts there. Controller
+        memory (integrators, rotor lag) is kept. For replays and tests, not for flight."""
+        self.dyn.set_state(p_enu_m, v_enu_m_s, q_enu_flu, omega_flu_rad_s)
+        self.state = self.dyn.state()
+        if self.estimator is not None:
+            self.estimator.reset(self.state)
+
+    # ------------------------------------------------------------------ bookkeeping
+    def count(self, what: str) -> None:
+        self.counters[what] = self.counters.get(what, 0) + 1
+
+    def say(self, severity: int, text: str) -> None:
+        self.statustexts.append((severity, text))
+
+    # ------------------------------------------------------------------ public views
+    @property
+    def attitude_setpoint_q_enu_flu(self) -> Quat:
+        """The attitude setpoint the inner loop is tracking (offboard or the cascade's)."""
+        return self._att_sp
+
+    @property
+    def thrust_setpoint_norm(self) -> float:
+        """The normalized collective thrust commanded (0 when disarmed is applied separately)."""
+        return self._thrust_sp
