@@ -106,7 +106,7 @@ def _lpn_time_ms(data: bytes) -> int | None:
     i, n = 0, len(data)
     while i + 10 <= n and data[i] == 0xFD:
         if data[i + 7] == MSG_LOCAL_POSITION_NED and not data[i + 8] and not data[i + 9]:
-            ms = int.from_bytes((data[i + 10 : i + 14] + bytes(4))[:4], "little")
+            ms = int.from_bytes(data[i + 10 : i + 10 + min(4, data[i + 1])], "little")
             best = ms if best is None or ms > best else best
         i += 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
     return best
@@ -117,6 +117,6 @@ def _setpoint_time_ms(data: bytes) -> int | None:
     i, n = 0, len(data)
     while i + 10 <= n and data[i] == 0xFD:
         if data[i + 7] == MSG_SET_ATTITUDE_TARGET and not data[i + 8] and not data[i + 9]:
-            return int.from_bytes((data[i + 10 : i + 14] + bytes(4))[:4], "little")
+            return int.from_bytes(data[i + 10 : i + 10 + min(4, data[i + 1])], "little")
         i += 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
     return None
