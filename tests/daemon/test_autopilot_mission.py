@@ -9,8 +9,6 @@ LOCAL_POSITION_NED stream (the SITL's telemetry, not the daemon's records)."""
 from __future__ import annotations
 
 import math
-import socket
-import threading
 
 import pytest
 
@@ -20,16 +18,13 @@ from offboard.daemon.autopilot_plan import (
     plan_to_mission,
     transfer,
     upload_mission,
-    wait_autopilot,
 )
 from offboard.errors import MissionError
 from offboard.geometry import signed_distance
-from offboard.link.address import parse_connection
 from offboard.link.mission_protocol import MissionClient, MissionItem, MissionTransferConfig
-from offboard.link.transport import MavlinkTransport
 from offboard.mission import loads_mission
 from offboard.mission.items import Home, mission_to_items
-from sitl.server import Sitl, SitlConfig
+from tests.daemon.ground import Ground, sitl_with_ground
 
 pytestmark = pytest.mark.e2e
 
@@ -59,63 +54,10 @@ z_range_m = [-10000.0, 10000.0]
 """
 
 
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
-
-
-class Ground:
-    """The ground station: a link on the SITL's GCS port, recording LOCAL_POSITION_NED (ENU)
-    from a thread while `recording`."""
-
-    def __init__(self, port: int) -> None:
-        self.link = MavlinkTransport(parse_connection(f"udpin://127.0.0.1:{port}"))
-        self.samples: list[tuple[float, float, float]] = []
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-
-    def start_recording(self) -> None:
-        def run():
-            while not self._stop.is_set():
-                for msg, _t in self.link.poll(0.05):
-                    if msg.get_type() == "LOCAL_POSITION_NED":
-                        self.samples.append((msg.y, msg.x, -msg.z))
-
-        self._thread = threading.Thread(target=run, daemon=True)
-        self._thread.start()
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-        self.link.close()
-
-
 @pytest.fixture
 def sitl_gcs():
-    daemon_port, gcs_port = _free_port(), _free_port()
-    sitl = Sitl(
-        SitlConfig(
-            offboard_port=0,
-            offboard_remote_port=daemon_port,
-            gcs_port=0,
-            gcs_remote_port=gcs_port,
-            clock="lockstep",
-        )
-    )
-    ground = None
-    try:
-        sitl.start_thread()
-        ground = Ground(gcs_port)
-        sysid = wait_autopilot(ground.link, None, 10.0)
-        yield sitl, ground, sysid, f"udpin://127.0.0.1:{daemon_port}"
-    finally:
-        if ground is not None:
-            ground.close()
-        sitl.stop()
+    with sitl_with_ground() as (sitl, ground, url):
+        yield sitl, ground, ground.sysid, url
 
 
 @pytest.mark.timeout(150)
@@ -126,14 +68,15 @@ def test_run_flies_the_uploaded_mission_and_keeps_out_of_its_fences(sitl_gcs, ca
     sitl, ground, sysid, url = sitl_gcs
     mission = loads_mission(TWO_FENCES)
     upload_mission(ground.link, sysid, mission)
-    ground.start_recording()
+    ground.start()
     code = main(["run", "--connect", url, "--mission", "autopilot", "--arm"])
     out = capsys.readouterr()
     assert code == 0, out.err
     assert "fence[seq=0]" in out.out and "fence[seq=1]" in out.out  # the check summary
     assert math.dist(sitl.sim.state.p_enu_m, (14.0, 10.0, 2.0)) < 0.3
-    assert len(ground.samples) > 100
-    worst = min(signed_distance(z, p)[0] for z in mission.zones for p in ground.samples)
+    seen = ground.positions_enu_m()
+    assert len(seen) > 100
+    worst = min(signed_distance(z, p)[0] for z in mission.zones for p in seen)
     assert worst > 0.0, worst
 
 

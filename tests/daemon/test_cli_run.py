@@ -6,13 +6,13 @@ Evidence: exit codes and messages written out from the documented contract in `o
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 
 import pytest
 
 from offboard.cli import main
+from tests.daemon.ground import free_udp_port
 
 SHORT = """name = "cli-short"
 frame = "enu"
@@ -94,14 +94,6 @@ def test_no_autopilot_exit_3(capsys):
     assert "no autopilot HEARTBEAT (compid 1, autopilot != INVALID) within 0.3 s" in capsys.readouterr().err
 
 
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 @pytest.mark.e2e
 @pytest.mark.timeout(120)
 def test_run_against_separate_sitl_process_exits_0(tmp_path):
@@ -110,7 +102,7 @@ def test_run_against_separate_sitl_process_exits_0(tmp_path):
     flight.tlog."""
     mission = tmp_path / "short.toml"
     mission.write_text(SHORT)
-    port = _free_udp_port()
+    port = free_udp_port()
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     sitl_out = open(tmp_path / "sitl.out", "w")  # a file, not a pipe nobody reads
     sitl = subprocess.Popen(
@@ -189,7 +181,7 @@ def test_sigint_in_flight_holds_and_exits_0(tmp_path):
     gets the ACK, exits 0 with 'interrupted: stopped by a signal' and no traceback."""
     mission = tmp_path / "long.toml"
     mission.write_text(LONG)
-    port = _free_udp_port()
+    port = free_udp_port()
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     sitl_out = open(tmp_path / "sitl.out", "w")
     sitl = subprocess.Popen(

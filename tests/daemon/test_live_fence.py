@@ -13,26 +13,20 @@ from __future__ import annotations
 import csv
 import itertools
 import math
-import threading
 
 import pytest
 
 from offboard.cli import main
-from offboard.daemon.autopilot_plan import upload_mission, wait_autopilot
+from offboard.daemon.autopilot_plan import upload_mission
 from offboard.geometry import CylinderZone, signed_distance
-from offboard.link.address import parse_connection
 from offboard.link.mission_protocol import (
     MISSION_TYPE_FENCE,
     MISSION_TYPE_MISSION,
-    MissionClient,
     MissionItem,
-    MissionTransferConfig,
 )
-from offboard.link.transport import MavlinkTransport
 from offboard.mission import loads_mission
 from offboard.mission.items import Home, mission_to_items
-from sitl.server import Sitl, SitlConfig
-from tests.daemon.test_autopilot_mission import _free_port
+from tests.daemon.ground import sitl_with_ground
 
 pytestmark = pytest.mark.e2e
 
@@ -52,88 +46,12 @@ position_m = [12.0, 10.0, 2.0]
 NEW_ZONE = CylinderZone((12.0, 5.0), 1.5, -1e4, 1e4)
 
 
-class Ground:
-    """A ground station on the SITL's GCS link. Its thread records (LOCAL_POSITION_NED as ENU,
-    the plant's true position) on every message, and once the plant passes x >= `trigger_x_m`
-    runs the uploads queued in `uploads` ((mission_type, items) each) with the mission-protocol
-    client, one after the other, without stopping the recording."""
-
-    def __init__(self, port: int, sitl: Sitl) -> None:
-        self.link = MavlinkTransport(parse_connection(f"udpin://127.0.0.1:{port}"))
-        self.sitl = sitl
-        self.sysid = 0
-        self.samples: list[tuple[tuple[float, float, float], tuple[float, float, float]]] = []
-        self.uploads: list[tuple[int, list[MissionItem]]] = []
-        self.trigger_x_m = math.inf
-        self.upload_results: list[object] = []
-        self.uploaded_at = math.inf  # index into samples when the first upload was ACKed
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-
-    def start(self) -> None:
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        client: MissionClient | None = None
-        while not self._stop.is_set():
-            for msg, t in self.link.poll(0.02):
-                kind = msg.get_type()
-                if kind == "LOCAL_POSITION_NED":
-                    self.samples.append(((msg.y, msg.x, -msg.z), tuple(self.sitl.sim.state.p_enu_m)))
-                elif client is not None and kind.startswith("MISSION_"):
-                    for out in client.on_message(msg, t):
-                        self.link.send(out)
-            now = self.link.now()
-            if client is not None:
-                for out in client.tick(now):
-                    self.link.send(out)
-                if not client.busy:
-                    self.upload_results.append(client.error or client.result)
-                    self.uploaded_at = min(self.uploaded_at, len(self.samples))
-                    client = None
-            if (
-                client is None
-                and self.uploads
-                and self.samples
-                and self.samples[-1][1][0] >= self.trigger_x_m
-            ):
-                mtype, items = self.uploads.pop(0)
-                client = MissionClient(MissionTransferConfig(self.sysid, 1))
-                for out in client.upload(mtype, items, now):
-                    self.link.send(out)
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-        self.link.close()
-
-
 @pytest.fixture
 def flight():
-    daemon_port, gcs_port = _free_port(), _free_port()
-    sitl = Sitl(
-        SitlConfig(
-            offboard_port=0,
-            offboard_remote_port=daemon_port,
-            gcs_port=0,
-            gcs_remote_port=gcs_port,
-            clock="lockstep",
-        )
-    )
-    ground = None
-    try:
-        sitl.start_thread()
-        ground = Ground(gcs_port, sitl)
-        ground.sysid = wait_autopilot(ground.link, None, 10.0)
+    with sitl_with_ground(true_positions=True) as (sitl, ground, url):
         upload_mission(ground.link, ground.sysid, loads_mission(ROUTE))
         home = Home(sitl.cfg.home_lat_deg, sitl.cfg.home_lon_deg, sitl.cfg.home_alt_m)
-        yield sitl, ground, home, f"udpin://127.0.0.1:{daemon_port}"
-    finally:
-        if ground is not None:
-            ground.close()
-        sitl.stop()
+        yield sitl, ground, home, url
 
 
 def _circle(seq: int, home: Home, center_enu_m, radius_m: float) -> MissionItem:
