@@ -120,7 +120,10 @@ def test_observer_removes_a_constant_disturbance_offset():
     observer on (4 rad/s) the offset goes below 0.5 mm."""
     h, tau = 0.4, 0.15
     d = (0.8, 0.0, 0.0)
-    ref = lambda t: Reference((0.0, 0.0, 5.0))  # noqa: E731
+
+    def ref(t: float) -> Reference:
+        return Reference((0.0, 0.0, 5.0))
+
     off = PositionParams(h_s=h, lag_tau_s=tau)
     on = PositionParams(h_s=h, lag_tau_s=tau, observer_bandwidth_rad_s=4.0)
     _, ps_off, _, _ = fly(off, ref, 8.0, tau=tau, dist=d, dt_c=0.01)

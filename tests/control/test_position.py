@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 
 from offboard.control.interface import Controller, ControlOutput, PredictiveController
 from offboard.control.params import DEFAULT
@@ -17,7 +19,7 @@ from offboard.control.position import PositionParams, position_step
 from offboard.control.types import Reference, VehicleState
 from offboard.errors import ConfigError
 from offboard.frames import GRAVITY_M_S2, quat_rotate
-from offboard.geometry import SphereZone
+from offboard.geometry import CylinderZone, PolygonZone, SphereZone
 
 WIDE = dict(hover_thrust_norm=0.1, thrust_min_norm=0.01, thrust_max_norm=1.0, tilt_max_deg=80.0)
 
@@ -146,15 +148,11 @@ def test_predictive_controller_implements_interface():
 def test_predictive_controller_never_raises_on_garbage():
     """update with a malformed state (None position) returns a hover output, valid=False."""
     ctl = PredictiveController(DEFAULT)
+    # a None position on purpose: what a broken caller could pass
     out = ctl.update(VehicleState(0.0, None, (0.0, 0.0, 0.0)), Reference((0.0, 0.0, 0.0)))  # type: ignore[arg-type]
     assert out.diagnostics.valid is False
     assert out.target.thrust_norm == DEFAULT.position.hover_thrust_norm
 
-
-from hypothesis import example, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-
-from offboard.geometry import CylinderZone, PolygonZone  # noqa: E402
 
 _c = st.floats(-30, 30)
 

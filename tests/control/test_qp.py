@@ -16,16 +16,16 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize
 
 from offboard.control.limits import presaturate
-from offboard.control.position import PositionParams, position_step
+from offboard.control.position import PositionLaw, PositionParams, position_step
 from offboard.control.qp import project
 from offboard.control.types import Reference, VehicleState
 from offboard.frames import GRAVITY_M_S2
-from offboard.geometry import SphereZone
+from offboard.geometry import CylinderZone, PolygonZone, SphereZone, signed_distance
 
 #: SLSQP only has to find the active set; the KKT polish below makes the reference exact
 FTOL = 1e-10
@@ -297,10 +297,13 @@ def test_position_step_solves_the_stated_problem(p_offset, v, spheres):
     b.append(t_min - g)
     ref_u = reference_projection(sat, A, b, (np.array([0.0, 0.0, g]), t_max))
     u = np.array(out.accel_enu_m_s2)
+
     # optimality: feasible (1e-9) and no costlier than the reference (1e-9); the argmin itself to
     # 1e-6, because where a zone plane is nearly tangent to the thrust ball a 1e-11 ball
     # tolerance moves the point along the small intersection circle by O(sqrt(1e-11 R))
-    cost = lambda x: 0.5 * float(np.sum((x - np.array(sat)) ** 2))  # noqa: E731
+    def cost(x: np.ndarray) -> float:
+        return 0.5 * float(np.sum((x - np.array(sat)) ** 2))
+
     assert np.min(np.array(A) @ u - np.array(b)) >= -1e-9
     assert np.linalg.norm(u + np.array([0.0, 0.0, g])) <= t_max + 1e-9
     assert cost(u) <= cost(ref_u) + 1e-9
@@ -348,10 +351,6 @@ def test_infeasible_zone_uses_slack_and_keeps_thrust_limits():
 # the fast paths of the outer step (PositionLaw) against the rebuilt problem
 # ---------------------------------------------------------------------------------------------
 
-from hypothesis import example  # noqa: E402
-
-from offboard.control.position import PositionLaw  # noqa: E402
-from offboard.geometry import CylinderZone, PolygonZone, signed_distance  # noqa: E402
 
 BENCH_ZONES = (
     SphereZone((6.0, 0.0, 10.0), 3.0, "sphere_a"),
