@@ -83,7 +83,7 @@ _YAW_HI = 1.0 + MINIMUM_YAW_MARGIN
 def _gain(d, a0: float, a1: float, a2: float, a3: float, hi: float) -> float:
     """PX4 computeDesaturationGain for actuator limits [0, hi]. PX4 skips entries with
     |d_i| < 0.2; every column here has |d_i| >= 1/sqrt(2), so none is skipped. Unrolled over
-    the four rotors (measured: 4x cheaper than the loop over lists, the allocator runs at 400 Hz)."""
+    the four rotors (the allocator runs at 400 Hz; see `allocate_quad_x` for the measured cost)."""
     k_min = k_max = 0.0
     if a0 < 0.0 or a0 > hi:
         k = (-a0 if a0 < 0.0 else hi - a0) / d[0]
@@ -133,8 +133,8 @@ def allocate_quad_x(thrust: float, roll: float, pitch: float, yaw: float) -> lis
     (PX4 sequential desaturation, MC_AIRMODE 0).
 
     Hot path (4 calls per 10 ms period): the mix is unrolled, and a command already within its
-    limits skips the desaturation passes, whose gain is then exactly 0 (measured: 10 us -> 1.5 us
-    per call in hover)."""
+    limits skips the desaturation passes, whose gain is then exactly 0 (measured against the
+    loops over lists: 11.0 us -> 0.8 us per call in hover, 11.1 us -> 3.0 us saturated)."""
     rm, pm = _ROLL_MIX, _PITCH_MIX
     a0 = thrust + rm[0] * roll + pm[0] * pitch
     a1 = thrust + rm[1] * roll + pm[1] * pitch
@@ -231,7 +231,7 @@ class Px4RateLoop:
         """(filtered rates, filtered angular acceleration) from a raw gyro sample.
 
         Hot path (400 Hz): the three axes are unrolled over flat lists of delay elements
-        (measured: 2.0 us -> 1.2 us per call against the loop over per-axis lists)."""
+        (measured: 1.9 us -> 1.4 us per call against the loop over per-axis lists)."""
         gd = self._gd
         if gd is None:
             self._init_filters(om)
