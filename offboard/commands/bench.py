@@ -36,8 +36,17 @@ import sys
 import time
 from collections.abc import Callable
 
+from offboard.control.attitude import attitude_step
+from offboard.control.interface import PredictiveController
+from offboard.control.limits import presaturate
+from offboard.control.params import DEFAULT
+from offboard.control.position import PositionLaw
+from offboard.control.types import Reference, VehicleState
+from offboard.control.zones import zone_row
 from offboard.errors import ConfigError
 from offboard.evaluation.progress import ProgressBar
+from offboard.evaluation.suite import add_suite_arguments, run_from_args
+from offboard.geometry import CylinderZone, PolygonZone, SphereZone, min_clearance
 
 STATES_PER_CASE = 1000
 
@@ -65,11 +74,6 @@ def _outer_stats(law, cases) -> Callable[[], dict]:
 
 
 def _outer_case(seed: int):
-    from offboard.control.params import DEFAULT
-    from offboard.control.position import PositionLaw
-    from offboard.control.types import Reference, VehicleState
-    from offboard.geometry import CylinderZone, PolygonZone, SphereZone, min_clearance
-
     zones = (
         SphereZone((6.0, 0.0, 10.0), 3.0, "sphere_a"),
         SphereZone((0.0, 6.0, 12.0), 2.5, "sphere_b"),
@@ -92,13 +96,6 @@ def _outer_case(seed: int):
 
 
 def _outer4_case(seed: int):
-    from offboard.control.limits import presaturate
-    from offboard.control.params import DEFAULT
-    from offboard.control.position import PositionLaw
-    from offboard.control.types import Reference, VehicleState
-    from offboard.control.zones import zone_row
-    from offboard.geometry import CylinderZone, PolygonZone, SphereZone, min_clearance
-
     # a corridor ahead (+x) of the vehicle: zones left, right, below and above the gap
     zones = (
         SphereZone((5.0, 2.6, 10.0), 2.0, "sphere_left"),
@@ -146,9 +143,6 @@ def _outer4_case(seed: int):
 
 
 def _inner_case(seed: int):
-    from offboard.control.attitude import attitude_step
-    from offboard.control.params import DEFAULT
-
     rng = random.Random(seed)
     params = DEFAULT.attitude
     cases = []
@@ -172,10 +166,6 @@ def _update_case(seed: int):
     history evolve as in flight), each sample a fresh VehicleState / Reference as the telemetry
     decoder and the flight plan build them. The result is a ControlOutput with its Diagnostics,
     as the daemon receives it."""
-    from offboard.control.interface import PredictiveController
-    from offboard.control.params import DEFAULT
-    from offboard.control.types import Reference, VehicleState
-    from offboard.geometry import CylinderZone, PolygonZone, SphereZone
 
     zones = (
         SphereZone((6.0, 0.0, 10.0), 3.0, "sphere_a"),
@@ -330,18 +320,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="do not print progress to stderr (it is printed only to a terminal)",
     )
-    from offboard.evaluation.suite import (
-        add_suite_arguments,  # closed-loop suite (offboard/evaluation/suite.py)
-    )
-
-    add_suite_arguments(p)
+    add_suite_arguments(p)  # the closed-loop suite (offboard/evaluation/suite.py)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "suite", False):
-        from offboard.evaluation.suite import run_from_args
-
         return run_from_args(args)
     if args.steps < 1000:
         raise ConfigError("--steps", f"{args.steps} is too few", "give at least 1000 steps")

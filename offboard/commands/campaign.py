@@ -7,6 +7,19 @@ import os
 import sys
 from pathlib import Path
 
+from offboard.errors import ConfigError
+from offboard.evaluation.campaign import (
+    RunStore,
+    campaign_tables,
+    expand,
+    parse_grid,
+    parse_seeds,
+    run_campaign,
+    write_outputs,
+)
+from offboard.evaluation.progress import ProgressBar
+from sitl.faults import parse_fault_flags
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
@@ -138,17 +151,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from offboard.errors import ConfigError
-    from offboard.evaluation.campaign import (
-        campaign_tables,
-        expand,
-        parse_grid,
-        parse_seeds,
-        run_campaign,
-        write_outputs,
-    )
-    from offboard.evaluation.progress import ProgressBar
-
     if args.workers < 1:
         raise ConfigError("--workers", f"must be >= 1, got {args.workers}", "e.g. --workers 2")
     controllers = [c.strip() for c in args.controller.split(",") if c.strip()]
@@ -157,8 +159,6 @@ def run(args) -> int:
         if c not in known:
             raise ConfigError("--controller", f"unknown controller {c!r}", "choose from " + ", ".join(known))
     if args.fault:  # reject a bad --fault here, once, not in every worker
-        from sitl.faults import parse_fault_flags
-
         parse_fault_flags(args.fault)
     specs = expand(
         args.missions,
@@ -172,8 +172,6 @@ def run(args) -> int:
         faults=args.fault,
         profile=args.profile,
     )
-    from offboard.evaluation.campaign import RunStore
-
     if args.address is not None and args.engine != "ray":
         raise ConfigError(
             "--address",

@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
 
+from offboard.daemon.autopilot_plan import connect, fetch_mission
 from offboard.errors import ConfigError
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone, signed_distance
+from offboard.link.address import DEFAULT_CONNECTION
 from offboard.mission import Mission, load_mission, mission_to_toml
 
 #: Reference sampling step for the clearance and peak figures (s).
@@ -143,7 +146,7 @@ def summarize(mission: Mission, out: TextIO) -> None:
 def plot_mission(mission: Mission, path: Path) -> None:
     """Top view (x-y) and side view (x-z and y-z as two panels) of the route, the reference and
     the zones."""
-    try:
+    try:  # lazy: matplotlib is optional (extra `plot`) and slow to import
         import matplotlib
 
         matplotlib.use("Agg")
@@ -235,12 +238,7 @@ def plot_mission(mission: Mission, path: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import sys
-
     if args.mission == "autopilot":
-        from offboard.daemon.autopilot_plan import connect, fetch_mission
-        from offboard.link.address import DEFAULT_CONNECTION
-
         link, sysid = connect(args.connect or DEFAULT_CONNECTION)
         try:
             mission, _plan = fetch_mission(link, sysid)

@@ -9,12 +9,26 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from offboard.commands.check import summarize
 from offboard.daemon import DaemonOptions, run_mission
+from offboard.daemon.autopilot_plan import fetch_mission, wait_autopilot
 from offboard.daemon.config import RunConfig, load_run_config
+from offboard.daemon.controllers import control_rate_line, run_controller_factory
+from offboard.daemon.runner import open_link
 from offboard.daemon.supervisor import BATTERY_ACTIONS
-from offboard.errors import DaemonCrash, FailsafeExit, OffboardError, OffboardProtocolError, PilotTakeover
+from offboard.errors import (
+    ConfigError,
+    DaemonCrash,
+    FailsafeExit,
+    OffboardError,
+    OffboardProtocolError,
+    PilotTakeover,
+)
+from offboard.evaluation.latency import format_benchmark, run_latency_benchmark
 from offboard.link.address import DEFAULT_CONNECTION, parse_connection
 from offboard.link.protocol import ExitReason
+from offboard.link.signing import load_key
+from offboard.mission import load_mission
 
 EPILOG = """\
 what it does:
@@ -236,8 +250,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def _check_args(args: argparse.Namespace) -> None:
-    from offboard.errors import ConfigError
-
     if args.sysid is not None and not 1 <= args.sysid <= 255:
         raise ConfigError("--sysid", f"{args.sysid} is not a MAVLink system id", "give 1-255")
     for name in ("source_system", "source_component"):
@@ -268,12 +280,8 @@ def _run_dir(log_dir: Path, mission_name: str) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from offboard.errors import ConfigError
-
     _check_args(args)
     if args.bench_latency:
-        from offboard.evaluation.latency import format_benchmark, run_latency_benchmark
-
         print(format_benchmark(run_latency_benchmark(args.bench_rate_hz, args.bench_duration_s)))
         return 0
     if not args.mission:
@@ -282,8 +290,6 @@ def run(args: argparse.Namespace) -> int:
             "is required",
             "give a mission file or a bundled name, e.g. --mission examples/missions/default.toml",
         )
-    from offboard.mission import load_mission
-
     spec = parse_connection(args.connect)
     cfg = load_run_config(args.config) if args.config else RunConfig()
     failsafe = cfg.failsafe
@@ -302,8 +308,6 @@ def run(args: argparse.Namespace) -> int:
     mission = None if from_autopilot else load_mission(args.mission)
     key = None
     if args.signing_key:
-        from offboard.link.signing import load_key
-
         key = load_key(args.signing_key)
     log_dir = _run_dir(args.log_dir, mission.name if mission else "autopilot") if args.log_dir else None
     options = DaemonOptions(
@@ -328,10 +332,6 @@ def run(args: argparse.Namespace) -> int:
     if from_autopilot:
         # the plan lives on the autopilot: download, validate and route it (the same errors as a
         # file, exit 2) and print its summary before anything is armed
-        from offboard.commands.check import summarize
-        from offboard.daemon.autopilot_plan import fetch_mission, wait_autopilot
-        from offboard.daemon.runner import open_link
-
         print(f"offboard run: mission from the autopilot via {spec}; waiting for it...", file=sys.stderr)
         if log_dir is not None:
             log_dir.mkdir(parents=True, exist_ok=True)
@@ -350,8 +350,6 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     try:
-        from offboard.daemon.controllers import run_controller_factory
-
         factory = run_controller_factory(
             getattr(args, "controller", "predictive"), cfg.controller, tuple(getattr(mission, "zones", ()))
         )
@@ -383,8 +381,6 @@ def run(args: argparse.Namespace) -> int:
             f"{k} {v}" for k, v in sorted(result.link_rejected.items())
         )
     if getattr(args, "controller", "predictive") != "predictive":
-        from offboard.daemon.controllers import control_rate_line
-
         summary += f"; {args.controller} " + control_rate_line(result, args.telemetry_rate_hz)
     if result.log_path is not None:
         summary += f"; logs in {result.log_path.parent}"

@@ -7,6 +7,12 @@ import os
 import sys
 from pathlib import Path
 
+from offboard.errors import ConfigError
+from offboard.evaluation.engines import open_engine
+from offboard.evaluation.progress import ProgressBar
+from offboard.evaluation.report import text_table
+from offboard.evaluation.tune import config_block, parse_param, parse_require, trials_table, tune
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
@@ -115,12 +121,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from offboard.errors import ConfigError
-    from offboard.evaluation.engines import open_engine
-    from offboard.evaluation.progress import ProgressBar
-    from offboard.evaluation.report import text_table
-    from offboard.evaluation.tune import config_block, parse_param, parse_require, trials_table, tune
-
     ranges = [parse_param(t) for t in args.param]
     requires = [parse_require(t) for t in args.require]
     if args.seeds < 1:

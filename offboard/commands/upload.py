@@ -13,7 +13,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+from offboard.daemon.autopilot_plan import connect, upload_mission
 from offboard.link.address import DEFAULT_CONNECTION
+from offboard.mission import load_mission
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -49,9 +51,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from offboard.daemon.autopilot_plan import connect, upload_mission
-    from offboard.mission import load_mission
-
     mission = load_mission(args.mission)
     link, sysid = connect(args.connect, args.sysid, args.heartbeat_timeout_s)
     try:

@@ -13,6 +13,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from offboard.daemon.options import DaemonOptions
+from offboard.daemon.runner import open_link
 from offboard.errors import HeartbeatTimeout, LinkError
 from offboard.link import messages, px4
 from offboard.link.mission_protocol import (
@@ -209,9 +211,6 @@ def connect(
     connection: str, sysid: int | None = None, heartbeat_timeout_s: float = 10.0, tlog_path: Any = None
 ) -> tuple[Link, int]:
     """Open `connection` as the daemon does (source lock) and wait for the autopilot."""
-    from offboard.daemon.core import DaemonOptions
-    from offboard.daemon.runner import open_link
-
     link = open_link(connection, DaemonOptions(heartbeat_timeout_s=heartbeat_timeout_s), tlog_path)
     try:
         return link, wait_autopilot(link, sysid, heartbeat_timeout_s)

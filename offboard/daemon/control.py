@@ -24,7 +24,7 @@ def position_params_with_autopilot(
         params = DEFAULT
     pos = params.position if isinstance(params, ControllerParams) else params
     notes: list[str] = []
-    changes: dict[str, float] = {}
+    changes: dict[str, Any] = {}  # float values; Any: replace(**changes) spans fields of several types
     hover = autopilot.get("MPC_THR_HOVER")
     if hover is not None:
         if math.isfinite(hover) and pos.thrust_min_norm < hover < pos.thrust_max_norm:

@@ -14,21 +14,23 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from offboard.daemon.control import position_params_with_autopilot
+from offboard.errors import ConfigError
+
 RUN_CONTROLLERS = ("predictive", "nmpc")
 
 
 def run_controller_factory(name: str, controller_params: Any, zones: tuple):
     """None for the predictive law (the daemon builds it), else factory(autopilot values)."""
-    from offboard.errors import ConfigError
-
     if name == "predictive":
         return None
     if name != "nmpc":
         raise ConfigError(
             "--controller", f"unknown controller {name!r}", "choose from " + ", ".join(RUN_CONTROLLERS)
         )
+    # lazy: the NMPC baseline needs the optional casadi (extra `nmpc`) and SciPy; the
+    # predictive default must not import them
     from offboard.control.baselines.nmpc import NMPCController, NMPCParams, require_casadi
-    from offboard.daemon.control import position_params_with_autopilot
 
     require_casadi()
     params = NMPCParams()

@@ -109,7 +109,9 @@ def fence_change(
     def result(m: Mission | None, fs: Failsafe | None, notes: tuple[str, ...] = ()) -> FenceChange:
         return FenceChange(fence_id, zones, spec.geofence, added, removed, m, fs, notes)
 
-    for i, zone in enumerate(zones if p_enu_m is not None else ()):
+    for i, zone in enumerate(zones):
+        if p_enu_m is None:  # where the vehicle is is not known yet: nothing to be inside of
+            break
         d = signed_distance(zone, p_enu_m)[0]
         if d < 0.0:
             name = zone.name or f"zone {i}"

@@ -80,7 +80,8 @@ class FlightPlan:
         #: mission time the plan joins the mission at (> 0 when resuming after a pause)
         self.mission_start_s = max(0.0, float(mission_start_s))
         start_ref = trajectory.sample(self.mission_start_s)
-        start = tuple(float(c) for c in start_ref.p_enu_m)
+        sp = start_ref.p_enu_m
+        start = (float(sp[0]), float(sp[1]), float(sp[2]))
         yaw_start = float(start_ref.yaw_enu_rad)
         self.segments: list[_Segment] = []
         t = t0_s
@@ -119,9 +120,9 @@ class FlightPlan:
         if t_s >= self.takeoff_end_s:
             return self.trajectory.sample(self.mission_time(t_s))
         seg = self.segments[0]
-        for s in self.segments:
-            if t_s >= s.t0_s:
-                seg = s
+        for candidate in self.segments:
+            if t_s >= candidate.t0_s:
+                seg = candidate
         x = (t_s - seg.t0_s) / seg.duration_s
         s, s1, s2 = quintic(x)
         d = seg.duration_s

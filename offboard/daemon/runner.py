@@ -9,6 +9,7 @@ from typing import Any
 
 from offboard.daemon.core import Daemon, DaemonOptions, Result
 from offboard.link.address import ConnectionSpec, parse_connection
+from offboard.link.signing import secure_transport
 from offboard.link.transport import Link, MavlinkTransport
 
 
@@ -18,8 +19,6 @@ def open_link(
     """The daemon's transport: locked to the autopilot's address once it is found (datagrams
     from any other source are dropped and counted), signing everything and requiring valid
     signatures when `options.signing_key` is set (offboard.link.signing)."""
-    from offboard.link.signing import secure_transport
-
     spec = parse_connection(connection) if isinstance(connection, str) else connection
     return secure_transport(
         spec,
@@ -56,8 +55,10 @@ def run_mission(
         log_dir.mkdir(parents=True, exist_ok=True)
     tlog = log_dir / "flight.tlog" if log_dir is not None else None
     own_link = isinstance(connection, (str, ConnectionSpec))
-    link = open_link(connection, options, tlog) if own_link else connection
-    previous: dict[int, Any] = {}
+    link = (
+        open_link(connection, options, tlog) if isinstance(connection, (str, ConnectionSpec)) else connection
+    )
+    previous: dict[signal.Signals, Any] = {}
     try:
         daemon = Daemon(
             link,
