@@ -139,3 +139,78 @@ def test_datagram_of_fast_and_other_frames_keeps_order():
         == ["ATTITUDE_QUATERNION", "SYS_STATUS", "LOCAL_POSITION_NED"]
     )
     assert [m.to_dict() for m, _ in out] == [m.to_dict() for m in ref]
+
+
+def test_fast_decoders_cover_the_state_streams():
+    """The four types the daemon reads many times a second are fast-decoded (the tests above
+    check each against pymavlink)."""
+    assert sorted(FAST_DECODERS) == sorted(
+        c.id
+        for c in (
+            mavlink2.MAVLink_heartbeat_message,
+            mavlink2.MAVLink_local_position_ned_message,
+            mavlink2.MAVLink_attitude_quaternion_message,
+            mavlink2.MAVLink_odometry_message,
+        )
+    )
+
+
+def _parsed_by_transport(data: bytes) -> list:
+    t = MavlinkTransport(parse_connection("udpin://127.0.0.1:0"))
+    try:
+        out: list = []
+        t._parse_datagram(data, ("127.0.0.1", 9), 0.0, out)
+        assert t.bad_packets == 0
+        return [m for m, _ in out]
+    finally:
+        t.close()
+
+
+def _assert_same_messages(got: list, ref: list) -> None:
+    assert len(got) == len(ref)
+    for g, r in zip(got, ref, strict=True):
+        assert type(g) is type(r)
+        assert g.to_dict() == r.to_dict()
+        assert bytes(g.get_msgbuf()) == bytes(r.get_msgbuf())
+        assert g.get_payload() == r.get_payload() and g._signed == r._signed
+
+
+@settings(max_examples=40, deadline=None)
+@given(u32, st.lists(st.floats(width=32, allow_nan=False), min_size=6, max_size=6), st.integers(0, 2**40))
+def test_signed_frames_take_pymavlink_path_and_decode_as_pymavlink_does(ms, v, ts):
+    """MAVLink 2 signed frames of the fast-decoded types (the fast path handles unsigned ones
+    only): the transport's messages equal pymavlink's decode of the same bytes, signature and
+    signed flag included."""
+    enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    enc.signing.secret_key = bytes(range(32))
+    enc.signing.link_id = 2
+    enc.signing.timestamp = ts
+    enc.signing.sign_outgoing = True
+    data = b"".join(
+        bytes(m.pack(enc))
+        for m in (
+            mavlink2.MAVLink_local_position_ned_message(ms, *v),
+            mavlink2.MAVLink_attitude_quaternion_message(ms, 1.0, 0.0, 0.0, 0.0, *v[:3]),
+            mavlink2.MAVLink_heartbeat_message(2, 12, 1, ms, 3, 3),
+        )
+    )
+    assert data[2] & 0x01  # the signed flag
+    _assert_same_messages(_parsed_by_transport(data), mavlink2.MAVLink(None).parse_buffer(data))
+
+
+def test_mavlink1_frames_take_pymavlink_path_and_decode_as_pymavlink_does():
+    """MAVLink 1 frames of the fast-decoded types (message ids < 256 fit v1): the transport's
+    messages equal pymavlink's decode."""
+    enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    data = b"".join(
+        bytes(m.pack(enc, force_mavlink1=True))
+        for m in (
+            mavlink2.MAVLink_local_position_ned_message(77, 1.0, 2.0, -3.0, 0.5, 0.0, -0.25),
+            mavlink2.MAVLink_attitude_quaternion_message(77, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3),
+            mavlink2.MAVLink_heartbeat_message(2, 12, 1, 0, 3, 3),
+        )
+    )
+    assert data[0] == 0xFE
+    ref = mavlink2.MAVLink(None).parse_buffer(data)
+    assert [m.get_type() for m in ref] == ["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HEARTBEAT"]
+    _assert_same_messages(_parsed_by_transport(data), ref)
