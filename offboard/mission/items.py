@@ -144,16 +144,7 @@ def add_mission_items(
     """Append the waypoints of `items` to `spec` (sets on_complete, adds warnings).
     `list_item` names the whole list (for "empty mission")."""
     speed: float | None = None
-    ended = ""
-    oz = home.origin_enu_m[2]
-
-    def local(it: PlanItem, lat: float, lon: float) -> tuple[float, float]:
-        la = _num(source, lat, it.param_items[4])
-        lo = _num(source, lon, it.param_items[5])
-        if not (-90.0 <= la <= 90.0 and -180.0 <= lo <= 180.0):
-            raise MissionError(source, f"{it.item}.params", f"latitude {la} / longitude {lo} out of range")
-        return home.local(la, lo)
-
+    ended = ""  # the item that ended the mission (nothing may move the vehicle after it)
     for it in items:
         item, cmd, params = it.item, it.command, it.params
         if ended and (cmd in _NAV_POSITION or cmd == MAV_CMD_NAV_RETURN_TO_LAUNCH):
@@ -167,17 +158,7 @@ def add_mission_items(
             spec.warnings.append(f"{item}: command {cmd} does not move the vehicle; ignored")
             continue
         if cmd == MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            if not spec.waypoints:
-                raise MissionError(source, item, "return to launch before any waypoint")
-            z = spec.waypoints[-1].position_enu_m[2]
-            spec.waypoints.append(Waypoint((home.origin_enu_m[0], home.origin_enu_m[1], z), speed))
-            spec.waypoint_items.append(item)
-            spec.on_complete = "land"
-            ended = f"{item} (RETURN_TO_LAUNCH)"
-            spec.warnings.append(
-                f"{item}: return to launch flies home at the current altitude "
-                f"({z:.1f} m) and lands (PX4 would first climb to RTL_RETURN_ALT)"
-            )
+            ended = _add_return(spec, it, home, source, speed)
             continue
         if cmd not in _NAV_POSITION:
             raise MissionError(
@@ -186,73 +167,118 @@ def add_mission_items(
                 f"MAV_CMD {cmd} is not supported (use "
                 "waypoint 16, loiter 17/19, land 21, takeoff 22, change speed 178)",
             )
-        frame = it.frame
-        lat, lon = params[4], params[5]
         if cmd == MAV_CMD_NAV_LAND:
-            if not spec.waypoints:
-                raise MissionError(source, item, "land before any waypoint")
-            prev = spec.waypoints[-1].position_enu_m
-            if lat is None or lon is None or (lat == 0.0 and lon == 0.0):
-                x, y = prev[0], prev[1]
-            else:
-                x, y = local(it, lat, lon)
-            if math.hypot(x - prev[0], y - prev[1]) > 1e-6:
-                spec.waypoints.append(Waypoint((x, y, prev[2]), speed))
-                spec.waypoint_items.append(item)
-            spec.on_complete = "land"
-            ended = f"{item} (LAND)"
+            ended = _add_land(spec, it, home, source, speed)
             continue
-        alt = params[6]
-        if alt is None:
-            raise MissionError(source, it.param_items[6], "altitude is missing")
-        if frame in (MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-            z = alt + oz
-        elif frame in (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT):
-            z = alt - home.alt_amsl_m + oz
-        else:
-            raise MissionError(
-                source,
-                f"{item}.frame",
-                f"frame {frame!r} is not supported (use "
-                "altitude relative to home (3) or AMSL (0); terrain-following "
-                "altitudes need terrain data this planner does not have)",
-            )
-        if cmd == MAV_CMD_NAV_TAKEOFF:
-            if spec.waypoints:
-                raise MissionError(source, item, "takeoff must be the first navigation item")
-            if lat is None or lon is None or (lat == 0.0 and lon == 0.0):
-                x, y = home.origin_enu_m[0], home.origin_enu_m[1]
-            else:
-                x, y = local(it, lat, lon)
-        else:
-            if lat is None or lon is None:
-                raise MissionError(source, f"{item}.params", "latitude/longitude missing")
-            x, y = local(it, lat, lon)
-        yaw_ned_deg = params[3]
-        yaw = None if yaw_ned_deg is None else yaw_enu_from_ned(deg_to_rad(yaw_ned_deg))
-        hold = 0.0
-        if cmd in (MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_TIME):
-            hold = 0.0 if params[0] is None else params[0]
-            if hold < 0.0:
-                raise MissionError(source, it.param_items[0], f"hold time {hold:g} s is negative")
-        pos: Vec3 = (x, y, z)
-        if spec.waypoints and math.dist(pos, spec.waypoints[-1].position_enu_m) < 1e-6:
-            # QGC often repeats a point (takeoff then a waypoint above it): merge, keep the hold
-            last = spec.waypoints[-1]
-            spec.waypoints[-1] = Waypoint(
-                last.position_enu_m,
-                last.speed_m_s,
-                last.hold_s + hold,
-                yaw if yaw is not None else last.yaw_enu_rad,
-            )
-            continue
-        spec.waypoints.append(Waypoint(pos, None if cmd == MAV_CMD_NAV_TAKEOFF else speed, hold, yaw))
-        spec.waypoint_items.append(item)
-        if cmd == MAV_CMD_NAV_LOITER_UNLIM:
-            spec.on_complete = "hold"
-            ended = f"{item} (LOITER_UNLIM)"
+        ended = _add_position(spec, it, home, source, speed)
     if not spec.waypoints:
         raise MissionError(source, list_item, "empty mission: no waypoint or takeoff item")
+
+
+def _local(it: PlanItem, lat: float, lon: float, home: Home, source: str) -> tuple[float, float]:
+    """The item's latitude/longitude as local ENU (x, y), checked."""
+    la = _num(source, lat, it.param_items[4])
+    lo = _num(source, lon, it.param_items[5])
+    if not (-90.0 <= la <= 90.0 and -180.0 <= lo <= 180.0):
+        raise MissionError(source, f"{it.item}.params", f"latitude {la} / longitude {lo} out of range")
+    return home.local(la, lo)
+
+
+def _add_return(spec: MissionSpec, it: PlanItem, home: Home, source: str, speed: float | None) -> str:
+    """RETURN_TO_LAUNCH: home at the current altitude, then land. Returns what ended the mission."""
+    item = it.item
+    if not spec.waypoints:
+        raise MissionError(source, item, "return to launch before any waypoint")
+    z = spec.waypoints[-1].position_enu_m[2]
+    spec.waypoints.append(Waypoint((home.origin_enu_m[0], home.origin_enu_m[1], z), speed))
+    spec.waypoint_items.append(item)
+    spec.on_complete = "land"
+    spec.warnings.append(
+        f"{item}: return to launch flies home at the current altitude "
+        f"({z:.1f} m) and lands (PX4 would first climb to RTL_RETURN_ALT)"
+    )
+    return f"{item} (RETURN_TO_LAUNCH)"
+
+
+def _add_land(spec: MissionSpec, it: PlanItem, home: Home, source: str, speed: float | None) -> str:
+    """LAND: to the landing point (or where the last waypoint is) at the current altitude, then
+    land. Returns what ended the mission."""
+    item = it.item
+    lat, lon = it.params[4], it.params[5]
+    if not spec.waypoints:
+        raise MissionError(source, item, "land before any waypoint")
+    prev = spec.waypoints[-1].position_enu_m
+    if lat is None or lon is None or (lat == 0.0 and lon == 0.0):
+        x, y = prev[0], prev[1]
+    else:
+        x, y = _local(it, lat, lon, home, source)
+    if math.hypot(x - prev[0], y - prev[1]) > 1e-6:
+        spec.waypoints.append(Waypoint((x, y, prev[2]), speed))
+        spec.waypoint_items.append(item)
+    spec.on_complete = "land"
+    return f"{item} (LAND)"
+
+
+def _item_z(it: PlanItem, home: Home, source: str) -> float:
+    """The item's altitude as local ENU z: relative to home or AMSL; other frames rejected."""
+    alt = it.params[6]
+    if alt is None:
+        raise MissionError(source, it.param_items[6], "altitude is missing")
+    oz = home.origin_enu_m[2]
+    if it.frame in (MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+        return alt + oz
+    if it.frame in (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT):
+        return alt - home.alt_amsl_m + oz
+    raise MissionError(
+        source,
+        f"{it.item}.frame",
+        f"frame {it.frame!r} is not supported (use "
+        "altitude relative to home (3) or AMSL (0); terrain-following "
+        "altitudes need terrain data this planner does not have)",
+    )
+
+
+def _add_position(spec: MissionSpec, it: PlanItem, home: Home, source: str, speed: float | None) -> str:
+    """TAKEOFF, WAYPOINT, LOITER_TIME, LOITER_UNLIM: a waypoint (merged into the previous one at
+    the same point). Returns what ended the mission ("" unless LOITER_UNLIM)."""
+    item, cmd, params = it.item, it.command, it.params
+    lat, lon = params[4], params[5]
+    z = _item_z(it, home, source)
+    if cmd == MAV_CMD_NAV_TAKEOFF:
+        if spec.waypoints:
+            raise MissionError(source, item, "takeoff must be the first navigation item")
+        if lat is None or lon is None or (lat == 0.0 and lon == 0.0):
+            x, y = home.origin_enu_m[0], home.origin_enu_m[1]
+        else:
+            x, y = _local(it, lat, lon, home, source)
+    else:
+        if lat is None or lon is None:
+            raise MissionError(source, f"{item}.params", "latitude/longitude missing")
+        x, y = _local(it, lat, lon, home, source)
+    yaw_ned_deg = params[3]
+    yaw = None if yaw_ned_deg is None else yaw_enu_from_ned(deg_to_rad(yaw_ned_deg))
+    hold = 0.0
+    if cmd in (MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_TIME):
+        hold = 0.0 if params[0] is None else params[0]
+        if hold < 0.0:
+            raise MissionError(source, it.param_items[0], f"hold time {hold:g} s is negative")
+    pos: Vec3 = (x, y, z)
+    if spec.waypoints and math.dist(pos, spec.waypoints[-1].position_enu_m) < 1e-6:
+        # QGC often repeats a point (takeoff then a waypoint above it): merge, keep the hold
+        last = spec.waypoints[-1]
+        spec.waypoints[-1] = Waypoint(
+            last.position_enu_m,
+            last.speed_m_s,
+            last.hold_s + hold,
+            yaw if yaw is not None else last.yaw_enu_rad,
+        )
+        return ""
+    spec.waypoints.append(Waypoint(pos, None if cmd == MAV_CMD_NAV_TAKEOFF else speed, hold, yaw))
+    spec.waypoint_items.append(item)
+    if cmd == MAV_CMD_NAV_LOITER_UNLIM:
+        spec.on_complete = "hold"
+        return f"{item} (LOITER_UNLIM)"
+    return ""
 
 
 @dataclass(frozen=True, slots=True)
