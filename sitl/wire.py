@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import binascii
 import struct
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -32,12 +33,12 @@ class MessageFormat:
 
     __slots__ = ("crc_extra", "crc_extra_byte", "msgid", "name", "struct")
 
-    def __init__(self, cls) -> None:
-        self.msgid = cls.id
-        self.crc_extra = cls.crc_extra
+    def __init__(self, cls: Any) -> None:  # a pymavlink message class (untyped)
+        self.msgid: int = cls.id
+        self.crc_extra: int = cls.crc_extra
         self.crc_extra_byte = bytes((cls.crc_extra,))
         self.struct = struct.Struct(cls.unpacker.format)
-        self.name = cls.msgname
+        self.name: str = cls.msgname
 
 
 FORMATS = {
@@ -70,12 +71,18 @@ FORMATS = {
 }
 
 
+class FrameSigner(Protocol):
+    """What `Framer` needs of `offboard.link.signing.Signer`."""
+
+    def sign(self, frame: bytes) -> bytes: ...
+
+
 class Framer:
     """MAVLink 2 frames from one system/component with its own sequence counter (one per link)."""
 
     __slots__ = ("compid", "seq", "signer", "sysid")
 
-    def __init__(self, sysid: int, compid: int, signer=None) -> None:
+    def __init__(self, sysid: int, compid: int, signer: FrameSigner | None = None) -> None:
         self.sysid = sysid
         self.compid = compid
         self.seq = 0
@@ -105,6 +112,6 @@ class Framer:
         frame = frame + bytes((_REV8[c >> 8], _REV8[c & 0xFF]))
         return frame if signer is None else signer.sign(frame)
 
-    def pack(self, name: str, *values) -> bytes:
+    def pack(self, name: str, *values: object) -> bytes:
         fmt = FORMATS[name]
         return self.frame(fmt, fmt.struct.pack(*values))
