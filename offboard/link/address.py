@@ -27,7 +27,8 @@ from offboard.errors import ConnectionAddressError
 DEFAULT_CONNECTION = "udpin://0.0.0.0:14540"
 DEFAULT_SERIAL_BAUD = 57600
 
-#: Baud rates a POSIX tty accepts (termios constants exist for these).
+#: Baud rates a connection string may name: the standard tty rates (pyserial sets them on Linux,
+#: macOS and Windows alike).
 SERIAL_BAUDS = (
     9600,
     19200,
