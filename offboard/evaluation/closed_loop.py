@@ -12,8 +12,9 @@ differences of the received setpoints, extrapolated between them (`SetpointDeriv
 
 Disturbances (section 5 of the paper, `sitl.disturbances`) and gyro noise are optional: white
 rate noise of density `gyro_noise_rad_s_sqrt_hz` plus a constant bias `gyro_bias_rad_s`, seeded.
-No clocks, no I/O: everything is a function of its arguments. Used by the tests, `offboard bench`
-and the README's parameter study (`python -m offboard.evaluation.closed_loop`).
+No clocks, no I/O: everything is a function of its arguments. Used by the tests
+(tests/evaluation/test_closed_loop.py) and the README's parameter study
+(`python -m offboard.evaluation.closed_loop`).
 """
 
 from __future__ import annotations
