@@ -17,7 +17,8 @@ Verdicts: no exception escapes either endpoint, and none is raised inside a mess
 (both endpoints catch a handler's exception so that one bad message cannot stop them, and count
 it: the SITL's "<link>: error handling <type>: <exception>" counters, the daemon's
 `handler_errors`; a fuzzed input that makes a handler raise is a bug found, not a drop); the
-SITL plant stays finite with the torque in its box; afterwards each endpoint still serves a
+SITL plant stays finite, the torque it applied in the airframe's box, with nothing clamped by its
+actuator limits (`Simulation.saturation`); afterwards each endpoint still serves a
 genuine peer (the SITL answers a PARAM_REQUEST_READ; the daemon accepts a genuine HEARTBEAT and
 a genuine state sample); the counters say what was dropped.
 """
@@ -88,11 +89,18 @@ def _value(rng: random.Random, code: str):
     return rng.choice((0, (1 << lim) - 1, 1, rng.randrange(1 << lim)))
 
 
-def _payload(rng: random.Random, fmt: MessageFormat) -> bytes:
+def _payload(
+    rng: random.Random, fmt: MessageFormat, fields: tuple[str, ...] = (), fixed: dict | None = None
+) -> bytes:
+    """Random field values; `fixed` (field name -> value) sets those of `fields` (the message's
+    fields in wire order, one per struct item) it names."""
     vals = []
-    for count, code in re.findall(r"(\d*)([a-zA-Z])", fmt.struct.format.lstrip("<")):
+    tokens = re.findall(r"(\d*)([a-zA-Z])", fmt.struct.format.lstrip("<"))
+    for k, (count, code) in enumerate(tokens):
         n = int(count) if count else 1
-        if code == "s":
+        if fixed and k < len(fields) and fields[k] in fixed:
+            vals.append(fixed[fields[k]])
+        elif code == "s":
             vals.append(bytes(rng.randrange(256) for _ in range(n)))
         else:
             vals.extend(_value(rng, code) for _ in range(n))
@@ -101,19 +109,28 @@ def _payload(rng: random.Random, fmt: MessageFormat) -> bytes:
 
 @dataclass
 class Generator:
+    """Datagrams from (`sysid`, `compid`). With `target` (system, component), half the frames of
+    messages with target fields are addressed to it, so that their hostile values get past the
+    receiver's target check into its handlers (random targets alone almost never match)."""
+
     rng: random.Random
     reads: tuple
     sysid: int
     compid: int
+    target: tuple[int, int] | None = None
     formats: list = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        self.formats = [MessageFormat(c) for c in self.reads]
+        self.formats = [(MessageFormat(c), tuple(c.ordered_fieldnames)) for c in self.reads]
         self.framer = Framer(self.sysid, self.compid)
 
     def valid(self) -> bytes:
-        fmt = self.rng.choice(self.formats)
-        return self.framer.frame(fmt, _payload(self.rng, fmt))
+        fmt, fields = self.rng.choice(self.formats)
+        fixed = None
+        if self.target is not None and self.rng.random() < 0.5:
+            ts, tc = self.target
+            fixed = {"target_system": ts, "target_component": tc, "target": ts}
+        return self.framer.frame(fmt, _payload(self.rng, fmt, fields, fixed))
 
     def datagram(self) -> bytes:
         rng = self.rng
@@ -192,6 +209,28 @@ class FuzzReport:
         return out
 
 
+def _arm_in_offboard(sitl: Sitl, addr: tuple[str, int]) -> None:
+    """Bring the SITL to an armed OFFBOARD climb first, as a genuine client does (setpoints,
+    DO_SET_MODE OFFBOARD, ARM), so that the fuzzed traffic meets a running attitude law and plant
+    rather than a vehicle on the ground."""
+    enc = mavlink.MAVLink(None, srcSystem=254, srcComponent=191)
+
+    def setpoint() -> None:
+        sp = mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 7, (1.0, 0.0, 0.0, 0.0), 0, 0, 0, 0.6)
+        sitl.handle_datagram(sitl.offboard, sp.pack(enc), addr)
+        sitl.step_period()
+
+    for _ in range(20):
+        setpoint()
+    for cmd in (
+        mavlink.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0),  # DO_SET_MODE OFFBOARD
+        mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),  # ARM
+    ):
+        sitl.handle_datagram(sitl.offboard, cmd.pack(enc), addr)
+        for _ in range(5):
+            setpoint()
+
+
 def fuzz_sitl(count: int, seed: int = 0) -> EndpointReport:
     rep = EndpointReport("sitl")
     sitl = Sitl(
@@ -203,22 +242,33 @@ def fuzz_sitl(count: int, seed: int = 0) -> EndpointReport:
             gcs_remote_port=9,
         )
     ).start()
-    gen = Generator(random.Random(seed), SITL_READS, 254, 191)
+    gen = Generator(random.Random(seed), SITL_READS, 254, 191, target=(1, 1))
     addr = ("127.0.0.1", 40000)
+    armed_periods = 0
     try:
+        _arm_in_offboard(sitl, addr)
         for i in range(count):
             d = gen.datagram()
             try:
                 sitl.handle_datagram(sitl.offboard if i % 4 else sitl.gcs, d, addr)
                 if i % 10 == 0:
                     sitl.step_period()
+                    armed_periods += sitl.sim.armed
             except Exception as exc:  # an escaped exception is the failure we look for
                 rep.crashes += 1
                 rep.first_crash = rep.first_crash or f"{type(exc).__name__}: {exc}"
             rep.datagrams += 1
         s = sitl.sim.state
         finite = all(math.isfinite(x) for x in s.p_enu_m + s.v_enu_m_s + s.q_enu_flu + s.omega_flu_rad_s)
-        in_box = all(abs(t) <= m + 1e-12 for t, m in zip(sitl.sim.torque_cmd, sitl.sim.model.torque_max_nm))
+        # plant side: the torque the actuators applied is in the airframe's box, and the plant
+        # never had to clamp what the attitude law asked (its saturation counters)
+        sim = sitl.sim
+        lim = sim.actuator_limits.torque_max_flu_nm
+        in_box = (
+            all(abs(t) <= m for t, m in zip(sim.torque_applied_flu_nm, lim))
+            and sim.saturation.torque_clamped_steps == [0, 0, 0]
+            and sim.saturation.thrust_clamped_steps == 0
+        )
         # a genuine client: PARAM_REQUEST_READ must be answered with PARAM_VALUE
         client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         client.bind(("127.0.0.1", 0))
@@ -244,7 +294,7 @@ def fuzz_sitl(count: int, seed: int = 0) -> EndpointReport:
         finally:
             client.close()
         rep.healthy_after = finite and in_box and got
-        rep.counters = {**sitl.counters, **sitl.sim.counters}
+        rep.counters = {**sitl.counters, **sitl.sim.counters, "periods armed": armed_periods}
         caught = {k: v for k, v in sitl.counters.items() if SITL_HANDLER_ERROR in k}
         rep.handler_errors = sum(caught.values())
         rep.first_handler_error = next(iter(caught), "")
@@ -267,7 +317,7 @@ def fuzz_daemon(count: int, seed: int = 0) -> EndpointReport:
     daemon.proto = OffboardProtocol(daemon._protocol_config())
     link.set_message_filter(HANDLED_MESSAGE_IDS)
     daemon._build_controller(link.now())
-    gen = Generator(random.Random(seed + 1), DAEMON_READS, 1, 1)
+    gen = Generator(random.Random(seed + 1), DAEMON_READS, 1, 1, target=(254, 191))
     msgs_total = 0
     try:
         batch = 64

@@ -25,7 +25,8 @@ def _sitl_handler_errors(counters: dict) -> dict:
 def test_fuzz_3000_datagrams_each_endpoint():
     """3,000 datagrams per endpoint (the CI size; `offboard faults fuzz` runs 100,000): nothing
     escapes, no handler raised (the endpoints' own counts are 0), both still serve a genuine
-    peer, and the mutations were seen as such (bad CRC/framing counted on both sides)."""
+    peer, the SITL's plant stayed within its actuator limits while armed, and the mutations were
+    seen as such (bad CRC/framing counted on both sides)."""
     rep = fuzz_both(3000, seed=11)
     assert rep.sitl.datagrams == 3000 and rep.daemon.datagrams == 3000
     assert rep.sitl.crashes == 0 and rep.daemon.crashes == 0, (rep.sitl.first_crash, rep.daemon.first_crash)
@@ -33,6 +34,10 @@ def test_fuzz_3000_datagrams_each_endpoint():
     assert rep.daemon.counters["handler errors"] == 0, rep.daemon.first_handler_error
     assert rep.sitl.handler_errors == 0 and rep.daemon.handler_errors == 0
     assert rep.sitl.healthy_after and rep.daemon.healthy_after
+    # the SITL was armed and flying OFFBOARD when the fuzz began, so the hostile setpoints met a
+    # running attitude law: armed through all 300 periods, nothing clamped by its actuator limits
+    # (part of healthy_after)
+    assert rep.sitl.counters["periods armed"] == 300
     assert rep.sitl.counters.get("offboard: bad data (CRC or framing)", 0) > 0
     assert rep.daemon.counters["bad packets"] > 0
     # the daemon's handlers did see fuzzed messages (not everything was dropped before them)
@@ -55,7 +60,9 @@ def test_a_handler_that_raises_on_fuzzed_input_fails_the_sitl_verdict(monkeypatc
     rep = fuzz_sitl(1500, seed=11)
     assert rep.crashes == 0 and rep.healthy_after
     assert rep.handler_errors > 0 and rep.handler_errors == sum(_sitl_handler_errors(rep.counters).values())
-    assert rep.first_handler_error.endswith(": error handling COMMAND_LONG: ValueError")
+    assert rep.first_handler_error.endswith(
+        (": error handling COMMAND_LONG: ValueError", ": error handling COMMAND_INT: ValueError")
+    )
     assert not rep.ok
 
 
