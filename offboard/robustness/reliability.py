@@ -317,7 +317,8 @@ def _result_facts(res, sitl: ObservedSitl) -> dict[str, Any]:
 
 
 def _max_err_m(res, t_from_s: float, t_to_s: float) -> float:
-    """Largest 3-D position error the daemon recorded between two simulated times (0 if none)."""
+    """Largest 3-D position error the daemon recorded (its flight records: its estimate against
+    its reference) between two times of its records' clock, the autopilot's (0 if none)."""
     return max((r.err_m for r in res.records if t_from_s <= r.t_s <= t_to_s), default=0.0)
 
 
@@ -352,14 +353,13 @@ def _completes(name: str, faults: FaultConfig | None, detail: str = "", **kw) ->
     facts = _result_facts(res, s) | _link_facts(s)
     facts["max_err_after_mid_m"] = _max_err_m(res, MID_MISSION_S, MID_MISSION_S + 5.0)
     facts["max_err_before_mid_m"] = _max_err_m(res, MID_MISSION_S - 5.0, MID_MISSION_S)
-    extra = ""
-    if s.offboard.down is not None or s.offboard.up is not None:
-        parts = []
-        for label, pipe in (("down", s.offboard.down), ("up", s.offboard.up)):
-            if pipe is not None:
-                st = pipe.stats()
-                parts.append(f"{label}: {st.lost}/{st.sent} lost, {st.duplicated} dup, {st.reordered} reord")
-        extra = "; " + ", ".join(parts)
+    parts = [
+        f"{w}: {facts[w + '_lost']}/{facts[w + '_sent']} lost, {facts[w + '_duplicated']} dup, "
+        f"{facts[w + '_reordered']} reord"
+        for w in ("down", "up")
+        if w + "_sent" in facts
+    ]
+    extra = "; " + ", ".join(parts) if parts else ""
     return Row(
         name,
         "mission completes, no zone violation" + detail,

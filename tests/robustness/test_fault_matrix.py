@@ -6,8 +6,10 @@ Evidence: each test states the outcome it expects in numbers (exit code and reas
 counts sent and counted, delays, the SITL's mode), read from `Row.facts`: what the SITL saw on
 its side of the wire (arrival times and commands in simulated time, its modes, its true plant
 state against the zones via offboard.geometry.signed_distance, its fault pipes' counts), not
-the daemon's own account, except the daemon's exit and its decision time in the telemetry-freeze
-row (that is what the requirement is about). `row.passed` (the production verdict) is checked
+the daemon's own account, except the daemon's exit, its decision time in the telemetry-freeze
+row (that is what the requirement is about) and, for the plant-fault rows, its recorded tracking
+error after the fault (the sign that the fault reached the plant, compared with the reference
+flight's). `row.passed` (the production verdict) is checked
 too, but never alone. The whole matrix takes about 90 s wall here."""
 
 from __future__ import annotations
