@@ -1,7 +1,7 @@
 """`offboard sim` end to end: the bundled SITL and the daemon over loopback UDP in lockstep.
 
-Independent evidence: the SITL's own plant (its applied torques, its state) and the mission's
-reference, compared with physical bounds (torque box 0.2 N m, the mission's zones); the
+Independent evidence: the SITL's own plant (the torque its actuators applied, its state) and
+the mission's reference, compared with physical bounds (torque box 0.2 N m, the mission's zones); the
 determinism test compares two independent runs."""
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import pytest
 from offboard.cli import main
 from offboard.evaluation.report import REPORT_KEYS
 from offboard.evaluation.sim import SIM_REPORT_KEYS, SimConfig, run_sim
+from sitl.inner_loop import InnerLoop
 
 pytestmark = pytest.mark.e2e
 
@@ -93,6 +94,34 @@ def test_same_seed_gives_the_same_report_in_lockstep():
         if key not in TIMING_KEYS:
             assert a[key] == b[key], key
     assert a["completed"] and math.isfinite(a["rmse_m"])
+
+
+def test_plant_applied_torque_stays_within_the_airframe(monkeypatch):
+    """Plant side, not the report's (which records what the SITL's inner law commanded): the
+    SITL's own Simulation (its inner step watched, wherever `offboard sim` builds it) records the torque its
+    actuators applied on every inner step of a short lockstep hover on the default (px4-sih)
+    plant: within what the rotors can produce (2 L T_max = 2.0 N m roll/pitch, 2 Q_max =
+    0.2 N m yaw, the hand-worked bound above), nothing clamped by the plant, and a flight was
+    seen (armed steps, torque actually used)."""
+    seen: dict[int, list] = {}  # id(sim) -> [sim, armed steps, max |applied| per FLU axis]
+    inner_step = InnerLoop._inner_step
+
+    def watched(sim):
+        inner_step(sim)
+        if sim.armed:
+            w = seen.setdefault(id(sim), [sim, 0, [0.0, 0.0, 0.0]])
+            w[1] += 1
+            w[2] = [max(m, abs(t)) for m, t in zip(w[2], sim.torque_applied_flu_nm)]
+
+    monkeypatch.setattr(InnerLoop, "_inner_step", watched)
+    r = run_sim(SimConfig(mission="hover_step", dynamics="rigid", duration_s=3.0), sitl_in="thread")
+    assert r.report["completed"] is True and r.report["profile"] == "px4-sih"
+    ((sim, armed_steps, max_abs_applied_nm),) = seen.values()
+    bound = _torque_bound_nm("px4-sih")
+    assert armed_steps > 3 * 300  # 3 s mission + take-off at 300 Hz
+    assert all(0.0 < t <= b for t, b in zip(max_abs_applied_nm, bound)), max_abs_applied_nm
+    assert sim.saturation.torque_clamped_steps == [0, 0, 0]
+    assert sim.saturation.thrust_clamped_steps == 0
 
 
 def test_smpc_baseline_flies_through_the_same_loop():
