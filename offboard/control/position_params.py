@@ -83,6 +83,13 @@ class PositionParams:
     _barrier_brake: float = field(init=False, repr=False, compare=False, default=0.0)
 
     def __post_init__(self) -> None:
+        # checked in field order (the first bad field is the one reported), then derived
+        self._check_limits()
+        self._check_zones_and_law()
+        self._derive()
+
+    def _check_limits(self) -> None:
+        """h_s, the thrust range around the hover thrust, the tilt limit."""
         s = object.__setattr__
         s(self, "h_s", positive_float(self.h_s, "h_s", "s"))
         th = positive_float(self.hover_thrust_norm, "hover_thrust_norm", "normalized thrust (0..1)")
@@ -109,6 +116,10 @@ class PositionParams:
                 "tilt_max_deg", f"{tilt} is not below 90", "give a tilt in (0, 90) deg, e.g. 45"
             )
         s(self, "tilt_max_deg", tilt)
+
+    def _check_zones_and_law(self) -> None:
+        """The zone constraint's settings, the tilt facets, the offset-free law's model."""
+        s = object.__setattr__
         if self.zone_mode not in ZONE_MODES:
             raise ConfigError(
                 "zone_mode", f"{self.zone_mode!r} is not a zone mode", "use one of: " + ", ".join(ZONE_MODES)
@@ -168,6 +179,16 @@ class PositionParams:
                 f"{self.delay_s} s is not a control-loop delay",
                 "give the telemetry-to-actuation delay in seconds, e.g. 0.05",
             )
+
+    def _derive(self) -> None:
+        """The per-params constants of the step (thrust bounds in m/s^2, tilt rows, ...)."""
+        s = object.__setattr__
+        th, tmin, tmax, tilt = (
+            self.hover_thrust_norm,
+            self.thrust_min_norm,
+            self.thrust_max_norm,
+            self.tilt_max_deg,
+        )
         s(self, "_barrier_brake", math.e * self.barrier_braking_m_s2)
         g = GRAVITY_M_S2
         s(self, "_t_min", g * tmin / th)
