@@ -146,12 +146,13 @@ def summarize(mission: Mission, out: TextIO) -> None:
 def plot_mission(mission: Mission, path: Path) -> None:
     """Top view (x-y) and side view (x-z and y-z as two panels) of the route, the reference and
     the zones."""
-    try:  # lazy: matplotlib is optional (extra `plot`) and slow to import
+    try:
+        # optional dependency (extra `plot`), and slow to import: only for --plot
         import matplotlib
 
         matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        from matplotlib.patches import Circle, Polygon, Rectangle
+        import matplotlib.pyplot as plt  # optional (extra `plot`)
+        from matplotlib.patches import Circle, Polygon, Rectangle  # optional (extra `plot`)
     except ImportError:
         raise ConfigError(
             "--plot", "matplotlib is not installed", "pip install 'offboard[plot]', or leave out --plot"

@@ -28,8 +28,8 @@ def run_controller_factory(name: str, controller_params: Any, zones: tuple):
         raise ConfigError(
             "--controller", f"unknown controller {name!r}", "choose from " + ", ".join(RUN_CONTROLLERS)
         )
-    # lazy: the NMPC baseline needs the optional casadi (extra `nmpc`) and SciPy; the
-    # predictive default must not import them
+    # the predictive default must not import the NMPC baseline: it needs casadi and SciPy,
+    # optional dependencies (extra `nmpc`)
     from offboard.control.baselines.nmpc import NMPCController, NMPCParams, require_casadi
 
     require_casadi()
