@@ -36,16 +36,14 @@ from types import ModuleType
 from typing import TypedDict
 
 import numpy as np
-import numpy.typing as npt
 
+from offboard.control.baselines.arrays import FloatArray
 from offboard.control.baselines.smpc import constrained_command
 from offboard.control.position import PositionOutput, PositionParams
 from offboard.control.types import Reference, VehicleState
 from offboard.errors import ConfigError
 from offboard.frames import GRAVITY_M_S2
 from offboard.geometry import Zone, signed_distance
-
-FloatArray = npt.NDArray[np.float64]
 
 
 class MPCDiagnostics(TypedDict):

@@ -85,7 +85,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from offboard.control.baselines.nmpc_model import CasadiExpr, FloatArray, zone_function
+from offboard.control.baselines.arrays import FloatArray
+from offboard.control.baselines.nmpc_model import CasadiExpr, zone_function
 from offboard.control.baselines.nmpc_model import discretise as discretise  # re-exported (tests)
 from offboard.control.baselines.nmpc_model import require_casadi as require_casadi  # re-exported
 from offboard.control.interface import ControlOutput, Diagnostics, invalid_output

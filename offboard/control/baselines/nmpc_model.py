@@ -11,12 +11,11 @@ from types import ModuleType
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
+from offboard.control.baselines.arrays import FloatArray
 from offboard.errors import ConfigError
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone
 
-FloatArray = npt.NDArray[np.float64]
 #: A CasADi symbolic expression (SX); typed Any: the module comes from `require_casadi` at run time
 CasadiExpr = Any
 

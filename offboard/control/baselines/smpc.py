@@ -56,14 +56,12 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
+from offboard.control.baselines.arrays import FloatArray
 from offboard.control.position import PositionOutput, PositionParams, position_step
 from offboard.control.types import Reference, VehicleState
 from offboard.errors import ConfigError
 from offboard.geometry import Zone
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)
