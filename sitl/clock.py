@@ -38,8 +38,10 @@ class Sitl(Protocol):
 
     cfg: Any
     sim: Any
-    links: Sequence[Any]
     period_s: float
+
+    @property
+    def links(self) -> Sequence[Any]: ...
 
     def step_period(self) -> None: ...
 

@@ -10,11 +10,13 @@ server's `sim`, `cfg`, `count`, `_forward`, `_for_us`, `_encode` and `_autopilot
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 from sitl import autopilot as ap
 from sitl.link import Link
 from sitl.params import INDEX, SPECS, decode_value, encode_value
-from sitl.telemetry import MSG, STREAMABLE
+from sitl.telemetry import MSG, STREAMABLE, Telemetry
 
 # commands
 CMD_NAV_RETURN_TO_LAUNCH = 20
@@ -29,8 +31,13 @@ CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 MSG_AUTOPILOT_VERSION = 148
 
 
-class Commands:
+class Commands(Telemetry):
     """Command and parameter handling of the SITL server (see the module doc)."""
+
+    # `sitl.server.Sitl`'s (declared here for the type checker)
+    count: Callable[..., None]
+    _forward: Callable[[Link, Any], None]
+    _for_us: Callable[[int, int], bool]
 
     def _ack(self, link: Link, msg, command: int, result: int) -> None:
         link.send(

@@ -11,6 +11,7 @@ import socket
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from offboard.link.signing import Signer, Verifier
 from sitl.faults import FaultyPipe
 from sitl.wire import Framer
 
@@ -31,7 +32,7 @@ class Link:
         default_remote: tuple[str, int],
         sysid: int,
         rates: dict[str, float],
-        signer=None,
+        signer: Signer | None = None,
     ) -> None:
         self.name = name
         self.sock = sock
@@ -49,7 +50,7 @@ class Link:
         self.newest_lpn_ms = -1
         self.ticked_lpn_ms = -1
         #: `offboard.link.signing.Verifier` when signing is required on this link
-        self.verifier = None
+        self.verifier: Verifier | None = None
         self.parser = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self.parser.robust_parsing = True
         self.gcs_heard = False

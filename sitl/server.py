@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink
 
 from offboard.errors import ConfigError
-from offboard.link.signing import Signer, Verifier
+from offboard.link.signing import Signer, SigningKey, Verifier
 from sitl.autopilot import SimConfig, Simulation
 from sitl.clock import FreeRun, serve_lockstep, serve_realtime
 from sitl.commands import Commands
@@ -50,7 +50,7 @@ from sitl.link import MAX_DATAGRAM, MSG_SET_ATTITUDE_TARGET, Link, _setpoint_tim
 from sitl.missions import MissionServer
 from sitl.params import SPECS
 from sitl.profiles import DEFAULT_PROFILE, sim_config
-from sitl.telemetry import MSG, NORMAL_RATES, ONBOARD_RATES, STREAMABLE, Telemetry
+from sitl.telemetry import MSG, NORMAL_RATES, ONBOARD_RATES, STREAMABLE
 from sitl.wire import FORMATS, crc_mcrf4xx
 
 log = logging.getLogger("sitl")
@@ -99,7 +99,7 @@ class SitlConfig:
     battery_capacity_mah: float = 5000.0
     #: MAVLink 2 signing (`offboard.link.signing.SigningKey`): with a key both links sign what
     #: they send and drop (and count) every unsigned, wrongly signed or replayed frame
-    signing_key: object = None
+    signing_key: SigningKey | None = None
     #: lockstep: how the plant runs while no setpoint comes (`sitl.clock.FreeRun`; the default:
     #: after `lockstep_timeout_s`, at real time; `offboard sim` uses `sitl.clock.SIM_FREE_RUN`)
     free_run: FreeRun = field(default_factory=FreeRun)
@@ -131,7 +131,7 @@ class SitlConfig:
         return self.instance + 1
 
 
-class Sitl(Commands, Telemetry):
+class Sitl(Commands):
     """The SITL server. `start()` binds, `serve_forever()` / `start_thread()` run it, `stop()` ends
     it; `step_period()` advances one control period by hand (for embedding)."""
 
@@ -171,7 +171,7 @@ class Sitl(Commands, Telemetry):
 
         off = self._bind(port(c.offboard_port, 14580), "--offboard-port")
         gcs = self._bind(port(c.gcs_port, 18570), "--gcs-port")
-        signers = [None, None]
+        signers: list[Signer | None] = [None, None]
         if c.signing_key is not None:
             signers = [Signer(c.signing_key, link_id=0), Signer(c.signing_key, link_id=1)]
         self.offboard = Link(

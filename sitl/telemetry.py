@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import Any
 
 from offboard.frames import (
     enu_to_ned,
@@ -70,6 +71,20 @@ STREAMABLE = set(ONBOARD_RATES) | set(NORMAL_RATES)
 
 class Telemetry:
     """The streams, payloads, STATUSTEXT and battery of the SITL server (see the module doc)."""
+
+    # set by `sitl.server.Sitl.__init__` / `start` (declared here for the type checker)
+    sim: Any
+    cfg: Any
+    faults: Any
+    links: list[Link]
+    offboard: Link
+    _consumed_mah: float
+    _statustext_id: int
+    _lat0: float
+    _cache_t: float | None
+    _cache: Any
+    _pl_t: float | None
+    _pl_cache: dict[str, bytes]
 
     def _emit_telemetry(self) -> None:
         t = self.sim.t_s + 1e-9

@@ -110,7 +110,7 @@ class Px4CascadeController:
 _SITL_OVERRIDES = ("rho_s",)
 
 
-def _split_overrides(config: SimConfig) -> dict[str, dict[str, float]]:
+def _split_overrides(config: SimConfig) -> dict[str, dict[str, Any]]:
     """Route each override to the parameter set that has a field of that name."""
 
     def names(cls) -> set[str]:
@@ -125,7 +125,9 @@ def _split_overrides(config: SimConfig) -> dict[str, dict[str, float]]:
         sets["nmpc"] = names(NMPCParams) - {"solver"}
     elif config.controller == "pid":
         sets = {"pid": names(Px4PositionParams), "sitl": set(_SITL_OVERRIDES)}
-    out: dict[str, dict[str, float]] = {k: {} for k in sets}
+    # values are floats; Any so that they can be passed as keyword arguments of the parameter
+    # dataclasses (whose other fields have other types)
+    out: dict[str, dict[str, Any]] = {k: {} for k in sets}
     for key, value in config.overrides.items():
         for group, known in sets.items():
             if key in known:

@@ -176,7 +176,7 @@ def _fly(
     result, the SITL's "done" tuple, the daemon's link)."""
     options = setup.options
     log_dir = setup.log_dir
-    link_kw = dict(
+    link_kw: dict[str, Any] = dict(
         source_system=options.source_system,
         source_component=options.source_component,
         tlog_path=(log_dir / "flight.tlog") if log_dir else None,
