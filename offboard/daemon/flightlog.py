@@ -21,7 +21,8 @@ from __future__ import annotations
 import csv
 import math
 import sys
-from dataclasses import astuple, dataclass, fields
+from dataclasses import dataclass, fields
+from operator import attrgetter
 from pathlib import Path
 from typing import IO, TextIO
 
@@ -76,6 +77,9 @@ class StepRecord:
 
 
 COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(StepRecord))
+#: a record's values in column order: dataclasses.astuple's deep copy of 43 scalars cost
+#: ~50-110 us per row (more than the controller step), this ~2 us
+_VALUES = attrgetter(*COLUMNS)
 
 
 def _cell(value: object) -> object:
@@ -100,7 +104,7 @@ class FlightLog:
     def write(self, record: StepRecord) -> None:
         if self._fh is None:
             return
-        self._writer.writerow([_cell(v) for v in astuple(record)])
+        self._writer.writerow([_cell(v) for v in _VALUES(record)])
         self._n += 1
         if self._n % self._flush_every == 0:
             self._fh.flush()
