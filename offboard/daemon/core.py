@@ -7,8 +7,13 @@ time as controller time, and sent at once; the protocol's watchdog re-sends the 
 telemetry slows below 20 Hz. Heartbeats, command timeouts and failsafe checks run on the link's
 clock between messages.
 
-This module is the I/O edge: it reads clocks through the `Link` (`link.now()`) and measures
-controller step time with `time.perf_counter`. Everything it decides with is pure
+`Daemon` is put together by job: the run loop here (heartbeat wait, setup, ticks, supervision,
+result), the message handlers (`offboard.daemon.intake`), the control step
+(`offboard.daemon.step`: state -> control -> send), the live fence updates
+(`offboard.daemon.live_fence`), on the state and helpers of `offboard.daemon.base`.
+
+These modules are the I/O edge: they read clocks through the `Link` (`link.now()`) and measure
+controller step time with `time.perf_counter`. Everything they decide with is pure
 (`OffboardProtocol`, `Supervisor`, `FlightPlan`, `TelemetryDecoder`).
 """
 
