@@ -310,12 +310,13 @@ def fuzz_daemon(count: int, seed: int = 0) -> EndpointReport:
     peer.bind(("127.0.0.1", 0))
     peer.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
     dest = link.local_address
+    assert dest is not None  # bound above
     mission = load_sim_mission("default")
     daemon = Daemon(link, mission, options=DaemonOptions(status_line=False, read_params=False))
     daemon.target_system = 1
     link.set_target(1)
     daemon.proto = OffboardProtocol(daemon._protocol_config())
-    link.set_message_filter(HANDLED_MESSAGE_IDS)
+    link.set_message_filter(set(HANDLED_MESSAGE_IDS))
     daemon._build_controller(link.now())
     gen = Generator(random.Random(seed + 1), DAEMON_READS, 1, 1, target=(254, 191))
     msgs_total = 0

@@ -147,7 +147,8 @@ class Flight:
     on_tick: Callable[[float], None] | None = None
     result: Any = None
     error: BaseException | None = None
-    sitl: ObservedSitl | None = None
+    #: set by start() (and replaced by the restart row)
+    sitl: ObservedSitl = field(init=False)
     link: Any = None
     _threads: list = field(default_factory=list)
 
@@ -465,7 +466,7 @@ def row_pilot_takeover() -> Row:
     gcs.bind(("127.0.0.1", 0))
 
     enc = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-    sent = {"t": None}
+    sent: dict[str, float | None] = {"t": None}
     holder: dict = {}
 
     def on_tick(t_s: float) -> None:
@@ -504,7 +505,7 @@ def row_pilot_takeover() -> Row:
         if changed is not None and c[0] >= changed and c[1] == "offboard" and c[2] == 176
     ]
     after = [t for t in s.setpoint_times if hb_t is not None and t > hb_t + 1e-9]
-    late_s = (after[-1] - hb_t) if after else 0.0
+    late_s = (after[-1] - hb_t) if after and hb_t is not None else 0.0
     ok = (
         res.exit_reason.value == "pilot takeover"
         and hb_t is not None
@@ -756,6 +757,7 @@ def row_signing_attacks() -> Row:
     finally:
         spoof.close()
     s = f.sitl
+    assert f.link.verifier is not None and s.offboard.verifier is not None  # signing on both ends
     dv = dict(f.link.verifier.counters)
     sv = dict(s.offboard.verifier.counters)
     # DO_SET_MODE AUTO.LAND taken by the SITL while the spoofer sent (plus 0.5 s): the
