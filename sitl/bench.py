@@ -86,6 +86,8 @@ def _client(sitl_port: int, port_q, n_setpoints: int, result_q) -> None:
             s.sendto(idle if sent < 150 else (climb if sent < 450 else hover), addr)
             sent += 1
             ms_end = int.from_bytes(data[lpn : lpn + 4], "little")
+        if t_start is None:  # fewer than 400 setpoints asked: no measured window
+            raise ValueError(f"n_setpoints must exceed 400, got {n_setpoints}")
         wall = time.perf_counter() - t_start
         result_q.put(((ms_end - ms_start) / 1000.0, wall))
     except TimeoutError:

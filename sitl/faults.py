@@ -32,6 +32,7 @@ import heapq
 import math
 import random
 from dataclasses import dataclass, field, fields
+from typing import Generic, TypeVar
 
 from offboard.errors import ConfigError
 from offboard.frames import Vec3
@@ -145,14 +146,18 @@ class FaultStats:
     delivered: int
 
 
-class FaultyPipe:
+#: what a pipe carries: a datagram (downlink) or a datagram with its sender (uplink)
+Item = TypeVar("Item")
+
+
+class FaultyPipe(Generic[Item]):
     """One direction of the wire: `submit(data, t_s)` takes a datagram at simulated time t_s,
     `due(t_s)` returns those whose delivery time has come, in delivery order."""
 
     def __init__(self, faults: LinkFaults, seed: int) -> None:
         self.f = faults
         self._rng = random.Random(seed)
-        self._heap: list[tuple[float, int, bytes]] = []
+        self._heap: list[tuple[float, int, Item]] = []
         self._n = 0
         self.sent = self.lost = self.duplicated = self.reordered = self.delivered = 0
 
@@ -164,7 +169,7 @@ class FaultyPipe:
             d += f.reorder_hold_s
         return d
 
-    def submit(self, data: bytes, t_s: float) -> None:
+    def submit(self, data: Item, t_s: float) -> None:
         self.sent += 1
         f = self.f
         if f.loss_pct and self._rng.random() * 100.0 < f.loss_pct:
@@ -178,8 +183,8 @@ class FaultyPipe:
             self._n += 1
             heapq.heappush(self._heap, (t_s + self._delay(), self._n, data))
 
-    def due(self, t_s: float) -> list[bytes]:
-        out = []
+    def due(self, t_s: float) -> list[Item]:
+        out: list[Item] = []
         h = self._heap
         while h and h[0][0] <= t_s + 1e-9:
             out.append(heapq.heappop(h)[2])

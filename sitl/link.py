@@ -8,6 +8,7 @@ uplink pipe. Also the two header scans the lockstep clock needs under faults (`_
 from __future__ import annotations
 
 import socket
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -41,8 +42,8 @@ class Link:
         self.remote: tuple[str, int] | None = None
         self.framer = Framer(sysid, 1, signer)
         #: fault injection (sitl.faults): datagrams out through `down`, in through `up`
-        self.down: FaultyPipe | None = None
-        self.up: FaultyPipe | None = None
+        self.down: FaultyPipe[bytes] | None = None
+        self.up: FaultyPipe[tuple[bytes, Any]] | None = None  # (datagram, sender)
         self.now_s = lambda: 0.0
         self.released = 0
         #: lockstep with downlink faults: time_boot_ms of the newest LOCAL_POSITION_NED

@@ -33,6 +33,7 @@ from bisect import bisect_left
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from offboard.errors import ConfigError, OffboardError
 from offboard.frames import (
@@ -179,7 +180,7 @@ def clock_offsets(record: dict, segs: list[tuple[str, float, float]]) -> list[fl
         and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r[:6])
     ]
     sent = sorted(record["sent"], key=lambda r: r[0])
-    first_row = {}
+    first_row: dict[tuple[Any, float], list[Any]] = {}
     for r in sent:
         first_row.setdefault((r[1], round(r[0], 6)), r)
     out: list[float] = []
@@ -446,7 +447,7 @@ def format_report(r: ReplayResult) -> str:
         lines.append(
             f"{s.label:<12} {s.t0_s:8.3f} {s.duration_s:6.2f} {s.att_rms_deg:12.3f} {s.vel_rms_m_s:12.3f}"
         )
-    if r.yaw_peak_deg is not None:
+    if r.yaw_peak_deg is not None and r.px4_yaw_peak_deg is not None:
         ratio = r.yaw_overshoot_ratio
         lines.append(
             f"yaw+45 step: peak {r.yaw_peak_deg:.1f} deg (PX4 {r.px4_yaw_peak_deg:.1f} deg); overshoot "

@@ -237,8 +237,8 @@ def faults_and_key(args):
     return faults, key
 
 
-def parse_compare(text: str) -> list[tuple[str, str]]:
-    out = []
+def parse_compare(text: str) -> list[tuple[str, str | None]]:
+    out: list[tuple[str, str | None]] = []
     for item in (x.strip() for x in text.split(",")):
         if not item:
             continue

@@ -483,7 +483,7 @@ def plot_campaign(reports: Sequence[Mapping[str, Any]], path: str | Path) -> Pat
     return path
 
 
-def write_outputs(result: CampaignResult, out_dir: str | Path) -> dict[str, Path]:
+def write_outputs(result: CampaignResult, out_dir: str | Path) -> dict[str, Any]:
     """campaign.json (every report + rows), campaign.md (the table) in `out_dir`; and, when
     their packages are installed, campaign.parquet (pyarrow) and campaign.png (matplotlib).
     A missing package skips its file: `skipped` in the returned dict names why."""

@@ -145,7 +145,7 @@ def _split_overrides(config: SimConfig) -> dict[str, dict[str, Any]]:
 
 def controller_params_for(config: SimConfig):
     """The predictive-law ControllerParams of the preset with the position overrides."""
-    base = CORE_PRESETS[config.preset]
+    base = CORE_PRESETS[config.preset_name]
     pos_over = _split_overrides(config).get("position", {})
     if not pos_over:
         return base

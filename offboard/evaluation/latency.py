@@ -150,8 +150,10 @@ def run_latency_benchmark(rate_hz: float = 250.0, duration_s: float = 10.0) -> L
     link = open_link(parse_connection("udpin://127.0.0.1:0"), options, None)
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe()
+    bound = link.local_address
+    assert bound is not None, "a udpin link is bound when opened"
     proc = ctx.Process(
-        target=_fake_autopilot, args=(link.local_address[1], rate_hz, duration_s + 60.0, child), daemon=True
+        target=_fake_autopilot, args=(bound[1], rate_hz, duration_s + 60.0, child), daemon=True
     )
     proc.start()
     try:

@@ -195,7 +195,9 @@ def _fly(
     server = None
     done = None
     try:
-        daemon_port = link.local_address[1]
+        bound = link.local_address
+        assert bound is not None, "a udpin link is bound when opened"
+        daemon_port = bound[1]
         server = (_SitlProcess if sitl_in == "process" else _SitlThread)(
             config, daemon_port, sink.getsockname()[1], on_time
         )

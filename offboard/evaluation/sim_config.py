@@ -6,6 +6,7 @@ flag), the choices it accepts, the control period of the whole loop, and the mis
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -132,6 +133,11 @@ class SimConfig:
         return resolve_preset_profile(self.preset, self.profile)[1]
 
     @property
+    def preset_name(self) -> str:
+        """The predictive-law preset in force (`__post_init__` has resolved a None already)."""
+        return resolve_preset_profile(self.preset, self.profile)[0]
+
+    @property
     def inner_controller(self) -> str:
         """The SITL's attitude loop: as asked, else PX4's on the px4-sih profile, else px4 for
         the PX4-style cascade (a whole PX4 stack), else the paper's predictive law."""
@@ -156,8 +162,16 @@ class _CutTrajectory:
         self.start_enu_m = inner.sample(0.0).p_enu_m
         self.end_enu_m = inner.sample(self.duration_s).p_enu_m
         self.waypoint_count = getattr(inner, "waypoint_count", 1)
+        self.kind = str(getattr(inner, "kind", "cut"))
 
-    def sample(self, t_s: float):
+    @property
+    def path_length_m(self) -> float:
+        """The reference's arc length up to the cut (sampled every 10 ms; read by reports only)."""
+        n = max(1, math.ceil(self.duration_s / 0.01))
+        pts = [self._inner.sample(self.duration_s * k / n).p_enu_m for k in range(n + 1)]
+        return sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
+
+    def sample(self, t_s: float) -> Reference:
         if t_s <= self.duration_s:
             return self._inner.sample(t_s)
         r = self._inner.sample(self.duration_s)

@@ -20,7 +20,7 @@ from offboard.control.params import PRESETS as CORE_PRESETS
 from offboard.evaluation.controllers import _split_overrides
 from offboard.evaluation.sim_config import CONTROL_PERIOD_S, SimConfig
 from offboard.evaluation.sim_report import _fault_counters
-from offboard.frames import quat_to_euler_zyx
+from offboard.frames import quat_to_euler_zyx, vec3
 from offboard.link.messages import command_long
 from sitl import autopilot as ap
 from sitl.clock import SIM_FREE_RUN
@@ -62,17 +62,13 @@ class PlantRecorder:
 
 def _sitl_config(config: SimConfig, remote_port: int, gcs_remote_port: int):
     sitl_over = _split_overrides(config).get("sitl", {})
-    rho = sitl_over.get("rho_s", CORE_PRESETS[config.preset].attitude.rho_s)
+    rho = sitl_over.get("rho_s", CORE_PRESETS[config.preset_name].attitude.rho_s)
     profile = config.plant_profile
     model = None
     if config.mass_scale != 1.0:
         base = profile_defaults(profile).get("model") or ap.SimConfig().model
         model = dataclasses.replace(base, mass_kg=base.mass_kg * config.mass_scale)
-    wind = (
-        None
-        if config.wind_enu_m_s is None
-        else WindParams(mean_enu_m_s=tuple(float(v) for v in config.wind_enu_m_s))
-    )
+    wind = None if config.wind_enu_m_s is None else WindParams(mean_enu_m_s=vec3(config.wind_enu_m_s))
     # the paper's thrust/torque disturbances belong to the paper's plant only
     sim_cfg = sim_config(
         profile,

@@ -242,7 +242,7 @@ TARGETS: tuple[Target, ...] = (
 
 def check_targets(rows: Mapping[tuple[str, str], Mapping[str, Any]]) -> list[dict[str, Any]]:
     """Each target with its measured value, met (bool or None if not measured) and the miss."""
-    out = []
+    out: list[dict[str, Any]] = []
     for t in TARGETS:
         v = t.value(rows)
         if v is None:
@@ -323,7 +323,7 @@ def run_suite(
     seed: int = 0,
     workers: int | None = None,
     scenarios: Sequence[tuple[str, str]] = SCENARIOS,
-    controllers: Sequence[tuple[str, str, str]] | None = None,
+    controllers: Sequence[tuple[str, str, str | None]] | None = None,
     duration_s: float | None = None,
     on_done: Callable[[int, int], None] | None = None,
     out_dir: str | Path | None = None,

@@ -155,7 +155,8 @@ def score(
     values = [r.get(objective) for r in reports]
     if not values or any(v is None for v in values):
         return None, tuple(violations)
-    return float(sum(float(v) for v in values) / len(values)), tuple(violations)
+    numbers = [float(v) for v in values if v is not None]
+    return sum(numbers) / len(numbers), tuple(violations)
 
 
 @dataclass(frozen=True)
