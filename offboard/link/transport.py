@@ -348,7 +348,7 @@ def _open_error(device: str, baud: int, exc: serial.SerialException) -> LinkErro
     return LinkError(f"cannot open {device} at {baud} baud: {exc} (check the device name and the baud rate)")
 
 
-def _open_serial(spec: ConnectionSpec) -> _SerialPort:
+def _open_serial(spec: ConnectionSpec, write_timeout_s: float) -> _SerialPort:
     """The port `spec.device` names (a device path, COM3, or a pyserial URL such as loop://),
     raw 8N1 without flow control, non-blocking reads, locked against a second user (POSIX)."""
     try:
@@ -356,7 +356,7 @@ def _open_serial(spec: ConnectionSpec) -> _SerialPort:
             spec.device,
             baudrate=spec.baud,
             timeout=0,
-            write_timeout=SERIAL_WRITE_TIMEOUT_S,
+            write_timeout=write_timeout_s,
             exclusive=True,
         )
     except serial.SerialException as exc:
@@ -374,7 +374,7 @@ class _Serial:
     def __init__(
         self,
         spec: ConnectionSpec,
-        open_port: Callable[[ConnectionSpec], _SerialPort] = _open_serial,
+        open_port: Callable[[ConnectionSpec, float], _SerialPort] = _open_serial,
         write_timeout_s: float = SERIAL_WRITE_TIMEOUT_S,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
@@ -382,7 +382,7 @@ class _Serial:
         self.dropped_frames = 0
         self.write_timeout_s = write_timeout_s
         self._clock = clock
-        self.port = open_port(spec)
+        self.port = open_port(spec, write_timeout_s)
         self._unread = b""
         try:
             self._fd: int | None = self.port.fileno()
@@ -440,9 +440,9 @@ class _Serial:
                 return
             if self._clock() >= deadline:
                 raise LinkError(
-                    f"serial port {self.device}: {len(data) - len(view)} of {len(data)} bytes "
-                    f"written in {self.write_timeout_s:g} s, the port is not draining (check "
-                    "that the baud rate matches the autopilot's and flow control is off)"
+                    f"serial port {self.device}: a {len(data)}-byte write did not finish in "
+                    f"{self.write_timeout_s:g} s, the port is not draining (check that the baud "
+                    "rate matches the autopilot's and flow control is off)"
                 )
             if n == 0:
                 time.sleep(0.0005)  # full output buffer: let the UART drain a little

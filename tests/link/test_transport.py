@@ -280,7 +280,7 @@ def test_serial_short_writes_are_completed():
     """A port that takes 3 bytes per write: the whole frame still goes out, in order, in
     ceil(len / 3) writes."""
     port = _TrickleSerial(per_write=3)
-    ep = transport_mod._Serial(ConnectionSpec("serial", device="/dev/fake0", baud=57600), lambda _: port)
+    ep = transport_mod._Serial(ConnectionSpec("serial", device="/dev/fake0", baud=57600), lambda *_: port)
     frame = bytes(mavlink2.MAVLink_heartbeat_message(2, 12, 1, 0, 3, 3).pack(mavlink2.MAVLink(None)))
     ep.write(frame, None)
     assert bytes(port.out) == frame
@@ -289,7 +289,7 @@ def test_serial_short_writes_are_completed():
 
 def test_serial_write_that_never_drains_fails_naming_the_port():
     """A port that takes nothing: after the write timeout (a driven clock) a LinkError naming
-    the device, how far it got, and what to check."""
+    the device and what to check."""
     port = _TrickleSerial(per_write=0)
     now = [0.0]
 
@@ -298,15 +298,48 @@ def test_serial_write_that_never_drains_fails_naming_the_port():
         return now[0]
 
     ep = transport_mod._Serial(
-        ConnectionSpec("serial", device="/dev/fake0", baud=57600), lambda _: port, 1.0, clock
+        ConnectionSpec("serial", device="/dev/fake0", baud=57600), lambda *_: port, 1.0, clock
     )
     with pytest.raises(LinkError) as info:
         ep.write(b"\xfd" * 20, None)
     assert str(info.value) == (
-        "serial port /dev/fake0: 0 of 20 bytes written in 1 s, the port is not draining "
+        "serial port /dev/fake0: a 20-byte write did not finish in 1 s, the port is not draining "
         "(check that the baud rate matches the autopilot's and flow control is off)"
     )
     assert port.calls == 4
+
+
+def test_serial_large_write_on_a_pty_arrives_whole(pty_pair):
+    """256 KiB in one write, far more than a pty buffers: the kernel takes it in short writes
+    while the other end reads; every byte arrives, in order."""
+    master, name = pty_pair
+    t = MavlinkTransport(ConnectionSpec("serial", device=name, baud=921600))
+    blob = bytes(range(256)) * 1024
+    got: list[bytes] = []
+    reader = threading.Thread(target=lambda: got.append(_read_exactly(master, len(blob), 10.0)))
+    reader.start()
+    try:
+        t.write(blob)
+    finally:
+        reader.join(10.0)
+        t.close()
+    assert got == [blob]
+
+
+def test_serial_write_to_a_pty_nobody_reads_times_out_naming_the_port(pty_pair):
+    """Nobody reads the pty: a write that cannot finish fails after the write timeout with a
+    LinkError naming the device (the control loop is not blocked for ever)."""
+    _, name = pty_pair
+    spec = ConnectionSpec("serial", device=name, baud=57600)
+    ep = transport_mod._Serial(spec, write_timeout_s=0.2)
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(LinkError) as info:
+            ep.write(bytes(1 << 20), None)
+        assert 0.15 < time.monotonic() - t0 < 5.0
+        assert str(info.value).startswith(f"serial port {name}: a 1048576-byte write did not finish in 0.2 s")
+    finally:
+        ep.close()
 
 
 def test_serial_url_port_without_a_file_descriptor():
