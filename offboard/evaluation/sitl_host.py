@@ -32,8 +32,9 @@ from sitl.server import Sitl, SitlConfig
 
 class PlantRecorder:
     """Samples the SITL plant after every inner-loop step (what it applied, when armed):
-    t_s, torque (FLU, N*m), measured Euler attitude, attitude setpoint (Euler), thrust (N).
-    Uses the SITL's public views only: the `after_inner_step` hook, `torque_cmd`,
+    t_s, torque (FLU, N*m: what the actuators applied, after the plant's own clamp, not what the
+    inner law asked for), measured Euler attitude, attitude setpoint (Euler), thrust (N).
+    Uses the SITL's public views only: the `after_inner_step` hook, `torque_applied_flu_nm`,
     `attitude_setpoint_q_enu_flu` and `thrust_setpoint_norm`."""
 
     def __init__(self, sim: Any, on_time: Callable[[float], None] | None = None) -> None:
@@ -48,7 +49,7 @@ class PlantRecorder:
                 rows.append(
                     (
                         sim.t_s,
-                        *sim.torque_cmd,
+                        *sim.torque_applied_flu_nm,
                         *sim.state.euler_rad,
                         *q2e(sim.attitude_setpoint_q_enu_flu),
                         sim.thrust_setpoint_norm * thrust_max_n,

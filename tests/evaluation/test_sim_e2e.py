@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import json
 import math
+from types import SimpleNamespace
 
 import pytest
 
 from offboard.cli import main
 from offboard.evaluation.report import REPORT_KEYS
 from offboard.evaluation.sim import SIM_REPORT_KEYS, SimConfig, run_sim
+from offboard.evaluation.sitl_host import PlantRecorder
 from sitl.inner_loop import InnerLoop
 
 pytestmark = pytest.mark.e2e
@@ -172,3 +174,25 @@ def test_campaign_cli_runs_seeds_in_parallel_workers(tmp_path, capsys):
     assert all(r["completed"] for r in data["reports"])
     row = (out / "campaign.md").read_text().splitlines()[2]
     assert row.startswith("| hover_step | predictive | default | - | 2 | 2 |")
+
+
+def test_plant_recorder_records_the_applied_torque_not_the_command():
+    """The report's torque columns are what the plant applied (after its own actuator clamp),
+    not what the inner law asked for: a sample with a command of 9 N m and 0.1/0.2/0.3 N m
+    applied records the latter (exact values), and nothing while disarmed."""
+    sim = SimpleNamespace(
+        model=SimpleNamespace(thrust_max_n=20.0),
+        armed=False,
+        t_s=1.5,
+        torque_cmd=(9.0, 9.0, 9.0),
+        torque_applied_flu_nm=(0.1, 0.2, 0.3),
+        state=SimpleNamespace(euler_rad=(0.01, 0.02, 0.03)),
+        attitude_setpoint_q_enu_flu=(1.0, 0.0, 0.0, 0.0),
+        thrust_setpoint_norm=0.5,
+    )
+    rec = PlantRecorder(sim)
+    sim.after_inner_step(sim)
+    assert rec.rows == []
+    sim.armed = True
+    sim.after_inner_step(sim)
+    assert rec.rows == [(1.5, 0.1, 0.2, 0.3, 0.01, 0.02, 0.03, 0.0, 0.0, 0.0, 10.0)]
