@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from offboard.evaluation.campaign import RunSpec, run_campaign, sim_worker
+from offboard.evaluation.progress import ProgressBar
 from offboard.evaluation.report import markdown_table, text_table
 
 #: (scenario label, bundled mission name)
@@ -443,8 +444,6 @@ def add_suite_arguments(parser) -> None:
 
 def run_from_args(args) -> int:
     """`offboard bench --suite`: run, print the tables, write suite.json / suite.md."""
-    from offboard.evaluation.progress import ProgressBar
-
     controllers = available_controllers()
     n = len(SCENARIOS) * len(controllers)
     bar = ProgressBar(n, "suite", unit="runs")
