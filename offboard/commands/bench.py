@@ -35,6 +35,7 @@ import random
 import sys
 import time
 from collections.abc import Callable
+from typing import Any
 
 from offboard.control.attitude import attitude_step
 from offboard.control.interface import PredictiveController
@@ -82,7 +83,7 @@ def _outer_case(seed: int):
     )
     rng = random.Random(seed)
     law = PositionLaw(DEFAULT.position, zones)
-    cases = []
+    cases: list[tuple[Any, ...]] = []
     while len(cases) < STATES_PER_CASE:
         p = (rng.uniform(-3.0, 3.0), rng.uniform(-3.0, 3.0), rng.uniform(8.0, 12.0))
         if min_clearance(zones, p) < 0.3:  # flights stay outside the zones
@@ -106,7 +107,7 @@ def _outer4_case(seed: int):
     params = DEFAULT.position
     rng = random.Random(seed)
     law = PositionLaw(params, zones)
-    cases = []
+    cases: list[tuple[Any, ...]] = []
     tries = 0
     while len(cases) < STATES_PER_CASE and tries < 200 * STATES_PER_CASE:
         tries += 1

@@ -13,7 +13,7 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 from offboard.daemon.autopilot_plan import connect, fetch_mission
 from offboard.errors import ConfigError
@@ -124,9 +124,9 @@ def summarize(mission: Mission, out: TextIO) -> None:
             f"{', routing off' if not mission.route else ''}):\n"
         )
         for zone in mission.zones:
-            d = min(signed_distance(zone, r.p_enu_m)[0] for r in refs)
-            flag = "  INSIDE" if d < 0.0 else ""
-            w(f"    '{zone.name}' ({_zone_kind(zone)}): {d:.2f} m{flag}\n")
+            clearance_m = min(signed_distance(zone, r.p_enu_m)[0] for r in refs)
+            flag = "  INSIDE" if clearance_m < 0.0 else ""
+            w(f"    '{zone.name}' ({_zone_kind(zone)}): {clearance_m:.2f} m{flag}\n")
     else:
         w("  zones: none\n")
     g = mission.geofence
@@ -165,7 +165,7 @@ def plot_mission(mission: Mission, path: Path) -> None:
     fig, (top, side_x, side_y) = plt.subplots(
         1, 3, figsize=(15, 5), gridspec_kw={"width_ratios": [1.2, 1, 1]}
     )
-    style = dict(facecolor="tab:red", alpha=0.25, edgecolor="tab:red")
+    style: dict[str, Any] = dict(facecolor="tab:red", alpha=0.25, edgecolor="tab:red")
     for zone in mission.zones:
         if isinstance(zone, SphereZone):
             cx, cy, cz = zone.center_enu_m

@@ -344,6 +344,7 @@ def run(args: argparse.Namespace) -> int:
             raise
         options = replace(options, sysid=sysid)
         summarize(mission, sys.stdout)
+    assert mission is not None  # loaded from the file above, or fetched from the autopilot
     print(
         f"offboard run: {mission.name!r} ({mission.duration_s:.1f} s, on completion "
         f"{mission.on_complete}) via {spec}; waiting for the autopilot...",
