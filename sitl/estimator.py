@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 from offboard.errors import ConfigError
 from offboard.frames import euler_zyx_to_quat, wrap_pi
-from sitl.dynamics import PlantState
+from sitl.dynamics.base import PlantState
 
 
 @dataclass(frozen=True, slots=True)

@@ -25,6 +25,7 @@ from dataclasses import fields
 
 from offboard.errors import ConfigError
 from sitl.estimator import EstimatorParams
+from sitl.sim_state import SimConfig
 from sitl.vehicle import VehicleModel
 
 PROFILES = ("px4-sih", "paper")
@@ -92,8 +93,6 @@ def sim_config(name: str = DEFAULT_PROFILE, **overrides):
     """The `sitl.autopilot.SimConfig` of profile `name`; keyword overrides (any SimConfig field:
     dynamics, seed, wind, faults, model, ...) replace the profile's values. An override of None
     keeps the profile's value."""
-    from sitl.autopilot import SimConfig
-
     known = {f.name for f in fields(SimConfig)}
     bad = sorted(set(overrides) - known)
     if bad:

@@ -19,16 +19,19 @@ No clocks, no I/O: everything is a function of its arguments. Used by the tests
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from offboard.control.attitude import AttitudeParams, attitude_step
+from offboard.control.params import DEFAULT_INERTIA_KG_M2, PAPER_TORQUE_MAX_NM
 from offboard.control.position import PositionLaw, PositionParams
 from offboard.control.types import Reference, VehicleState
 from offboard.frames import GRAVITY_M_S2, euler_zyx_to_quat, quat_to_euler_zyx, wrap_pi
-from offboard.geometry import Zone, min_clearance
+from offboard.geometry import SphereZone, Zone, min_clearance
 from sitl.disturbances import thrust_disturbance_n, torque_disturbance_nm
 from sitl.dynamics.rigid import rk4_step
 
@@ -240,12 +243,6 @@ def straight_line(speed_m_s: float, start_enu_m: Vec3 = (-30.0, 0.0, 10.0)) -> C
 
 
 def _study() -> None:  # pragma: no cover - prints the README's parameter study
-    import itertools
-    import time
-
-    from offboard.control.params import DEFAULT_INERTIA_KG_M2, PAPER_TORQUE_MAX_NM
-    from offboard.geometry import SphereZone
-
     t0 = time.perf_counter()
     print(
         "tracking: steady-state 3-D RMSE (m) over t >= 5 s, 20 s flights, paper disturbances,"

@@ -41,7 +41,7 @@ def _pyplot():
         import matplotlib
 
         matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # optional, as above (after the Agg backend is chosen)
     except ImportError as exc:  # pragma: no cover - depends on the install
         raise ConfigError(
             "--plot", "matplotlib is not installed", "pip install -e '.[plot]' or pip install matplotlib"

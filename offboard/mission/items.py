@@ -451,7 +451,7 @@ def _item(
     z_m: float,
     frame: int = MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
 ) -> MissionItem:
-    # at call time: only the offboard upload builds wire items, and importing the link layer (and
+    # lazy, at call time: only the offboard upload builds wire items, and importing the link layer (and
     # pymavlink's dialect, ~30 ms) would make every `import offboard.mission` pay for it
     from offboard.link.mission_protocol import MissionItem
 

@@ -15,64 +15,21 @@ what either reports.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol
-
 from offboard.errors import ConfigError
-from offboard.frames import Quat, Vec3
+from sitl.dynamics.base import Dynamics, PlantState
+from sitl.dynamics.jsbsim_backend import JsbsimDynamics
+from sitl.dynamics.rigid import RigidBodyDynamics
 from sitl.vehicle import VehicleModel
 
+__all__ = ["BACKENDS", "Dynamics", "JsbsimDynamics", "PlantState", "RigidBodyDynamics", "make_dynamics"]
+
 BACKENDS = ("jsbsim", "rigid")
-
-
-@dataclass(frozen=True, slots=True)
-class PlantState:
-    """True plant state at sim time `t_s`. `euler_rad` = (roll, pitch, yaw) ZYX of q_enu_flu;
-    `on_ground` is true while the vehicle rests on (or touches) the ground."""
-
-    t_s: float
-    p_enu_m: Vec3
-    v_enu_m_s: Vec3
-    q_enu_flu: Quat
-    euler_rad: Vec3
-    omega_flu_rad_s: Vec3
-    on_ground: bool
-
-
-class Dynamics(Protocol):
-    name: str
-
-    def reset(self, p_enu_m: Vec3 = (0.0, 0.0, 0.0), yaw_enu_rad: float = 0.0) -> None:
-        """Put the vehicle at rest at `p_enu_m` (z = 0: landed), level, heading `yaw_enu_rad`."""
-
-    def step(
-        self,
-        thrust_n: float,
-        tx: float,
-        ty: float,
-        tz: float,
-        dt_s: float,
-        fx: float = 0.0,
-        fy: float = 0.0,
-        fz: float = 0.0,
-    ) -> None:
-        """Advance `dt_s` with thrust, FLU torque (tx, ty, tz) and ENU world force held."""
-
-    def set_state(self, p_enu_m: Vec3, v_enu_m_s: Vec3, q_enu_flu: Quat, omega_flu_rad_s: Vec3) -> None:
-        """Put the vehicle in this state (position/velocity ENU, attitude, FLU body rates); above
-        the ground it is airborne. For replays and tests."""
-
-    def state(self) -> PlantState: ...
 
 
 def make_dynamics(name: str, model: VehicleModel, dt_s: float) -> Dynamics:
     """Build a backend by name (`jsbsim` or `rigid`) for steps of `dt_s`."""
     if name == "rigid":
-        from sitl.dynamics.rigid import RigidBodyDynamics
-
         return RigidBodyDynamics(model)
     if name == "jsbsim":
-        from sitl.dynamics.jsbsim_backend import JsbsimDynamics
-
         return JsbsimDynamics(model, dt_s)
     raise ConfigError("--dynamics", f"unknown backend {name!r}", f"choose one of {', '.join(BACKENDS)}")

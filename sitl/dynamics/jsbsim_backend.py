@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from offboard.frames import GRAVITY_M_S2, Vec3, euler_zyx_to_quat, quat_to_euler_zyx
-from sitl.dynamics import PlantState
+from sitl.dynamics.base import PlantState
 from sitl.vehicle import VehicleModel
 
 FT = 0.3048
@@ -116,7 +116,7 @@ class JsbsimDynamics:
 
     def __init__(self, model: VehicleModel, dt_s: float) -> None:
         os.environ["JSBSIM_DEBUG"] = "0"
-        import jsbsim
+        import jsbsim  # lazy: ~0.1 s to import, paid only when a JSBSim plant is built (not by `sitl --help`)
 
         self.model = model
         self.dt_s = float(dt_s)

@@ -18,7 +18,7 @@ import math
 from collections.abc import Sequence
 
 from offboard.frames import GRAVITY_M_S2, Vec3, euler_zyx_to_quat, quat_to_euler_zyx
-from sitl.dynamics import PlantState
+from sitl.dynamics.base import PlantState
 from sitl.vehicle import VehicleModel
 
 _sin = math.sin
