@@ -214,12 +214,41 @@ class NMPC:
         self.n_rows = n + nb  # zone rows per zone: the N nodes, then the terminal brake points
         S = ca.SX.sym("S", nz * self.n_rows)
         P = ca.SX.sym("P", nx + 3 + 9 * n)  # x0, d, then per node p_d, v_d, u_d
+        cost, g_dyn, g_in = self._horizon_terms(X, U, P)
+        g_zone = self._zone_rows(X, S)
+        if nz:
+            cost += par.slack_l1 * ca.sum1(S) + par.slack_l2 * ca.dot(S, S)
+        wvar = ca.vertcat(ca.vec(X), ca.vec(U), S)
+        gexp = ca.vertcat(*g_dyn, *g_in, *g_zone)
+        self.n_w = int(wvar.shape[0])
+        self.n_g = int(gexp.shape[0])
+        self.n_dyn, self.n_in, self.n_zone = nx * n, 2 * n, nz * self.n_rows
+        self._ix_u = nx * n
+        self._ix_s = nx * n + 3 * n
+        self._nlp = {"x": wvar, "p": P, "f": cost, "g": gexp}
+        self.max_iter = par.max_iter
+        self.solver = self._make_solver(par.max_iter)
+        self._set_bounds()
+        self._w0: FloatArray | None = None
+        self._lam_x0: FloatArray | None = None
+        self._lam_g0: FloatArray | None = None
+        self.last_status = ""
+        self.last_iterations = 0
+
+    def _horizon_terms(
+        self, X: CasadiExpr, U: CasadiExpr, P: CasadiExpr
+    ) -> tuple[CasadiExpr, list[CasadiExpr], list[CasadiExpr]]:
+        """(cost, dynamics rows, input rows) over the horizon: tracking cost per node (terminal
+        weight on the last), the model's step as equality rows, the tilt cone and thrust ball."""
+        ca, par = self.ca, self.params
+        n, nx, g = par.horizon_steps, self.nx, GRAVITY_M_S2
         x0 = P[:nx]
         d = P[nx : nx + 3]
         refs = ca.reshape(P[nx + 3 :], 9, n)
         A, B, E = ca.DM(self.A), ca.DM(self.B), ca.DM(self.E)
-        cost = 0
-        g_dyn, g_in, g_zone = [], [], []
+        cost: CasadiExpr = 0
+        g_dyn: list[CasadiExpr] = []
+        g_in: list[CasadiExpr] = []
         xprev = x0
         for j in range(n):
             xj, uj = X[:, j], U[:, j]
@@ -233,7 +262,14 @@ class NMPC:
             uz = uj[2] + g
             g_in.append(self.tan_tilt * uz - ca.sqrt(uj[0] ** 2 + uj[1] ** 2 + 1e-6))
             g_in.append(uj[0] ** 2 + uj[1] ** 2 + uz**2 - self.a_norm_max**2)
-        # zone rows: node j of zone i at i * n_rows + j, then its terminal brake points
+        return cost, g_dyn, g_in
+
+    def _zone_rows(self, X: CasadiExpr, S: CasadiExpr) -> list[CasadiExpr]:
+        """Zone rows (with their slacks): node j of zone i at i * n_rows + j, then its terminal
+        brake points."""
+        ca, par = self.ca, self.params
+        n = par.horizon_steps
+        g_zone: list[CasadiExpr] = []
         stop_s = par.brake_time_s + par.lag_tau_s
         for i, zone in enumerate(self.zones):
             for j in range(n):
@@ -247,19 +283,12 @@ class NMPC:
                     zone_function(ca, zone, pt, self.margin_m, par.zone_sharpness_per_m)
                     + S[i * self.n_rows + n + b]
                 )
-        if nz:
-            cost += par.slack_l1 * ca.sum1(S) + par.slack_l2 * ca.dot(S, S)
-        wvar = ca.vertcat(ca.vec(X), ca.vec(U), S)
-        gexp = ca.vertcat(*g_dyn, *g_in, *g_zone)
-        self.n_w = int(wvar.shape[0])
-        self.n_g = int(gexp.shape[0])
-        self.n_dyn, self.n_in, self.n_zone = nx * n, 2 * n, nz * self.n_rows
-        self._ix_u = nx * n
-        self._ix_s = nx * n + 3 * n
-        self._nlp = {"x": wvar, "p": P, "f": cost, "g": gexp}
-        self.max_iter = par.max_iter
-        self.solver = self._make_solver(par.max_iter)
-        # bounds
+        return g_zone
+
+    def _set_bounds(self) -> None:
+        """Variable bounds (minimum vertical acceleration, slacks >= 0) and row bounds (dynamics
+        = 0, cone >= 0, ball <= 0, zones >= 0)."""
+        n = self.params.horizon_steps
         lbw = np.full(self.n_w, -np.inf)
         ubw = np.full(self.n_w, np.inf)
         for j in range(n):
@@ -268,11 +297,6 @@ class NMPC:
         self.lbw, self.ubw = lbw, ubw
         self.lbg = np.r_[np.zeros(self.n_dyn), np.tile([0.0, -np.inf], n), np.zeros(self.n_zone)]
         self.ubg = np.r_[np.zeros(self.n_dyn), np.tile([np.inf, 0.0], n), np.full(self.n_zone, np.inf)]
-        self._w0: FloatArray | None = None
-        self._lam_x0: FloatArray | None = None
-        self._lam_g0: FloatArray | None = None
-        self.last_status = ""
-        self.last_iterations = 0
 
     def _make_solver(self, max_iter: int) -> CasadiExpr:
         ca, par = self.ca, self.params
