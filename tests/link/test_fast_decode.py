@@ -56,6 +56,13 @@ def _assert_identical(frame: bytes) -> None:
         r.srcComponent,
     )
     assert got.get_type() == ref.get_type() and got.get_srcSystem() == ref.get_srcSystem()
+    # the whole object state: the same attributes, in the same order, with the same values
+    gv, rv = vars(got), vars(ref)
+    assert list(gv) == list(rv)
+    for k in rv:
+        if k != "_header":
+            assert type(gv[k]) is type(rv[k]), k
+            assert _same(gv[k], rv[k]), k
 
 
 @settings(max_examples=150, deadline=None)
