@@ -93,7 +93,9 @@ class ControlStep(DaemonBase):
         streams setpoints)."""
         self._last_state = state
         self.supervisor.state_received(t_recv)
-        self._send(proto.on_state(state.t_s, t_recv))
+        answer = proto.on_state(state.t_s, t_recv)
+        if answer:  # usually nothing: skip `_send`'s clock read (once per sample)
+            self._send(answer)
         if not proto.streaming:
             return False
         if self.controller is None:  # setup ended in this same batch of messages
@@ -202,7 +204,9 @@ class ControlStep(DaemonBase):
         t_sent = self.link.send(sp)
         latency = t_sent - t_recv
         self._latency.append(latency)
-        self._send(proto.setpoint_sent(sp, state.t_s, t_sent))
+        answer = proto.setpoint_sent(sp, state.t_s, t_sent)
+        if answer:  # usually nothing: skip `_send`'s clock read (once per setpoint)
+            self._send(answer)
         err = math.dist(state.p_enu_m, ref.p_enu_m)
         self._last_err, self._last_clearance, self._last_ref = err, clearance, ref
         flight_log = self.flight_log

@@ -649,9 +649,14 @@ class MavlinkTransport:
         # unsigned links only
         fast_decoders = FAST_DECODERS if self.mav.signing.secret_key is None else {}
         frames, rest = self._split(data)
+        known = self._addr_by_system
+        record = self._tlog is not None
         for msgid, sysid, frame in frames:
-            self._latch(sysid, addr)
-            self._record(frame)
+            # `_latch` and `_record` only where they do something (two calls per frame less)
+            if addr is not None and (self._target is None or sysid not in known):
+                self._latch(sysid, addr)
+            if record:
+                self._record(frame)
             if accept is not None and msgid not in accept:
                 self.skipped += 1
                 continue

@@ -83,6 +83,32 @@ def test_sends_go_only_to_the_target_system(transport):
     b.close()
 
 
+def test_before_set_target_sends_follow_the_latest_sender(transport):
+    """Until set_target, our messages go to whoever was heard last (even a second address of
+    an already known system); set_target then picks the address that system was first heard
+    from."""
+    a, enc_a = peer(1)
+    b, enc_b = peer(1)
+    port = transport.local_address[1]
+    a.sendto(hb(enc_a), ("127.0.0.1", port))
+    poll_until(transport, 1)
+    b.sendto(hb(enc_b), ("127.0.0.1", port))
+    poll_until(transport, 1)
+    transport.send(messages.heartbeat())
+    data, _ = b.recvfrom(1024)
+    assert mavlink2.MAVLink(None).parse_buffer(data)[0].get_type() == "HEARTBEAT"
+    a.settimeout(0.3)
+    with pytest.raises(socket.timeout):
+        a.recvfrom(1024)
+    transport.set_target(1)
+    transport.send(messages.heartbeat())
+    a.settimeout(2.0)
+    data, _ = a.recvfrom(1024)
+    assert mavlink2.MAVLink(None).parse_buffer(data)[0].get_type() == "HEARTBEAT"
+    a.close()
+    b.close()
+
+
 def test_tlog_opens_with_mavutil(tmp_path):
     """The .tlog holds received and sent messages in order and pymavlink's log reader (the one
     MAVExplorer uses) reads them back with their fields."""
