@@ -172,15 +172,9 @@ def _encode_set_attitude_target(msg: Any, mav: mavlink2.MAVLink) -> bytes:
     )
     plen = frame[1]
     msg._payload = frame[10 : 10 + plen]
-    msg._header = mavlink2.MAVLink_header(
-        msg._header.msgId,
-        incompat_flags=0,
-        compat_flags=0,
-        mlen=plen,
-        seq=seq,
-        srcSystem=sysid,
-        srcComponent=compid,
-    )
+    # (msgId, incompat_flags, compat_flags, mlen, seq, srcSystem, srcComponent), positional:
+    # half the cost of the keywords pymavlink passes
+    msg._header = mavlink2.MAVLink_header(msg._header.msgId, 0, 0, plen, seq, sysid, compid)
     msg._msgbuf = bytearray(frame)
     msg._crc = frame[-2] | (frame[-1] << 8)
     return frame
