@@ -1,4 +1,4 @@
-"""MAVLink 2 signing (offboard.link.signing, sitl.wire.Framer): checked against pymavlink's own
+"""MAVLink 2 signing (offboard.link.signing, offboard.link.framing.Framer): checked against pymavlink's own
 signing implementation (an independent one) in both directions, plus the rejection kinds and the
 key file rules."""
 
@@ -13,6 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from offboard.errors import ConfigError
 from offboard.link.address import parse_connection
+from offboard.link.framing import Framer
 from offboard.link.signing import (
     Signer,
     SigningKey,
@@ -23,7 +24,6 @@ from offboard.link.signing import (
     signing_timestamp,
     write_key_file,
 )
-from sitl.wire import Framer
 
 KEY = key_from_passphrase("correct horse")
 T0 = 1.7e9  # a Unix time
