@@ -8,13 +8,17 @@ trimmed as MAVLink 2 requires (at least one byte stays), and the checksum (CRC-1
 the message's CRC_EXTRA) is computed with the C `binascii.crc_hqx` on bit-reversed bytes (the
 reflected CRC of data = bit-reversed CRC-CCITT of bit-reversed data). The frames are
 byte-identical to pymavlink's `msg.pack(mav)` (tests/link/test_fast_encode.py,
-tests/sitl/test_wire_identity.py). Pure: no sockets, no clocks.
+tests/sitl/test_wire_identity.py). Below the framing, the daemon's fast codecs of pymavlink
+message objects (`FAST_DECODERS` for the state streams, `encode_set_attitude_target` for the
+setpoint), used by `offboard.link.transport`. Pure: no sockets, no clocks.
 """
 
 from __future__ import annotations
 
 import binascii
+import operator
 import struct
+from collections.abc import Callable
 from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -121,3 +125,136 @@ class Framer:
         """The frame of message `name` (a key of `FORMATS`) with field `values` in wire order."""
         fmt = FORMATS[name]
         return self.frame(fmt, fmt.struct.pack(*values))
+
+
+# -- the daemon's fast codecs: pymavlink message objects, built or packed as pymavlink does ----
+
+
+class FastDecode:
+    """pymavlink's `MAVLink.decode` for one message type, unsigned MAVLink 2 frames only, without
+    its generic per-call work (header/CRC struct unpacking, the field-order loop, `sum()` over
+    the length map for every field, the generated `__init__`'s attribute stores): the state
+    streams arrive at 100-250 Hz and their decode was ~12 us each of the daemon's per-sample
+    path. The message object is built exactly as pymavlink builds it (same class, same
+    attributes in the same order with the same values: the generated `__init__`'s `__dict__`,
+    taken once from a real instance, copied and filled with the fields, then `_signed`,
+    `_msgbuf`, `_payload`, `_crc`, `_header` as `decode` sets them); a frame whose checksum does
+    not match returns None and takes pymavlink's path (which rejects it). Types with char
+    fields are not handled here (tests/link/test_fast_decode.py)."""
+
+    __slots__ = ("args", "cls", "crc_extra", "msgid", "names", "new", "plan", "size", "template", "unpack")
+
+    def __init__(self, cls: Any) -> None:  # a pymavlink message class (untyped)
+        self.cls = cls
+        self.new = object.__new__
+        self.msgid = cls.id
+        self.size = cls.unpacker.size
+        self.unpack = cls.unpacker.unpack
+        self.crc_extra = bytes((cls.crc_extra,))
+        lens = cls.lengths
+        #: per constructor argument: (index in the unpacked wire tuple, array length or 0)
+        self.plan = tuple((sum(lens[:o]), 0 if lens[o] == 1 else lens[o]) for o in cls.orders)
+        #: constructor argument names (the generated `__init__` stores each under its name)
+        self.names: tuple[str, ...] = tuple(cls.fieldnames)
+        #: no array fields: the arguments are the wire tuple picked in constructor order
+        self.args: Callable[[tuple[Any, ...]], tuple[Any, ...]] | None = (
+            operator.itemgetter(*[i for i, _ in self.plan])
+            if len(self.plan) > 1 and all(n == 0 for _, n in self.plan)
+            else None
+        )
+        self.template: dict[str, Any] = dict(vars(cls(*[0 if n == 0 else [0] * n for _, n in self.plan])))
+
+    def __call__(self, frame: bytes) -> mavlink.MAVLink_message | None:
+        plen = frame[1]
+        crc = frame[10 + plen] | (frame[11 + plen] << 8)
+        if crc_mcrf4xx(frame[1 : 10 + plen] + self.crc_extra) != crc:
+            return None
+        size = self.size
+        pl = frame[10 : 10 + plen]
+        if plen < size:
+            pl = pl + bytes(size - plen)
+        elif plen > size:
+            pl = pl[:size]
+        t = self.unpack(pl)
+        args = self.args
+        d = self.template.copy()
+        d.update(
+            zip(
+                self.names,
+                args(t)
+                if args is not None
+                else [t[i] if n == 0 else list(t[i : i + n]) for i, n in self.plan],
+            )
+        )
+        buf = bytearray(frame)
+        d["_signed"] = False
+        d["_msgbuf"] = buf
+        d["_payload"] = buf[6:-2]
+        d["_crc"] = crc
+        d["_header"] = mavlink.MAVLink_header(
+            self.msgid, frame[2], frame[3], plen, frame[4], frame[5], frame[6]
+        )
+        m = self.new(self.cls)
+        m.__dict__ = d
+        return m
+
+
+def _fast_decoders() -> dict[int, FastDecode]:
+    out = {}
+    for cls in (
+        mavlink.MAVLink_local_position_ned_message,
+        mavlink.MAVLink_attitude_quaternion_message,
+        mavlink.MAVLink_odometry_message,
+        mavlink.MAVLink_heartbeat_message,
+    ):
+        if "char" not in cls.fieldtypes and "s" not in cls.unpacker.format:
+            out[cls.id] = FastDecode(cls)
+    return out
+
+
+#: message id -> fast decoder, for the messages the daemon reads many times a second
+FAST_DECODERS: dict[int, FastDecode] = _fast_decoders()
+
+
+SET_ATTITUDE_TARGET = mavlink.MAVLink_set_attitude_target_message
+_SET_ATTITUDE_TARGET_FORMAT = MessageFormat(SET_ATTITUDE_TARGET)
+
+
+def encode_set_attitude_target(msg: Any, mav: mavlink.MAVLink) -> bytes:
+    """pymavlink's `msg.pack(mav)` for an unsigned MAVLink 2 SET_ATTITUDE_TARGET, without its
+    generic per-call work (header object packing, `bytearray` appends, the Python CRC loop):
+    the daemon sends one per control period and pymavlink's encoder took ~5 us of it. Same
+    bytes (the payload packed with the class's own struct in its own field order, trimmed and
+    checksummed by `framing.frame_v2`), and the message is left exactly as pymavlink's pack
+    leaves it (`_payload`, `_header`, `_msgbuf`, `_crc`); the caller advances `mav.seq` and its
+    counters as `MAVLink.send` does (tests/link/test_fast_encode.py)."""
+    q = msg.q
+    seq, sysid, compid = mav.seq, mav.srcSystem, mav.srcComponent
+    frame = frame_v2(
+        _SET_ATTITUDE_TARGET_FORMAT,
+        _SET_ATTITUDE_TARGET_FORMAT.struct.pack(
+            msg.time_boot_ms,
+            q[0],
+            q[1],
+            q[2],
+            q[3],
+            msg.body_roll_rate,
+            msg.body_pitch_rate,
+            msg.body_yaw_rate,
+            msg.thrust,
+            msg.target_system,
+            msg.target_component,
+            msg.type_mask,
+        ),
+        seq,
+        sysid,
+        compid,
+    )
+    plen = frame[1]
+    msg._payload = frame[10 : 10 + plen]
+    # (msgId, incompat_flags, compat_flags, mlen, seq, srcSystem, srcComponent), positional:
+    # half the cost of the keywords pymavlink passes
+    msg._header = mavlink.MAVLink_header(msg._header.msgId, 0, 0, plen, seq, sysid, compid)
+    msg._msgbuf = bytearray(frame)
+    msg._crc = frame[-2] | (frame[-1] << 8)
+    return frame

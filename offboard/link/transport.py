@@ -22,7 +22,6 @@ with a `LinkError` after `SERIAL_WRITE_TIMEOUT_S`.
 from __future__ import annotations
 
 import errno
-import operator
 import os
 import select
 import socket
@@ -30,14 +29,14 @@ import struct
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, BinaryIO, Protocol
+from typing import BinaryIO, Protocol
 
 import serial
 from pymavlink.dialects.v20 import common as mavlink2
 
 from offboard.errors import LinkError
 from offboard.link.address import ConnectionSpec
-from offboard.link.framing import MessageFormat, crc_mcrf4xx, frame_v2
+from offboard.link.framing import FAST_DECODERS, SET_ATTITUDE_TARGET, encode_set_attitude_target
 from offboard.link.messages import MAVLinkMessage
 
 UDP_MAX_PACKET = 65535
@@ -48,136 +47,6 @@ TCP_SEND_BUFFER_MAX_BYTES = 64 * 1024
 #: how long one serial write may take to get all its bytes out before it fails (a 280-byte frame
 #: takes 49 ms at 57600 baud; a port that stays full this long is not being drained)
 SERIAL_WRITE_TIMEOUT_S = 1.0
-
-
-class _FastDecode:
-    """pymavlink's `MAVLink.decode` for one message type, unsigned MAVLink 2 frames only, without
-    its generic per-call work (header/CRC struct unpacking, the field-order loop, `sum()` over
-    the length map for every field, the generated `__init__`'s attribute stores): the state
-    streams arrive at 100-250 Hz and their decode was ~12 us each of the daemon's per-sample
-    path. The message object is built exactly as pymavlink builds it (same class, same
-    attributes in the same order with the same values: the generated `__init__`'s `__dict__`,
-    taken once from a real instance, copied and filled with the fields, then `_signed`,
-    `_msgbuf`, `_payload`, `_crc`, `_header` as `decode` sets them); a frame whose checksum does
-    not match returns None and takes pymavlink's path (which rejects it). Types with char
-    fields are not handled here (tests/link/test_fast_decode.py)."""
-
-    __slots__ = ("args", "cls", "crc_extra", "msgid", "names", "new", "plan", "size", "template", "unpack")
-
-    def __init__(self, cls: Any) -> None:  # a pymavlink message class (untyped)
-        self.cls = cls
-        self.new = object.__new__
-        self.msgid = cls.id
-        self.size = cls.unpacker.size
-        self.unpack = cls.unpacker.unpack
-        self.crc_extra = bytes((cls.crc_extra,))
-        lens = cls.lengths
-        #: per constructor argument: (index in the unpacked wire tuple, array length or 0)
-        self.plan = tuple((sum(lens[:o]), 0 if lens[o] == 1 else lens[o]) for o in cls.orders)
-        #: constructor argument names (the generated `__init__` stores each under its name)
-        self.names: tuple[str, ...] = tuple(cls.fieldnames)
-        #: no array fields: the arguments are the wire tuple picked in constructor order
-        self.args: Callable[[tuple[Any, ...]], tuple[Any, ...]] | None = (
-            operator.itemgetter(*[i for i, _ in self.plan])
-            if len(self.plan) > 1 and all(n == 0 for _, n in self.plan)
-            else None
-        )
-        self.template: dict[str, Any] = dict(vars(cls(*[0 if n == 0 else [0] * n for _, n in self.plan])))
-
-    def __call__(self, frame: bytes) -> MAVLinkMessage | None:
-        plen = frame[1]
-        crc = frame[10 + plen] | (frame[11 + plen] << 8)
-        if crc_mcrf4xx(frame[1 : 10 + plen] + self.crc_extra) != crc:
-            return None
-        size = self.size
-        pl = frame[10 : 10 + plen]
-        if plen < size:
-            pl = pl + bytes(size - plen)
-        elif plen > size:
-            pl = pl[:size]
-        t = self.unpack(pl)
-        args = self.args
-        d = self.template.copy()
-        d.update(
-            zip(
-                self.names,
-                args(t)
-                if args is not None
-                else [t[i] if n == 0 else list(t[i : i + n]) for i, n in self.plan],
-            )
-        )
-        buf = bytearray(frame)
-        d["_signed"] = False
-        d["_msgbuf"] = buf
-        d["_payload"] = buf[6:-2]
-        d["_crc"] = crc
-        d["_header"] = mavlink2.MAVLink_header(
-            self.msgid, frame[2], frame[3], plen, frame[4], frame[5], frame[6]
-        )
-        m = self.new(self.cls)
-        m.__dict__ = d
-        return m
-
-
-def _fast_decoders() -> dict[int, _FastDecode]:
-    out = {}
-    for cls in (
-        mavlink2.MAVLink_local_position_ned_message,
-        mavlink2.MAVLink_attitude_quaternion_message,
-        mavlink2.MAVLink_odometry_message,
-        mavlink2.MAVLink_heartbeat_message,
-    ):
-        if "char" not in cls.fieldtypes and "s" not in cls.unpacker.format:
-            out[cls.id] = _FastDecode(cls)
-    return out
-
-
-#: message id -> fast decoder, for the messages the daemon reads many times a second
-FAST_DECODERS: dict[int, _FastDecode] = _fast_decoders()
-
-
-_SET_ATTITUDE_TARGET = mavlink2.MAVLink_set_attitude_target_message
-_SET_ATTITUDE_TARGET_FORMAT = MessageFormat(_SET_ATTITUDE_TARGET)
-
-
-def _encode_set_attitude_target(msg: Any, mav: mavlink2.MAVLink) -> bytes:
-    """pymavlink's `msg.pack(mav)` for an unsigned MAVLink 2 SET_ATTITUDE_TARGET, without its
-    generic per-call work (header object packing, `bytearray` appends, the Python CRC loop):
-    the daemon sends one per control period and pymavlink's encoder took ~5 us of it. Same
-    bytes (the payload packed with the class's own struct in its own field order, trimmed and
-    checksummed by `framing.frame_v2`), and the message is left exactly as pymavlink's pack
-    leaves it (`_payload`, `_header`, `_msgbuf`, `_crc`); the caller advances `mav.seq` and its
-    counters as `MAVLink.send` does (tests/link/test_fast_encode.py)."""
-    q = msg.q
-    seq, sysid, compid = mav.seq, mav.srcSystem, mav.srcComponent
-    frame = frame_v2(
-        _SET_ATTITUDE_TARGET_FORMAT,
-        _SET_ATTITUDE_TARGET_FORMAT.struct.pack(
-            msg.time_boot_ms,
-            q[0],
-            q[1],
-            q[2],
-            q[3],
-            msg.body_roll_rate,
-            msg.body_pitch_rate,
-            msg.body_yaw_rate,
-            msg.thrust,
-            msg.target_system,
-            msg.target_component,
-            msg.type_mask,
-        ),
-        seq,
-        sysid,
-        compid,
-    )
-    plen = frame[1]
-    msg._payload = frame[10 : 10 + plen]
-    # (msgId, incompat_flags, compat_flags, mlen, seq, srcSystem, srcComponent), positional:
-    # half the cost of the keywords pymavlink passes
-    msg._header = mavlink2.MAVLink_header(msg._header.msgId, 0, 0, plen, seq, sysid, compid)
-    msg._msgbuf = bytearray(frame)
-    msg._crc = frame[-2] | (frame[-1] << 8)
-    return frame
 
 
 class Link(Protocol):
@@ -705,11 +574,11 @@ class MavlinkTransport:
 
     def send(self, msg: MAVLinkMessage) -> float:
         mav = self.mav
-        if type(msg) is _SET_ATTITUDE_TARGET and not mav.signing.sign_outgoing and mav.send_callback is None:
+        if type(msg) is SET_ATTITUDE_TARGET and not mav.signing.sign_outgoing and mav.send_callback is None:
             # the setpoint of every control period: pymavlink's `MAVLink.send` step for step
             # (pack, write, then the sequence number and counters), with the fast encoder;
             # signed links and send callbacks take pymavlink's own path
-            buf = _encode_set_attitude_target(msg, mav)
+            buf = encode_set_attitude_target(msg, mav)
             self.write(buf)
             mav.seq = (mav.seq + 1) % 256
             mav.total_packets_sent += 1

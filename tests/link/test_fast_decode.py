@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
 from offboard.link.address import parse_connection
-from offboard.link.transport import FAST_DECODERS, MavlinkTransport
+from offboard.link.framing import FAST_DECODERS
+from offboard.link.transport import MavlinkTransport
 
 floats = st.floats(width=32, allow_nan=True, allow_infinity=True)
 u8 = st.integers(0, 255)

@@ -179,7 +179,7 @@ def test_mixed_stream_keeps_one_sequence_counter():
 
 def test_signed_link_takes_pymavlink_path_and_signs(monkeypatch):
     calls = []
-    monkeypatch.setattr(transport_mod, "_encode_set_attitude_target", lambda *a: calls.append(a) or b"")
+    monkeypatch.setattr(transport_mod, "encode_set_attitude_target", lambda *a: calls.append(a) or b"")
     t, cap = _transport()
     ref_sink = _Sink()
     ref = mavlink2.MAVLink(ref_sink, srcSystem=254, srcComponent=191)
