@@ -240,10 +240,11 @@ def time_steps(
     flight: a collection that falls in a call is charged to it)."""
     clock = time.perf_counter_ns
     build = args if callable(args) else None
+    # `args` is a list when `build` is None (mypy cannot narrow the union through `build`)
     m = 0 if build is not None else len(args)  # type: ignore[arg-type]
     n_warm = max(n // 100, 10)
     for i in range(n_warm):
-        step(*(build(i) if build is not None else args[i % m]))  # type: ignore[index]
+        step(*(build(i) if build is not None else args[i % m]))  # type: ignore[index]  # a list, as above
     out = [0] * n
     chunk = max(n // 20, 1)
     gc_was_enabled = gc.isenabled()
@@ -252,7 +253,7 @@ def time_steps(
         gc.disable()
     try:
         for i in range(n):
-            a = build(n_warm + i) if build is not None else args[i % m]  # type: ignore[index]
+            a = build(n_warm + i) if build is not None else args[i % m]  # type: ignore[index]  # as above
             t0 = clock()
             step(*a)
             out[i] = clock() - t0

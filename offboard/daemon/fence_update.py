@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 from offboard.daemon.supervisor import Failsafe
 from offboard.errors import MissionError
-from offboard.frames import Vec3
+from offboard.frames import Vec3, vec3
 from offboard.geometry import Zone, signed_distance
 from offboard.link.mission_protocol import MissionItem
 from offboard.link.protocol import ExitReason
@@ -130,7 +130,7 @@ def fence_change(
     notes: list[str] = []
     if next_waypoint > 0 and p_enu_m is not None:
         k = min(next_waypoint, len(spec.waypoints) - 1)
-        start = Waypoint(tuple(float(c) for c in p_enu_m), None, 0.0, yaw_enu_rad)  # type: ignore[arg-type]
+        start = Waypoint(vec3(p_enu_m), None, 0.0, yaw_enu_rad)
         spec.waypoints = [start] + list(spec.waypoints[k:])
         spec.waypoint_items = [JOIN_ITEM] + list(spec.waypoint_items[k:])
         clearance = min((signed_distance(z, p_enu_m)[0] for z in zones), default=math.inf)

@@ -126,12 +126,17 @@ class FlightPlan:
         x = (t_s - seg.t0_s) / seg.duration_s
         s, s1, s2 = quintic(x)
         d = seg.duration_s
-        delta = tuple(b - a for a, b in zip(seg.p_from, seg.p_to))
-        p = tuple(a + s * dd for a, dd in zip(seg.p_from, delta))
-        v = tuple(s1 / d * dd for dd in delta)
-        a = tuple(s2 / (d * d) * dd for dd in delta)
+        dx, dy, dz = (b - a for a, b in zip(seg.p_from, seg.p_to))
+        x0, y0, z0 = seg.p_from
+        kv, ka = s1 / d, s2 / (d * d)
         yaw = wrap_pi(seg.yaw_from_rad + s * seg.yaw_delta_rad)
-        return Reference(p, v, a, yaw, s1 / d * seg.yaw_delta_rad)  # type: ignore[arg-type]
+        return Reference(
+            (x0 + s * dx, y0 + s * dy, z0 + s * dz),
+            (kv * dx, kv * dy, kv * dz),
+            (ka * dx, ka * dy, ka * dz),
+            yaw,
+            kv * seg.yaw_delta_rad,
+        )
 
     def waypoint_index(self, t_s: float) -> int:
         """0 during take-off, else the mission's 1-based waypoint index (1 if it has none)."""

@@ -170,7 +170,10 @@ class TuneResult:
     def ranked(self) -> list[TrialResult]:
         """Feasible trials best first, then the rest in trial order."""
         sign = 1.0 if self.direction == "minimize" else -1.0
-        ok = sorted((t for t in self.trials if t.feasible), key=lambda t: (sign * t.objective, t.number))  # type: ignore[operator]
+        ok = sorted(
+            (t for t in self.trials if t.feasible),
+            key=lambda t: (sign * (t.objective or 0.0), t.number),  # feasible: objective is not None
+        )
         return ok + [t for t in self.trials if not t.feasible]
 
     @property

@@ -127,7 +127,10 @@ def row_signing_attacks() -> Row:
         and all(sv.get(k, 0) > 0 for k in kinds)
         and s.min_clearance_m > 0
     )
-    fmt = lambda d: ", ".join(f"{k} {d.get(k, 0)}" for k in kinds)  # noqa: E731
+
+    def fmt(d: dict[str, int]) -> str:
+        return ", ".join(f"{k} {d.get(k, 0)}" for k in kinds)
+
     return Row(
         "signing required: unsigned, wrong-key and replayed LOCAL_POSITION_NED / DO_SET_MODE",
         "all rejected and counted on both sides; no effect; mission completes",

@@ -14,13 +14,13 @@ import pytest
 
 mavsdk = pytest.importorskip("mavsdk")
 
-from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.plugins.action import Action  # noqa: E402
-from mavsdk.plugins.offboard import Attitude, Offboard  # noqa: E402
-from mavsdk.plugins.telemetry import FlightMode, Telemetry  # noqa: E402
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.action import Action
+from mavsdk.plugins.offboard import Attitude, Offboard
+from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
-from sitl.autopilot import SimConfig  # noqa: E402
-from sitl.server import Sitl, SitlConfig  # noqa: E402
+from sitl.autopilot import SimConfig
+from sitl.server import Sitl, SitlConfig
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(150)]
 

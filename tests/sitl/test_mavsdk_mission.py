@@ -19,17 +19,17 @@ import pytest
 
 mavsdk = pytest.importorskip("mavsdk")
 
-from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.plugins.geofence import Circle, FenceType, Geofence, GeofenceData, Point, Polygon  # noqa: E402
-from mavsdk.plugins.mission_raw import MissionItem as RawItem  # noqa: E402
-from mavsdk.plugins.mission_raw import MissionRaw  # noqa: E402
-from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.geofence import Circle, FenceType, Geofence, GeofenceData, Point, Polygon
+from mavsdk.plugins.mission_raw import MissionItem as RawItem
+from mavsdk.plugins.mission_raw import MissionRaw
+from mavsdk.plugins.telemetry import Telemetry
 
-from offboard.cli import main  # noqa: E402
-from offboard.geometry import CylinderZone, PolygonZone, signed_distance  # noqa: E402
-from offboard.mission.items import Home  # noqa: E402
-from sitl.server import Sitl, SitlConfig  # noqa: E402
-from tests.sitl.test_mavsdk import free_udp_port, wait_until  # noqa: E402
+from offboard.cli import main
+from offboard.geometry import CylinderZone, PolygonZone, signed_distance
+from offboard.mission.items import Home
+from sitl.server import Sitl, SitlConfig
+from tests.sitl.test_mavsdk import free_udp_port, wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(150)]
 
