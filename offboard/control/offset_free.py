@@ -252,6 +252,11 @@ class OffsetFreeLaw:
         if t_prev is None or t - t_prev > _GAP_S or t < t_prev:
             if t_prev is None:
                 self._ground_z = pz + _GROUND_BAND_M if self._hold_ground else -math.inf
+            elif t < t_prev:
+                # the clock went back (e.g. the autopilot rebooted): the setpoints of the old
+                # clock would sit in the history "in the future" and block its pruning until the
+                # clock caught up; keep only the latest one, in force from now on
+                hist[:] = [(-math.inf, *hist[-1][1:])]
             self._vh = (vx, vy, vz)
             self._ad_prev = None
             dt = 0.0

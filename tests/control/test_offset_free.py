@@ -252,3 +252,28 @@ def test_speed_aware_barrier_rate(speed, omega, x):
     b = -(speed**2 + 2 * omega * (r @ np.array(v)) + 0.5 * omega**2 * H) / np.linalg.norm(r)
     n = r / np.linalg.norm(r)
     assert n @ np.array(out.accel_enu_m_s2) == pytest.approx(b, abs=1e-9)
+
+
+def test_clock_going_back_does_not_keep_the_old_setpoints():
+    """After the state's clock jumps back 10 s (an autopilot reboot), the next steps behave as
+    on the new clock: the output 1 s later equals that of a controller that only ever saw the
+    new clock from the same last command on (the old clock's setpoints no longer count), and
+    the pending-setpoint history stays as short as at a steady 100 Hz (5 setpoints over the
+    45 ms dead time), not the 1,000 of the 10 s."""
+    params = PositionParams(h_s=0.35, lag_tau_s=0.13, delay_s=0.045, observer_bandwidth_rad_s=0.0)
+    ref = Reference((1.0, 0.0, 5.0))
+    jumped = PredictiveController(params)
+    for k in range(1000):
+        jumped.update(VehicleState(10.0 + k * 0.01, (0.0, 0.0, 5.0), (0.0, 0.0, 0.0)), ref)
+    outs = [
+        jumped.update(VehicleState(1.0 + k * 0.01, (0.0, 0.0, 5.0), (0.0, 0.0, 0.0)), ref) for k in range(100)
+    ]
+    fresh = PredictiveController(params)
+    for k in range(1000):
+        fresh.update(VehicleState(-9.0 + k * 0.01, (0.0, 0.0, 5.0), (0.0, 0.0, 0.0)), ref)
+    fresh_outs = [
+        fresh.update(VehicleState(1.0 + k * 0.01, (0.0, 0.0, 5.0), (0.0, 0.0, 0.0)), ref) for k in range(100)
+    ]
+    assert outs[-1].target.q_enu_flu == pytest.approx(fresh_outs[-1].target.q_enu_flu, abs=1e-9)
+    assert outs[-1].target.thrust_norm == pytest.approx(fresh_outs[-1].target.thrust_norm, abs=1e-9)
+    assert len(jumped._of._hist) <= 6
