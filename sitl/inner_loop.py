@@ -230,7 +230,9 @@ class InnerLoop(Commander, SetpointIntake):
         loop = self._px4_loop
         assert loop is not None  # the rotor model's loop (sim_state builds it with the rotors)
         rate_f, acc_f = loop.filter_gyro(om)
-        per = m.rotor_torque_per_unit_nm
+        if m is not self._per_unit_model:  # the model is frozen: computed once per model
+            self._per_unit_model, self._per_unit_nm = m, m.rotor_torque_per_unit_nm
+        per = self._per_unit_nm
         u_sp: Sequence[float]
         if not self.armed:
             u_sp = (0.0, 0.0, 0.0, 0.0)
@@ -253,9 +255,11 @@ class InnerLoop(Commander, SetpointIntake):
             loop.report_allocation(tn, allocated_torque(u_sp))
         self.torque_cmd = (tn[0] * per[0], tn[1] * per[1], tn[2] * per[2])
         k = dt / m.motor_tau_s if m.motor_tau_s > dt else 1.0  # SIH: u += dt / SIH_T_TAU (u_sp - u)
-        u = self._rotor_u
-        for i in range(4):
-            u[i] += k * (u_sp[i] - u[i])
+        u = self._rotor_u  # unrolled (every inner step; the same sums as the loop, 1 us less)
+        u[0] += k * (u_sp[0] - u[0])
+        u[1] += k * (u_sp[1] - u[1])
+        u[2] += k * (u_sp[2] - u[2])
+        u[3] += k * (u_sp[3] - u[3])
         return rotor_wrench(u, m.rotor_thrust_max_n, m.arm_length_m, m.rotor_yaw_torque_max_nm)
 
     def _attitude_control(self, s, om: Vec3, dt: float) -> Vec3:

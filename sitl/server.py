@@ -547,10 +547,12 @@ class Sitl(Commands):
     def _emit_missions(self) -> None:
         """Mission re-requests (timeouts) and MISSION_CURRENT on every link at 1 Hz of simulated
         time and at once after a plan change (PX4's mission manager)."""
-        name, replies = self.missions.tick(time.monotonic())
-        for link in self.links:
-            if link.name == name and replies:
-                self._missions_reply(link, replies)
+        missions = self.missions
+        if missions.t.state != "idle":  # an idle server's tick does nothing (every period: skipped)
+            name, replies = missions.tick(time.monotonic())
+            for link in self.links:
+                if link.name == name and replies:
+                    self._missions_reply(link, replies)
         if self.sim.t_s + 1e-9 >= self._mission_current_due_s:
             self._mission_current_due_s = self.sim.t_s + 1.0
             r = self.missions.mission_current()

@@ -111,6 +111,10 @@ class SimulationState:
     def __init__(self, cfg: SimConfig) -> None:
         self.cfg = cfg
         self.model = cfg.model
+        #: `model.rotor_torque_per_unit_nm` (a computed property of the frozen model) and the model
+        #: it was computed for: the rotor model reads it every inner step (`InnerLoop._rotor_step`)
+        self._per_unit_model: object = None
+        self._per_unit_nm: Vec3 = (0.0, 0.0, 0.0)
         self.dt_s = 1.0 / cfg.inner_hz
         self.params = ParamStore({"MPC_THR_HOVER": cfg.model.hover_thrust, **cfg.params})
         self.dyn = make_dynamics(cfg.dynamics, cfg.model, self.dt_s)

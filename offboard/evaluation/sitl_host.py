@@ -41,17 +41,27 @@ class PlantRecorder:
         q2e = quat_to_euler_zyx
         self.sim = sim
         self.rows: list[tuple] = []
-        rows = self.rows
+        append = self.rows.append
         thrust_max_n = sim.model.thrust_max_n
+        # The setpoint's Euler angles, converted once per setpoint: the plant publishes the
+        # setpoint as an immutable tuple that changes at most once per control period or outer
+        # step, and this hook runs after each of the 4 inner steps of a period (1.3 us a
+        # conversion, a fifth of this hook's cost).
+        sp_q: Any = None
+        sp_euler: tuple = ()
 
         def recorded(sim: Any) -> None:
+            nonlocal sp_q, sp_euler
             if sim.armed:
-                rows.append(
+                q = sim.attitude_setpoint_q_enu_flu
+                if q is not sp_q:
+                    sp_q, sp_euler = q, q2e(q)
+                append(
                     (
                         sim.t_s,
                         *sim.torque_applied_flu_nm,
                         *sim.state.euler_rad,
-                        *q2e(sim.attitude_setpoint_q_enu_flu),
+                        *sp_euler,
                         sim.thrust_setpoint_norm * thrust_max_n,
                     )
                 )
