@@ -196,3 +196,7 @@ def test_plant_recorder_records_the_applied_torque_not_the_command():
     sim.armed = True
     sim.after_inner_step(sim)
     assert rec.rows == [(1.5, 0.1, 0.2, 0.3, 0.01, 0.02, 0.03, 0.0, 0.0, 0.0, 10.0)]
+    # a new setpoint (the recorder converts each one to Euler once): yaw pi/2 from the next row on
+    sim.attitude_setpoint_q_enu_flu = (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
+    sim.after_inner_step(sim)
+    assert rec.rows[-1][7:10] == pytest.approx((0.0, 0.0, math.pi / 2), abs=1e-12)
