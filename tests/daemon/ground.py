@@ -11,7 +11,6 @@ each) with the mission-protocol client, one after the other, without stopping th
 from __future__ import annotations
 
 import math
-import socket
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -21,17 +20,9 @@ from offboard.link.address import parse_connection
 from offboard.link.mission_protocol import MissionClient, MissionItem, MissionTransferConfig
 from offboard.link.transport import MavlinkTransport
 from sitl.server import Sitl, SitlConfig
+from tests.ports import free_udp_port
 
 Vec3 = tuple[float, float, float]
-
-
-def free_udp_port() -> int:
-    """A UDP port on loopback that was free a moment ago (bound to port 0, then released)."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 class Ground:

@@ -12,7 +12,7 @@ import sys
 import pytest
 
 from offboard.cli import main
-from tests.daemon.ground import free_udp_port
+from tests.ports import free_udp_port
 
 SHORT = """name = "cli-short"
 frame = "enu"

@@ -10,7 +10,6 @@ from __future__ import annotations
 import csv
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -19,6 +18,7 @@ import pytest
 
 from offboard.daemon.core import Daemon, DaemonOptions
 from offboard.link.signing import key_from_passphrase, write_key_file
+from tests.ports import free_udp_port
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
@@ -31,14 +31,6 @@ position_m = [0.0, 0.0, 1.5]
 [[waypoints]]
 position_m = [30.0, 0.0, 1.5]
 """
-
-
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -54,7 +46,7 @@ def _stop(proc: subprocess.Popen) -> None:
 def _fly_until_flying(tmp_path, sitl_args=(), run_args=()):
     mission = tmp_path / "m.toml"
     mission.write_text(MISSION)
-    port = _free_port()
+    port = free_udp_port()
     sitl = subprocess.Popen(
         [
             sys.executable,

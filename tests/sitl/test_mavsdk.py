@@ -7,7 +7,6 @@ here with `udpin://127.0.0.1:<free port>` and the SITL's offboard remote port se
 
 from __future__ import annotations
 
-import socket
 import time
 
 import pytest
@@ -21,16 +20,9 @@ from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
 from sitl.autopilot import SimConfig
 from sitl.server import Sitl, SitlConfig
+from tests.ports import free_udp_port
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(150)]
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def wait_until(fn, timeout_s: float, period_s: float = 0.05):

@@ -29,7 +29,8 @@ from offboard.cli import main
 from offboard.geometry import CylinderZone, PolygonZone, signed_distance
 from offboard.mission.items import Home
 from sitl.server import Sitl, SitlConfig
-from tests.sitl.test_mavsdk import free_udp_port, wait_until
+from tests.ports import free_udp_port
+from tests.sitl.test_mavsdk import wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(150)]
 

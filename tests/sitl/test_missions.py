@@ -8,7 +8,6 @@ zones and waypoints after upload + download are compared with the file's own val
 from __future__ import annotations
 
 import math
-import socket
 
 import pytest
 from pymavlink.dialects.v20 import common as m
@@ -22,6 +21,7 @@ from offboard.mission import bundled_mission_names, load_mission
 from sitl.autopilot import SimConfig
 from sitl.missions import MAX_COUNT, MissionServer
 from sitl.server import Sitl, SitlConfig
+from tests.ports import free_udp_port
 
 GCS = m.MAVLink(None, srcSystem=255, srcComponent=190)
 
@@ -126,14 +126,6 @@ def test_clear_all_and_count_zero_clear():
     assert a.type == 0 and s.ids[1] == 0
 
 
-def _free_port() -> int:
-    sk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sk.bind(("127.0.0.1", 0))
-    p = sk.getsockname()[1]
-    sk.close()
-    return p
-
-
 def _zone_xy_radius(z):
     if isinstance(z, SphereZone):
         return ("circle", tuple(z.center_enu_m[:2]), z.radius_m)
@@ -148,14 +140,14 @@ def test_upload_then_check_autopilot_round_trips_every_bundled_mission():
     """Every bundled mission uploaded to the SITL over UDP and downloaded back: every zone
     within 1 cm (centre / vertices / radius), and for waypoint missions every waypoint within
     1 cm and the same on_complete."""
-    port = _free_port()
+    port = free_udp_port()
     sitl = Sitl(
         SitlConfig(
             sim=SimConfig(boot_s=0.2),
             offboard_port=0,
             gcs_port=0,
             offboard_remote_port=port,
-            gcs_remote_port=_free_port(),
+            gcs_remote_port=free_udp_port(),
         )
     )
     link = None
