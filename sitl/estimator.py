@@ -72,40 +72,12 @@ class Estimator:
         p, v, eul, q = pv.p_enu_m, pv.v_enu_m_s, at.euler_rad, at.q_enu_flu
         if self._noisy:
             sp, sv, sa = self.p.pos_noise_m, self.p.vel_noise_m_s, self.p.att_noise_rad
-            z = _normals(self._rng, 9 if sa > 0.0 else 6)
-            # `0.0 + z * s` is what random.gauss(0.0, s) returns (the same floats, -0.0 included)
-            p = (p[0] + (0.0 + z[0] * sp), p[1] + (0.0 + z[1] * sp), p[2] + (0.0 + z[2] * sp))
-            v = (v[0] + (0.0 + z[3] * sv), v[1] + (0.0 + z[4] * sv), v[2] + (0.0 + z[5] * sv))
+            g = self._rng.gauss
+            p = (p[0] + g(0.0, sp), p[1] + g(0.0, sp), p[2] + g(0.0, sp))
+            v = (v[0] + g(0.0, sv), v[1] + g(0.0, sv), v[2] + g(0.0, sv))
             if sa > 0.0:
-                eul = (
-                    eul[0] + (0.0 + z[6] * sa),
-                    eul[1] + (0.0 + z[7] * sa),
-                    wrap_pi(eul[2] + (0.0 + z[8] * sa)),
-                )
+                eul = (eul[0] + g(0.0, sa), eul[1] + g(0.0, sa), wrap_pi(eul[2] + g(0.0, sa)))
                 q = euler_zyx_to_quat(*eul)
         est = PlantState(now.t_s, p, v, q, eul, at.omega_flu_rad_s, now.on_ground)
         self._cache_t, self._cache = now.t_s, est
         return est
-
-
-_TWOPI = 2.0 * math.pi
-
-
-def _normals(rng: random.Random, n: int) -> list[float]:
-    """The next `n` values `rng.gauss(0.0, 1.0)` would return, one after another, drawn in one
-    call: the same Box-Muller pairs and the same spare value left in `rng.gauss_next` as
-    CPython's `random.Random.gauss` (half the cost of nine calls, 2 us of the SITL's period;
-    tests/sitl/test_estimator.py checks it value for value against `gauss`)."""
-    # `gauss_next` (CPython's spare Box-Muller value) is missing from typeshed's Random: ignores
-    rnd = rng.random
-    z = rng.gauss_next  # type: ignore[attr-defined]  # see above
-    rng.gauss_next = None  # type: ignore[attr-defined]  # see above
-    out = [] if z is None else [z]
-    while len(out) < n:
-        x2pi = rnd() * _TWOPI
-        g2rad = math.sqrt(-2.0 * math.log(1.0 - rnd()))
-        out.append(math.cos(x2pi) * g2rad)
-        out.append(math.sin(x2pi) * g2rad)
-    if len(out) > n:
-        rng.gauss_next = out.pop()  # type: ignore[attr-defined]  # see above
-    return out

@@ -1,6 +1,5 @@
-"""The estimator's noise draw (`sitl.estimator._normals`) gives the values, and leaves the
-generator in the state, that successive `random.Random.gauss` calls would: the SITL's telemetry
-and every report figure depend on it value for value."""
+"""The estimator's noise is what successive `random.Random.gauss` calls on its seeded generator
+give, value for value: the SITL's telemetry and every report figure depend on it."""
 
 from __future__ import annotations
 
@@ -8,15 +7,7 @@ import random
 
 from offboard.frames import euler_zyx_to_quat, wrap_pi
 from sitl.dynamics.base import PlantState
-from sitl.estimator import Estimator, EstimatorParams, _normals
-
-
-def test_normals_match_gauss_calls_and_leave_the_same_state() -> None:
-    a, b = random.Random(7), random.Random(7)
-    for n in (9, 6, 9, 1, 2, 3, 9, 9, 6, 5):  # odd and even counts: the spare value carries over
-        expect = [a.gauss(0.0, 1.0) for _ in range(n)]
-        assert _normals(b, n) == expect
-        assert b.getstate() == a.getstate()
+from sitl.estimator import Estimator, EstimatorParams
 
 
 def test_estimate_noise_is_what_gauss_gives() -> None:
