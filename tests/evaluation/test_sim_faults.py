@@ -19,11 +19,17 @@ from offboard.cli import main
 pytestmark = pytest.mark.e2e
 
 
-def test_sim_with_ten_percent_loss_completes_and_reports_the_dropped_datagrams(tmp_path):
-    """`offboard sim default --fault both.loss_pct=10` (lockstep, 8 s): exit 0, no time in a zone,
+def test_sim_with_five_percent_loss_completes_and_reports_the_dropped_datagrams(tmp_path):
+    """`offboard sim default --fault both.loss_pct=5` (lockstep, 8 s): exit 0, no time in a zone,
     the report's `faults` holds the settings and the SITL's counters, and the share of lost
-    datagrams in each direction is 10 % within 4 binomial standard deviations
-    (sqrt(0.1 * 0.9 / sent)); nothing duplicated, the rest delivered."""
+    datagrams in each direction is 5 % within 4 binomial standard deviations
+    (sqrt(0.05 * 0.95 / sent)); nothing duplicated, the rest delivered.
+
+    5 %, not 10 %: the daemon gives a command 3 attempts (as MAVSDK and QGC do), so a command
+    fails when 3 round trips in a row lose the command or its ACK; with 10 % each way that is
+    0.19^3 = 0.7 % per command, a few % per flight of ~5 commands (seen in CI: "DO_SET_MODE
+    AUTO.LAND: no COMMAND_ACK after 3 attempts"), where the failsafe is right and the test wrong;
+    at 5 % it is 0.0975^3 = 0.09 % per command."""
     out = tmp_path / "report.json"
     rc = main(
         [
@@ -35,7 +41,7 @@ def test_sim_with_ten_percent_loss_completes_and_reports_the_dropped_datagrams(t
             "8",
             "--quiet",
             "--fault",
-            "both.loss_pct=10",
+            "both.loss_pct=5",
             "--report",
             str(out),
         ]
@@ -43,12 +49,12 @@ def test_sim_with_ten_percent_loss_completes_and_reports_the_dropped_datagrams(t
     r = json.loads(out.read_text())
     assert rc == 0 and r["completed"] is True
     assert r["zone_violation_s"] == 0.0
-    assert r["faults"]["config"] == {"seed": 0, "uplink": {"loss_pct": 10.0}, "downlink": {"loss_pct": 10.0}}
+    assert r["faults"]["config"] == {"seed": 0, "uplink": {"loss_pct": 5.0}, "downlink": {"loss_pct": 5.0}}
     for direction in ("uplink", "downlink"):
         c = r["faults"]["counters"][direction]
         assert c["sent"] > 500, direction
-        sigma = math.sqrt(0.1 * 0.9 / c["sent"])
-        assert abs(c["lost"] / c["sent"] - 0.10) < 4.0 * sigma, (direction, c)
+        sigma = math.sqrt(0.05 * 0.95 / c["sent"])
+        assert abs(c["lost"] / c["sent"] - 0.05) < 4.0 * sigma, (direction, c)
         assert c["duplicated"] == 0 and c["reordered"] == 0
         # delivered = not lost, less those still in flight at the end (no latency: none)
         assert c["delivered"] == c["sent"] - c["lost"], (direction, c)
