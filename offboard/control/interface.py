@@ -37,7 +37,7 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 from offboard.control.offset_free import ObserverState, OffsetFreeLaw
 from offboard.control.params import ControllerParams
-from offboard.control.position import PositionLaw, PositionParams
+from offboard.control.position import PositionLaw, PositionOutput, PositionParams
 from offboard.control.setpoint import attitude_from_thrust
 from offboard.control.types import AttitudeTarget, Reference, VehicleState
 from offboard.frames import GRAVITY_M_S2, Vec3
@@ -96,6 +96,23 @@ def hover_output(
         (0.0, 0.0, 0.0),
         Diagnostics(valid=valid, clearance_m=clearance_m),
     )
+
+
+def control_output(out: PositionOutput) -> ControlOutput:
+    """A position law's output (`PositionOutput`) as a controller's answer (`ControlOutput`)."""
+    diag = Diagnostics(
+        out.active,
+        out.multipliers,
+        out.thrust_limited,
+        out.tilt_limited,
+        out.tilt_relaxed,
+        out.infeasible,
+        out.zone_slack_m_s2,
+        out.clearance_m,
+        out.accel_demand_enu_m_s2,
+        out.valid,
+    )
+    return ControlOutput(AttitudeTarget(out.q_enu_flu, out.thrust_norm), out.accel_enu_m_s2, diag)
 
 
 def invalid_output(
@@ -163,35 +180,23 @@ class PredictiveController:
         try:
             of = self._of
             if of is None:
-                out = self._law.step(state, ref)
-                diag = Diagnostics(
-                    out.active,
-                    out.multipliers,
-                    out.thrust_limited,
-                    out.tilt_limited,
-                    out.tilt_relaxed,
-                    out.infeasible,
-                    out.zone_slack_m_s2,
-                    out.clearance_m,
-                    out.accel_demand_enu_m_s2,
-                    out.valid,
-                )
-            else:
-                out, dist = of.step(state, ref)
-                diag = Diagnostics(
-                    out.active,
-                    out.multipliers,
-                    out.thrust_limited,
-                    out.tilt_limited,
-                    out.tilt_relaxed,
-                    out.infeasible,
-                    out.zone_slack_m_s2,
-                    out.clearance_m,
-                    out.accel_demand_enu_m_s2,
-                    out.valid,
-                    dist,
-                    of._c,
-                )
+                return control_output(self._law.step(state, ref))
+            out, dist = of.step(state, ref)
+            # the offset-free law's fields as control_output's, plus its disturbance and drag
+            diag = Diagnostics(
+                out.active,
+                out.multipliers,
+                out.thrust_limited,
+                out.tilt_limited,
+                out.tilt_relaxed,
+                out.infeasible,
+                out.zone_slack_m_s2,
+                out.clearance_m,
+                out.accel_demand_enu_m_s2,
+                out.valid,
+                dist,
+                of._c,
+            )
             return ControlOutput(AttitudeTarget(out.q_enu_flu, out.thrust_norm), out.accel_enu_m_s2, diag)
         except Exception:
             return invalid_output(self.hover_thrust_norm, self.zones, state, ref)

@@ -19,31 +19,19 @@ from offboard.control.baselines.px4 import (
     velocity_setpoint,
 )
 from offboard.control.baselines.smpc import SMPCController, SMPCParams
-from offboard.control.interface import ControlOutput, Diagnostics, hover_output
+from offboard.control.interface import (
+    ControlOutput,
+    Diagnostics,
+    control_output,
+    hover_output,
+    invalid_output,
+)
 from offboard.control.params import PRESETS as CORE_PRESETS
 from offboard.control.position import PositionParams
-from offboard.control.types import AttitudeTarget
 from offboard.daemon.control import position_params_with_autopilot
 from offboard.errors import ConfigError
 from offboard.evaluation.sim_config import CONTROL_PERIOD_S, SimConfig
 from offboard.geometry import min_clearance
-
-
-def _control_output(out) -> Any:
-    """PositionOutput (control core) -> ControlOutput (interface), as PredictiveController does."""
-    diag = Diagnostics(
-        out.active,
-        out.multipliers,
-        out.thrust_limited,
-        out.tilt_limited,
-        out.tilt_relaxed,
-        out.infeasible,
-        out.zone_slack_m_s2,
-        out.clearance_m,
-        out.accel_demand_enu_m_s2,
-        out.valid,
-    )
-    return ControlOutput(AttitudeTarget(out.q_enu_flu, out.thrust_norm), out.accel_enu_m_s2, diag)
 
 
 class _StepController:
@@ -60,13 +48,9 @@ class _StepController:
 
     def update(self, state, ref):
         try:
-            return _control_output(self.inner.step(state, ref))
+            return control_output(self.inner.step(state, ref))
         except Exception:
-            try:
-                clearance = min_clearance(self.zones, state.p_enu_m)
-            except Exception:
-                clearance = math.nan
-            return hover_output(self.hover_thrust_norm, getattr(ref, "yaw_enu_rad", 0.0), False, clearance)
+            return invalid_output(self.hover_thrust_norm, self.zones, state, ref)
 
 
 class Px4CascadeController:
