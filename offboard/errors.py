@@ -126,3 +126,13 @@ class DaemonCrash(OffboardError):
     def __init__(self, reason: str, log_dir: str = "") -> None:
         self.reason = reason
         super().__init__(f"internal error: {reason}" + (f" (logs in {log_dir})" if log_dir else ""))
+
+
+class Px4SitlError(OffboardError):
+    """The real PX4 SITL (`offboard bench --suite --px4-sitl`, `scripts/px4-sitl`) could not be
+    started or stopped."""
+
+    exit_code = 3
+
+    def __init__(self, message: str, fix: str) -> None:
+        super().__init__(f"PX4 SITL: {message} ({fix})")

@@ -266,3 +266,41 @@ def rotmat_elements_to_quat(
         raise ValueError(f"quaternion {(w, x, y, z)} cannot be normalised")
     k = 1.0 / n if w >= 0.0 else -1.0 / n
     return (w * k, x * k, y * k, z * k)
+
+
+# ---- geodetic <-> local (PX4's lib/geo MapProjection) ---------------------------------------
+
+#: PX4's CONSTANTS_RADIUS_OF_EARTH (m).
+EARTH_RADIUS_M = 6371000.0
+
+
+def project_ne(lat_deg: float, lon_deg: float, ref_lat_deg: float, ref_lon_deg: float) -> tuple[float, float]:
+    """(north_m, east_m) of a point relative to the reference: PX4's azimuthal equidistant
+    projection on a sphere of radius `EARTH_RADIUS_M` (lib/geo MapProjection::project)."""
+    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+    rlat, rlon = math.radians(ref_lat_deg), math.radians(ref_lon_deg)
+    sin_lat, cos_lat = math.sin(lat), math.cos(lat)
+    sin_r, cos_r = math.sin(rlat), math.cos(rlat)
+    cos_dlon = math.cos(lon - rlon)
+    arg = max(-1.0, min(1.0, sin_r * sin_lat + cos_r * cos_lat * cos_dlon))
+    c = math.acos(arg)
+    k = c / math.sin(c) if c > 0.0 else 1.0
+    north = k * (cos_r * sin_lat - sin_r * cos_lat * cos_dlon) * EARTH_RADIUS_M
+    east = k * cos_lat * math.sin(lon - rlon) * EARTH_RADIUS_M
+    return north, east
+
+
+def unproject_ne(
+    north_m: float, east_m: float, ref_lat_deg: float, ref_lon_deg: float
+) -> tuple[float, float]:
+    """(lat_deg, lon_deg) of a local point: the inverse of `project_ne` (PX4's
+    MapProjection::reproject)."""
+    x, y = north_m / EARTH_RADIUS_M, east_m / EARTH_RADIUS_M
+    rlat, rlon = math.radians(ref_lat_deg), math.radians(ref_lon_deg)
+    c = math.hypot(x, y)
+    if c == 0.0:
+        return ref_lat_deg, ref_lon_deg
+    sin_c, cos_c = math.sin(c), math.cos(c)
+    lat = math.asin(cos_c * math.sin(rlat) + x * sin_c * math.cos(rlat) / c)
+    lon = rlon + math.atan2(y * sin_c, c * math.cos(rlat) * cos_c - x * math.sin(rlat) * sin_c)
+    return math.degrees(lat), math.degrees(lon)

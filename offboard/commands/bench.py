@@ -46,6 +46,7 @@ from offboard.control.types import Reference, VehicleState
 from offboard.control.zones import zone_row
 from offboard.errors import ConfigError
 from offboard.evaluation.progress import ProgressBar
+from offboard.evaluation.px4_suite import run_from_args as run_px4_suite_from_args
 from offboard.evaluation.suite import add_suite_arguments, run_from_args
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone, min_clearance
 
@@ -328,7 +329,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "suite", False):
+        if getattr(args, "px4_sitl", None):
+            return run_px4_suite_from_args(args)
         return run_from_args(args)
+    if getattr(args, "px4_sitl", None):
+        raise ConfigError("--px4-sitl", "only goes with --suite", "add --suite")
     if args.steps < 1000:
         raise ConfigError("--steps", f"{args.steps} is too few", "give at least 1000 steps")
     names = args.case or list(CASES)

@@ -13,7 +13,7 @@ from offboard.commands.check import summarize
 from offboard.daemon import DaemonOptions, run_mission
 from offboard.daemon.autopilot_plan import fetch_mission, wait_autopilot
 from offboard.daemon.config import RunConfig, load_run_config
-from offboard.daemon.controllers import control_rate_line, run_controller_factory
+from offboard.daemon.controllers import RUN_CONTROLLERS, control_rate_line, run_controller_factory
 from offboard.daemon.runner import open_link
 from offboard.daemon.supervisor import BATTERY_ACTIONS
 from offboard.errors import (
@@ -218,12 +218,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--controller",
-        choices=("predictive", "nmpc"),
+        choices=RUN_CONTROLLERS,
         default="predictive",
         help="position controller: predictive (the paper's law, configured by "
-        "--config) or nmpc (the nonlinear-MPC baseline, CasADi; extra 'nmpc'; "
+        "--config), nmpc (the nonlinear-MPC baseline, CasADi; extra 'nmpc'; "
         "one solve per telemetry sample: the achieved rate is printed at the "
-        "end); default: %(default)s",
+        "end) or px4 (no law of this project: the mission's reference streamed as "
+        "SET_POSITION_TARGET_LOCAL_NED, position + velocity + acceleration "
+        "feed-forward + yaw at 50 Hz, flown by PX4's own position controller: "
+        "the baseline); default: %(default)s",
     )
     p.add_argument(
         "--bench-latency",
@@ -326,6 +329,7 @@ def run(args: argparse.Namespace) -> int:
         log_dir=log_dir,
         echo_events=args.verbose,
         signing_key=key,
+        setpoint="position" if getattr(args, "controller", "predictive") == "px4" else "attitude",
     )
     link = None
     autopilot_plan = None
@@ -381,7 +385,7 @@ def run(args: argparse.Namespace) -> int:
         summary += ", ignored from other sources: " + ", ".join(
             f"{k} {v}" for k, v in sorted(result.link_rejected.items())
         )
-    if getattr(args, "controller", "predictive") != "predictive":
+    if getattr(args, "controller", "predictive") == "nmpc":
         summary += f"; {args.controller} " + control_rate_line(result, args.telemetry_rate_hz)
     if result.log_path is not None:
         summary += f"; logs in {result.log_path.parent}"

@@ -145,7 +145,11 @@ class PredictiveController:
         self.zones: tuple[Zone, ...] = tuple(zones)
         pp = self.position_params
         self.offset_free = (
-            pp.lag_tau_s > 0.0 or pp.delay_s > 0.0 or pp.observer_bandwidth_rad_s > 0.0 or pp.drag_per_s > 0.0
+            pp.lag_tau_s > 0.0
+            or pp.delay_s > 0.0
+            or pp.observer_bandwidth_rad_s > 0.0
+            or pp.drag_per_s > 0.0
+            or pp.velocity_bias_rad_s > 0.0
         )
         self._law = PositionLaw(pp, self.zones)  # zone constants, once
         self._of = OffsetFreeLaw(pp, self.zones) if self.offset_free else None

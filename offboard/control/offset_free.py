@@ -70,6 +70,8 @@ _JERK_MAX = 50.0
 #: the vehicle counts as resting on the ground below the reset altitude + this (m)
 _GROUND_BAND_M = 0.2
 _ZERO = (0.0, 0.0, 0.0)
+#: bound on the velocity-consistency filter's bias estimate (m/s)
+_VB_MAX = 2.0
 
 
 class ObserverState:
@@ -109,6 +111,9 @@ class OffsetFreeLaw:
         self._h = p.h_s
         self._dmax = p.disturbance_max_m_s2
         self._cmax = p.drag_max_per_s
+        wb = p.velocity_bias_rad_s
+        self._b1, self._b2 = 2.0 * wb, wb * wb
+        self._vbias_on = wb > 0.0
         self.reset()
 
     def reset(self, on_ground: bool = False) -> None:
@@ -132,6 +137,9 @@ class OffsetFreeLaw:
         self._span_k = (0.0, 0.0, 0.0)
         self._w_key: tuple[int, float, float] = (-1, 0.0, 0.0)
         self._w: list[tuple[float, float, float]] = []
+        self._ph = (0.0, 0.0, 0.0)  # velocity-consistency filter: position estimate
+        self._vb = (0.0, 0.0, 0.0)  # ... and the velocity bias it estimates (m/s)
+        self._vraw = (0.0, 0.0, 0.0)
 
     def set_zones(self, zones: Iterable[Zone]) -> None:
         """Replace the no-fly zones (their row constants and labels) in flight; the observer's
@@ -259,10 +267,34 @@ class OffsetFreeLaw:
                 hist[:] = [(-math.inf, *hist[-1][1:])]
             self._vh = (vx, vy, vz)
             self._ad_prev = None
+            self._ph = (px, py, pz)
+            self._vraw = (vx, vy, vz)
             dt = 0.0
         else:
             dt = t - t_prev
         self._t = t
+        if self._vbias_on:
+            bx, by, bz = self._vb
+            if dt > 0.0:
+                # p_hat' = v + b + l1 (p - p_hat), b' = l2 (p - p_hat): b is the low-passed
+                # disagreement between the position's derivative and the velocity
+                ox, oy, oz = self._vraw
+                phx, phy, phz = self._ph
+                phx += (0.5 * (ox + vx) + bx) * dt
+                phy += (0.5 * (oy + vy) + by) * dt
+                phz += (0.5 * (oz + vz) + bz) * dt
+                rx, ry, rz = px - phx, py - phy, pz - phz
+                k1, k2 = self._b1 * dt, self._b2 * dt
+                bx += k2 * rx
+                by += k2 * ry
+                bz += k2 * rz
+                bx = _VB_MAX if bx > _VB_MAX else (-_VB_MAX if bx < -_VB_MAX else bx)
+                by = _VB_MAX if by > _VB_MAX else (-_VB_MAX if by < -_VB_MAX else by)
+                bz = _VB_MAX if bz > _VB_MAX else (-_VB_MAX if bz < -_VB_MAX else bz)
+                self._ph = (phx + k1 * rx, phy + k1 * ry, phz + k1 * rz)
+                self._vb = (bx, by, bz)
+            self._vraw = (vx, vy, vz)
+            vx, vy, vz = vx + bx, vy + by, vz + bz
         t_eff = t - delay
         while len(hist) > 1 and hist[1][0] <= t_eff + 1e-9:
             del hist[0]

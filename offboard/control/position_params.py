@@ -49,6 +49,10 @@ class PositionParams:
     drag_per_s: the linear drag coefficient (k/m, 1/s) the law starts from (drag -k/m v).
     drag_adapt: adaptation gain of the online drag estimate (1/m^2, 0 = fixed at drag_per_s).
     drag_max_per_s: upper bound of the drag estimate, 1/s (the lower bound is 0).
+    velocity_bias_rad_s: bandwidth of the velocity-consistency filter, rad/s (0 = off): the law
+        uses the telemetry's velocity plus a low-passed estimate of its disagreement with the
+        derivative of the telemetry's position (PX4's EKF2 velocity drifts from its own
+        position's derivative by 0.1-0.3 m/s in a manoeuvre); no lag on the consistent part.
     """
 
     h_s: float
@@ -69,6 +73,7 @@ class PositionParams:
     drag_per_s: float = 0.0
     drag_adapt: float = 0.0
     drag_max_per_s: float = 3.0
+    velocity_bias_rad_s: float = 0.0
     # derived (not part of init/equality)
     _tilt_rows: tuple[tuple[float, float, float, float], ...] = field(
         init=False, repr=False, compare=False, default=()
@@ -153,6 +158,7 @@ class PositionParams:
             ("observer_bandwidth_rad_s", "rad/s"),
             ("drag_per_s", "1/s"),
             ("drag_adapt", "1/m^2"),
+            ("velocity_bias_rad_s", "rad/s"),
         ):
             s(self, name, _nonneg(getattr(self, name), name, unit))
         for name, unit in (

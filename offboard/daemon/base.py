@@ -92,6 +92,12 @@ class DaemonBase:
         self._echo_events = options.echo_events
         self.status = StatusLine(enabled=options.status_line)
         self.status_text: list[str] = []
+        #: position mode (`options.setpoint == "position"`): the period of the reference stream
+        #: (s), 0 in attitude mode; the vehicle time of the last trajectory point sent
+        self._position_period_s = (
+            1.0 / options.position_setpoint_rate_hz if options.setpoint == "position" else 0.0
+        )
+        self._last_position_sp_t = -math.inf
 
     # -- helpers ---------------------------------------------------------------------------
     def _event(self, now_s: float, text: str) -> None:

@@ -6,7 +6,10 @@ MPC baseline (`offboard.control.baselines.nmpc`, extra `nmpc`) with the same thr
 and zone margin, its model constants at their defaults (PX4 SIH: attitude lag 0.13 s, 45 ms dead
 time, drag 1/s). It runs in the daemon's loop at whatever rate it sustains: one solve per
 telemetry sample, so the achieved control rate is what `control_rate_line` prints after the
-flight (ask for a lower --telemetry-rate-hz when the solver cannot keep up).
+flight (ask for a lower --telemetry-rate-hz when the solver cannot keep up). `px4`: no law of
+this project: the daemon streams the mission's reference as SET_POSITION_TARGET_LOCAL_NED
+(position, velocity and acceleration feed-forward, yaw) at 50 Hz and PX4's own position
+controller flies it (`DaemonOptions.setpoint = "position"`): the baseline a PX4 user has.
 """
 
 from __future__ import annotations
@@ -17,12 +20,12 @@ from typing import Any
 from offboard.daemon.control import position_params_with_autopilot
 from offboard.errors import ConfigError
 
-RUN_CONTROLLERS = ("predictive", "nmpc")
+RUN_CONTROLLERS = ("predictive", "nmpc", "px4")
 
 
 def run_controller_factory(name: str, controller_params: Any, zones: tuple):
     """None for the predictive law (the daemon builds it), else factory(autopilot values)."""
-    if name == "predictive":
+    if name in ("predictive", "px4"):  # px4: no controller here (position setpoints)
         return None
     if name != "nmpc":
         raise ConfigError(

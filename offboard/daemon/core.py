@@ -199,7 +199,7 @@ class Daemon(TelemetryIntake):
     def _after_setup_check(self, now: float) -> None:
         proto = self.proto
         assert proto is not None
-        if proto.phase is not Phase.SETUP and self.controller is None:
+        if proto.phase is not Phase.SETUP and self.controller is None and not self._position_period_s:
             self._build_controller(now)
         if proto.phase is Phase.WAIT_STATE:
             if self._first_state_wait_since is None:

@@ -8,12 +8,17 @@ from typing import Any
 
 from offboard.daemon.plan import TakeoffSettings
 from offboard.daemon.supervisor import SupervisorConfig
+from offboard.errors import ConfigError
 from offboard.link.protocol import ProtocolConfig
 
 #: Parameters read from the autopilot, and what each one sets.
 AUTOPILOT_PARAMS = ("MPC_THR_HOVER", "MPC_TILTMAX_AIR", "COM_OF_LOSS_T")
 
 STATE_SOURCES = ("local", "odometry")
+#: what the daemon streams: SET_ATTITUDE_TARGET from its own position law (attitude), or the
+#: mission's reference as SET_POSITION_TARGET_LOCAL_NED for PX4's own position controller
+#: (position: what a PX4 user flies without this project; the law is not used)
+SETPOINT_KINDS = ("attitude", "position")
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,3 +52,23 @@ class DaemonOptions:
     resume_after_takeover: bool = False
     #: MAVLink 2 signing key (offboard.link.signing.SigningKey; repr hidden) for `open_link`
     signing_key: Any = field(default=None, repr=False)
+    #: "attitude" (the position law, SET_ATTITUDE_TARGET at the telemetry rate) or "position"
+    #: (the reference as SET_POSITION_TARGET_LOCAL_NED at `position_setpoint_rate_hz`, flown by
+    #: PX4's own position controller)
+    setpoint: str = "attitude"
+    position_setpoint_rate_hz: float = 50.0
+
+    def __post_init__(self) -> None:
+        if self.setpoint not in SETPOINT_KINDS:
+            raise ConfigError(
+                "setpoint",
+                f"{self.setpoint!r} is not a setpoint kind",
+                "use one of: " + ", ".join(SETPOINT_KINDS),
+            )
+        rate = self.position_setpoint_rate_hz
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 2.0 <= rate <= 1000.0:
+            raise ConfigError(
+                "position_setpoint_rate_hz",
+                f"{rate!r} is not a rate in 2..1000 Hz",
+                "PX4's offboard mode needs at least 2 Hz; 50 Hz is usual",
+            )

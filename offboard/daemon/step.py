@@ -6,6 +6,11 @@
 3. `_send_setpoint`: SET_ATTITUDE_TARGET out at once, the latency and the flight-log record,
    then the supervisor's in-flight checks and the end of the plan.
 
+In position mode (`DaemonOptions.setpoint == "position"`) step 2 is the reference alone
+(`_reference_only`), sent as SET_POSITION_TARGET_LOCAL_NED (position, velocity, acceleration,
+yaw) at `position_setpoint_rate_hz`: PX4's own position controller flies it. The same plan, the
+same records, the same checks: the baseline a PX4 user has without this project.
+
 The sample's vehicle time is the controller's time. Controller step time is measured with
 `time.perf_counter`; everything else reads the link's clock.
 """
@@ -23,6 +28,7 @@ from offboard.daemon.base import DaemonBase
 from offboard.daemon.flightlog import StepRecord
 from offboard.daemon.plan import FlightPlan
 from offboard.daemon.supervisor import Failsafe
+from offboard.geometry import signed_distance
 from offboard.link import messages
 from offboard.link.protocol import ExitReason, OffboardProtocol, Phase
 
@@ -45,6 +51,7 @@ def _control_fields(out: Any) -> tuple[Any, tuple[float, float, float], tuple[st
 
 _NO_OBSERVER = (math.nan, math.nan, math.nan, math.nan)
 _NO_ACCEL = (math.nan, math.nan, math.nan)
+_NO_QUAT = (math.nan, math.nan, math.nan, math.nan)
 
 
 def _observer_fields(out: Any) -> tuple[float, float, float, float]:
@@ -83,7 +90,14 @@ class ControlStep(DaemonBase):
         assert proto is not None
         if not self._take_state(proto, state, t_recv):
             return
-        ctl = self._control(proto, state, t_recv)
+        if self._position_period_s:
+            # PX4 flies the reference itself: a trajectory point per period, no law
+            if state.t_s - self._last_position_sp_t < self._position_period_s - 1e-3:
+                return
+            self._last_position_sp_t = state.t_s
+            ctl: Control | None = self._reference_only(proto, state)
+        else:
+            ctl = self._control(proto, state, t_recv)
         if ctl is not None:
             self._send_setpoint(proto, state, t_recv, ctl)
 
@@ -98,14 +112,14 @@ class ControlStep(DaemonBase):
             self._send(answer)
         if not proto.streaming:
             return False
-        if self.controller is None:  # setup ended in this same batch of messages
+        if self.controller is None and not self._position_period_s:  # setup ended in this batch
             self._build_controller(t_recv)
         return True
 
     # -- 2. control ----------------------------------------------------------------------------
-    def _control(self, proto: OffboardProtocol, state: VehicleState, t_recv: float) -> Control | None:
-        """The reference and the setpoint for `state`; None when the controller failed (the
-        protocol is then in failsafe: hold)."""
+    def _plan_reference(self, proto: OffboardProtocol, state: VehicleState, t_recv: float) -> tuple:
+        """(phase, flying, armed, reference, plan phase, waypoint) for `state`: the flight
+        plan's reference while flying, else the vehicle's own position and yaw."""
         phase = proto.phase
         flying = phase in (Phase.FLYING, Phase.FINISHING)
         armed = bool(proto.status and proto.status.armed)
@@ -119,6 +133,35 @@ class ControlStep(DaemonBase):
             ref = Reference(state.p_enu_m, yaw_enu_rad=frames.quat_to_euler_zyx(state.q_enu_flu)[2])
             plan_phase = "prearm" if not armed else ("paused" if phase is Phase.PAUSED else "hold")
             waypoint = 0
+        return phase, flying, armed, ref, plan_phase, waypoint
+
+    def _reference_only(self, proto: OffboardProtocol, state: VehicleState) -> Control:
+        """The setpoint of the position mode: the reference, for PX4's own controller."""
+        phase, _flying, _armed, ref, plan_phase, waypoint = self._plan_reference(proto, state, state.t_s)
+        return Control(
+            phase,
+            ref,
+            plan_phase,
+            waypoint,
+            _NO_QUAT,
+            math.nan,
+            _NO_ACCEL,
+            (),
+            self._clearance(state.p_enu_m),
+            False,
+            math.nan,
+            _NO_OBSERVER,
+        )
+
+    def _clearance(self, p_enu_m: tuple[float, float, float]) -> float:
+        """Smallest signed distance to the mission's zones (inf without zones)."""
+        zones = getattr(self.mission, "zones", ())
+        return min((signed_distance(z, p_enu_m)[0] for z in zones), default=math.inf)
+
+    def _control(self, proto: OffboardProtocol, state: VehicleState, t_recv: float) -> Control | None:
+        """The reference and the setpoint for `state`; None when the controller failed (the
+        protocol is then in failsafe: hold)."""
+        phase, flying, armed, ref, plan_phase, waypoint = self._plan_reference(proto, state, t_recv)
         if not (flying or armed):  # on the ground: level, idle thrust (PX4 ignores it until armed)
             yaw_ned = frames.yaw_ned_from_enu(ref.yaw_enu_rad)
             q_idle = frames.euler_zyx_to_quat(0.0, 0.0, yaw_ned)
@@ -199,7 +242,18 @@ class ControlStep(DaemonBase):
             ctl
         )
         ms = int(round(state.t_s * 1000.0))
-        sp = messages.set_attitude_target(ms, self.target_system, 1, q_ned_frd, thrust)
+        if self._position_period_s:
+            sp = messages.set_position_target_local_ned(
+                ms,
+                self.target_system,
+                1,
+                frames.enu_to_ned(ref.p_enu_m),
+                frames.enu_to_ned(ref.v_enu_m_s),
+                frames.enu_to_ned(ref.a_enu_m_s2),
+                frames.yaw_ned_from_enu(ref.yaw_enu_rad),
+            )
+        else:
+            sp = messages.set_attitude_target(ms, self.target_system, 1, q_ned_frd, thrust)
         self._processing.append(time.perf_counter() - t_recv if self._perf_link else math.nan)
         t_sent = self.link.send(sp)
         latency = t_sent - t_recv

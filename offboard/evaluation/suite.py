@@ -434,6 +434,47 @@ def add_suite_arguments(parser) -> None:
         help="worker processes for --suite (default: the CPU count)",
     )
     g.add_argument(
+        "--px4-sitl",
+        default=None,
+        metavar="DIR",
+        help="fly the suite on the real PX4 instead: DIR is the build/px4_sitl_default folder "
+        "of a PX4 checkout built for SITL (README: 'Flying the real PX4'). Each scenario x "
+        "controller (predictive, PX4-style cascade, PX4 (own controller): the reference as "
+        "SET_POSITION_TARGET_LOCAL_NED at 50 Hz) is one run on a freshly started PX4 SITL with "
+        "its SIH plant, in real time (~1-2 minutes each); errors against PX4's estimate "
+        "(the report keys) and against the SIH ground truth (keys ending _truth_m); then the "
+        "same rows on the bundled px4-sih plant and the table real | px4-sih | ratio; "
+        "writes suite-px4.json / suite-px4.md into --suite-out",
+    )
+    g.add_argument(
+        "--px4-instance",
+        type=int,
+        default=0,
+        metavar="N",
+        help="PX4 SITL instance for --px4-sitl (px4 -i N: offboard link UDP 14540+N, "
+        "ground-station link 14550+N, system id N+1); default: 0",
+    )
+    g.add_argument(
+        "--suite-scenarios",
+        default=None,
+        metavar="NAMES",
+        help="comma list of scenario missions to fly (default: all: "
+        + ",".join(m for _, m in SCENARIOS)
+        + "); with --px4-sitl",
+    )
+    g.add_argument(
+        "--suite-controllers",
+        default=None,
+        metavar="NAMES",
+        help="comma list of controllers for --px4-sitl: predictive, pid (the PX4-style "
+        "cascade), px4 (PX4's own position controller); default: all three",
+    )
+    g.add_argument(
+        "--no-compare",
+        action="store_true",
+        help="with --px4-sitl: skip the bundled px4-sih runs and the comparison table",
+    )
+    g.add_argument(
         "--suite-duration",
         type=float,
         default=None,

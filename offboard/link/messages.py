@@ -69,6 +69,37 @@ def set_attitude_target(
     )
 
 
+def set_position_target_local_ned(
+    time_boot_ms: int,
+    target_system: int,
+    target_component: int,
+    p_ned_m: Sequence[float],
+    v_ned_m_s: Sequence[float],
+    a_ned_m_s2: Sequence[float],
+    yaw_ned_rad: float,
+) -> mavlink2.MAVLink_set_position_target_local_ned_message:
+    """A trajectory point for PX4's own position controller: position, velocity and
+    acceleration feed-forward (local NED) and yaw (NED, rad); yaw rate ignored."""
+    return mavlink2.MAVLink_set_position_target_local_ned_message(
+        time_boot_ms & 0xFFFFFFFF,
+        target_system,
+        target_component,
+        px4.MAV_FRAME_LOCAL_NED,
+        px4.TYPE_MASK_POSITION_VELOCITY_ACCEL_YAW,
+        float(p_ned_m[0]),
+        float(p_ned_m[1]),
+        float(p_ned_m[2]),
+        float(v_ned_m_s[0]),
+        float(v_ned_m_s[1]),
+        float(v_ned_m_s[2]),
+        float(a_ned_m_s2[0]),
+        float(a_ned_m_s2[1]),
+        float(a_ned_m_s2[2]),
+        float(yaw_ned_rad),
+        0.0,
+    )
+
+
 def param_request_read(
     target_system: int, target_component: int, name: str
 ) -> mavlink2.MAVLink_param_request_read_message:

@@ -61,6 +61,7 @@ MAV_STATE_BOOT = 1
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
 
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_TEMPORARILY_REJECTED = 1
@@ -89,6 +90,9 @@ COMMAND_NAMES = {
 MSG_ID_ATTITUDE_QUATERNION = 31
 MSG_ID_LOCAL_POSITION_NED = 32
 MSG_ID_ODOMETRY = 331
+MSG_ID_GPS_GLOBAL_ORIGIN = 49
+#: the SIH plant's ground truth (PX4 fills it from the *_groundtruth topics; PX4-WIRE-FACTS.md)
+MSG_ID_HIL_STATE_QUATERNION = 115
 
 # --- SET_ATTITUDE_TARGET.type_mask bits ------------------------------------------------------
 ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE = 1
@@ -104,6 +108,14 @@ TYPE_MASK_ATTITUDE_THRUST = (
     | ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
     | ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
 )
+
+# --- SET_POSITION_TARGET_LOCAL_NED ------------------------------------------------------------
+MAV_FRAME_LOCAL_NED = 1
+POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE = 2048
+
+#: Position + velocity + acceleration feed-forward + yaw, yaw rate ignored (= 2048): what a PX4
+#: user streams to fly a trajectory with PX4's own position controller.
+TYPE_MASK_POSITION_VELOCITY_ACCEL_YAW = POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 
 # --- parameter types -------------------------------------------------------------------------
 MAV_PARAM_TYPE_UINT8 = 1

@@ -75,6 +75,8 @@ class FakePx4:
         self.q_ned_frd = (1.0, 0.0, 0.0, 0.0)
         self.thrust = 0.0
         self.last_setpoint_t = -math.inf
+        #: the last SET_POSITION_TARGET_LOCAL_NED as ((p ENU), (v ENU)), None after an attitude one
+        self.position_target: tuple | None = None
         self.landed_t: float | None = None
         self.telemetry_on = True
         self.battery_percent = 90
@@ -117,9 +119,15 @@ class FakePx4:
         kind = msg.get_type()
         if kind == "SET_ATTITUDE_TARGET":
             self.last_setpoint_t = self.t
+            self.position_target = None
             if self.mode == OFFBOARD:
                 self.q_ned_frd = tuple(msg.q)
                 self.thrust = msg.thrust
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            # position + velocity feed-forward (type_mask 2048: yaw rate ignored), frame LOCAL_NED
+            self.last_setpoint_t = self.t
+            if msg.coordinate_frame == 1 and msg.type_mask == 2048:
+                self.position_target = ((msg.y, msg.x, -msg.z), (msg.vy, msg.vx, -msg.vz))
         elif kind == "COMMAND_LONG" and msg.target_system == self.sysid:
             if msg.command == 511:
                 self.rates[int(msg.param1)] = 1e6 / msg.param2
@@ -159,7 +167,12 @@ class FakePx4:
         if not self.armed:
             self.v = [0.0, 0.0, 0.0]
             return
-        if self.mode == OFFBOARD:
+        if self.mode == OFFBOARD and self.position_target is not None:
+            # PX4's own position control, idealised: follow the target's velocity and close
+            # the position gap at 2 /s
+            pt, vt = self.position_target
+            self.v = [vt[i] + 2.0 * (pt[i] - self.p[i]) for i in range(3)]
+        elif self.mode == OFFBOARD:
             q_enu = frames.q_enu_flu_from_q_ned_frd(self.q_ned_frd)
             z_b = frames.quat_rotate(q_enu, (0.0, 0.0, 1.0))
             k = self.thrust / self.hover * G
