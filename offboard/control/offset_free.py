@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from operator import sub
 
 from offboard.control.position import (
     PositionOutput,
@@ -72,6 +73,18 @@ _GROUND_BAND_M = 0.2
 _ZERO = (0.0, 0.0, 0.0)
 #: bound on the velocity-consistency filter's bias estimate (m/s)
 _VB_MAX = 2.0
+
+
+def _free(p: float, v: float, a: float, span: float, tau: float) -> tuple[float, float, float]:
+    """(position, velocity, acceleration) weights after `span` s of free response (no input)
+    of the lag a' = -a / tau from (p, v, a): v' = a, p' = v."""
+    if span <= 0.0:
+        return (p, v, a)
+    if tau > 0.0:
+        f = math.exp(-span / tau)
+        i1 = tau * (1.0 - f)
+        return (p + v * span + a * tau * (span - i1), v + a * i1, a * f)
+    return (p + v * span, v, 0.0)
 
 
 class ObserverState:
@@ -135,7 +148,7 @@ class OffsetFreeLaw:
         self._limited = False
         self._span = -1.0
         self._span_k = (0.0, 0.0, 0.0)
-        self._w_key: tuple[int, float, float] = (-1, 0.0, 0.0)
+        self._w_key: list[float] = []
         self._w: list[tuple[float, float, float]] = []
         self._ph = (0.0, 0.0, 0.0)  # velocity-consistency filter: position estimate
         self._vb = (0.0, 0.0, 0.0)  # ... and the velocity bias it estimates (m/s)
@@ -173,31 +186,32 @@ class OffsetFreeLaw:
         """Weights (position, velocity, acceleration) of the achieved acceleration a(t_eff)
         (entry 0) and of each setpoint in `hist` (entries 1..n; setpoint k acts from its send
         time, shifted by the delay, until the next one) in the state predicted from t_eff to t
-        through the first-order lag. Recomputed only when the send-time pattern changes."""
+        through the first-order lag. O(n): two exponentials per setpoint; cached on the whole
+        send pattern (a cache keyed on the first and last spans alone, as before, returned the
+        weights of another pattern whenever PX4's telemetry interval alternated between 8 and
+        16 ms inside the dead time, which it does)."""
         n = len(hist)
-        first = hist[1][0] - t_eff if n > 1 else -1.0
-        last = t - hist[-1][0]
-        key = self._w_key
-        if key[0] == n and abs(key[1] - first) < 1e-7 and abs(key[2] - last) < 1e-7:
-            return self._w
-        # propagate one basis input at a time through the segments (exact per segment)
+        # one basis input at a time, exact: setpoint k is forced through its own segment from
+        # rest, then its (position, velocity, acceleration) evolve freely to t; the free
+        # response over a span composes, so it is one step however many segments follow
+        # (O(n) instead of propagating every basis through every segment: the dead time holds
+        # ~15 setpoints at PX4's 125 Hz telemetry)
         bounds = [t_eff] + [hist[k][0] for k in range(1, n)] + [t]
-        W: list[tuple[float, float, float]] = []
-        for j in range(n + 1):  # j = 0: a(t_eff); j >= 1: setpoint j - 1
-            P = V = 0.0
-            A = 1.0 if j == 0 else 0.0
-            for k in range(n):
-                span = bounds[k + 1] - bounds[k]
-                if span <= 0.0:
-                    continue
-                u = 1.0 if j == k + 1 else 0.0
-                f, i1, i2 = self._lag_terms(span)
-                P += V * span + u * 0.5 * span * span + (A - u) * i2
-                V += u * span + (A - u) * i1
-                A = u + (A - u) * f
-            W.append((P, V, A))
-        self._w_key = (n, first, last)
-        self._w = W
+        # the weights depend only on the bounds relative to t: a steady rate repeats them
+        rel = [t - b for b in bounds]
+        old = self._w_key
+        if len(old) == len(rel) and max(map(abs, map(sub, rel, old))) < 1e-7:
+            return self._w
+        tau = self._tau
+        W: list[tuple[float, float, float]] = [_free(0.0, 0.0, 1.0, t - t_eff, tau)]
+        for k in range(n):
+            span = bounds[k + 1] - bounds[k]
+            if span <= 0.0:
+                W.append((0.0, 0.0, 0.0))
+                continue
+            f, i1, i2 = self._lag_terms(span)
+            W.append(_free(0.5 * span * span - i2, span - i1, 1.0 - f, t - bounds[k + 1], tau))
+        self._w_key, self._w = rel, W
         return W
 
     def step(self, state: VehicleState, ref: Reference) -> tuple[PositionOutput, tuple[float, float, float]]:

@@ -40,6 +40,15 @@ from offboard.link import messages, px4
 
 #: the rates asked for on the GCS link (Hz): truth and estimate at the same rate
 TRUTH_RATE_HZ = 50.0
+#: the message ids the listener decodes: HEARTBEAT, GPS_GLOBAL_ORIGIN, LOCAL_POSITION_NED,
+#: COMMAND_ACK, HIL_STATE_QUATERNION
+RECORDED_IDS = (
+    0,
+    px4.MSG_ID_GPS_GLOBAL_ORIGIN,
+    px4.MSG_ID_LOCAL_POSITION_NED,
+    77,
+    px4.MSG_ID_HIL_STATE_QUATERNION,
+)
 #: truth samples before the first armed state with a true speed below this are "at rest" (m/s)
 _REST_SPEED_M_S = 0.05
 
@@ -165,6 +174,11 @@ class GroundTruthRecorder:
     def _run(self) -> None:
         try:
             self.link.set_target(self.log.target_system)
+            # PX4's GCS link carries hundreds of messages a second; decode only these (the
+            # daemon shares the interpreter: every decode here is time its control step waits)
+            set_filter = getattr(self.link, "set_message_filter", None)
+            if set_filter is not None:
+                set_filter(set(RECORDED_IDS))
             while not self._stop.is_set():
                 for m in self.log.tick(self.link.now()):
                     self.link.send(m)
