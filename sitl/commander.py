@@ -111,6 +111,7 @@ class Commander(SimulationState):
 
     def _arm(self) -> None:
         self.armed = True
+        self._sensors_armed(True)
         self.armed_at_s = self.t_s
         self._takeoff_announced = False
         self._was_airborne = False
@@ -118,14 +119,23 @@ class Commander(SimulationState):
         self._landed_at_s = None
         self._pos_state = Px4PositionState()
         self._rate_state = Px4RateState()
-        s = self.state
+        s = self.wire_state  # PX4 sets home, and holds, on its estimate
         self.home_enu_m = s.p_enu_m
         self._capture_hold()
         if self.mode == AUTO_TAKEOFF:
             self._start_takeoff()
 
+    def _sensors_armed(self, armed: bool) -> None:
+        """SIH's sensor noise has an armed and a disarmed level (gyro and, in the estimate, the
+        accelerometer)."""
+        self.gyro.set_armed(armed)
+        est = self.estimator
+        if est is not None:
+            est.set_armed(armed)
+
     def _disarm(self) -> None:
         self.armed = False
+        self._sensors_armed(False)
         self.failsafe = False
         self.landed_state = LANDED_ON_GROUND if self.state.on_ground else self.landed_state
         self._landed_at_s = None
@@ -182,13 +192,14 @@ class Commander(SimulationState):
     def _start_takeoff(self) -> None:
         if self._takeoff_alt_m <= 0.0:
             self._takeoff_alt_m = self.params["MIS_TAKEOFF_ALT"]
-        p = self.state.p_enu_m
+        p = self.wire_state.p_enu_m
         self._hold_target = (p[0], p[1], max(self.home_enu_m[2] + self._takeoff_alt_m, p[2]))
 
     def _capture_hold(self) -> None:
         """Hold target: the stopping point from the current velocity (braking at 3 m/s^2
-        horizontally, 2 m/s^2 vertically), as PX4's Hold stops first and then holds."""
-        s = self.state
+        horizontally, 2 m/s^2 vertically), as PX4's Hold stops first and then holds (on its
+        estimate)."""
+        s = self.wire_state
         p, v = s.p_enu_m, s.v_enu_m_s
         if s.on_ground:
             self._hold_target = p

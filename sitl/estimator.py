@@ -52,6 +52,9 @@ class Estimator:
         self._cache_t: float | None = None
         self._cache: PlantState | None = None
 
+    def set_armed(self, armed: bool) -> None:
+        """The white-noise model does not depend on the arming state."""
+
     def reset(self, state: PlantState) -> None:
         """Forget the history: the estimate restarts at `state` (after the plant was set)."""
         self._buf.clear()

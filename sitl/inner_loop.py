@@ -36,22 +36,28 @@ class InnerLoop(Commander, SetpointIntake):
         for _ in range(max(n, 1) if duration_s > 0 else 0):
             self._inner_step()
 
+    def _apply_offboard(self) -> None:
+        """The attitude/thrust (or rate) setpoint of OFFBOARD: the setpoint flown now."""
+        sp = self.flown_setpoint()
+        if sp is None:
+            self._thrust_sp = 0.0
+            return
+        self._thrust_sp = sp.thrust_norm
+        if sp.q_enu_flu is not None:
+            self._att_sp = sp.q_enu_flu
+            self._rates_sp = None
+            self._yaw_rate_sp = sp.rates_flu_rad_s[2] if sp.rates_flu_rad_s is not None else 0.0
+        else:
+            self._rates_sp = sp.rates_flu_rad_s
+
     def _outer_step(self, dt: float) -> None:
-        """Mode-dependent attitude/thrust setpoint (runs at outer_hz)."""
-        s = self.state
+        """Mode-dependent attitude/thrust setpoint (runs at outer_hz). PX4's own position control
+        (hold, take-off, land) flies on its estimate, as PX4 does (the truth where the profile
+        puts the truth on the wire)."""
+        s = self.wire_state
         mode = self.mode
         if mode == OFFBOARD:
-            sp = self.last_setpoint
-            if sp is None:
-                self._thrust_sp = 0.0
-                return
-            self._thrust_sp = sp.thrust_norm
-            if sp.q_enu_flu is not None:
-                self._att_sp = sp.q_enu_flu
-                self._rates_sp = None
-                self._yaw_rate_sp = sp.rates_flu_rad_s[2] if sp.rates_flu_rad_s is not None else 0.0
-            else:
-                self._rates_sp = sp.rates_flu_rad_s
+            self._apply_offboard()
             return
         self._rates_sp = None
         p = self.params
@@ -127,6 +133,16 @@ class InnerLoop(Commander, SetpointIntake):
             self._supervise()
             if self.armed:
                 self._outer_step(self._outer_period)
+        pending = self._sp_pending
+        if (
+            pending
+            and self.armed
+            and self.mode == OFFBOARD
+            and pending[0].t_s + self.cfg.setpoint_delay_s <= self.t_s + 1e-9
+        ):
+            # a delayed setpoint falls due between outer steps: the inner loop takes it now (PX4's
+            # attitude controller reads the latest setpoint at every gyro sample)
+            self._apply_offboard()
         s = self.state
         w = s.omega_flu_rad_s
         self.omega_meas = om = self.gyro.measure(w[0], w[1], w[2], dt)

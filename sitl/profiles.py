@@ -24,7 +24,9 @@ from __future__ import annotations
 from dataclasses import fields
 
 from offboard.errors import ConfigError
+from sitl.ekf2_model import Ekf2Params
 from sitl.estimator import EstimatorParams
+from sitl.sensors import SIH_GYRO
 from sitl.sim_state import SimConfig
 from sitl.vehicle import VehicleModel
 
@@ -62,6 +64,13 @@ PX4_SIH_ESTIMATOR = EstimatorParams(
 
 PX4_SIH_INNER_HZ = 400.0
 
+#: EKF2 fusing SIH's sensors (sitl.ekf2_model: PX4's sensor noise and EKF2's defaults)
+PX4_SIH_EKF2 = Ekf2Params()
+
+#: offboard setpoint -> inner loop, s: chosen so that the daemon sees the dead time it sees on the
+#: real PX4 (README "Calibration against the real PX4")
+PX4_SIH_SETPOINT_DELAY_S = 0.012
+
 
 def check_profile(name: str, flag: str = "--profile") -> str:
     """`name` if it is a known profile, else a ConfigError naming `flag`."""
@@ -85,7 +94,9 @@ def profile_defaults(name: str) -> dict:
         "inner_hz": PX4_SIH_INNER_HZ,
         "attitude_controller": "px4",
         "disturbances": False,
-        "estimator": PX4_SIH_ESTIMATOR,
+        "estimator": PX4_SIH_EKF2,
+        "gyro": SIH_GYRO,
+        "setpoint_delay_s": PX4_SIH_SETPOINT_DELAY_S,
     }
 
 

@@ -46,7 +46,8 @@ from offboard.frames import (
     quat_to_euler_zyx,
 )
 from sitl import autopilot as ap
-from sitl.profiles import DEFAULT_PROFILE, PROFILES, check_profile, sim_config
+from sitl.profiles import DEFAULT_PROFILE, PROFILES, PX4_SIH_ESTIMATOR, check_profile, sim_config
+from sitl.sensors import NO_NOISE
 
 SEGMENT_LABELS = (
     "roll+10",
@@ -248,6 +249,10 @@ def replay(
     m/s^2 that wanders over seconds (EKF2's tilt/velocity error: its attitude and drag do not
     explain its velocity); 0 (the default) flies the model alone."""
     check_record(record)
+    # the deterministic response: the record's own sensor noise cannot be replayed, so the
+    # profile's sensor noise (SIH's gyro, EKF2's errors) would only add a second, unrelated
+    # realisation to the comparison; the wire keeps the small white noise it was calibrated with
+    overrides = {"gyro": NO_NOISE, "estimator": PX4_SIH_ESTIMATOR, **overrides}
     cfg = sim_config(profile, dynamics=dynamics, boot_s=0.0, **overrides)
     sim = ap.Simulation(cfg)
     dt = sim.dt_s

@@ -80,9 +80,23 @@ class SetpointIntake(SimulationState):
                 thrust_n = min(max(thrust_n, 0.0), 1.0)
         sp = Setpoint(self.t_s, q_enu, rates, thrust_n, echo, tm)
         self.last_setpoint = sp
+        if self.cfg.setpoint_delay_s > 0.0:
+            self._sp_pending.append(sp)
         if q_enu is not None and self.mode == OFFBOARD:
             self._record_xi(self.t_s, quat_to_euler_zyx(q_enu), stamp_ms)
         return None
+
+    def flown_setpoint(self) -> Setpoint | None:
+        """The setpoint the inner loop flies now: the last one received, or with
+        `setpoint_delay_s` the last one received at least that long ago."""
+        delay = self.cfg.setpoint_delay_s
+        if delay <= 0.0:
+            return self.last_setpoint
+        q = self._sp_pending
+        t = self.t_s + 1e-9
+        while q and q[0].t_s + delay <= t:
+            self._sp_active = q.popleft()
+        return self._sp_active
 
     # ------------------------------------------------------------------ setpoint derivatives
     def _record_xi(self, t: float, xi: Vec3, stamp_ms: int | None = None) -> None:

@@ -6,6 +6,7 @@ public views of the state."""
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 from offboard.control.attitude import AttitudeParams
@@ -14,6 +15,7 @@ from offboard.errors import ConfigError
 from offboard.frames import Quat, Vec3, deg_to_rad, yaw_enu_from_ned
 from sitl.disturbances import Wind, WindParams
 from sitl.dynamics import make_dynamics
+from sitl.ekf2_model import Ekf2Estimator, Ekf2Params
 from sitl.estimator import Estimator, EstimatorParams
 from sitl.faults import FaultConfig
 from sitl.params import ParamStore
@@ -43,10 +45,23 @@ class SimConfig:
     params: dict = field(default_factory=dict)
     initial_yaw_ned_deg: float = 0.0  # PX4 SITL starts facing north
     faults: FaultConfig | None = None  # sitl.faults: injected faults (None: none)
-    estimator: EstimatorParams | None = None  # sitl.estimator: wire state delay/noise (None: truth)
+    #: the state on the wire: sitl.estimator (delay and white noise), sitl.ekf2_model (EKF2's
+    #: errors fusing SIH's sensors), or None (the truth)
+    estimator: EstimatorParams | Ekf2Params | None = None
     px4_inner: Px4InnerParams = field(default_factory=Px4InnerParams)  # rotor model + px4 controller
+    #: time from an offboard setpoint's arrival to the moment the inner loop takes it (s): PX4's
+    #: MAVLink receiver, uORB and its module scheduling (the arrival still proves the stream
+    #: alive at once, as in PX4)
+    setpoint_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
+        d = self.setpoint_delay_s
+        if (
+            isinstance(d, bool)
+            or not isinstance(d, (int, float))
+            or not (math.isfinite(d) and 0.0 <= d <= 0.5)
+        ):
+            raise ConfigError("setpoint_delay_s", f"{d!r} is not a delay in 0..0.5 s", "give e.g. 0.025")
         if self.attitude_controller not in ("predictive", "px4"):
             raise ConfigError(
                 "--attitude-controller",
@@ -105,6 +120,15 @@ class Saturation:
     thrust_clamped_steps: int = 0
 
 
+def make_estimator(params: EstimatorParams | Ekf2Params | None, dt_s: float, seed: int):
+    """The wire's estimator for `params` (None: the truth on the wire)."""
+    if params is None:
+        return None
+    if isinstance(params, Ekf2Params):
+        return Ekf2Estimator(params, dt_s, seed)
+    return Estimator(params, dt_s, seed)
+
+
 class SimulationState:
     """Everything the emulated autopilot and its plant hold; see `sitl.autopilot.Simulation`."""
 
@@ -147,6 +171,10 @@ class SimulationState:
         self._ground_since_s: float | None = None
         self._landed_at_s: float | None = None
         self.last_setpoint: Setpoint | None = None
+        #: setpoints received, not yet taken by the inner loop (`setpoint_delay_s`), and the one
+        #: it flies
+        self._sp_pending: deque[Setpoint] = deque()
+        self._sp_active: Setpoint | None = None
         self.home_enu_m: Vec3 = (0.0, 0.0, 0.0)
         self._hold_target: Vec3 = (0.0, 0.0, 0.0)
         self._hold_yaw = 0.0
@@ -186,7 +214,7 @@ class SimulationState:
         #: a constant world-frame force (N, ENU) added to the plant's; None = off (the default)
         self.external_force_enu_n: Vec3 | None = None
         self.state = self.dyn.state()
-        self.estimator = Estimator(cfg.estimator, self.dt_s, cfg.seed) if cfg.estimator is not None else None
+        self.estimator = make_estimator(cfg.estimator, self.dt_s, cfg.seed)
         if self.estimator is not None:
             self.estimator.reset(self.state)
 

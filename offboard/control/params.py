@@ -113,29 +113,33 @@ PAPER = ControllerParams(
     "paper",
 )
 
-#: Defaults chosen by closed-loop measurement on the PX4-faithful plant (`offboard bench
-#: --suite`, README "Control core"): the offset-free, lag-aware law. lag_tau_s and delay_s come
-#: from PX4's recorded attitude steps (docs/PX4-SIH-DYNAMICS.md: motion starts ~45 ms after the
-#: setpoint, 63 % at ~0.17 s and 90 % at ~0.335 s: a first-order lag tau = (0.335 - 0.17) / 1.3
-#: = 0.127 s after a 45 ms dead time).
+#: Defaults chosen by closed-loop measurement on the real PX4 (SITL with SIH, PX4 main 752ecd3d)
+#: and on the px4-sih profile calibrated against it (README "Tracking on a real PX4"). The dead time
+#: and lag are what the daemon sees on the real PX4: its commanded tilt against the tilt it then
+#: reports, fitted in its own flight logs, is a 105-115 ms dead time and a 0.14-0.15 s first-order
+#: lag (the recorded attitude steps' 45 ms is PX4's share; telemetry and setpoint transport and
+#: PX4's scheduling add the rest). PX4's EKF2 velocity drifts from its own position's derivative
+#: by 0.1-0.3 m/s in flight, so the law takes its velocity consistent with the position
+#: (velocity_bias_rad_s); the drag starts from SIH's 1 N/(m/s) per kg and adapts. h = 0.22 s: the
+#: shortest prediction with margin (on the calibrated plant the error doubles below 0.15 s).
 DEFAULT = ControllerParams(
     PositionParams(
-        h_s=0.35,
+        h_s=0.22,
         zone_mode="barrier",
         barrier_omega_rad_s=1.0,
         barrier_braking_m_s2=4.0,
         barrier_omega_max_rad_s=4.0,
         zone_margin_m=0.2,
-        lag_tau_s=0.13,
-        delay_s=0.045,
+        lag_tau_s=0.145,
+        delay_s=0.115,
         observer_bandwidth_rad_s=4.0,
-        drag_per_s=0.5,
+        drag_per_s=1.0,
         drag_adapt=20.0,
+        velocity_bias_rad_s=20.0,
     ),
     AttitudeParams(rho_s=0.2, inertia_kg_m2=DEFAULT_INERTIA_KG_M2, torque_max_nm=PAPER_TORQUE_MAX_NM),
     "default",
 )
-
 #: The law tuned on the paper's idealised plant (`sitl --profile paper`: a near-instant attitude
 #: loop, no drag, the true state): the paper's relative-degree-2 law, h = 0.8 s, exponential
 #: barrier w = 1 rad/s (README "Control core"). The offset-free DEFAULT assumes a PX4-like inner

@@ -23,11 +23,13 @@ imports it. CI has no PX4: the tests that use it are behind `pytest -m px4` with
 
 from __future__ import annotations
 
+import argparse
 import os
 import shutil
 import signal
 import socket
 import subprocess
+import sys
 import tempfile
 import threading
 from dataclasses import dataclass
@@ -221,6 +223,16 @@ class Px4Sitl:
         self._exited.set()
         self._settled.set()
 
+    def wait(self, timeout_s: float) -> int | None:
+        """Wait up to `timeout_s` for PX4 to exit; its exit status, or None if still running."""
+        proc = self._proc
+        if proc is None:
+            return None
+        try:
+            return proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            return None
+
     @property
     def running(self) -> bool:
         return self._proc is not None and self._proc.poll() is None
@@ -259,3 +271,79 @@ class Px4Sitl:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+# -------------------------------------------------------------------------------------------
+# scripts/px4-sitl: start one PX4 SITL (SIH) and keep it running until Ctrl-C
+# -------------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="px4-sitl",
+        description=(
+            "Start PX4's own SITL with its SIH quadrotor (airframe 10040, all parameters at their "
+            "defaults) headless in a fresh working directory, print where to connect, and stop it "
+            "cleanly on Ctrl-C. DIR is the build/px4_sitl_default folder of a PX4 checkout built "
+            "for SITL as PX4's developer guide says (the README names the commit its figures "
+            "used). Nothing is built here."
+        ),
+    )
+    p.add_argument("build_dir", metavar="DIR", help="PX4's build/px4_sitl_default folder")
+    p.add_argument(
+        "--instance",
+        type=int,
+        default=0,
+        metavar="N",
+        help="PX4 instance (px4 -i N): offboard link UDP 14540+N, ground-station link 14550+N, "
+        "system id N+1; default 0",
+    )
+    p.add_argument(
+        "--workdir",
+        default=None,
+        metavar="W",
+        help="PX4's working directory (parameters, dataman, logs), emptied first; default: a new "
+        "temporary directory, removed on exit",
+    )
+    p.add_argument(
+        "--ready-timeout-s",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="how long to wait for PX4's 'Ready for takeoff!' (seconds, default 60)",
+    )
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        check_build_dir(args.build_dir, "DIR")
+        px4 = Px4Sitl(args.build_dir, args.instance, args.workdir, args.ready_timeout_s)
+        print(
+            f"px4-sitl: starting PX4 SITL instance {px4.instance} (SIH) from {px4.build_dir} ...",
+            file=sys.stderr,
+        )
+        px4.start()
+    except (ConfigError, Px4SitlError) as exc:
+        print(f"px4-sitl: {exc}", file=sys.stderr)
+        return exc.exit_code
+    ports = px4.ports
+    print(
+        f"px4-sitl: ready (system id {ports.sysid}); fly it with\n"
+        f"  offboard run --connect {ports.offboard_url} --mission default --arm\n"
+        f"ground station: {ports.gcs_url}; PX4's console log: {px4.log_path}\n"
+        "Ctrl-C stops it.",
+        file=sys.stderr,
+    )
+    try:
+        while px4.running:
+            px4.wait(1.0)
+        print("px4-sitl: PX4 exited on its own; see its log", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        status = px4.stop()
+        px4.remove_workdir()
+        print(f"px4-sitl: stopped (exit status {status})", file=sys.stderr)

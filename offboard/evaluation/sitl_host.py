@@ -26,7 +26,7 @@ from sitl import autopilot as ap
 from sitl.clock import SIM_FREE_RUN
 from sitl.disturbances import WindParams
 from sitl.profiles import profile_defaults, sim_config
-from sitl.sensors import NO_NOISE, GyroNoiseParams
+from sitl.sensors import NO_NOISE
 from sitl.server import Sitl, SitlConfig
 
 
@@ -87,7 +87,7 @@ def _sitl_config(config: SimConfig, remote_port: int, gcs_remote_port: int):
         attitude_controller=config.inner_controller,
         rho_s=float(rho),
         disturbances=config.disturbances if profile == "paper" else False,
-        gyro=GyroNoiseParams() if config.disturbances else NO_NOISE,
+        gyro=None if config.disturbances else NO_NOISE,  # None: the profile's gyro (px4-sih: SIH's)
         seed=int(config.seed),
         faults=config.faults,
         model=model,

@@ -151,15 +151,18 @@ def _along_leg_m(sitl) -> float:
 
 @pytest.mark.timeout(90)
 def test_short_mission_realtime_holds_at_end():
-    """Real time: take-off, a 3 m leg, hold. Completed; the SITL's plant is within 0.3 m of the
-    last waypoint and the SITL is in AUTO.LOITER, armed."""
+    """Real time: take-off, a 3 m leg, hold. Completed; the SITL's estimate (what PX4 holds on)
+    is within 0.3 m of the last waypoint, its plant within 1 m (px4-sih's EKF2 is decimetres from
+    the truth, as PX4's is), and the SITL is in AUTO.LOITER, armed."""
     mission = loads_mission(SHORT.format(on_complete="hold"))
     with sitl_and_link("realtime") as (sitl, link, options):
         r = _fly(link, mission, options)
+        p_est = sitl.sim.wire_state.p_enu_m
         p = sitl.sim.state.p_enu_m
         mode, armed = sitl.sim.mode, sitl.sim.armed
     assert r.exit_reason is ExitReason.COMPLETED, r.detail
-    assert math.dist(p, (3.0, 0.0, 2.0)) < 0.3
+    assert math.dist(p_est, (3.0, 0.0, 2.0)) < 0.3
+    assert math.dist(p, (3.0, 0.0, 2.0)) < 1.0
     assert mode == (4, 3) and armed
     assert r.watchdog_resends < 0.2 * r.setpoints_sent  # one setpoint per sample, mostly
 

@@ -4,14 +4,18 @@ readiness, the fresh working directory, the port check and the clean stop are ex
 flying the real PX4 is `pytest -m px4` (tests/px4)."""
 
 import os
+import signal
 import socket
 import stat
+import subprocess
+import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
 from offboard.errors import ConfigError, Px4SitlError
-from offboard.evaluation.px4_sitl import Px4Ports, Px4Sitl, check_build_dir
+from offboard.evaluation.px4_sitl import Px4Ports, Px4Sitl, check_build_dir, main
 
 FAKE_PX4 = """\
 #!/usr/bin/env python3
@@ -104,3 +108,40 @@ def test_instance_ports_follow_px4s_romfs():
     )
     assert p.offboard_url == "udpin://0.0.0.0:14542"
     assert os.path.basename(p.gcs_url) == "0.0.0.0:14552"
+
+
+def test_the_script_starts_prints_where_to_connect_and_stops_on_ctrl_c(tmp_path):
+    """`scripts/px4-sitl DIR --instance 6`: prints the offboard URL for instance 6 once PX4 is
+    ready; SIGINT stops PX4 and the script exits 0, its temporary working directory removed."""
+    build = make_build(tmp_path)
+    script = Path(__file__).resolve().parents[2] / "scripts" / "px4-sitl"
+    proc = subprocess.Popen(
+        [sys.executable, str(script), str(build), "--instance", "6"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        lines = []
+        for line in proc.stderr:
+            lines.append(line)
+            if "Ctrl-C stops it" in line:
+                break
+        text = "".join(lines)
+        assert "udpin://0.0.0.0:14546" in text
+        workdir = text.split("PX4's console log: ")[1].split("\n")[0].rsplit("/", 1)[0]
+        proc.send_signal(signal.SIGINT)
+        rest = proc.stderr.read()
+        assert proc.wait(20) == 0
+        assert "stopped (exit status 0)" in rest
+        assert not Path(workdir).exists()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+
+
+def test_the_script_names_a_bad_folder_and_exits_2(tmp_path, capsys):
+    """A folder without a PX4 build: one line naming DIR and the fix, exit code 2."""
+    assert main([str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("px4-sitl: DIR:") and "bin/px4" in err

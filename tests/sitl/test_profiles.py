@@ -15,11 +15,17 @@ from offboard.errors import ConfigError
 from offboard.frames import GRAVITY_M_S2, euler_zyx_to_quat, q_ned_frd_from_q_enu_flu
 from sitl import autopilot as ap
 from sitl.profiles import DEFAULT_PROFILE, PROFILES, PX4_SIH_MODEL, sim_config
+from sitl.sensors import NO_NOISE
 
 RECORD = Path(__file__).parent / "data" / "px4-sih-response.json"
 
 
 def _armed_offboard(profile: str, dynamics: str, z_m: float = 50.0, **over) -> ap.Simulation:
+    # the physics alone: SIH's gyro noise (the rate loop's jitter) would perturb the analytic
+    # steady states these tests check, and the setpoint delay would fly 12 ms without a
+    # setpoint after this instant arming (PX4 has been streamed to long before it arms)
+    over.setdefault("gyro", NO_NOISE)
+    over.setdefault("setpoint_delay_s", 0.0)
     sim = ap.Simulation(sim_config(profile, dynamics=dynamics, boot_s=0.0, **over))
     sim.setpoint((1.0, 0.0, 0.0, 0.0), 0.5, 7, None)
     assert sim.set_mode(ap.BASE_CUSTOM, ap.MAIN_OFFBOARD, 0) == ap.RESULT_ACCEPTED
