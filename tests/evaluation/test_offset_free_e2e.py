@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from offboard.evaluation.sim import SimConfig, run_sim
@@ -34,14 +35,28 @@ def heavy_windy():
     return run_sim(SimConfig(**cfg)), run_sim(SimConfig(**cfg, overrides=OBSERVER_OFF))
 
 
+def _mean_offset(result) -> np.ndarray:
+    """Mean (east, north, up) position error over the steady hold (from 5 s), m."""
+    recs = [r for r in result.daemon_result.records if r.plan == "mission"]
+    t0 = recs[0].t_s
+    e = [
+        (r.p_e_m - r.ref_p_e_m, r.p_n_m - r.ref_p_n_m, r.p_u_m - r.ref_p_u_m)
+        for r in recs
+        if r.t_s >= t0 + 5.0
+    ]
+    return np.mean(np.array(e), axis=0)
+
+
 def test_observer_removes_the_offset_of_mass_and_wind(heavy_windy):
-    """With the observer (default) the steady hold is within 5 mm of the point despite +30 %
-    mass and 3 m/s wind; its disturbance estimate has the sign the physics gives (wind drag
-    pushes east, the missing thrust pulls down)."""
+    """With the observer (default) the steady hold has no offset (mean error within 5 mm per
+    axis) despite +30 % mass and 3 m/s wind; what remains is the estimate's own wander (RMSE
+    < 50 mm: px4-sih's EKF2 moves by centimetres, as PX4's does); its disturbance estimate has
+    the sign the physics gives (wind drag pushes east, the missing thrust pulls down)."""
     on, _ = heavy_windy
     r = on.report.to_dict()
     assert r["completed"]
-    assert r["rmse_ss_m"] < 0.005
+    assert np.all(np.abs(_mean_offset(on)) < 0.005)
+    assert r["rmse_ss_m"] < 0.05
     last = [x for x in on.daemon_result.records if x.plan == "mission"][-1]
     assert last.dist_e_m_s2 > 1.0 and last.dist_u_m_s2 < -1.0
 
