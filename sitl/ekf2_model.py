@@ -97,42 +97,68 @@ class Ekf2Params:
                 )
 
 
+def _lumped(F: np.ndarray, Q: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """n prediction steps as one: (F^n, sum_k F^k Q F^k^T)."""
+    Fn = np.eye(F.shape[0])
+    Qn = np.zeros_like(Q)
+    for _ in range(n):
+        Qn = F @ Qn @ F.T + Q
+        Fn = F @ Fn
+    return Fn, Qn
+
+
 @lru_cache(maxsize=16)
 def ekf2_gains(p: Ekf2Params) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
     """Steady-state gains: horizontal (3 x 2 for [position, velocity, tilt] from a GPS
     [position, velocity] sample, row-major), barometer (2 for [height, climb rate]) and GPS
-    vertical (2 x 2 for [height, climb rate] from [height, climb rate]), by iterating EKF2's
-    covariance prediction at `ekf_dt_s` and the fusions at their rates until they settle."""
+    vertical (2 x 2 for [height, climb rate] from [height, climb rate]): EKF2's covariance
+    prediction at `ekf_dt_s` and the fusions at their rates, cycled until the gains settle
+    (changes below 1e-12; the predictions between two fusions lumped into one step)."""
     dt = p.ekf_dt_s
     g = G_M_S2
+    n_gps = max(1, round(p.gps_period_s / dt))
+    n_baro = max(1, round(p.baro_period_s / dt))
     F = np.array([[1.0, dt, 0.5 * g * dt * dt], [0.0, 1.0, g * dt], [0.0, 0.0, 1.0]])
     Q = np.diag([0.0, (p.ekf_acc_noise * dt) ** 2, (p.ekf_gyr_noise * dt) ** 2])
+    Fg, Qg = _lumped(F, Q, n_gps)
     H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     R = np.diag([p.ekf_gps_pos_noise_m**2, p.ekf_gps_vel_noise_m_s**2])
     P = np.diag([1.0, 1.0, 1e-2])
-    n_gps = max(1, round(p.gps_period_s / dt))
     K = np.zeros((3, 2))
-    for _ in range(4000):
-        for _ in range(n_gps):
-            P = F @ P @ F.T + Q
-        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
-        P = (np.eye(3) - K @ H) @ P
+    for _ in range(100000):
+        P = Fg @ P @ Fg.T + Qg
+        K_new = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+        P = (np.eye(3) - K_new @ H) @ P
+        done = np.max(np.abs(K_new - K)) < 1e-12
+        K = K_new
+        if done:
+            break
+    # vertical: barometer every n_baro steps, GPS height and climb rate every n_gps steps, one
+    # cycle = their least common multiple of steps, the predictions between fusions lumped
     Fz = np.array([[1.0, dt], [0.0, 1.0]])
     Qz = np.diag([0.0, (p.ekf_acc_noise * dt) ** 2])
-    Pz = np.eye(2)
+    cycle = n_baro * n_gps // math.gcd(n_baro, n_gps)
+    events = sorted({k for k in range(0, cycle, n_baro)} | {k for k in range(0, cycle, n_gps)})
+    gaps = [(b - a) for a, b in zip(events, events[1:] + [cycle])]
+    lumps = {n: _lumped(Fz, Qz, n) for n in set(gaps)}
     Hb = np.array([[1.0, 0.0]])
     Rg = np.diag([p.ekf_gps_hgt_noise_m**2, p.ekf_gps_vel_noise_m_s**2])
-    n_baro = max(1, round(p.baro_period_s / dt))
+    Pz = np.eye(2)
     Kb = np.zeros((2, 1))
     Kg = np.zeros((2, 2))
-    for k in range(40000):
-        Pz = Fz @ Pz @ Fz.T + Qz
-        if k % n_baro == 0:
-            Kb = Pz @ Hb.T / float((Hb @ Pz @ Hb.T)[0, 0] + p.ekf_baro_noise_m**2)
-            Pz = (np.eye(2) - Kb @ Hb) @ Pz
-        if k % n_gps == 0:
-            Kg = Pz @ np.linalg.inv(Pz + Rg)
-            Pz = (np.eye(2) - Kg) @ Pz
+    for _ in range(100000):
+        Kb_old, Kg_old = Kb, Kg
+        for k, gap in zip(events, gaps):
+            if k % n_baro == 0:
+                Kb = Pz @ Hb.T / float((Hb @ Pz @ Hb.T)[0, 0] + p.ekf_baro_noise_m**2)
+                Pz = (np.eye(2) - Kb @ Hb) @ Pz
+            if k % n_gps == 0:
+                Kg = Pz @ np.linalg.inv(Pz + Rg)
+                Pz = (np.eye(2) - Kg) @ Pz
+            Fn, Qn = lumps[gap]
+            Pz = Fn @ Pz @ Fn.T + Qn
+        if max(np.max(np.abs(Kb - Kb_old)), np.max(np.abs(Kg - Kg_old))) < 1e-12:
+            break
     return (
         tuple(float(x) for x in K.ravel()),
         tuple(float(x) for x in Kb.ravel()),

@@ -132,8 +132,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         metavar="HZ",
         help="LOCAL_POSITION_NED / ATTITUDE_QUATERNION rate asked for with "
         "SET_MESSAGE_INTERVAL, = the control rate; default: %(default)s (about "
-        "PX4's estimator output rate, far above the bandwidth of the default "
-        "law: h = 0.8 s, w_n = 1.8 rad/s)",
+        "PX4's estimator output rate; the default law, h = 0.22 s, closes its loop "
+        "near 1 Hz and predicts across a 115 ms dead time, so keep it >= 50 Hz)",
     )
     p.add_argument(
         "--state-source",
