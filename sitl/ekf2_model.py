@@ -138,7 +138,7 @@ def ekf2_gains(p: Ekf2Params) -> tuple[tuple[float, ...], tuple[float, ...], tup
     Fz = np.array([[1.0, dt], [0.0, 1.0]])
     Qz = np.diag([0.0, (p.ekf_acc_noise * dt) ** 2])
     cycle = n_baro * n_gps // math.gcd(n_baro, n_gps)
-    events = sorted({k for k in range(0, cycle, n_baro)} | {k for k in range(0, cycle, n_gps)})
+    events = sorted(set(range(0, cycle, n_baro)) | set(range(0, cycle, n_gps)))
     gaps = [(b - a) for a, b in zip(events, events[1:] + [cycle])]
     lumps = {n: _lumped(Fz, Qz, n) for n in set(gaps)}
     Hb = np.array([[1.0, 0.0]])

@@ -25,7 +25,12 @@ def _rows():
         (C3, "PX4 (own controller)"): {"rmse_ss_m": 1.00, "max_error_m": 1.5, "min_clearance_m": None},
         (C4, "predictive"): {"rmse_ss_m": 0.070, "max_error_m": 0.2, "min_clearance_m": None},
         (C4, "PX4 (own controller)"): {"rmse_ss_m": 1.40, "max_error_m": 2.0, "min_clearance_m": None},
-        (DM, "predictive"): {"completed": True, "rmse_ss_m": 0.05, "max_error_m": 0.2, "min_clearance_m": 1.4},
+        (DM, "predictive"): {
+            "completed": True,
+            "rmse_ss_m": 0.05,
+            "max_error_m": 0.2,
+            "min_clearance_m": 1.4,
+        },
     }
     sim = {
         (C3, "predictive"): {"rmse_ss_m": 0.027, "max_error_m": 0.06, "min_clearance_m": None},
@@ -41,7 +46,11 @@ def test_comparison_pairs_px4s_own_controller_with_the_cascade():
     ratio px4-sih / real; rows without a counterpart are left out."""
     real, sim = _rows()
     rows = {(r[0], r[1], r[2]): r[3:] for r in comparison_rows(real, sim)}
-    assert rows[(C3, "PX4 (own controller) | PX4-style cascade", "RMSE>5s")] == [1.00, 0.95, pytest.approx(0.95)]
+    assert rows[(C3, "PX4 (own controller) | PX4-style cascade", "RMSE>5s")] == [
+        1.00,
+        0.95,
+        pytest.approx(0.95),
+    ]
     assert rows[(C3, "predictive", "RMSE>5s")] == [0.030, 0.027, pytest.approx(0.9)]
     assert not any(k[0] == C4 and k[1].startswith("PX4") for k in rows)
 
