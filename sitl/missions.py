@@ -28,6 +28,12 @@ What PX4 does, and so does this (the protocol leaves these open):
   so they go unanswered; here too (the endpoint counts them).
 * MISSION_CLEAR_ALL(type, 255 = all) clears when idle and ACKs ACCEPTED; busy: ERROR.
 * capacity (PX4 dataman): fence 64 items, rally 8, mission 65534 (POSIX/SITL builds).
+* every item's frame and command as PX4's mission manager takes them (mavlink_mission.cpp,
+  parse_mavlink_mission_item): a global frame (GLOBAL, GLOBAL_RELATIVE_ALT; their _INT twins
+  only in a MISSION_ITEM_INT, so a float MISSION_ITEM with an _INT frame is UNSUPPORTED_FRAME,
+  as are the terrain and local frames) takes only position commands (waypoint, loiter, land,
+  take-off, ROI, VTOL, gate, fence, rally, ...); MAV_FRAME_MISSION takes only the DO_/
+  CONDITION_ ones (DO_CHANGE_SPEED, DO_JUMP, RTL, ...); any other pairing is UNSUPPORTED;
 * fence items must use a global frame (else UNSUPPORTED_FRAME) and be polygon vertices
   (5001/5002, param1 = vertex count >= 3, else INVALID_PARAM1; the vertices of one polygon
   consecutive, else INVALID) or circles (5003/5004, param1 = radius > 0, else INVALID_PARAM1).
@@ -78,6 +84,30 @@ UNSUPPORTED = 3
 
 POLY_INCLUSION, POLY_EXCLUSION, CIRCLE_INCLUSION, CIRCLE_EXCLUSION = 5001, 5002, 5003, 5004
 GLOBAL_FRAMES = {0, 3, 5, 6, 10, 11}
+#: PX4's parse_mavlink_mission_item: the global frames it takes (float frames always, the _INT
+#: twins in int mode), MAV_FRAME_MISSION, and the commands each takes
+PX4_FLOAT_GLOBAL, PX4_INT_GLOBAL, FRAME_MISSION = {0, 3}, {5, 6}, 2
+PX4_POSITION_COMMANDS = frozenset(
+    getattr(mavlink, f"MAV_CMD_{name}")
+    for name in (
+        "NAV_WAYPOINT NAV_LOITER_UNLIM NAV_LOITER_TIME NAV_LAND NAV_TAKEOFF NAV_LOITER_TO_ALT NAV_ROI "
+        "DO_SET_ROI DO_SET_ROI_LOCATION NAV_VTOL_TAKEOFF NAV_VTOL_LAND CONDITION_GATE "
+        "NAV_FENCE_RETURN_POINT NAV_FENCE_POLYGON_VERTEX_INCLUSION NAV_FENCE_POLYGON_VERTEX_EXCLUSION "
+        "NAV_FENCE_CIRCLE_INCLUSION NAV_FENCE_CIRCLE_EXCLUSION NAV_RALLY_POINT COMPONENT_ARM_DISARM"
+    ).split()
+)
+PX4_MISSION_FRAME_COMMANDS = frozenset(
+    getattr(mavlink, f"MAV_CMD_{name}")
+    for name in (
+        "DO_JUMP NAV_ROI DO_SET_ROI DO_WINCH DO_GRIPPER DO_CHANGE_SPEED DO_SET_HOME DO_LAND_START "
+        "DO_TRIGGER_CONTROL DO_DIGICAM_CONTROL DO_MOUNT_CONFIGURE DO_MOUNT_CONTROL "
+        "DO_GIMBAL_MANAGER_PITCHYAW SET_CAMERA_FOCUS DO_GIMBAL_MANAGER_CONFIGURE IMAGE_START_CAPTURE "
+        "IMAGE_STOP_CAPTURE VIDEO_START_CAPTURE VIDEO_STOP_CAPTURE DO_CONTROL_VIDEO DO_SET_CAM_TRIGG_DIST "
+        "OBLIQUE_SURVEY DO_SET_CAM_TRIGG_INTERVAL SET_CAMERA_MODE SET_CAMERA_SOURCE DO_VTOL_TRANSITION "
+        "NAV_DELAY NAV_RETURN_TO_LAUNCH DO_SET_ROI_WPNEXT_OFFSET DO_SET_ROI_NONE CONDITION_DELAY "
+        "CONDITION_DISTANCE DO_SET_ACTUATOR COMPONENT_ARM_DISARM"
+    ).split()
+)
 
 _FMT = {
     cls.msgname: MessageFormat(cls)
@@ -381,6 +411,15 @@ class MissionServer:
         return [self._ack(t.partner, ACCEPTED, t.mission_type, new_id)]
 
     def _check_item(self, item: MissionItem) -> int:
+        frame = item.frame
+        if frame in PX4_FLOAT_GLOBAL or (self.int_mode and frame in PX4_INT_GLOBAL):
+            if item.command not in PX4_POSITION_COMMANDS:
+                return UNSUPPORTED
+        elif frame == FRAME_MISSION:
+            if item.command not in PX4_MISSION_FRAME_COMMANDS:
+                return UNSUPPORTED
+        else:
+            return UNSUPPORTED_FRAME
         if item.mission_type != FENCE:
             return ACCEPTED
         if item.frame not in GLOBAL_FRAMES:

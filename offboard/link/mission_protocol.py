@@ -18,7 +18,8 @@ Upload::
 
     -> MISSION_COUNT(n)                      resent every `ack_timeout_s` until the first request
     <- MISSION_REQUEST_INT(seq) / MISSION_REQUEST(seq)
-    -> MISSION_ITEM_INT(seq) / MISSION_ITEM(seq)   (each request answered, repeats included)
+    -> MISSION_ITEM_INT(seq)                 (each request answered, repeats included; a legacy
+                                             MISSION_REQUEST too: PX4 then switches to int mode)
     <- MISSION_ACK(ACCEPTED, opaque_id)      done; any other result fails the upload
 
 Timing is QGroundControl's PlanManager: `ack_timeout_s` 1.5 s while waiting passively (for
@@ -470,7 +471,11 @@ class MissionClient:
         t.got_request = True
         t.retries_in_row = 0
         item = t.items[seq]
-        msg = item.to_message(*self._ids(), legacy=legacy)
+        # MISSION_ITEM_INT answers a legacy MISSION_REQUEST too: PX4 sends the legacy request when
+        # its mission manager was left in float mode, rejects a float MISSION_ITEM whose frame is
+        # an _INT one (MISSION_ACK UNSUPPORTED_FRAME, seen on the real PX4), and switches to int
+        # mode on a MISSION_ITEM_INT; a float item would also lose ~0.4 m of latitude to float32
+        msg = item.to_message(*self._ids())
         return self._out(t, msg, now_s, self.cfg.ack_timeout_s)
 
     def _on_ack(self, t: _Transfer, code: int, msg: MAVLinkMessage, now_s: float) -> list[MAVLinkMessage]:

@@ -48,6 +48,7 @@ FENCE_POLYGON_EXCLUSION = 5002
 FENCE_CIRCLE_INCLUSION = 5003
 FENCE_CIRCLE_EXCLUSION = 5004
 MAV_FRAME_GLOBAL = 0
+MAV_FRAME_MISSION = 2
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 MAV_FRAME_GLOBAL_INT = 5
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
@@ -445,7 +446,10 @@ def mission_to_items(mission: Mission, home: Home) -> tuple[list[MissionItem], l
         command: int, params: Sequence[float | None], p_enu: Sequence[float] | None = None, z: float = 0.0
     ) -> None:
         ll = None if p_enu is None else home.geodetic(p_enu[0], p_enu[1])
-        m_items.append(_item(len(m_items), 0, command, params, ll, z))
+        # a command without a position goes in MAV_FRAME_MISSION (PX4 answers a DO_ command in
+        # a global frame with MISSION_ACK UNSUPPORTED; QGroundControl sends them so too)
+        frame = MAV_FRAME_GLOBAL_RELATIVE_ALT_INT if p_enu is not None else MAV_FRAME_MISSION
+        m_items.append(_item(len(m_items), 0, command, params, ll, z, frame))
 
     if mission.kind == "waypoints":
         wps = list(mission.waypoints)

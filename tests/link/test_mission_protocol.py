@@ -200,7 +200,9 @@ def test_every_mission_result_error_ends_the_upload(code):
 
 def test_upload_exact_sequence_answers_repeats_and_legacy_requests():
     """COUNT 2 -> REQUEST_INT 0 -> ITEM_INT 0 -> REQUEST_INT 0 again -> ITEM_INT 0 ->
-    MISSION_REQUEST 1 (legacy) -> MISSION_ITEM 1 -> ACK ACCEPTED with opaque id 99."""
+    MISSION_REQUEST 1 (legacy) -> MISSION_ITEM_INT 1 (the real PX4 answers a float MISSION_ITEM
+    with an _INT frame with UNSUPPORTED_FRAME, and takes MISSION_ITEM_INT after a legacy
+    request) -> ACK ACCEPTED with opaque id 99."""
     c = MissionClient(CFG)
     items = [item(0, 1), item(1, 1)]
     assert kinds(c.upload(MISSION_TYPE_FENCE, items, 0.0)) == [("MISSION_COUNT", 2, 1)]
@@ -209,7 +211,7 @@ def test_upload_exact_sequence_answers_repeats_and_legacy_requests():
     out = c.on_message(req(254, 191, 0, 1), 0.2)
     assert kinds(out) == [("MISSION_ITEM_INT", 0, 1)] and out[0].x == items[0].x_e7
     out = c.on_message(m.MAVLink_mission_request_message(254, 191, 1, 1), 0.3)
-    assert kinds(out) == [("MISSION_ITEM", 1, 1)] and abs(out[0].x - items[1].lat_deg) < 1e-9
+    assert kinds(out) == [("MISSION_ITEM_INT", 1, 1)] and out[0].x == items[1].x_e7
     c.on_message(ack_msg(0, 1, 99), 0.4)
     assert c.result is not None and c.result.opaque_id == 99
 
