@@ -65,10 +65,18 @@ def test_default_mission_completes_with_clearance_on_the_real_px4(px4_dir, tmp_p
 
 
 def test_a_fence_uploaded_to_px4_is_honoured(px4_dir, tmp_path):
-    """`offboard upload default` puts the mission and its zones (as exclusion fences) on PX4;
-    `offboard run --mission autopilot` downloads and flies them: exit 0, every logged step
-    outside the downloaded fences, and the true vehicle outside every zone of the mission file
-    (the fences PX4 holds contain those zones)."""
+    """`offboard upload` puts the default mission and its three zones (as exclusion fences) on
+    PX4; `offboard run --mission autopilot` downloads and flies them: exit 0 (landed and
+    disarmed), every logged step outside the downloaded fences, and the true vehicle outside
+    every zone of the mission file (the fences PX4 holds contain those zones). The mission's
+    geofence (an inclusion circle) is left out: with it beside the exclusions PX4 752ecd3d
+    reports a geofence violation from take-off and its failsafe holds instead of landing
+    (README, "Missions and fences on the autopilot")."""
+    text = (
+        Path(__file__).resolve().parents[2] / "offboard" / "mission" / "bundled" / "default.toml"
+    ).read_text()
+    plan = tmp_path / "default-zones.toml"
+    plan.write_text(text.split("[geofence]")[0])
     px4 = Px4Sitl(px4_dir, INSTANCE, workdir=tmp_path / "px4")
     px4.start()
     gcs = MavlinkTransport(parse_connection(px4.ports.gcs_url), source_system=250, source_component=190)
@@ -76,7 +84,7 @@ def test_a_fence_uploaded_to_px4_is_honoured(px4_dir, tmp_path):
     try:
         cli = [sys.executable, "-m", "offboard.cli"]
         up = subprocess.run(
-            [*cli, "upload", "default", "--connect", px4.ports.offboard_url],
+            [*cli, "upload", str(plan), "--connect", px4.ports.offboard_url],
             capture_output=True,
             text=True,
             timeout=120,
@@ -107,7 +115,7 @@ def test_a_fence_uploaded_to_px4_is_honoured(px4_dir, tmp_path):
     rows = list(csv.DictReader(flight.open()))
     mission_rows = [r for r in rows if r["plan"] == "mission"]
     assert mission_rows and min(float(r["clearance_m"]) for r in mission_rows) > 0.0
-    zones = tuple(load_mission("default").zones)
+    zones = tuple(load_mission(str(plan)).zones)
     t = np.array([float(r["t_s"]) for r in mission_rows])
     p = np.array([[float(r[k]) for k in ("p_e_m", "p_n_m", "p_u_m")] for r in mission_rows])
     ref = np.array([[float(r[k]) for k in ("ref_p_e_m", "ref_p_n_m", "ref_p_u_m")] for r in mission_rows])
