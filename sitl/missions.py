@@ -66,7 +66,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from offboard.link.mission_protocol import MissionItem
+from offboard.link.mission_protocol import MissionItem, item_from_message
 from sitl.wire import MessageFormat
 
 MISSION, FENCE, RALLY = 0, 1, 2
@@ -419,7 +419,7 @@ class MissionServer:
     def _on_item(self, msg, src, link, now_s) -> list[Reply]:
         t = self.t
         self.int_mode = msg.get_type() == "MISSION_ITEM_INT"
-        item = MissionItem.from_message(msg)
+        item = item_from_message(msg)
         if t.state == "idle":
             if src == self._last_partner and item.seq + 1 == self.last_upload_done:
                 mtype = item.mission_type

@@ -12,7 +12,21 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("offboard", "sitl")
 MAX_LINES = 700
 #: what the `offboard` package root may hold besides its sub-packages
-ROOT_MODULES = {"__init__.py", "frames.py", "geometry.py", "errors.py", "cli.py"}
+ROOT_MODULES = {
+    "__init__.py",
+    "frames.py",
+    "geometry.py",
+    "errors.py",
+    "cli.py",
+    "state.py",
+    "mission_item.py",
+}
+#: package -> the packages it must never import (at any level): the link knows no control law,
+#: missions know no wire; a type both sides use lives below both (the package root)
+FORBIDDEN = {
+    "offboard.link": ("offboard.control",),
+    "offboard.mission": ("offboard.link",),
+}
 #: a function-level import is allowed when its line (or the comment line above it) says why:
 #: an optional dependency or the start-up time
 REASONS = ("lazy", "optional")
@@ -119,8 +133,46 @@ def test_no_module_over_700_lines() -> None:
     assert {n: s for n, s in sizes.items() if s > MAX_LINES} == {}
 
 
+def _in(module: str, package: str) -> bool:
+    return module == package or module.startswith(package + ".")
+
+
+def forbidden_imports(graph: dict[str, set[str]]) -> list[str]:
+    """'importer -> imported' for each import that crosses a FORBIDDEN line."""
+    return sorted(
+        f"{mod} -> {dep}"
+        for mod, deps in graph.items()
+        for pkg, banned in FORBIDDEN.items()
+        if _in(mod, pkg)
+        for dep in deps
+        if any(_in(dep, b) for b in banned)
+    )
+
+
+def test_forbidden_import_finder_sees_one() -> None:
+    """The checker itself, on a made-up graph: a link module importing a control module (and a
+    mission module importing the link) is reported; the link importing the root's state is not."""
+    graph = {
+        "offboard.link.telemetry": {"offboard.control.types", "offboard.state"},
+        "offboard.mission.items": {"offboard.link.mission_protocol", "offboard.mission_item"},
+        "offboard.daemon.core": {"offboard.link.protocol", "offboard.control.position"},
+    }
+    assert forbidden_imports(graph) == [
+        "offboard.link.telemetry -> offboard.control.types",
+        "offboard.mission.items -> offboard.link.mission_protocol",
+    ]
+
+
+def test_link_knows_no_law_and_missions_know_no_wire() -> None:
+    """No module of offboard/link imports offboard/control, and none of offboard/mission imports
+    offboard/link, at any level (function-level and TYPE_CHECKING imports included), read from
+    the source text."""
+    assert forbidden_imports(import_graph(_modules())) == []
+
+
 def test_package_root_holds_only_the_shared_modules() -> None:
-    """offboard/ itself holds frames, geometry, errors, cli; everything else is in a sub-package."""
+    """offboard/ itself holds frames, geometry, errors, cli and the two shared types (state,
+    mission_item); everything else is in a sub-package."""
     extra = {p.name for p in (ROOT / "offboard").glob("*.py")} - ROOT_MODULES
     assert extra == set()
 

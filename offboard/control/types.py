@@ -9,20 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from offboard.frames import Quat, Vec3
-
-ZERO3: Vec3 = (0.0, 0.0, 0.0)
-Q_IDENTITY: Quat = (1.0, 0.0, 0.0, 0.0)
-
-
-@dataclass(frozen=True, slots=True)
-class VehicleState:
-    """Estimated vehicle state at vehicle time `t_s` (telemetry timestamp, seconds)."""
-
-    t_s: float
-    p_enu_m: Vec3
-    v_enu_m_s: Vec3
-    q_enu_flu: Quat = Q_IDENTITY
-    omega_flu_rad_s: Vec3 = ZERO3
+from offboard.state import Q_IDENTITY as Q_IDENTITY  # re-exported (was defined here)
+from offboard.state import ZERO3 as ZERO3  # re-exported (was defined here)
+from offboard.state import VehicleState as VehicleState  # re-exported (was defined here)
 
 
 @dataclass(frozen=True, slots=True)

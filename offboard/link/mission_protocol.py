@@ -49,10 +49,11 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from offboard.errors import MissionTransferError
 from offboard.link.messages import MAVLinkMessage
+from offboard.mission_item import MISSION_TYPE_FENCE as MISSION_TYPE_FENCE  # re-exported
+from offboard.mission_item import MISSION_TYPE_MISSION as MISSION_TYPE_MISSION  # re-exported
+from offboard.mission_item import MISSION_TYPE_RALLY as MISSION_TYPE_RALLY  # re-exported
+from offboard.mission_item import MissionItem as MissionItem  # re-exported (was defined here)
 
-MISSION_TYPE_MISSION = 0
-MISSION_TYPE_FENCE = 1
-MISSION_TYPE_RALLY = 2
 MISSION_TYPE_NAMES = {
     MISSION_TYPE_MISSION: "mission",
     MISSION_TYPE_FENCE: "fence",
@@ -134,88 +135,66 @@ def current_plan_ids(msg: MAVLinkMessage) -> tuple[int, int, int]:
     return a, b, c
 
 
-@dataclass(frozen=True, slots=True)
-class MissionItem:
-    """One plan item as on the wire (MISSION_ITEM_INT): `x_e7` / `y_e7` latitude / longitude in
-    degrees * 1e7 for global frames (local frames: metres * 1e4, as MAVLink defines), `z_m`
-    altitude in metres, `params` param1-param4."""
+def item_from_message(msg: MAVLinkMessage) -> MissionItem:
+    """A `MissionItem` from MISSION_ITEM_INT, or the legacy MISSION_ITEM (float degrees; its
+    global frames 0/3/10 are kept, the conversion treats them like their _INT twins)."""
+    legacy = msg.get_type() == "MISSION_ITEM"
+    x = int(round(msg.x * 1e7)) if legacy else int(msg.x)
+    y = int(round(msg.y * 1e7)) if legacy else int(msg.y)
+    return MissionItem(
+        int(msg.seq),
+        int(msg.frame),
+        int(msg.command),
+        (float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4)),
+        x,
+        y,
+        float(msg.z),
+        int(getattr(msg, "mission_type", 0) or 0),
+        int(msg.current),
+        int(msg.autocontinue),
+    )
 
-    seq: int
-    frame: int
-    command: int
-    params: tuple[float, float, float, float]
-    x_e7: int
-    y_e7: int
-    z_m: float
-    mission_type: int = MISSION_TYPE_MISSION
-    current: int = 0
-    autocontinue: int = 1
 
-    @property
-    def lat_deg(self) -> float:
-        return self.x_e7 / 1e7
-
-    @property
-    def lon_deg(self) -> float:
-        return self.y_e7 / 1e7
-
-    @classmethod
-    def from_message(cls, msg: MAVLinkMessage) -> MissionItem:
-        """From MISSION_ITEM_INT, or the legacy MISSION_ITEM (float degrees; its global frames
-        0/3/10 are kept, the conversion treats them like their _INT twins)."""
-        legacy = msg.get_type() == "MISSION_ITEM"
-        x = int(round(msg.x * 1e7)) if legacy else int(msg.x)
-        y = int(round(msg.y * 1e7)) if legacy else int(msg.y)
-        return cls(
-            int(msg.seq),
-            int(msg.frame),
-            int(msg.command),
-            (float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4)),
-            x,
-            y,
-            float(msg.z),
-            int(getattr(msg, "mission_type", 0) or 0),
-            int(msg.current),
-            int(msg.autocontinue),
-        )
-
-    def to_message(self, target_system: int, target_component: int, legacy: bool = False) -> MAVLinkMessage:
-        p = self.params
-        if legacy:
-            return mavlink2.MAVLink_mission_item_message(
-                target_system,
-                target_component,
-                self.seq,
-                self.frame,
-                self.command,
-                self.current,
-                self.autocontinue,
-                p[0],
-                p[1],
-                p[2],
-                p[3],
-                self.x_e7 / 1e7,
-                self.y_e7 / 1e7,
-                self.z_m,
-                self.mission_type,
-            )
-        return mavlink2.MAVLink_mission_item_int_message(
+def item_to_message(
+    item: MissionItem, target_system: int, target_component: int, legacy: bool = False
+) -> MAVLinkMessage:
+    """The MISSION_ITEM_INT carrying `item` (legacy: the float MISSION_ITEM)."""
+    p = item.params
+    if legacy:
+        return mavlink2.MAVLink_mission_item_message(
             target_system,
             target_component,
-            self.seq,
-            self.frame,
-            self.command,
-            self.current,
-            self.autocontinue,
+            item.seq,
+            item.frame,
+            item.command,
+            item.current,
+            item.autocontinue,
             p[0],
             p[1],
             p[2],
             p[3],
-            self.x_e7,
-            self.y_e7,
-            self.z_m,
-            self.mission_type,
+            item.x_e7 / 1e7,
+            item.y_e7 / 1e7,
+            item.z_m,
+            item.mission_type,
         )
+    return mavlink2.MAVLink_mission_item_int_message(
+        target_system,
+        target_component,
+        item.seq,
+        item.frame,
+        item.command,
+        item.current,
+        item.autocontinue,
+        p[0],
+        p[1],
+        p[2],
+        p[3],
+        item.x_e7,
+        item.y_e7,
+        item.z_m,
+        item.mission_type,
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -428,7 +407,7 @@ class MissionClient:
             if kind == "MISSION_COUNT":
                 return self._on_count(t, msg, now_s)
             if kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
-                return self._on_item(t, MissionItem.from_message(msg), now_s)
+                return self._on_item(t, item_from_message(msg), now_s)
         elif t.op is Op.UPLOAD and kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             return self._on_request(t, int(msg.seq), kind == "MISSION_REQUEST", now_s)
         self.stats.ignored += 1
@@ -475,7 +454,7 @@ class MissionClient:
         # its mission manager was left in float mode, rejects a float MISSION_ITEM whose frame is
         # an _INT one (MISSION_ACK UNSUPPORTED_FRAME, seen on the real PX4), and switches to int
         # mode on a MISSION_ITEM_INT; a float item would also lose ~0.4 m of latitude to float32
-        msg = item.to_message(*self._ids())
+        msg = item_to_message(item, *self._ids())
         return self._out(t, msg, now_s, self.cfg.ack_timeout_s)
 
     def _on_ack(self, t: _Transfer, code: int, msg: MAVLinkMessage, now_s: float) -> list[MAVLinkMessage]:

@@ -26,7 +26,7 @@ import math
 from dataclasses import dataclass, field
 
 from offboard import frames
-from offboard.control.types import VehicleState
+from offboard.state import VehicleState
 
 MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_BODY_NED = 8

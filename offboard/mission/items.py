@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 from offboard.errors import ConfigError, MissionError
 from offboard.frames import EARTH_RADIUS_M as EARTH_RADIUS_M  # re-exported (was defined here)
@@ -29,10 +28,8 @@ from offboard.frames import project_ne as project_ne  # re-exported (was defined
 from offboard.frames import unproject_ne as unproject_ne  # re-exported (was defined here)
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone
 from offboard.mission.model import Geofence, Mission, Waypoint
-
-if TYPE_CHECKING:  # the wire items are only built at call time (see `_item`)
-    from offboard.link.mission_protocol import MissionItem
 from offboard.mission.spec import ALL_ALTITUDES_M, MAX_MAGNITUDE, MissionSpec
+from offboard.mission_item import MissionItem
 
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_NAV_LOITER_UNLIM = 17
@@ -301,7 +298,7 @@ def add_fence_shapes(spec: MissionSpec, shapes: Sequence[FenceShape], home: Home
 
 
 # ---------------------------------------------------------------------------------------------
-# The wire (offboard.link.mission_protocol.MissionItem)
+# The wire (offboard.mission_item.MissionItem)
 # ---------------------------------------------------------------------------------------------
 
 _WIRE_PARAMS = ("param1", "param2", "param3", "param4", "x", "y", "z")
@@ -420,10 +417,6 @@ def _item(
     z_m: float,
     frame: int = MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
 ) -> MissionItem:
-    # lazy, at call time: only the offboard upload builds wire items, and importing the link layer (and
-    # pymavlink's dialect, ~30 ms) would make every `import offboard.mission` pay for it
-    from offboard.link.mission_protocol import MissionItem
-
     x = y = 0
     if lat_lon is not None:
         x, y = int(round(lat_lon[0] * 1e7)), int(round(lat_lon[1] * 1e7))

@@ -21,6 +21,7 @@ from offboard.link.mission_protocol import (
     MissionItem,
     MissionTransferConfig,
     current_plan_ids,
+    item_to_message,
 )
 
 CFG = MissionTransferConfig(
@@ -54,7 +55,7 @@ def item(seq: int, mission_type: int = 0, lat: float = 47.4, cmd: int = 16) -> M
 
 
 def item_msg(it: MissionItem, legacy: bool = False):
-    return it.to_message(254, 191, legacy=legacy)
+    return item_to_message(it, 254, 191, legacy=legacy)
 
 
 def kinds(msgs) -> list[tuple]:

@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common as m
 from offboard.daemon.autopilot_plan import fetch_mission, upload_mission, wait_autopilot
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone
 from offboard.link.address import parse_connection
-from offboard.link.mission_protocol import MissionItem, current_plan_ids
+from offboard.link.mission_protocol import MissionItem, current_plan_ids, item_to_message
 from offboard.link.transport import MavlinkTransport
 from offboard.mission import bundled_mission_names, load_mission
 from sitl.autopilot import SimConfig
@@ -53,7 +53,7 @@ def upload(server: MissionServer, items, mtype: int = 1):
     out = replies(server, m.MAVLink_mission_count_message(1, 1, len(items), mtype))
     for it in items:
         assert out[-1].get_type() == "MISSION_REQUEST_INT" and out[-1].seq == it.seq
-        out = replies(server, it.to_message(1, 1))
+        out = replies(server, item_to_message(it, 1, 1))
     return out
 
 
@@ -85,8 +85,8 @@ def test_partial_write_is_never_applied():
     upload(s, [vertex(i) for i in range(3)])
     before = s.plans[1]
     replies(s, m.MAVLink_mission_count_message(1, 1, 3, 1))
-    replies(s, vertex(0, 3).to_message(1, 1))
-    replies(s, vertex(1, 3).to_message(1, 1))
+    replies(s, item_to_message(vertex(0, 3), 1, 1))
+    replies(s, item_to_message(vertex(1, 3), 1, 1))
     assert s.plans[1] == before
     assert replies(s, m.MAVLink_mission_write_partial_list_message(1, 1, 0, 1, 1)) == []
 
@@ -99,10 +99,10 @@ def test_px4_refusals():
     (a,) = replies(s, m.MAVLink_mission_count_message(1, 1, MAX_COUNT[1] + 1, 1))
     assert a.type == 4
     replies(s, m.MAVLink_mission_count_message(1, 1, 2, 1))
-    (a,) = replies(s, vertex(0, 2).to_message(1, 1))
+    (a,) = replies(s, item_to_message(vertex(0, 2), 1, 1))
     assert a.type == 6
     replies(s, m.MAVLink_mission_count_message(1, 1, 3, 1))
-    (a,) = replies(s, vertex(0, 3, frame=1).to_message(1, 1))
+    (a,) = replies(s, item_to_message(vertex(0, 3, frame=1), 1, 1))
     assert a.type == 2
     replies(s, m.MAVLink_mission_count_message(1, 1, 3, 1))
     other = m.MAVLink(None, srcSystem=254, srcComponent=191)
