@@ -135,6 +135,7 @@ class Commander(SimulationState):
 
     def _disarm(self) -> None:
         self.armed = False
+        self.disarmed_at_s = self.t_s
         self._sensors_armed(False)
         self.failsafe = False
         self.landed_state = LANDED_ON_GROUND if self.state.on_ground else self.landed_state

@@ -37,6 +37,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -302,10 +303,21 @@ class Sitl(Commands):
 
     def _drain(self, sock: socket.socket, lockstep: bool, per_read: bool = False) -> bool:
         """Read every queued datagram; returns True if a lockstep setpoint advanced time. In
-        lockstep each offboard setpoint steps one period, or with `per_read` the whole read
-        steps one (`sitl.clock.FreeRun.step_per_read`)."""
+        lockstep each offboard setpoint steps one period, or with `per_read` only the read's
+        first one does (`sitl.clock.FreeRun.step_per_read`). Either way the step follows the
+        setpoint at once, so a datagram sent after it (a command) is handled after the step
+        whether it came in the same read or the next: the instant it takes effect does not
+        depend on the wall clock."""
         link = self.offboard if sock is self.offboard.sock else self.gcs
         ticks = 0
+        if per_read and lockstep:
+            # what was queued when the read began; a reply to this read's step comes in the next
+            for data, addr in self._read_queued(sock):
+                if self.handle_datagram(link, data, addr):
+                    ticks += 1
+                    if ticks == 1:
+                        self.step_period()
+            return ticks > 0
         while True:
             try:
                 data, addr = sock.recvfrom(65535)
@@ -317,11 +329,22 @@ class Sitl(Commands):
                 continue  # ICMP errors from earlier sends
             if self.handle_datagram(link, data, addr) and lockstep:
                 ticks += 1
-                if not per_read:
-                    self.step_period()
-        if per_read and ticks:
-            self.step_period()
+                self.step_period()
         return ticks > 0
+
+    @staticmethod
+    def _read_queued(sock: socket.socket) -> list[tuple[bytes, Any]]:
+        """Every datagram queued on `sock` now, in order."""
+        out: list[tuple[bytes, Any]] = []
+        while True:
+            try:
+                out.append(sock.recvfrom(65535))
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:
+                if sock.fileno() < 0:
+                    return out  # closed by stop()
+                continue  # ICMP errors from earlier sends
 
     # ------------------------------------------------------------------ stepping
     def step_period(self) -> None:

@@ -166,6 +166,8 @@ class SimulationState:
         self.failsafe = False
         self.landed_state = LANDED_ON_GROUND
         self.armed_at_s = -1.0
+        #: the simulated instant of the last disarm (None before any)
+        self.disarmed_at_s: float | None = None
         self._takeoff_announced = True
         self._was_airborne = False
         self._ground_since_s: float | None = None

@@ -35,6 +35,7 @@ import numpy as np
 
 from offboard import frames
 from offboard.evaluation.report import FlightTrace, tracking_metrics, zone_metrics
+from offboard.evaluation.sim_report import _zone_names
 from offboard.geometry import signed_distance
 from offboard.link import messages, px4
 
@@ -280,7 +281,7 @@ def truth_metrics(
     clear = np.array([[signed_distance(z, tuple(pi))[0] for z in zones] for pi in p_true]).reshape(
         len(t), len(zones)
     )
-    names = tuple(getattr(z, "name", "") or f"zone{i}" for i, z in enumerate(zones))
+    names = _zone_names(zones)
     trace = FlightTrace(
         t_s=t - t_s[0], p_enu_m=p_true, p_ref_enu_m=p_ref_enu_m[inside], clearance_m=clear, zone_names=names
     )

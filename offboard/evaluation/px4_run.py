@@ -16,7 +16,6 @@ The torque keys are null (PX4's mixer output is not on the wire).
 
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 from typing import Any
@@ -30,9 +29,9 @@ from offboard.evaluation.campaign import RunSpec
 from offboard.evaluation.controllers import controller_params_for, make_controller_factory
 from offboard.evaluation.ground_truth import GroundTruthRecorder, truth_metrics, truth_trace
 from offboard.evaluation.px4_sitl import Px4Sitl
-from offboard.evaluation.report import FlightTrace, build_report
+from offboard.evaluation.report import build_report
 from offboard.evaluation.sim_config import SimConfig, load_sim_mission
-from offboard.geometry import signed_distance
+from offboard.evaluation.sim_report import _plant_arrays, _trace
 from offboard.link.address import parse_connection
 from offboard.link.transport import MavlinkTransport
 
@@ -51,34 +50,6 @@ def _sim_config(spec: RunSpec) -> SimConfig:
         duration_s=spec.duration_s,
         realtime=True,
     )
-
-
-def _mission_trace(records: list, zones: tuple) -> tuple[FlightTrace, np.ndarray, np.ndarray]:
-    """FlightTrace of the mission records (times from the mission start), their vehicle
-    times and references."""
-    recs = [r for r in records if r.plan == "mission"]
-    names = tuple(getattr(z, "name", "") or f"zone{i}" for i, z in enumerate(zones))
-    if not recs:
-        empty = np.zeros((0, 3))
-        return FlightTrace(np.zeros(0), empty, empty, np.zeros((0, len(zones))), names), np.zeros(0), empty
-    t = np.array([r.t_s for r in recs])
-    p = np.array([(r.p_e_m, r.p_n_m, r.p_u_m) for r in recs])
-    pr = np.array([(r.ref_p_e_m, r.ref_p_n_m, r.ref_p_u_m) for r in recs])
-    clear = np.array([[signed_distance(z, tuple(pi))[0] for z in zones] for pi in p]).reshape(
-        len(recs), len(zones)
-    )
-    steps = np.array([r.step_us for r in recs if math.isfinite(r.step_us)])
-    lat = np.array([r.latency_us / 1000.0 for r in recs if math.isfinite(r.latency_us)])
-    trace = FlightTrace(
-        t_s=t - t[0],
-        p_enu_m=p,
-        p_ref_enu_m=pr,
-        clearance_m=clear,
-        zone_names=names,
-        controller_step_us=steps,
-        latency_ms=lat,
-    )
-    return trace, t, pr
 
 
 def fly_px4(
@@ -130,7 +101,10 @@ def fly_px4(
         px4.stop()
     wall_s = time.perf_counter() - t_wall0
     records = list(result.records)
-    trace, t_mission, p_ref = _mission_trace(records, zones)
+    # the bundled sim's trace of the mission records; no plant records (PX4's mixer output is
+    # not on the wire)
+    trace, t0 = _trace(records, _plant_arrays(np.zeros((0, 11))), zones)
+    t_mission, p_ref = trace.t_s + t0, trace.p_ref_enu_m
     reason = result.exit_reason.value + (f": {result.detail}" if result.detail else "")
     label = "PX4 (own controller)" if position_mode else config.label
     report = build_report(

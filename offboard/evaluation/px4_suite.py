@@ -29,7 +29,16 @@ from offboard.evaluation.progress import ProgressBar
 from offboard.evaluation.px4_run import PX4_OWN, fly_px4
 from offboard.evaluation.px4_sitl import check_build_dir, check_instance
 from offboard.evaluation.report import markdown_table, text_table
-from offboard.evaluation.suite import SCENARIOS, Target, run_suite
+from offboard.evaluation.suite import (
+    SCENARIOS,
+    TARGET_HEADERS,
+    Target,
+    check_targets,
+    ratio,
+    row_value,
+    run_suite,
+    target_cells,
+)
 
 #: (row label, controller, preset) flown on the real PX4
 PX4_CONTROLLERS: tuple[tuple[str, str, str | None], ...] = (
@@ -75,18 +84,9 @@ def px4_commit(build_dir: str | Path) -> str | None:
     return m.group(1) if m else None
 
 
-def _get(rows, scen, ctrl, key):
-    r = rows.get((scen, ctrl))
-    return None if r is None else r.get(key)
-
-
-def _ratio(a, b):
-    return None if a is None or b in (None, 0) else a / b
-
-
 def _within(rows, sim_rows, scen, ctrl, sim_ctrl, key):
     """px4-sih / real for one metric (the +-30 % targets)."""
-    return _ratio(_get(sim_rows, scen, sim_ctrl, key), _get(rows, scen, ctrl, key))
+    return ratio(row_value(sim_rows, scen, sim_ctrl, key), row_value(rows, scen, ctrl, key))
 
 
 def _ratio_of(
@@ -103,19 +103,19 @@ def px4_targets(rows: Mapping, sim_rows: Mapping) -> list[Target]:
     c3, c4, dm = "circle r 3 m, 2 m/s", "circle r 4 m, 4 m/s", "waypoints + zones"
     own, pred, casc = "PX4 (own controller)", "predictive", "PX4-style cascade"
     t = [
-        Target(f"{c3}: predictive RMSE>5s [m]", "<=", 0.040, lambda r: _get(r, c3, pred, "rmse_ss_m")),
+        Target(f"{c3}: predictive RMSE>5s [m]", "<=", 0.040, lambda r: row_value(r, c3, pred, "rmse_ss_m")),
         Target(
             f"{c3}: PX4 own / predictive RMSE>5s",
             ">=",
             20.0,
-            lambda r: _ratio(_get(r, c3, own, "rmse_ss_m"), _get(r, c3, pred, "rmse_ss_m")),
+            lambda r: ratio(row_value(r, c3, own, "rmse_ss_m"), row_value(r, c3, pred, "rmse_ss_m")),
         ),
-        Target(f"{c4}: predictive RMSE>5s [m]", "<=", 0.060, lambda r: _get(r, c4, pred, "rmse_ss_m")),
+        Target(f"{c4}: predictive RMSE>5s [m]", "<=", 0.060, lambda r: row_value(r, c4, pred, "rmse_ss_m")),
         Target(
             f"{c4}: PX4 own / predictive RMSE>5s",
             ">=",
             20.0,
-            lambda r: _ratio(_get(r, c4, own, "rmse_ss_m"), _get(r, c4, pred, "rmse_ss_m")),
+            lambda r: ratio(row_value(r, c4, own, "rmse_ss_m"), row_value(r, c4, pred, "rmse_ss_m")),
         ),
         Target(
             f"{dm}: predictive completed (1 = yes)",
@@ -123,25 +123,30 @@ def px4_targets(rows: Mapping, sim_rows: Mapping) -> list[Target]:
             1.0,
             lambda r: (
                 None
-                if _get(r, dm, pred, "completed") is None
-                else float(bool(_get(r, dm, pred, "completed")))
+                if row_value(r, dm, pred, "completed") is None
+                else float(bool(row_value(r, dm, pred, "completed")))
             ),
         ),
-        Target(f"{dm}: predictive max error [m]", "<=", 0.30, lambda r: _get(r, dm, pred, "max_error_m")),
         Target(
-            f"{dm}: predictive min clearance [m]", ">=", 1.0, lambda r: _get(r, dm, pred, "min_clearance_m")
+            f"{dm}: predictive max error [m]", "<=", 0.30, lambda r: row_value(r, dm, pred, "max_error_m")
+        ),
+        Target(
+            f"{dm}: predictive min clearance [m]",
+            ">=",
+            1.0,
+            lambda r: row_value(r, dm, pred, "min_clearance_m"),
         ),
         Target(
             "head-on 5 m/s: predictive min clearance [m]",
             ">=",
             0.0,
-            lambda r: _get(r, "head-on 5 m/s", pred, "min_clearance_m"),
+            lambda r: row_value(r, "head-on 5 m/s", pred, "min_clearance_m"),
         ),
         Target(
             "paper scenario: predictive min clearance [m]",
             ">=",
             0.0,
-            lambda r: _get(r, "paper scenario", pred, "min_clearance_m"),
+            lambda r: row_value(r, "paper scenario", pred, "min_clearance_m"),
         ),
     ]
     for scen, ctrl, sim_ctrl, key, what in (
@@ -163,16 +168,6 @@ def px4_targets(rows: Mapping, sim_rows: Mapping) -> list[Target]:
     return t
 
 
-def check(targets: Sequence[Target], rows: Mapping) -> list[dict[str, Any]]:
-    out = []
-    for t in targets:
-        v = t.value(rows)
-        met = None if v is None else (v <= t.limit if t.op == "<=" else v >= t.limit)
-        miss = None if v is None else (0.0 if met else abs(v - t.limit))
-        out.append({"target": t.name, "limit": f"{t.op} {t.limit:g}", "value": v, "met": met, "miss": miss})
-    return out
-
-
 def comparison_rows(rows: Mapping, sim_rows: Mapping) -> list[list[Any]]:
     """[scenario, real controller, metric, real, px4-sih (counterpart), ratio] per metric."""
     out = []
@@ -186,7 +181,7 @@ def comparison_rows(rows: Mapping, sim_rows: Mapping) -> list[list[Any]]:
             if a is None and b is None:
                 continue
             out.append(
-                [scen, ctrl if sim_ctrl == ctrl else f"{ctrl} | {sim_ctrl}", label, a, b, _ratio(b, a)]
+                [scen, ctrl if sim_ctrl == ctrl else f"{ctrl} vs {sim_ctrl}", label, a, b, ratio(b, a)]
             )
     return out
 
@@ -196,24 +191,14 @@ def _tables(rows, sim_rows, targets) -> tuple[str, str]:
     cells = [[r.get(k) for _, k in COLUMNS] for r in rows.values()]
     c_headers = [
         "scenario",
-        "controller (real | px4-sih)",
+        "controller (real vs px4-sih)",
         "metric [m]",
         "real PX4",
         "px4-sih",
         "px4-sih / real",
     ]
     c_cells = comparison_rows(rows, sim_rows)
-    t_headers = ["target", "limit", "measured", "met", "missed by"]
-    t_cells = [
-        [
-            t["target"],
-            t["limit"],
-            t["value"],
-            "n/a" if t["met"] is None else ("yes" if t["met"] else "NO"),
-            t["miss"],
-        ]
-        for t in targets
-    ]
+    t_headers, t_cells = TARGET_HEADERS, target_cells(targets)
     parts_text = [text_table(headers, cells)]
     parts_md = [markdown_table(headers, cells)]
     if c_cells:
@@ -309,7 +294,7 @@ def run_px4_suite(
             for r in sim["rows"]
             if r["scenario"] != "real-time check (alone)"
         }
-    targets = check(px4_targets(rows, sim_rows), rows)
+    targets = check_targets(rows, px4_targets(rows, sim_rows))
     text, md = _tables(rows, sim_rows, targets)
     out = {
         "rows": list(rows.values()),

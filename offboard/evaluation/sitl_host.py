@@ -196,13 +196,26 @@ def _start_sitl(
     return sitl, recorder
 
 
+def flight_end_s(sim: Any) -> float:
+    """The simulated instant the flight ended: the disarm, if the vehicle is disarmed after
+    having flown; else the last setpoint the daemon sent (the autopilot holds on its own after
+    that); else now. A function of the seed in lockstep: the SITL's clock when it is stopped is
+    not (after the daemon leaves OFFBOARD the plant free-runs on the wall clock,
+    `sitl.clock.SIM_FREE_RUN`)."""
+    if not sim.armed and sim.disarmed_at_s is not None:
+        return float(sim.disarmed_at_s)
+    if sim.last_setpoint is not None:
+        return float(sim.last_setpoint.t_s)
+    return float(sim.t_s)
+
+
 def _plant_done(sitl: Sitl, recorder: PlantRecorder) -> tuple:
     """("done", plant rows, sim time, torque limits, thrust limit, SITL counters, fault counters)."""
     m = sitl.sim.model
     return (
         "done",
         np.array(recorder.rows, dtype=float).reshape(-1, 11),
-        sitl.sim.t_s,
+        flight_end_s(sitl.sim),
         tuple(m.torque_max_nm),
         m.thrust_max_n,
         dict(sitl.counters),

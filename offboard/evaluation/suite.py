@@ -74,12 +74,12 @@ class Target:
     value: Callable[[Mapping[tuple[str, str], Mapping[str, Any]]], float | None]
 
 
-def _get(rows, scenario, controller, key):
+def row_value(rows, scenario, controller, key):
     r = rows.get((scenario, controller))
     return None if r is None else r.get(key)
 
 
-def _ratio(a, b):
+def ratio(a, b):
     return None if a is None or b in (None, 0) else a / b
 
 
@@ -102,36 +102,36 @@ TARGETS: tuple[Target, ...] = (
         "whole-loop lockstep real-time factor (default mission, run alone)",
         ">=",
         20.0,
-        lambda rows: _get(rows, "real-time check", "predictive", "realtime_factor"),
+        lambda rows: row_value(rows, "real-time check", "predictive", "realtime_factor"),
     ),
     Target(
         "predictive steady-state RMSE, helix [m]",
         "<=",
         0.005,
-        lambda rows: _get(rows, "helix 2 m/s", "predictive", "rmse_ss_m"),
+        lambda rows: row_value(rows, "helix 2 m/s", "predictive", "rmse_ss_m"),
     ),
     Target(
         "predictive steady-state RMSE, lemniscate [m]",
         "<=",
         0.010,
-        lambda rows: _get(rows, "lemniscate 5 m/s", "predictive", "rmse_ss_m"),
+        lambda rows: row_value(rows, "lemniscate 5 m/s", "predictive", "rmse_ss_m"),
     ),
     Target(
         "cascade / predictive steady-state RMSE, helix",
         ">=",
         10.0,
-        lambda rows: _ratio(
-            _get(rows, "helix 2 m/s", "PX4-style cascade", "rmse_ss_m"),
-            _get(rows, "helix 2 m/s", "predictive", "rmse_ss_m"),
+        lambda rows: ratio(
+            row_value(rows, "helix 2 m/s", "PX4-style cascade", "rmse_ss_m"),
+            row_value(rows, "helix 2 m/s", "predictive", "rmse_ss_m"),
         ),
     ),
     Target(
         "cascade / predictive steady-state RMSE, lemniscate",
         ">=",
         10.0,
-        lambda rows: _ratio(
-            _get(rows, "lemniscate 5 m/s", "PX4-style cascade", "rmse_ss_m"),
-            _get(rows, "lemniscate 5 m/s", "predictive", "rmse_ss_m"),
+        lambda rows: ratio(
+            row_value(rows, "lemniscate 5 m/s", "PX4-style cascade", "rmse_ss_m"),
+            row_value(rows, "lemniscate 5 m/s", "predictive", "rmse_ss_m"),
         ),
     ),
     Target(
@@ -140,15 +140,15 @@ TARGETS: tuple[Target, ...] = (
         0.30,
         lambda rows: (
             None
-            if _ratio(
-                _get(rows, "helix 2 m/s", "predictive", "rmse_m"),
-                _get(rows, "helix 2 m/s", "PX4-style cascade", "rmse_m"),
+            if ratio(
+                row_value(rows, "helix 2 m/s", "predictive", "rmse_m"),
+                row_value(rows, "helix 2 m/s", "PX4-style cascade", "rmse_m"),
             )
             is None
             else 1.0
-            - _ratio(
-                _get(rows, "helix 2 m/s", "predictive", "rmse_m"),
-                _get(rows, "helix 2 m/s", "PX4-style cascade", "rmse_m"),
+            - ratio(
+                row_value(rows, "helix 2 m/s", "predictive", "rmse_m"),
+                row_value(rows, "helix 2 m/s", "PX4-style cascade", "rmse_m"),
             )
         ),
     ),
@@ -158,15 +158,15 @@ TARGETS: tuple[Target, ...] = (
         0.30,
         lambda rows: (
             None
-            if _ratio(
-                _get(rows, "lemniscate 5 m/s", "predictive", "rmse_m"),
-                _get(rows, "lemniscate 5 m/s", "PX4-style cascade", "rmse_m"),
+            if ratio(
+                row_value(rows, "lemniscate 5 m/s", "predictive", "rmse_m"),
+                row_value(rows, "lemniscate 5 m/s", "PX4-style cascade", "rmse_m"),
             )
             is None
             else 1.0
-            - _ratio(
-                _get(rows, "lemniscate 5 m/s", "predictive", "rmse_m"),
-                _get(rows, "lemniscate 5 m/s", "PX4-style cascade", "rmse_m"),
+            - ratio(
+                row_value(rows, "lemniscate 5 m/s", "predictive", "rmse_m"),
+                row_value(rows, "lemniscate 5 m/s", "PX4-style cascade", "rmse_m"),
             )
         ),
     ),
@@ -174,13 +174,13 @@ TARGETS: tuple[Target, ...] = (
         "paper scenario min clearance, predictive [m]",
         ">=",
         0.0,
-        lambda rows: _get(rows, "paper scenario", "predictive", "min_clearance_m"),
+        lambda rows: row_value(rows, "paper scenario", "predictive", "min_clearance_m"),
     ),
     Target(
         "paper scenario whole-run RMSE, predictive [m]",
         "<=",
         3.5,
-        lambda rows: _get(rows, "paper scenario", "predictive", "rmse_m"),
+        lambda rows: row_value(rows, "paper scenario", "predictive", "rmse_m"),
     ),
     Target(
         "zone violation anywhere, predictive [s]",
@@ -193,58 +193,60 @@ TARGETS: tuple[Target, ...] = (
         "predictive steady-state RMSE, circle r 3 m 2 m/s [m]",
         "<=",
         0.030,
-        lambda rows: _get(rows, "circle r 3 m, 2 m/s", "predictive", "rmse_ss_m"),
+        lambda rows: row_value(rows, "circle r 3 m, 2 m/s", "predictive", "rmse_ss_m"),
     ),
     Target(
         "cascade / predictive steady-state RMSE, circle r 3 m",
         ">=",
         10.0,
-        lambda rows: _ratio(
-            _get(rows, "circle r 3 m, 2 m/s", "PX4-style cascade", "rmse_ss_m"),
-            _get(rows, "circle r 3 m, 2 m/s", "predictive", "rmse_ss_m"),
+        lambda rows: ratio(
+            row_value(rows, "circle r 3 m, 2 m/s", "PX4-style cascade", "rmse_ss_m"),
+            row_value(rows, "circle r 3 m, 2 m/s", "predictive", "rmse_ss_m"),
         ),
     ),
     Target(
         "predictive steady-state RMSE, circle r 4 m 4 m/s [m]",
         "<=",
         0.060,
-        lambda rows: _get(rows, "circle r 4 m, 4 m/s", "predictive", "rmse_ss_m"),
+        lambda rows: row_value(rows, "circle r 4 m, 4 m/s", "predictive", "rmse_ss_m"),
     ),
     Target(
         "cascade steady-state RMSE / PX4's own 1.20 m, circle r 3 m (0.7..1.3)",
         ">=",
         0.7,
-        lambda rows: _ratio(
-            _get(rows, "circle r 3 m, 2 m/s", "PX4-style cascade", "rmse_ss_m"), PX4_NATIVE_CIRCLE_RMSE_M
+        lambda rows: ratio(
+            row_value(rows, "circle r 3 m, 2 m/s", "PX4-style cascade", "rmse_ss_m"), PX4_NATIVE_CIRCLE_RMSE_M
         ),
     ),
     Target(
         "cascade steady-state RMSE / PX4's own 1.20 m, circle r 3 m (upper)",
         "<=",
         1.3,
-        lambda rows: _ratio(
-            _get(rows, "circle r 3 m, 2 m/s", "PX4-style cascade", "rmse_ss_m"), PX4_NATIVE_CIRCLE_RMSE_M
+        lambda rows: ratio(
+            row_value(rows, "circle r 3 m, 2 m/s", "PX4-style cascade", "rmse_ss_m"), PX4_NATIVE_CIRCLE_RMSE_M
         ),
     ),
     Target(
         "predictive max error, waypoints + zones [m]",
         "<=",
         0.5,
-        lambda rows: _get(rows, "waypoints + zones", "predictive", "max_error_m"),
+        lambda rows: row_value(rows, "waypoints + zones", "predictive", "max_error_m"),
     ),
     Target(
         "head-on min clearance, predictive [m]",
         ">=",
         0.0,
-        lambda rows: _get(rows, "head-on 5 m/s", "predictive", "min_clearance_m"),
+        lambda rows: row_value(rows, "head-on 5 m/s", "predictive", "min_clearance_m"),
     ),
 )
 
 
-def check_targets(rows: Mapping[tuple[str, str], Mapping[str, Any]]) -> list[dict[str, Any]]:
+def check_targets(
+    rows: Mapping[tuple[str, str], Mapping[str, Any]], targets: Sequence[Target] = TARGETS
+) -> list[dict[str, Any]]:
     """Each target with its measured value, met (bool or None if not measured) and the miss."""
     out: list[dict[str, Any]] = []
-    for t in TARGETS:
+    for t in targets:
         v = t.value(rows)
         if v is None:
             out.append(
@@ -255,6 +257,24 @@ def check_targets(rows: Mapping[tuple[str, str], Mapping[str, Any]]) -> list[dic
         miss = 0.0 if met else abs(v - t.limit)
         out.append({"target": t.name, "limit": f"{t.op} {t.limit:g}", "value": v, "met": met, "miss": miss})
     return out
+
+
+#: the targets table's columns (`target_cells`)
+TARGET_HEADERS = ["target", "limit", "measured", "met", "missed by"]
+
+
+def target_cells(targets: Sequence[Mapping]) -> list[list[Any]]:
+    """Rows of the targets table for `check_targets`' output."""
+    return [
+        [
+            t["target"],
+            t["limit"],
+            t["value"],
+            "n/a" if t["met"] is None else ("yes" if t["met"] else "NO"),
+            t["miss"],
+        ]
+        for t in targets
+    ]
 
 
 SUITE_COLUMNS: tuple[tuple[str, str], ...] = (
@@ -292,7 +312,7 @@ def suite_rows(
     for (scen, _ctrl), r in rows.items():
         base = rows.get((scen, "predictive"), {}).get("controller_step_us") or {}
         mine = r.get("controller_step_us") or {}
-        r["cost_ratio"] = _ratio(mine.get("median"), base.get("median"))
+        r["cost_ratio"] = ratio(mine.get("median"), base.get("median"))
     return rows
 
 
@@ -302,17 +322,7 @@ def suite_tables(
     """(terminal text, Markdown) for the metrics table and the targets table."""
     headers = [h for h, _ in SUITE_COLUMNS]
     cells = [[r.get(k) for _, k in SUITE_COLUMNS] for r in rows.values()]
-    t_headers = ["target", "limit", "measured", "met", "missed by"]
-    t_cells = [
-        [
-            t["target"],
-            t["limit"],
-            t["value"],
-            "n/a" if t["met"] is None else ("yes" if t["met"] else "NO"),
-            t["miss"],
-        ]
-        for t in targets
-    ]
+    t_headers, t_cells = TARGET_HEADERS, target_cells(targets)
     text = text_table(headers, cells) + "\n\n" + text_table(t_headers, t_cells)
     md = markdown_table(headers, cells) + "\n\n" + markdown_table(t_headers, t_cells)
     return text, md

@@ -170,14 +170,20 @@ def test_short_mission_realtime_holds_at_end():
 @pytest.mark.timeout(90)
 def test_short_mission_lockstep_lands():
     """Lockstep: the same mission ending with a landing: completed after the disarm; the SITL's
-    plant is on the ground near the last waypoint; tracking error during the mission < 0.2 m."""
+    plant is on the ground near the last waypoint, not home 3 m away: its estimate within 1 m
+    and its truth within 1.5 m (AUTO.LAND holds x/y with PX4's slow position P loop, MPC_XY_P
+    0.95 /s, on EKF2's estimate, which wanders decimetres during the descent and on the ground:
+    0.3-0.7 m seen in lockstep); tracking error during the mission < 0.2 m."""
     mission = loads_mission(SHORT.format(on_complete="land"))
     with sitl_and_link("lockstep") as (sitl, link, options):
         r = _fly(link, mission, options)
         p = sitl.sim.state.p_enu_m
+        p_est = sitl.sim.wire_state.p_enu_m
         armed = sitl.sim.armed
     assert r.exit_reason is ExitReason.COMPLETED and r.detail == "landed and disarmed"
-    assert not armed and p[2] < 0.1 and math.dist(p[:2], (3.0, 0.0)) < 0.5
+    assert not armed and p[2] < 0.1
+    assert math.dist(p_est[:2], (3.0, 0.0)) < 1.0
+    assert math.dist(p[:2], (3.0, 0.0)) < 1.5
     errs = [rec.err_m for rec in r.records if rec.plan == "mission"]
     assert errs and max(errs) < 0.2
 

@@ -23,12 +23,9 @@ from tests.evaluation._workers import (
 )
 
 REPO = Path(__file__).resolve().parents[2]
-#: report fields measured on the wall clock: they differ between any two runs. sim_time_s is
-#: one too: it counts the autopilot's own landing after the mission, when the plant free-runs
-#: at 20x real time (sitl.clock.SIM_FREE_RUN) until the daemon stops the SITL, so its last
-#: hundredths of a second depend on the wall clock (two local campaigns differ by up to 0.08 s);
-#: every metric of the mission itself is a function of the seed.
-WALL_CLOCK_KEYS = ("wall_time_s", "realtime_factor", "controller_step_us", "latency_ms", "sim_time_s")
+#: report fields measured on the wall clock: they differ between any two runs (sim_time_s is
+#: a flight metric: it ends at the disarm, not when the SITL is stopped)
+WALL_CLOCK_KEYS = ("wall_time_s", "realtime_factor", "controller_step_us", "latency_ms")
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +63,6 @@ def test_ray_engine_gives_the_local_engines_flight_metrics(ray_cluster):
     assert all(r["rmse_ss_m"] is not None for r in local.reports)
     for a, b in zip(local.reports, remote.reports):
         assert _flight_metrics(a) == _flight_metrics(b)
-        assert abs(a["sim_time_s"] - b["sim_time_s"]) < 0.5
     assert local.rows[0]["rmse_mean_m"] == remote.rows[0]["rmse_mean_m"]
 
 

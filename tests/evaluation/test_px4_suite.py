@@ -8,13 +8,13 @@ import pytest
 from offboard.cli import main
 from offboard.errors import ConfigError
 from offboard.evaluation.px4_suite import (
-    check,
     comparison_rows,
     px4_commit,
     px4_targets,
     select_controllers,
     select_scenarios,
 )
+from offboard.evaluation.suite import check_targets
 
 C3, C4, DM = "circle r 3 m, 2 m/s", "circle r 4 m, 4 m/s", "waypoints + zones"
 
@@ -46,7 +46,7 @@ def test_comparison_pairs_px4s_own_controller_with_the_cascade():
     ratio px4-sih / real; rows without a counterpart are left out."""
     real, sim = _rows()
     rows = {(r[0], r[1], r[2]): r[3:] for r in comparison_rows(real, sim)}
-    assert rows[(C3, "PX4 (own controller) | PX4-style cascade", "RMSE>5s")] == [
+    assert rows[(C3, "PX4 (own controller) vs PX4-style cascade", "RMSE>5s")] == [
         1.00,
         0.95,
         pytest.approx(0.95),
@@ -60,7 +60,7 @@ def test_targets_read_the_real_rows_and_the_ratios():
     r 4 m: 70 mm > 60 mm missed by 10 mm, px4-sih / real 0.43 < 0.7 missed; the default
     mission's max error ratio 0.5 missed; rows never flown are n/a, not met."""
     real, sim = _rows()
-    got = {t["target"]: t for t in check(px4_targets(real, sim), real)}
+    got = {t["target"]: t for t in check_targets(real, px4_targets(real, sim))}
     assert got[f"{C3}: predictive RMSE>5s [m]"]["met"] is True
     assert got[f"{C3}: PX4 own / predictive RMSE>5s"]["value"] == pytest.approx(1.0 / 0.03)
     assert got[f"{C3}: predictive, px4-sih / real (lower)"]["met"] is True

@@ -20,8 +20,9 @@ from sitl.inner_loop import InnerLoop
 
 pytestmark = pytest.mark.e2e
 
-#: report keys that measure the machine (wall clock), not the flight
-TIMING_KEYS = {"wall_time_s", "realtime_factor", "controller_step_us", "latency_ms", "sim_time_s"}
+#: report keys that measure the machine (wall clock), not the flight (sim_time_s is not one: it
+#: ends at the disarm, `offboard.evaluation.sitl_host.flight_end_s`)
+TIMING_KEYS = {"wall_time_s", "realtime_factor", "controller_step_us", "latency_ms"}
 
 
 def _torque_bound_nm(profile: str) -> tuple[float, float, float]:
@@ -87,8 +88,8 @@ def test_sim_report_is_within_physical_bounds(default_report):
 
 
 def test_same_seed_gives_the_same_report_in_lockstep():
-    """Two independent lockstep runs with seed 3: every flight metric identical (only the
-    machine's timings may differ)."""
+    """Two independent lockstep runs with seed 3: every flight metric identical, the simulated
+    time flown included (only the machine's timings may differ)."""
     cfg = SimConfig(mission="hover_step", dynamics="rigid", seed=3, duration_s=4.0)
     a = run_sim(cfg).report.to_dict()
     b = run_sim(cfg).report.to_dict()
