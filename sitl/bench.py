@@ -226,11 +226,17 @@ def derivative_effect(setpoint_hz: float = 100.0, seconds: float = 10.0) -> dict
     return out
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The `sitl bench` command line (also rendered in the docs' CLI reference)."""
     p = argparse.ArgumentParser(
         prog="sitl bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("--dynamics", choices=("jsbsim", "rigid", "both"), default="both")
+    p.add_argument(
+        "--dynamics",
+        choices=("jsbsim", "rigid", "both"),
+        default="both",
+        help="plant backend timed: jsbsim, rigid or both, one after the other (default both)",
+    )
     p.add_argument(
         "--sim-s", type=float, default=20.0, help="simulated seconds measured per backend (default 20)"
     )
@@ -251,7 +257,11 @@ def main(argv=None) -> int:
     )
     p.add_argument("--inner-hz", type=float, default=None, help="inner loop rate, Hz; default: the profile's")
     p.add_argument("--derivatives", action="store_true", help="also measure the setpoint-derivative effect")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
     print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     backends = ("jsbsim", "rigid") if args.dynamics == "both" else (args.dynamics,)
     profiles = ("px4-sih", "paper") if args.profile == "both" else (args.profile,)

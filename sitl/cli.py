@@ -11,11 +11,13 @@ from collections.abc import Sequence
 
 from offboard.errors import ConfigError, OffboardError
 from offboard.link.signing import load_key
+from sitl.bench import build_parser as build_bench_parser
 from sitl.bench import main as bench_main
 from sitl.disturbances import WindParams
 from sitl.faults import parse_fault_flags
 from sitl.params import INDEX, SPECS
 from sitl.profiles import DEFAULT_PROFILE, PROFILES, check_profile, sim_config
+from sitl.replay import build_parser as build_replay_parser
 from sitl.replay import main as replay_main
 from sitl.sensors import NO_NOISE, GyroNoiseParams
 from sitl.server import Sitl, SitlConfig
@@ -72,8 +74,11 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--model",
         metavar="FILE",
-        help="vehicle model TOML (mass_kg, inertia_kg_m2, hover_thrust, "
-        "torque_max_nm, motor_tau_s, gear_height_m); default: the paper's 1.5 kg quadrotor",
+        help="vehicle model TOML (mass_kg, inertia_kg_m2, hover_thrust, torque_max_nm, motor_tau_s, "
+        "gear_height_m, drag_n_per_m_s, angular_damping_nm_per_rad_s, rotor_thrust_max_n, arm_length_m, "
+        "rotor_yaw_torque_max_nm) replacing the profile's airframe; keys the file leaves out take the "
+        "paper quadrotor's values (1.5 kg). Default: the profile's airframe (px4-sih: SIH's 1 kg "
+        "quad-X; paper: the paper's 1.5 kg quadrotor)",
     )
     g.add_argument(
         "--inner-hz",
@@ -290,13 +295,25 @@ def serve(argv: Sequence[str]) -> int:
     return 0
 
 
+#: `sitl WORD ...` runs SUBCOMMANDS[WORD] on the rest; anything else serves (`build_serve_parser`).
+SUBCOMMANDS = {"bench": bench_main, "replay": replay_main}
+
+
+def command_parsers() -> dict[str, argparse.ArgumentParser]:
+    """Every `sitl` command line by its command ("sitl", "sitl bench", "sitl replay"): what
+    `main` parses, and what the docs' CLI reference and tests/test_docs.py read."""
+    return {
+        "sitl": build_serve_parser(),
+        "sitl bench": build_bench_parser(),
+        "sitl replay": build_replay_parser(),
+    }
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        if argv and argv[0] == "bench":
-            return bench_main(argv[1:])
-        if argv and argv[0] == "replay":
-            return replay_main(argv[1:])
+        if argv and argv[0] in SUBCOMMANDS:
+            return SUBCOMMANDS[argv[0]](argv[1:])
         return serve(argv)
     except OffboardError as exc:
         print(f"sitl: error: {exc}", file=sys.stderr)

@@ -300,15 +300,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "bench",
         help="time the control core per step (median, p99)",
         description=(
-            "Time the control core per step: (outer) the outer predictive position "
-            "step with 4 no-fly zones present near the vehicle, tilt/thrust limits and "
-            "the attitude setpoint; (outer4) the same on states where all 4 zone rows "
-            "bind the demand and 3 zone constraints are active at the solution; "
-            "(inner) the inner predictive attitude step with the exact torque box. "
-            "Prints the median, 99th percentile and maximum in microseconds over "
-            "--steps calls each (garbage collector off while timing) and how many "
-            "constraints were active. Target in CPython: <= 20 us median for outer "
-            "and inner."
+            "Time the control core per step: (update) what runs in flight, "
+            "PredictiveController.update of the default controller (the offset-free law: "
+            "observer, drag estimate, lag and dead-time prediction) with 4 zones, on fresh "
+            "state and reference records 10 ms apart, garbage collector ON as in the daemon; "
+            "(outer) the bare outer predictive position step with 4 no-fly zones present "
+            "near the vehicle, tilt/thrust limits and the attitude setpoint; (outer4) the "
+            "same on states where all 4 zone rows bind the demand and 3 zone constraints "
+            "are active at the solution; (inner) the inner predictive attitude step with "
+            "the exact torque box. outer, outer4 and inner run with the garbage collector "
+            "off while timing. Prints the median, 99th percentile and maximum in "
+            "microseconds over --steps calls each and how many constraints were active. "
+            "With --suite: the closed-loop suite (controllers x scenarios in the SITL) "
+            "instead; its options are below."
         ),
     )
     p.add_argument(

@@ -13,6 +13,7 @@ from offboard.evaluation.progress import ProgressBar
 from offboard.evaluation.report import _fmt, markdown_table, summary_table, text_table
 from offboard.evaluation.sim import CONTROLLERS, DYNAMICS, PRESETS, SimConfig, continuous_yaw, run_sim
 from offboard.link.signing import load_key
+from offboard.mission.bundled import bundled_mission_names
 from sitl.faults import parse_fault_flags
 
 
@@ -32,7 +33,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "mission",
         nargs="?",
         default="default",
-        help="a bundled mission name (default, helix, lemniscate, hover_step, paper, ...) "
+        help=f"a bundled mission name ({', '.join(bundled_mission_names())}) "
         "or a mission file (.toml or QGroundControl .plan); default: %(default)s",
     )
     p.add_argument(
