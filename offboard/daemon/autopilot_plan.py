@@ -17,6 +17,7 @@ from offboard.daemon.options import DaemonOptions
 from offboard.daemon.runner import open_link
 from offboard.errors import HeartbeatTimeout, LinkError
 from offboard.link import messages, px4
+from offboard.link.announce import Announcer, no_heartbeat_hint
 from offboard.link.mission_protocol import (
     MISSION_TYPE_FENCE,
     MISSION_TYPE_MISSION,
@@ -61,11 +62,15 @@ class AutopilotPlan:
     home: Home
 
 
-def wait_autopilot(link: Link, sysid: int | None, timeout_s: float) -> int:
+def wait_autopilot(link: Link, sysid: int | None, timeout_s: float, gcs: bool = False) -> int:
     """The system id of the first autopilot HEARTBEAT (or of `sysid`); the link is then locked
-    to it (`set_target`)."""
+    to it (`set_target`). Meanwhile our own HEARTBEAT goes out at 1 Hz (`Announcer`; a ground
+    station's with `gcs`), so an autopilot that answers only once addressed is reached too."""
     deadline = link.now() + timeout_s
+    announcer = Announcer(gcs)
     while link.now() < deadline:
+        for m in announcer.due(link.now()):
+            link.send(m)
         for msg, _t in link.poll(min(0.1, max(0.0, deadline - link.now()))):
             if (
                 msg.get_type() != "HEARTBEAT"
@@ -79,8 +84,7 @@ def wait_autopilot(link: Link, sysid: int | None, timeout_s: float) -> int:
             link.set_target(msg.get_srcSystem())
             return int(msg.get_srcSystem())
     raise HeartbeatTimeout(
-        f"no autopilot HEARTBEAT within {timeout_s:g} s (is PX4 or `sitl` "
-        "running and sending to this address?)"
+        f"no autopilot HEARTBEAT within {timeout_s:g} s ({no_heartbeat_hint(getattr(link, 'spec', None))})"
     )
 
 

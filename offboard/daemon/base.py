@@ -80,6 +80,8 @@ class DaemonBase:
         self._records: list[StepRecord] = []
         self._last_state: VehicleState | None = None
         self._first_heartbeat: tuple[MAVLinkMessage, float] | None = None
+        #: when the next of our own HEARTBEATs is due (the announcement grid goes on in setup)
+        self._heartbeat_due_s: float | None = None
         self._resume_mission_s = 0.0
         self._early_exit = ""
         self._first_state_wait_since: float | None = None

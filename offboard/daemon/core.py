@@ -30,6 +30,7 @@ from offboard.daemon.result import STATS_WINDOW, Result, Stats
 from offboard.daemon.supervisor import Failsafe
 from offboard.errors import HeartbeatTimeout
 from offboard.link import px4
+from offboard.link.announce import Announcer, no_heartbeat_hint
 from offboard.link.mission_protocol import MissionTransferConfig
 from offboard.link.plan_watch import PlanWatcher
 from offboard.link.protocol import ExitReason, OffboardProtocol, Phase, ProtocolConfig
@@ -88,6 +89,9 @@ class Daemon(TelemetryIntake):
         """Wait for the autopilot; False if a stop was requested meanwhile."""
         deadline = self.link.now() + self.opt.heartbeat_timeout_s
         heard: dict[int, str] = {}
+        # our own HEARTBEAT from the start: an autopilot that answers only once addressed
+        # (udpout, tcp, serial) is reached too
+        announcer = Announcer(self.opt.gcs_heartbeat)
         while True:
             now = self.link.now()
             if self._stop.is_set():
@@ -95,6 +99,7 @@ class Daemon(TelemetryIntake):
                 return False
             if now >= deadline:
                 break
+            self._send(announcer.due(now))
             for msg, _t in self.link.poll(min(0.1, deadline - now)):
                 if msg.get_type() != "HEARTBEAT":
                     continue
@@ -113,15 +118,13 @@ class Daemon(TelemetryIntake):
                 self.target_system = sysid
                 self.link.set_target(sysid)
                 self._first_heartbeat = (msg, _t)
+                self._heartbeat_due_s = announcer.next_s
                 self._event(
                     self.link.now(),
                     f"autopilot heartbeat from system {sysid} (autopilot type {msg.autopilot})",
                 )
                 return True
-        hint = (
-            "is PX4 running and sending to this address? PX4 SITL sends its offboard link "
-            "to UDP 14540; `sitl` does too"
-        )
+        hint = no_heartbeat_hint(getattr(self.link, "spec", None))
         if heard:
             hint = (
                 f"heard autopilot(s) {sorted(heard)} but --sysid {self.opt.sysid} was asked; "
@@ -168,7 +171,7 @@ class Daemon(TelemetryIntake):
         gc.freeze()
         now = self.link.now()
         self.supervisor.heartbeat_received(now)
-        self._send(proto.start(now))
+        self._send(proto.start(now, self._heartbeat_due_s))
         if self._first_heartbeat is not None:
             self._on_heartbeat(*self._first_heartbeat)
         self._after_setup_check(now)

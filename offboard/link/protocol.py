@@ -283,9 +283,15 @@ class OffboardProtocol:
         return bool(self.status and self.status.armed)
 
     # -- inputs ----------------------------------------------------------------------------
-    def start(self, now_s: float) -> list[MAVLinkMessage]:
-        """Begin: first heartbeat, stream-rate requests and parameter reads."""
-        out = self._heartbeat(now_s)
+    def start(self, now_s: float, heartbeat_due_s: float | None = None) -> list[MAVLinkMessage]:
+        """Begin: first heartbeat, stream-rate requests and parameter reads. `heartbeat_due_s`:
+        the caller has been sending heartbeats already (`offboard.link.announce`); the next one
+        is due then, so the 1 Hz grid goes on instead of starting afresh."""
+        if heartbeat_due_s is not None and heartbeat_due_s > now_s + _EPS_S:
+            self._next_heartbeat_s = heartbeat_due_s
+            out: list[MAVLinkMessage] = []
+        else:
+            out = self._heartbeat(now_s)
         for msg_id in self.cfg.stream_messages:
             out += self._command(
                 f"SET_MESSAGE_INTERVAL({msg_id}, {self.cfg.telemetry_rate_hz:g} Hz)",

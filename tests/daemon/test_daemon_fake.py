@@ -424,7 +424,7 @@ def test_malformed_message_does_not_stop_the_loop():
 
 def test_stop_before_any_heartbeat():
     """A stop requested while waiting for the autopilot ends the wait at once: INTERRUPTED,
-    exit code 0, nothing sent."""
+    exit code 0, nothing sent but the daemon's own HEARTBEAT announcing it (at t = 0)."""
     px = FakePx4()
     px.next_hb = math.inf
     px.telemetry_on = False
@@ -436,4 +436,4 @@ def test_stop_before_any_heartbeat():
         0,
         "stopped before an autopilot was heard",
     )
-    assert px.sent == [] and px.t < 1.0
+    assert [(t, m.get_type()) for t, m in px.sent] == [(0.0, "HEARTBEAT")] and px.t < 1.0
