@@ -39,6 +39,7 @@ from offboard.control.offset_free import ObserverState, OffsetFreeLaw
 from offboard.control.params import ControllerParams
 from offboard.control.position import PositionLaw, PositionOutput, PositionParams
 from offboard.control.setpoint import attitude_from_thrust
+from offboard.control.traffic import TrafficParams, TrafficTrack
 from offboard.control.types import AttitudeTarget, Reference, VehicleState
 from offboard.frames import GRAVITY_M_S2, Vec3
 from offboard.geometry import Zone, min_clearance
@@ -153,6 +154,8 @@ class PredictiveController:
         )
         self._law = PositionLaw(pp, self.zones)  # zone constants, once
         self._of = OffsetFreeLaw(pp, self.zones) if self.offset_free else None
+        self._traffic: tuple[TrafficTrack, ...] = ()
+        self._tparams = TrafficParams()
 
     @property
     def hover_thrust_norm(self) -> float:
@@ -180,10 +183,20 @@ class PredictiveController:
         self._law = law
         self.zones = new
 
+    def set_traffic(self, tracks: Iterable[TrafficTrack], params: TrafficParams) -> None:
+        """Other aircraft to keep clear of from the next step on (moving-sphere rows,
+        `offboard.control.traffic`); () clears them."""
+        self._traffic = tuple(tracks)
+        self._tparams = params
+        if self._of is not None:
+            self._of.set_traffic(self._traffic, params)
+
     def update(self, state: VehicleState, ref: Reference) -> ControlOutput:
         try:
             of = self._of
             if of is None:
+                if self._traffic:
+                    return control_output(self._law.step(state, ref, self._traffic, self._tparams))
                 return control_output(self._law.step(state, ref))
             out, dist = of.step(state, ref)
             # the offset-free law's fields as control_output's, plus its disturbance and drag

@@ -60,6 +60,7 @@ from offboard.control.position import (
     _invalid_yaw,
     _row_labels,
 )
+from offboard.control.traffic import TrafficParams, TrafficRow, TrafficTrack, predict_rows, yield_bias
 from offboard.control.types import Reference, VehicleState
 from offboard.frames import Vec3
 from offboard.geometry import Zone
@@ -127,6 +128,8 @@ class OffsetFreeLaw:
         wb = p.velocity_bias_rad_s
         self._b1, self._b2 = 2.0 * wb, wb * wb
         self._vbias_on = wb > 0.0
+        self._traffic: tuple[TrafficTrack, ...] = ()
+        self._tparams = TrafficParams()
         self.reset()
 
     def reset(self, on_ground: bool = False) -> None:
@@ -160,6 +163,12 @@ class OffsetFreeLaw:
         self.zones = tuple(zones)
         self._compiled = _compile_zones(self.zones, self.params)
         self._labels = _row_labels(self._compiled, self.params)
+
+    def set_traffic(self, tracks: Iterable[TrafficTrack], params: TrafficParams) -> None:
+        """The other aircraft for the next steps (`offboard.control.traffic`): each step predicts
+        them to its constraint instant (t + delay_s) and gives each nearby one a row; () clears."""
+        self._traffic = tuple(tracks)
+        self._tparams = params
 
     @property
     def observer(self) -> ObserverState:
@@ -430,8 +439,33 @@ class OffsetFreeLaw:
             ux = rax - Dx - k0 * ex - k1 * evx
             uy = ray - Dy - k0 * ey - k1 * evy
             uz = raz - Dz - k0 * ez - k1 * evz
+        rows: tuple[TrafficRow, ...] = ()
+        if self._traffic:
+            # other aircraft at the same predicted instant, and the right-of-way demand
+            tp = self._tparams
+            rows = predict_rows(self._traffic, t + delay, (qx, qy, qz), (wx, wy, wz), tp.horizon_s)
+            if rows:
+                yx, yy = yield_bias(rows, (qx, qy, qz), (wx, wy, wz), tp.yield_m_s2)
+                ux += yx
+                uy += yy
         out = _constrain(
-            self.params, self._compiled, self._labels, qx, qy, qz, wx, wy, wz, ux, uy, uz, yaw, Dx, Dy, Dz
+            self.params,
+            self._compiled,
+            self._labels,
+            qx,
+            qy,
+            qz,
+            wx,
+            wy,
+            wz,
+            ux,
+            uy,
+            uz,
+            yaw,
+            Dx,
+            Dy,
+            Dz,
+            rows,
         )
         # ---- 4. remember what was sent (its effect is predicted from now on)
         self._limited = out[7] or out[8]  # thrust_limited, tilt_limited

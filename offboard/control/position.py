@@ -42,6 +42,14 @@ from typing import Any, NamedTuple
 from offboard.control.position_params import PositionParams as PositionParams  # re-exported
 from offboard.control.qp import FEAS_TOL, project, project3
 from offboard.control.setpoint import attitude_from_thrust
+from offboard.control.traffic import (
+    TrafficParams,
+    TrafficRow,
+    TrafficTrack,
+    moving_sphere_row,
+    predict_rows,
+    yield_bias,
+)
 from offboard.control.types import Reference, VehicleState
 from offboard.control.zones import zone_row
 from offboard.frames import GRAVITY_M_S2, Quat, Vec3
@@ -141,7 +149,7 @@ class PositionLaw:
         compiled = _compile_zones(self.zones, params)
         #: step(state, ref) -> PositionOutput: one step of the outer law (see `position_step`),
         #: never raises; a partial, so that a call costs one Python frame
-        self.step: Callable[[VehicleState, Reference], PositionOutput] = partial(
+        self.step: Callable[..., PositionOutput] = partial(
             _position_step, params, compiled, _row_labels(compiled, params)
         )
 
@@ -189,10 +197,13 @@ def _position_step(
     row_labels: tuple[str, ...],
     state: VehicleState,
     ref: Reference,
+    traffic: Sequence[TrafficTrack] = (),
+    tparams: TrafficParams | None = None,
 ) -> PositionOutput:
     """The outer step on prepared zones (`PositionLaw.step` is this function with the first
     three arguments bound). Never raises: bad input gives `_invalid`'s hover command. Unrolled
-    per axis, like `_constrain` (see there for the measured reason): the daemon's per-step path."""
+    per axis, like `_constrain` (see there for the measured reason): the daemon's per-step path.
+    `traffic`: other aircraft (`offboard.control.traffic`), predicted to the sample's time."""
     try:
         h = params.h_s
         px, py, pz = state.p_enu_m
@@ -206,8 +217,16 @@ def _position_step(
         yaw = ref.yaw_enu_rad
         if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(uz) and math.isfinite(yaw)):
             return _invalid(ref, params)
+        rows: tuple[TrafficRow, ...] = ()
+        if traffic:
+            tp = tparams if tparams is not None else TrafficParams()
+            rows = predict_rows(traffic, state.t_s, (px, py, pz), (vx, vy, vz), tp.horizon_s)
+            if rows:
+                yx, yy = yield_bias(rows, (px, py, pz), (vx, vy, vz), tp.yield_m_s2)
+                ux += yx
+                uy += yy
         return _constrain(
-            params, compiled, row_labels, px, py, pz, vx, vy, vz, ux, uy, uz, yaw, 0.0, 0.0, 0.0
+            params, compiled, row_labels, px, py, pz, vx, vy, vz, ux, uy, uz, yaw, 0.0, 0.0, 0.0, rows
         )
     except (ArithmeticError, TypeError, ValueError, IndexError, AttributeError):
         return _invalid(ref, params)
@@ -230,9 +249,14 @@ def _constrain(
     dx: float,
     dy: float,
     dz: float,
+    traffic: Sequence[TrafficRow] = (),
 ) -> PositionOutput:
     """Limits and zones applied to the demand u* = (ux, uy, uz) at position p and velocity v,
     exactly (see the module docstring), and the attitude/thrust setpoint.
+
+    `traffic`: other aircraft predicted to the same instant (`offboard.control.traffic`), one
+    moving-sphere row each after the zones' (soft with them in the last stage; their gap does
+    not count in the clearance, which is the zones').
 
     (dx, dy, dz) is a known acceleration acting on the vehicle besides the commanded one (the
     offset-free law's disturbance and drag estimate, 0 for the paper's law): the vehicle's
@@ -324,16 +348,16 @@ def _constrain(
                 else:
                     gx, gy = 1.0, 0.0
                 s_h = rho - c[4]
-                dz = abs(pz - c[5]) - c[6]
+                hz = abs(pz - c[5]) - c[6]
                 sgn = 1.0 if pz >= c[5] else -1.0
-                if s_h > 0.0 and dz > 0.0:
-                    dd = math.hypot(s_h, dz)
-                    nx, ny, nz = s_h / dd * gx, s_h / dd * gy, dz / dd * sgn
-                elif s_h >= dz:
+                if s_h > 0.0 and hz > 0.0:
+                    dd = math.hypot(s_h, hz)
+                    nx, ny, nz = s_h / dd * gx, s_h / dd * gy, hz / dd * sgn
+                elif s_h >= hz:
                     dd = s_h
                     nx, ny, nz = gx, gy, 0.0
                 else:
-                    dd = dz
+                    dd = hz
                     nx, ny, nz = 0.0, 0.0, sgn
                 nv = nx * vx + ny * vy + nz * vz
                 if brake > 0.0:
@@ -344,16 +368,16 @@ def _constrain(
                 b = -2.0 * omega * nv - w2 * (dd - margin)
             elif kind == 2:  # barrier polygon prism (horizontal distance, then geometry._combine inlined)
                 s_h, gx, gy = _polygon_sdf2(c[2], px, py)
-                dz = abs(pz - c[3]) - c[4]
+                hz = abs(pz - c[3]) - c[4]
                 sgn = 1.0 if pz >= c[3] else -1.0
-                if s_h > 0.0 and dz > 0.0:
-                    dd = math.hypot(s_h, dz)
-                    nx, ny, nz = s_h / dd * gx, s_h / dd * gy, dz / dd * sgn
-                elif s_h >= dz:
+                if s_h > 0.0 and hz > 0.0:
+                    dd = math.hypot(s_h, hz)
+                    nx, ny, nz = s_h / dd * gx, s_h / dd * gy, hz / dd * sgn
+                elif s_h >= hz:
                     dd = s_h
                     nx, ny, nz = gx, gy, 0.0
                 else:
-                    dd = dz
+                    dd = hz
                     nx, ny, nz = 0.0, 0.0, sgn
                 nv = nx * vx + ny * vy + nz * vz
                 if brake > 0.0:
@@ -374,6 +398,20 @@ def _constrain(
             rb.append(b)
             if dd < clearance:
                 clearance = dd
+        if traffic:
+            for row in traffic:
+                nx, ny, nz, b, _gap = moving_sphere_row(
+                    row, (px, py, pz), (vx, vy, vz), omega0, brake, omega_max
+                )
+                b -= nx * dx + ny * dy + nz * dz
+                s = nx * sx + ny * sy + nz * sz - b
+                if s < worst:
+                    worst = s
+                    iworst = len(ra)
+                ra.append((nx, ny, nz))
+                rb.append(b)
+            nstat = len(compiled)
+            row_labels = row_labels[:nstat] + tuple(r[0] for r in traffic) + row_labels[nstat:]
         nzr = len(ra)
 
         if worst >= -FEAS_TOL:

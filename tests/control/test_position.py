@@ -185,3 +185,29 @@ def test_outer_step_always_within_limits(p, v, pd, yaw, mode):
     t = out.thrust_enu_m_s2
     tilt_deg = math.degrees(math.atan2(math.hypot(t[0], t[1]), t[2]))
     assert out.tilt_relaxed or tilt_deg <= 45.0 + 1e-6
+
+
+@pytest.mark.parametrize(
+    "zone",
+    [
+        CylinderZone((0.0, 0.0), 4.0, 0.0, 10.0),
+        PolygonZone(((-4.0, -4.0), (4.0, -4.0), (4.0, 4.0), (-4.0, 4.0)), 0.0, 10.0),
+    ],
+)
+def test_known_acceleration_shifts_the_top_face_row(zone):
+    """Above a cylinder's or prism's top face (n = +z), descending onto it, with a known
+    acceleration d acting on the vehicle: the law's row is n.(u + d) >= b with b from
+    zones.zone_row (the independent reference row), so u_z = b - d_z exactly when the row binds,
+    for d_z = +1 and -1 alike (it once used the height above the face in place of d_z)."""
+    from offboard.control.position import _compile_zones, _constrain, _row_labels
+    from offboard.control.zones import zone_row
+
+    params = PositionParams(h_s=0.35)
+    compiled = _compile_zones([zone], params)
+    labels = _row_labels(compiled, params)
+    p, v = (0.0, 0.0, 10.5), (0.0, 0.0, -3.0)
+    _, _, nz, b, _ = zone_row(zone, p, v, "barrier", params.h_s, params.barrier_omega_rad_s, 0.0)
+    assert nz == pytest.approx(1.0)
+    for dz in (1.0, -1.0):
+        out = _constrain(params, compiled, labels, *p, *v, 0.0, 0.0, -6.0, 0.0, 0.0, 0.0, dz)
+        assert out.accel_enu_m_s2[2] == pytest.approx(b - dz, abs=1e-9)

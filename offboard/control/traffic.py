@@ -1,0 +1,209 @@
+"""Other aircraft as moving no-fly spheres in the position law.
+
+A track is another aircraft as the law sees it: its last reported position and velocity (ENU,
+this vehicle's local frame, m and m/s) at `t_s` on this vehicle's clock, and the centre-to-centre
+distance it must be kept from (`radius_m`: the required separation, plus the intruder's own
+radius, plus the navigation margin). The law predicts it at constant velocity to the instant
+its constraint is evaluated and grows the distance with the report's age (`growth_m_s`).
+
+The row (docs/DESIGN.md sec. 3's sphere barrier, in relative coordinates): with r = p - o and
+v_r = v - v_o, H = |r|^2 - D^2, H' = 2 r.v_r, H'' = 2|v_r|^2 + 2 r.(a - a_o); constant velocity
+means a_o = 0. H'' + 2 w H' + w^2 H >= 0 is linear in this vehicle's acceleration a = u + d:
+
+    n.(u + d) >= share * b,   n = r/|r|,   b = -(|v_r|^2 + 2 w r.v_r + w^2 H / 2) / |r|
+
+so the barrier accounts for the closing speed (w is the zones' speed-aware rate, from the
+closing speed). `share` is the part of the avoidance this vehicle takes: 1 for an aircraft that
+does not avoid (ADS-B traffic, any vehicle not declared cooperative), 1/2 for a cooperative one
+running this law, which applies the same row from its side (-n).(a_j) >= b/2: the two sum to
+n.(a_i - a_j) >= b, the full barrier (the reciprocal rule of Wang, Ames and Egerstedt's safety
+barrier certificates for multi-robot collision avoidance, 2017).
+
+Deadlock. A symmetric encounter (two vehicles head-on on one line, an antipodal swap) is an
+equilibrium of the projection: every row's normal lies along the line, so both vehicles brake
+and stop facing each other. The rule that breaks it is the rules of the air's: **each yields to
+its right**. While an aircraft is closing and its predicted miss distance is below the required
+one, this vehicle's demand gets a horizontal acceleration to the right of the line of sight
+(`yield_m_s2`, fading with the miss distance and the range). Two vehicles head-on then both
+turn right and pass left side to left side; they never yield the same way in the world frame.
+The demand term changes only the objective of the projection, never a row: the barrier keeps
+its guarantee whatever it adds.
+
+Pure functions of (tracks, state, time): no clocks, no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from offboard.errors import ConfigError
+
+Vec3 = tuple[float, float, float]
+
+#: one predicted row input: (label, ox, oy, oz, vox, voy, voz, D, share)
+TrafficRow = tuple[str, float, float, float, float, float, float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class TrafficTrack:
+    """Another aircraft at its last report (see the module docstring). `label` names its row
+    in the law's active set ("traffic:<source>:<id>")."""
+
+    label: str
+    p_enu_m: Vec3
+    v_enu_m_s: Vec3
+    t_s: float
+    radius_m: float
+    share: float = 1.0
+    growth_m_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class TrafficParams:
+    """How the law keeps clear of other aircraft.
+
+    separation_m: required centre-to-centre distance between two vehicles, m.
+    margin_m: added to it for the navigation error of both estimates (each vehicle flies on its
+        own autopilot's estimate and sees the other's), m.
+    growth_m_s: the required distance grows by this per second of a report's age (the
+        constant-velocity prediction's uncertainty), m/s.
+    timeout_s: a track not refreshed for this long is dropped (with a log line), s.
+    horizon_s: only aircraft that could close the gap within this time get a row, s.
+    yield_m_s2: the right-of-way demand's peak horizontal acceleration (0: off), m/s^2.
+    reciprocal: share the avoidance with cooperative vehicles (1/2 each) instead of taking all
+        of it."""
+
+    separation_m: float = 3.0
+    margin_m: float = 0.5
+    growth_m_s: float = 0.5
+    timeout_s: float = 3.0
+    horizon_s: float = 6.0
+    yield_m_s2: float = 2.0
+    reciprocal: bool = True
+
+    def __post_init__(self) -> None:
+        for name, unit, lo in (
+            ("separation_m", "m", 0.0),
+            ("margin_m", "m", 0.0),
+            ("growth_m_s", "m/s", 0.0),
+            ("timeout_s", "s", 1e-3),
+            ("horizon_s", "s", 1e-3),
+            ("yield_m_s2", "m/s^2", 0.0),
+        ):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo:
+                raise ConfigError(
+                    f"traffic.{name}",
+                    f"{v!r} is not a number >= {lo:g}",
+                    f"give {unit} as a number >= {lo:g}",
+                )
+        if not isinstance(self.reciprocal, bool):
+            raise ConfigError(
+                "traffic.reciprocal", f"{self.reciprocal!r} is not true or false", "give true or false"
+            )
+
+
+def predict_rows(
+    tracks: Sequence[TrafficTrack], t_s: float, p: Vec3, v: Vec3, horizon_s: float
+) -> tuple[TrafficRow, ...]:
+    """The tracks predicted to `t_s` (constant velocity, distance grown with the age), keeping
+    those that could reach the required distance within `horizon_s` at the current closing
+    speed (plus 2 s at 1 m/s for slow closures): (label, o, v_o, D, share) each."""
+    out: list[TrafficRow] = []
+    px, py, pz = p
+    vx, vy, vz = v
+    for tr in tracks:
+        age = t_s - tr.t_s
+        if age < 0.0:
+            age = 0.0
+        (ox, oy, oz), (wx, wy, wz) = tr.p_enu_m, tr.v_enu_m_s
+        ox += wx * age
+        oy += wy * age
+        oz += wz * age
+        D = tr.radius_m + tr.growth_m_s * age
+        rx, ry, rz = px - ox, py - oy, pz - oz
+        dist = math.sqrt(rx * rx + ry * ry + rz * rz)
+        if dist > 1e-9:
+            closing = -(rx * (vx - wx) + ry * (vy - wy) + rz * (vz - wz)) / dist
+        else:
+            closing = 0.0
+        if dist - D > max(closing, 1.0) * horizon_s + 2.0:
+            continue
+        out.append((tr.label, ox, oy, oz, wx, wy, wz, D, tr.share))
+    return tuple(out)
+
+
+def yield_bias(rows: Sequence[TrafficRow], p: Vec3, v: Vec3, yield_m_s2: float) -> tuple[float, float]:
+    """The right-of-way demand (ENU x, y, m/s^2): for each aircraft this vehicle is closing on
+    with a predicted miss distance below the required one, `yield_m_s2` to the right of the
+    horizontal line of sight, scaled by (1 - miss / D_buffer) and by the range (full within
+    2 D, none beyond 5 D). Zero when nothing conflicts."""
+    bx = by = 0.0
+    if yield_m_s2 <= 0.0:
+        return bx, by
+    px, py, pz = p
+    vx, vy, vz = v
+    for _, ox, oy, oz, wx, wy, wz, D, _share in rows:
+        rx, ry, rz = ox - px, oy - py, oz - pz  # line of sight, this vehicle -> the other
+        ux, uy, uz = vx - wx, vy - wy, vz - wz  # closing velocity (this relative to the other)
+        uu = ux * ux + uy * uy + uz * uz
+        ru = rx * ux + ry * uy + rz * uz
+        if ru <= 0.0 or uu < 1e-12:
+            continue  # not closing
+        t_cpa = ru / uu
+        mx, my, mz = rx - ux * t_cpa, ry - uy * t_cpa, rz - uz * t_cpa
+        miss = math.sqrt(mx * mx + my * my + mz * mz)
+        buffer = D + 1.0
+        if miss >= buffer:
+            continue
+        rng = math.sqrt(rx * rx + ry * ry + rz * rz)
+        near = 1.0 if rng <= 2.0 * D else max(0.0, (5.0 * D - rng) / (3.0 * D))
+        h = math.hypot(rx, ry)
+        if h < 1e-9 or near <= 0.0:
+            continue
+        k = yield_m_s2 * (1.0 - miss / buffer) * near / h
+        bx += ry * k  # right of (rx, ry) in ENU: (ry, -rx)
+        by -= rx * k
+    return bx, by
+
+
+def moving_sphere_row(
+    row: TrafficRow,
+    p: Vec3,
+    v: Vec3,
+    omega: float,
+    brake: float = 0.0,
+    omega_max: float = 4.0,
+) -> tuple[float, float, float, float, float]:
+    """(nx, ny, nz, b, gap_m) of one predicted track: n.a >= b on this vehicle's acceleration a
+    (the module docstring's row, its share applied), and the current gap |r| - D. `brake` > 0:
+    the zones' speed-aware rate (w = clamp(brake / closing speed, omega, omega_max); `brake` is
+    e times the braking acceleration, as `PositionParams._barrier_brake`). The law inlines the
+    same arithmetic; this is the reference its tests check it against."""
+    _, ox, oy, oz, wx, wy, wz, D, share = row
+    rx, ry, rz = p[0] - ox, p[1] - oy, p[2] - oz
+    ux, uy, uz = v[0] - wx, v[1] - wy, v[2] - wz
+    r2 = rx * rx + ry * ry + rz * rz
+    dist = math.sqrt(r2)
+    if dist <= 1e-9:
+        return 0.0, 0.0, 1.0, 1e9, -D
+    rv = rx * ux + ry * uy + rz * uz
+    w = omega
+    if brake > 0.0:
+        sa = -rv / dist
+        w = omega_max if sa * omega_max <= brake else brake / sa
+        w = max(w, omega)
+    b = -(ux * ux + uy * uy + uz * uz + 2.0 * w * rv + 0.5 * w * w * (r2 - D * D)) / dist
+    return rx / dist, ry / dist, rz / dist, share * b, dist - D
+
+
+__all__ = [
+    "TrafficParams",
+    "TrafficRow",
+    "TrafficTrack",
+    "moving_sphere_row",
+    "predict_rows",
+    "yield_bias",
+]
