@@ -23,9 +23,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             "trial flies every MISSION with --seeds seeds (on --engine local or ray) and scores "
             "the mean of --objective (default: steady-state RMSE, rmse_ss_m); a trial is "
             "feasible only if every run completed with no infeasible control step and meets "
-            "every --require rule. Prints the best parameters as the [controller] block of "
-            "`offboard run --config` and a table of the top trials. The same --seed gives the "
-            "same search."
+            "every --require rule. Trial 0 is always the preset's defaults (the searched "
+            "parameters at their preset values), then --trials sampled trials; the best trial "
+            "is never worse than the defaults (ties go to the defaults). Prints a table of the "
+            "top trials and, when a trial beat the defaults, its parameters as the [controller] "
+            "block of `offboard run --config` (and writes it to --out). When no trial beat the "
+            "defaults it says so, keeps the defaults and writes nothing, unless "
+            "--write-even-if-worse. The same --seed gives the same search."
         ),
     )
     p.add_argument("missions", nargs="+", metavar="MISSION", help="bundled mission names or mission files")
@@ -39,7 +43,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "rho_s (the SITL's predictive attitude horizon) acts only with an "
         "inner loop of the paper's law (--profile paper)",
     )
-    p.add_argument("--trials", type=int, default=30, help="trials; default: %(default)s")
+    p.add_argument(
+        "--trials",
+        type=int,
+        default=30,
+        help="sampled trials after the defaults (trial 0); default: %(default)s",
+    )
     p.add_argument(
         "--seeds",
         type=int,
@@ -104,16 +113,20 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         default=os.cpu_count() or 1,
         help="worker processes (local engine, or a local Ray cluster); default: %(default)s",
     )
-    p.add_argument(
-        "--no-baseline", action="store_true", help="do not fly the preset's defaults first for comparison"
-    )
     p.add_argument("--top", type=int, default=10, help="rows of the trials table")
     p.add_argument(
         "--out",
         type=Path,
         default=None,
         metavar="FILE.toml",
-        help="also write the best [controller] block to this file",
+        help="also write the best [controller] block to this file (only when it beats the "
+        "defaults, or with --write-even-if-worse)",
+    )
+    p.add_argument(
+        "--write-even-if-worse",
+        action="store_true",
+        help="when no trial beat the defaults, print the best searched trial's block anyway "
+        "and write it to --out (it is worse than the defaults, or equal to them)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -127,7 +140,7 @@ def run(args) -> int:
         raise ConfigError("--seeds", f"must be >= 1, got {args.seeds}", "e.g. --seeds 3")
     if args.workers < 1:
         raise ConfigError("--workers", f"must be >= 1, got {args.workers}", "e.g. --workers 2")
-    total = args.trials + (0 if args.no_baseline else 1)
+    total = args.trials + 1  # trial 0: the defaults
     bar = None if args.quiet else ProgressBar(total, "tune", unit="trials")
     count = 0
 
@@ -151,7 +164,6 @@ def run(args) -> int:
             preset=args.preset,
             profile=args.profile,
             duration_s=args.duration,
-            baseline=not args.no_baseline,
             on_trial=on_trial,
         )
     if bar:
@@ -159,19 +171,38 @@ def run(args) -> int:
     headers, rows = trials_table(result, args.top)
     print(text_table(headers, rows))
     best = result.best
-    if result.baseline is not None and result.baseline.objective is not None:
-        print(
-            f"\ndefaults: {args.objective} mean {result.baseline.objective:.6g}"
-            + ("" if result.baseline.feasible else " (infeasible)")
-        )
+    d = result.defaults
+    print(
+        f"\ndefaults (trial 0): {args.objective} mean "
+        + ("-" if d.objective is None else f"{d.objective:.6g}")
+        + ("" if d.feasible else f" (infeasible: {d.violations[0] if d.violations else 'no score'})")
+    )
     if best is None:
         print(
             "\nno feasible trial: every parameter set violated a constraint (see the table's last column)",
             file=sys.stderr,
         )
         return 1
-    print(f"best: trial {best.number}, {args.objective} mean {best.objective:.6g} over {best.runs} runs\n")
-    block = config_block(result.preset, best.params)
+    chosen = best
+    if not result.improved:
+        other = result.best_searched
+        worse = (
+            f"the best searched, trial {other.number} ({args.objective} mean {other.objective:.6g}), "
+            "is not better"
+            if other is not None and other.objective is not None
+            else "no searched trial was feasible"
+        )
+        print(f"no trial beat the defaults: {worse}; keep the defaults (the preset {result.preset!r}).")
+        if not args.write_even_if_worse or other is None:
+            if args.out is not None:
+                print(f"nothing written to {args.out} (--write-even-if-worse writes the best searched trial)")
+            return 0
+        chosen = other
+        print(f"--write-even-if-worse: trial {other.number}'s block follows, worse than the defaults")
+    else:
+        print(f"best: trial {best.number}, {args.objective} mean {best.objective:.6g} over {best.runs} runs")
+    print()
+    block = config_block(result.preset, chosen.params)
     print(block, end="")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

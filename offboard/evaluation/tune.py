@@ -13,6 +13,11 @@ pool or Ray), and scores it:
   sampler is told the count of violations as its constraint (Optuna's constrained TPE), and the
   best trial is the best feasible one.
 
+The defaults come first: trial 0 is the preset's own values of the searched parameters
+(enqueued in the study, so the sampler learns from them too), and ties go to the lower trial
+number, so the best trial is never worse than the defaults; `TuneResult.improved` says whether
+any searched trial beat them.
+
 Seeded: `TPESampler(seed=S)` and deterministic runs (lockstep) give the same trials for the
 same seed. The best parameters print as the `[controller]` block of `offboard run --config`:
 position-law fields under ``[controller.position]``, `rho_s` under ``[controller.attitude]``.
@@ -23,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -124,7 +130,7 @@ def parse_require(text: str) -> Requirement:
 
 @dataclass(frozen=True)
 class TrialResult:
-    """One evaluated parameter set (trial -1: the preset's defaults, for comparison)."""
+    """One evaluated parameter set (trial 0: the preset's defaults)."""
 
     number: int
     params: tuple[tuple[str, float], ...]
@@ -161,11 +167,16 @@ def score(
 
 @dataclass(frozen=True)
 class TuneResult:
+    """Every trial in order; `trials[0]` is the defaults."""
+
     trials: tuple[TrialResult, ...]
-    baseline: TrialResult | None
     objective: str
     direction: str
     preset: str
+
+    @property
+    def defaults(self) -> TrialResult:
+        return self.trials[0]
 
     def ranked(self) -> list[TrialResult]:
         """Feasible trials best first, then the rest in trial order."""
@@ -178,8 +189,20 @@ class TuneResult:
 
     @property
     def best(self) -> TrialResult | None:
+        """The best feasible trial (the defaults on a tie), None when none is feasible."""
         ranked = self.ranked()
         return ranked[0] if ranked and ranked[0].feasible else None
+
+    @property
+    def improved(self) -> bool:
+        """Whether a searched trial beat the defaults (or the defaults were infeasible)."""
+        best = self.best
+        return best is not None and best.number != self.defaults.number
+
+    @property
+    def best_searched(self) -> TrialResult | None:
+        """The best feasible trial other than the defaults."""
+        return next((t for t in self.ranked() if t.feasible and t.number != self.defaults.number), None)
 
 
 def tune(
@@ -196,11 +219,11 @@ def tune(
     preset: str | None = None,
     profile: str | None = None,
     duration_s: float | None = None,
-    baseline: bool = True,
     worker: Callable[[Any], dict[str, Any]] | None = None,
     on_trial: Callable[[TrialResult], None] | None = None,
 ) -> TuneResult:
-    """Run the search on an entered engine (`offboard.evaluation.engines`); see the module docstring."""
+    """Run the search on an entered engine (`offboard.evaluation.engines`): trial 0 flies the
+    defaults, then `trials` sampled trials; see the module docstring."""
     optuna = require("optuna", "offboard tune")
     if trials < 1:
         raise ConfigError("--trials", f"must be >= 1, got {trials}", "e.g. --trials 30")
@@ -227,7 +250,7 @@ def tune(
             on_trial(result)
         return result
 
-    base = evaluate(-1, ()) if baseline else None
+    preset_name = resolve_preset_profile(preset, profile)[0]
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     # the constraint: the count of violations (<= 0 feasible); Optuna >= 5 takes it from the
     # trial (Trial.set_constraint), older versions through the sampler's constraints_func
@@ -240,10 +263,15 @@ def tune(
         )
     )
     study = optuna.create_study(direction=direction, sampler=sampler)
+    study.enqueue_trial(default_values(preset_name, [r.name for r in ranges]))
     done: list[TrialResult] = []
-    for _ in range(trials):
+    for _ in range(trials + 1):
         trial = study.ask()
-        params = tuple((r.name, trial.suggest_float(r.name, r.low, r.high, log=r.log)) for r in ranges)
+        with warnings.catch_warnings():
+            # trial 0 is the defaults, enqueued: a default outside its --param range is flown
+            # as it is (Optuna warns that it is out of range)
+            warnings.filterwarnings("ignore", message="Fixed parameter .* is out of range")
+            params = tuple((r.name, trial.suggest_float(r.name, r.low, r.high, log=r.log)) for r in ranges)
         result = evaluate(trial.number, params)
         trial.set_user_attr("violations", len(result.violations))
         if per_trial:
@@ -253,7 +281,13 @@ def tune(
         else:
             study.tell(trial, result.objective)
         done.append(result)
-    return TuneResult(tuple(done), base, objective, direction, resolve_preset_profile(preset, profile)[0])
+    return TuneResult(tuple(done), objective, direction, preset_name)
+
+
+def default_values(preset: str, names: Sequence[str]) -> dict[str, float]:
+    """The preset's own values of the parameters `names` (rho_s from its attitude law)."""
+    base = PRESETS[preset]
+    return {n: float(base.attitude.rho_s if n == "rho_s" else getattr(base.position, n)) for n in names}
 
 
 def config_block(preset: str, params: Sequence[tuple[str, float]]) -> str:
@@ -268,17 +302,18 @@ def config_block(preset: str, params: Sequence[tuple[str, float]]) -> str:
 
 
 def trials_table(result: TuneResult, top: int = 10) -> tuple[list[str], list[list[Any]]]:
-    """(headers, rows) of the best `top` trials, then the defaults for comparison."""
-    names = [n for n, _ in (result.trials[0].params if result.trials else ())]
+    """(headers, rows) of the best `top` trials, then the defaults (trial 0) when they are not
+    among them; the defaults' row is labelled "0 (defaults)"."""
+    names = [n for n, _ in result.defaults.params]
     headers = ["trial"] + names + [f"{result.objective} mean", "feasible", "first violation"]
     rows = []
-    items = result.ranked()[:top] + ([result.baseline] if result.baseline else [])
-    base = PRESETS[result.preset]
-    defaults = {n: (base.attitude.rho_s if n == "rho_s" else getattr(base.position, n)) for n in names}
+    items = result.ranked()[:top]
+    if result.defaults not in items:
+        items.append(result.defaults)
     for t in items:
-        values = dict(t.params) if t.number >= 0 else defaults
+        values = dict(t.params)
         rows.append(
-            ["defaults" if t.number < 0 else t.number]
+            [f"{t.number} (defaults)" if t.number == result.defaults.number else t.number]
             + [values.get(n) for n in names]
             + [t.objective, "yes" if t.feasible else "no", t.violations[0] if t.violations else "-"]
         )

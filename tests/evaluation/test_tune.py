@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 
 from offboard.cli import main
+from offboard.control.params import PRESETS
 from offboard.daemon.config import load_run_config
 from offboard.errors import ConfigError
 from offboard.evaluation.engines import LocalEngine
@@ -28,7 +29,6 @@ def test_constraints_keep_the_best_trial_out_of_the_zone():
             seeds=[0, 1],
             engine=engine,
             requires=[parse_require("min_clearance_m>=0")],
-            baseline=False,
             worker=param_worker,
         )
     inside = [t for t in res.trials if dict(t.params)["h_s"] < 0.5]
@@ -39,8 +39,9 @@ def test_constraints_keep_the_best_trial_out_of_the_zone():
 
 
 def test_tune_is_reproducible_and_its_block_loads_with_config(tmp_path, capsys):
-    """`offboard tune helix` (2 trials, 1 seed, 6 s) twice with --seed 3: the same printed
-    table and block; the block written with --out loads through `offboard run --config`'s
+    """`offboard tune helix` (the defaults and 2 trials, 1 seed, 6 s) twice with --seed 3: the
+    same printed table and block; the block written with --out (--write-even-if-worse: written
+    whether or not a trial beat the defaults) loads through `offboard run --config`'s
     loader (load_run_config) with the best h_s. Independent evidence: the second search."""
     outs = []
     for name in ("a.toml", "b.toml"):
@@ -57,7 +58,7 @@ def test_tune_is_reproducible_and_its_block_loads_with_config(tmp_path, capsys):
             "6",
             "--seed",
             "3",
-            "--no-baseline",
+            "--write-even-if-worse",
             "--workers",
             "1",
             "--quiet",
@@ -96,3 +97,60 @@ def test_bad_param_and_require_are_config_errors_naming_the_flag(text, field):
     parse = parse_require if field == "--require" else parse_param
     with pytest.raises(ConfigError, match=f"^{field}: "):
         parse(text)
+
+
+DEFAULT_H_S = PRESETS["default"].position.h_s
+
+
+def _tune_m(monkeypatch, capsys, tmp_path, h_range: str, *extra: str) -> tuple[int, str, object]:
+    """`offboard tune m --param h_s=RANGE --trials 4 --out best.toml` with `param_worker` (its
+    rmse_ss_m is h_s, so the smallest h_s wins) in place of the SITL: (exit code, stdout, path)."""
+    monkeypatch.setattr("offboard.evaluation.tune.sim_worker", param_worker)
+    out = tmp_path / "best.toml"
+    argv = ["tune", "m", "--param", f"h_s={h_range}", "--trials", "4", "--seeds", "1"]
+    code = main(argv + ["--workers", "1", "--quiet", "--out", str(out), *extra])
+    return code, capsys.readouterr().out, out
+
+
+def test_defaults_are_trial_0_and_the_best_is_never_worse():
+    """Trial 0 flies the preset's own h_s (what the worker received, read back from its
+    report); with a range entirely above it (every searched h_s is worse under `param_worker`,
+    whose objective is h_s) the best trial is trial 0 and `improved` is False."""
+    with LocalEngine(1) as engine:
+        res = tune(
+            ["m"], [parse_param("h_s=0.5:1.5")], trials=4, seeds=[0], engine=engine, worker=param_worker
+        )
+    assert res.trials[0].number == 0 and dict(res.trials[0].params) == {"h_s": DEFAULT_H_S}
+    assert res.trials[0].objective == pytest.approx(DEFAULT_H_S)
+    assert len(res.trials) == 5 and all(dict(t.params)["h_s"] >= 0.5 for t in res.trials[1:])
+    assert res.best is res.trials[0] and not res.improved
+
+
+def test_no_trial_beats_the_defaults_says_so_and_writes_nothing(monkeypatch, capsys, tmp_path):
+    """Every searched h_s above the default's: exit 0, the output says no trial beat the
+    defaults and that nothing was written, prints no [controller] block, and --out does not
+    exist."""
+    code, out, path = _tune_m(monkeypatch, capsys, tmp_path, "0.5:1.5")
+    assert code == 0
+    assert "no trial beat the defaults: the best searched, trial " in out
+    assert f"nothing written to {path}" in out
+    assert "[controller]" not in out and not path.exists()
+
+
+def test_write_even_if_worse_writes_the_best_searched_trial(monkeypatch, capsys, tmp_path):
+    """The same search with --write-even-if-worse: --out holds the best searched trial's h_s
+    (the smallest sampled, all >= 0.5), not the defaults'."""
+    code, out, path = _tune_m(monkeypatch, capsys, tmp_path, "0.5:1.5", "--write-even-if-worse")
+    assert code == 0 and "no trial beat the defaults" in out
+    h_s = load_run_config(path).controller.position.h_s
+    assert 0.5 <= h_s <= 1.5 and h_s != DEFAULT_H_S
+
+
+def test_a_trial_that_beats_the_defaults_is_written(monkeypatch, capsys, tmp_path):
+    """A range reaching below the default h_s: a searched trial beats trial 0 (it says 'best:
+    trial N', N > 0) and --out holds its h_s, smaller than the default's."""
+    code, out, path = _tune_m(monkeypatch, capsys, tmp_path, "0.0:0.3")
+    assert code == 0 and "no trial beat" not in out
+    number = int(out.split("best: trial ", 1)[1].split(",", 1)[0])
+    assert number > 0
+    assert load_run_config(path).controller.position.h_s < DEFAULT_H_S
