@@ -117,7 +117,8 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         nargs=3,
         metavar=("E", "N", "U"),
-        help="mean wind, m/s ENU (enables linear drag 0.25 N per m/s of airspeed)",
+        help="mean wind, m/s ENU: acts through the model's drag on airspeed (px4-sih: SIH's 1 N per "
+        "m/s); a model without drag (paper) gets a linear drag of 0.25 N per m/s of airspeed for it",
     )
     g.add_argument(
         "--wind-gust-m-s", type=float, default=0.0, help="gust standard deviation, m/s (with wind)"
