@@ -76,6 +76,6 @@ nav:
       - PX4 SIH dynamics: PX4-SIH-DYNAMICS.md
   - Measured outputs:
       - Real PX4 suite, 2026-12-23: px4-sitl/suite-px4-2026-12-23.md
-      - Bundled suite: figures/suite/suite.md
-      - Default-mission campaign: figures/campaign/campaign.md
-      - Paper Table 1: figures/paper_table1.md
+      - Bundled suite, 2026-12-17 (uncalibrated plant): figures/suite/suite.md
+      - Default-mission campaign, 2026-12-17: figures/campaign/campaign.md
+      - Paper Table 1, 2026-12-12: figures/paper_table1.md
