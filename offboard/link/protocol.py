@@ -25,9 +25,21 @@ Sequence (docs/DESIGN.md section 4, docs/PX4-WIRE-FACTS.md sections 5-8)::
     FAILSAFE         streaming stopped; DO_SET_MODE hold/land/return -> COMMAND_ACK
     DONE             `exit_reason` says why
 
-Commands: each COMMAND_LONG waits `ack_timeout_s` for its COMMAND_ACK and is resent (confirmation
-+1) up to `command_attempts` times; TEMPORARILY_REJECTED is retried after `rejected_retry_s` up to
-`rejected_attempts` times; DENIED / UNSUPPORTED / FAILED end it. IN_PROGRESS extends the wait.
+Commands: each COMMAND_LONG waits for its COMMAND_ACK and is resent (confirmation +1) up to
+`command_attempts` times in all, with a bounded backoff: the first wait is `ack_timeout_s`, each
+next one `ack_backoff` times longer, at most `ack_timeout_max_s`. The waits run on the vehicle's
+clock (the time of its latest state sample), so a lockstep SITL, whose time only moves with the
+setpoints, gets the same number of its own seconds to answer however fast or slow the daemon's
+wall clock runs; where the vehicle's clock is unknown (before the first sample) or stands still
+(telemetry lost), a wait also ends after `vehicle_clock_stall_factor` times as long in wall time.
+A mode or arm command is confirmed by the vehicle's HEARTBEAT as well as by its COMMAND_ACK: a
+HEARTBEAT showing the mode asked for (armed, for ARM) while the command is pending completes it
+(a lost ACK with the state already changed is success), so a command fails only when the vehicle
+neither acknowledges it nor changes state. TEMPORARILY_REJECTED is retried after
+`rejected_retry_s` up to `rejected_attempts` times; DENIED / UNSUPPORTED / FAILED end it.
+IN_PROGRESS extends the wait. The confirmations after an ACCEPTED (CONFIRM_OFFBOARD, WAIT_ARMED
+after our ARM) time out on the vehicle's clock too, and only once `confirm_heartbeats`
+HEARTBEATs have shown the old state (lost HEARTBEATs are no evidence either way).
 
 While streaming, if no setpoint went out for `watchdog_period_s` (telemetry slowed down), the last
 setpoint is sent again, so PX4 always sees >= 1 / watchdog_period_s Hz.
@@ -36,157 +48,22 @@ setpoint is sent again, so PX4 always sees >= 1 / watchdog_period_s Hz.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from enum import Enum
 
 from offboard.link import messages, px4
 from offboard.link.messages import MAVLinkMessage
+from offboard.link.protocol_types import ACTION_MODES as ACTION_MODES  # re-exported
+from offboard.link.protocol_types import ExitReason as ExitReason  # re-exported
+from offboard.link.protocol_types import ParamRead as _ParamRead
+from offboard.link.protocol_types import PendingCommand as _Command
+from offboard.link.protocol_types import Phase as Phase  # re-exported
+from offboard.link.protocol_types import ProtocolConfig as ProtocolConfig  # re-exported
+from offboard.link.protocol_types import ProtocolStats as ProtocolStats  # re-exported
+from offboard.link.protocol_types import VehicleStatus as VehicleStatus  # re-exported
+from offboard.link.protocol_types import shows_armed, shows_landing, shows_mode
 
 #: Timers fire this much early, so a caller waking exactly at a deadline (floating-point
 #: rounding) never spins on a deadline that is "not yet" due.
 _EPS_S = 1e-6
-
-
-class Phase(str, Enum):
-    SETUP = "setup"
-    WAIT_STATE = "wait_state"
-    STREAM = "stream"
-    REQUEST_OFFBOARD = "request_offboard"
-    CONFIRM_OFFBOARD = "confirm_offboard"
-    ARMING = "arming"
-    WAIT_ARMED = "wait_armed"
-    FLYING = "flying"
-    PAUSED = "paused"
-    FINISHING = "finishing"
-    WAIT_DISARM = "wait_disarm"
-    FAILSAFE = "failsafe"
-    DONE = "done"
-
-
-class ExitReason(str, Enum):
-    """Why the daemon stopped. `exit_code` is what `offboard run` exits with."""
-
-    COMPLETED = "completed"
-    INTERRUPTED = "interrupted"
-    TELEMETRY_LOST = "telemetry lost"
-    PILOT_TAKEOVER = "pilot takeover"
-    DISARMED = "disarmed externally"
-    INFEASIBLE = "constraint infeasible"
-    GEOFENCE = "geofence breach"
-    LOW_BATTERY = "low battery"
-    CONTROLLER_ERROR = "controller error"
-    COMMAND_FAILED = "command failed"
-    AUTOPILOT_RESTARTED = "autopilot restarted"
-    #: a fence uploaded during the flight has a zone around the vehicle: it holds there
-    INSIDE_ZONE = "inside a new no-fly zone"
-    #: a fence uploaded during the flight leaves no route for the rest of the mission
-    REROUTE_FAILED = "no route with the new fence"
-
-    @property
-    def exit_code(self) -> int:
-        return _EXIT_CODES[self]
-
-    @property
-    def is_failsafe(self) -> bool:
-        return self not in (ExitReason.COMPLETED, ExitReason.INTERRUPTED)
-
-
-_EXIT_CODES = {
-    ExitReason.COMPLETED: 0,
-    ExitReason.INTERRUPTED: 0,
-    ExitReason.COMMAND_FAILED: 4,
-    ExitReason.TELEMETRY_LOST: 5,
-    ExitReason.INFEASIBLE: 5,
-    ExitReason.GEOFENCE: 5,
-    ExitReason.LOW_BATTERY: 5,
-    ExitReason.CONTROLLER_ERROR: 5,
-    ExitReason.PILOT_TAKEOVER: 6,
-    ExitReason.DISARMED: 6,
-    ExitReason.AUTOPILOT_RESTARTED: 5,
-    ExitReason.INSIDE_ZONE: 5,
-    ExitReason.REROUTE_FAILED: 5,
-}
-
-#: Failsafe actions -> the PX4 mode asked for.
-ACTION_MODES = {"hold": px4.MODE_HOLD, "land": px4.MODE_LAND, "return": px4.MODE_RTL}
-
-
-@dataclass(frozen=True, slots=True)
-class VehicleStatus:
-    """What a PX4 HEARTBEAT says."""
-
-    armed: bool
-    mode: px4.Px4Mode
-    system_status: int
-
-    @classmethod
-    def from_heartbeat(cls, base_mode: int, custom_mode: int, system_status: int) -> VehicleStatus:
-        return cls(
-            bool(base_mode & px4.MAV_MODE_FLAG_SAFETY_ARMED),
-            px4.Px4Mode.from_custom_mode(custom_mode),
-            int(system_status),
-        )
-
-
-@dataclass(frozen=True, slots=True)
-class ProtocolConfig:
-    """Timing and behaviour of the protocol. Times in seconds (wall clock unless noted)."""
-
-    target_system: int = 1
-    target_component: int = px4.MAV_COMP_ID_AUTOPILOT1
-    arm: bool = False
-    gcs_heartbeat: bool = False
-    heartbeat_period_s: float = 1.0
-    telemetry_rate_hz: float = 100.0
-    stream_messages: tuple[int, ...] = (px4.MSG_ID_LOCAL_POSITION_NED, px4.MSG_ID_ATTITUDE_QUATERNION)
-    params: tuple[str, ...] = ("MPC_THR_HOVER", "MPC_TILTMAX_AIR", "COM_OF_LOSS_T")
-    param_timeout_s: float = 1.0
-    param_attempts: int = 2
-    #: vehicle time (s) of setpoint streaming before OFFBOARD is requested
-    stream_before_offboard_s: float = 1.0
-    ack_timeout_s: float = 1.0
-    command_attempts: int = 3
-    rejected_retry_s: float = 1.0
-    rejected_attempts: int = 5
-    mode_confirm_timeout_s: float = 3.0
-    #: wall time to wait for a human to arm; None = wait indefinitely
-    arm_wait_timeout_s: float | None = None
-    arm_confirm_timeout_s: float = 3.0
-    watchdog_period_s: float = 0.05
-    #: wall time to wait for the disarm after asking for AUTO.LAND
-    land_timeout_s: float = 120.0
-    #: after someone else changed the mode: pause (no commands; setpoints keep streaming, which
-    #: PX4 ignores outside OFFBOARD) and resume when OFFBOARD is selected again, instead of exiting
-    resume_after_takeover: bool = False
-
-
-@dataclass(slots=True)
-class _Command:
-    label: str
-    command: int
-    params: tuple[float, ...]
-    on_result: Callable[[bool, str, float], list[MAVLinkMessage]]
-    attempts: int = 0
-    rejected: int = 0
-    transmissions: int = 0
-    sent_at_s: float = 0.0
-    retry_at_s: float | None = None
-
-
-@dataclass(slots=True)
-class _ParamRead:
-    name: str
-    attempts: int = 0
-    sent_at_s: float = 0.0
-
-
-@dataclass(slots=True)
-class ProtocolStats:
-    setpoints_sent: int = 0
-    watchdog_resends: int = 0
-    heartbeats_sent: int = 0
-    commands_sent: int = 0
-    acks_ignored: int = 0
 
 
 class OffboardProtocol:
@@ -213,6 +90,11 @@ class OffboardProtocol:
         self._last_setpoint_s: float | None = None
         self._stream_start_t_s: float | None = None
         self._phase_since_s = 0.0
+        #: the vehicle's clock: the time of its latest state sample (None before the first)
+        self._vehicle_s: float | None = None
+        self._phase_since_vehicle_s: float | None = None
+        #: HEARTBEATs received since the phase began
+        self._phase_heartbeats = 0
         self._armed_command_accepted = False
         self._finish_mode: px4.Px4Mode | None = None
         self._failsafe_reason: ExitReason | None = None
@@ -230,6 +112,23 @@ class OffboardProtocol:
             self._log(now_s, f"phase {self.phase.value} -> {phase.value}")
         self.phase = phase
         self._phase_since_s = now_s
+        self._phase_since_vehicle_s = self._vehicle_s
+        self._phase_heartbeats = 0
+
+    def _elapsed(self, since_s: float, since_vehicle_s: float | None, now_s: float) -> float:
+        """Seconds since then (wall `since_s`, vehicle `since_vehicle_s`) on the vehicle's
+        clock, or the wall time since then divided by `vehicle_clock_stall_factor` when that is
+        more (the vehicle's clock stalled); the wall time itself while the vehicle's clock is
+        not known yet."""
+        wall_s = now_s - since_s
+        if self._vehicle_s is None or since_vehicle_s is None:
+            return wall_s
+        return max(self._vehicle_s - since_vehicle_s, wall_s / self.cfg.vehicle_clock_stall_factor)
+
+    def _ack_wait_s(self, cmd: _Command) -> float:
+        """How long attempt `cmd.attempts` waits for its ACK (vehicle seconds)."""
+        c = self.cfg
+        return min(c.ack_timeout_s * c.ack_backoff ** max(0, cmd.attempts - 1), c.ack_timeout_max_s)
 
     def _finish(self, reason: ExitReason, detail: str, now_s: float) -> None:
         self.streaming = False
@@ -247,8 +146,9 @@ class OffboardProtocol:
         params: Sequence[float],
         on_result: Callable[[bool, str, float], list[MAVLinkMessage]],
         now_s: float,
+        confirm: Callable[[VehicleStatus], bool] | None = None,
     ) -> list[MAVLinkMessage]:
-        cmd = _Command(label, command, tuple(params), on_result)
+        cmd = _Command(label, command, tuple(params), on_result, confirm)
         if self._pending is not None:
             self._queue.append(cmd)
             return []
@@ -260,6 +160,7 @@ class OffboardProtocol:
         cmd.transmissions += 1
         cmd.attempts += 1
         cmd.sent_at_s = now_s
+        cmd.sent_vehicle_s = self._vehicle_s
         cmd.retry_at_s = None
         self.stats.commands_sent += 1
         self._log(now_s, f"send {cmd.label} (transmission {cmd.transmissions})")
@@ -357,6 +258,11 @@ class OffboardProtocol:
                 now_s,
             )
             return []
+        self._phase_heartbeats += 1
+        cmd = self._pending
+        if cmd is not None and cmd.confirm is not None and cmd.confirm(status):
+            # the state asked for is there: the ACK was lost (or is still on its way)
+            return self._command_done(True, "confirmed by HEARTBEAT (no COMMAND_ACK)", now_s)
         if phase is Phase.PAUSED:
             if not status.armed:
                 self._finish(ExitReason.DISARMED, "the vehicle was disarmed while paused", now_s)
@@ -404,6 +310,14 @@ class OffboardProtocol:
 
     def on_state(self, t_s: float, now_s: float) -> list[MAVLinkMessage]:
         """A valid state sample at vehicle time `t_s` arrived."""
+        if self._vehicle_s is None or t_s > self._vehicle_s:
+            self._vehicle_s = t_s
+        # what was started before the vehicle's clock was known is timed from its first sample
+        cmd = self._pending
+        if cmd is not None and cmd.sent_vehicle_s is None:
+            cmd.sent_vehicle_s = self._vehicle_s
+        if self._phase_since_vehicle_s is None:
+            self._phase_since_vehicle_s = self._vehicle_s
         if self.phase is Phase.WAIT_STATE:
             self.streaming = True
             self._set_phase(Phase.STREAM, now_s)
@@ -411,6 +325,8 @@ class OffboardProtocol:
 
     def setpoint_sent(self, msg: MAVLinkMessage, t_s: float, now_s: float) -> list[MAVLinkMessage]:
         """The caller sent setpoint `msg`, computed for the sample at vehicle time `t_s`."""
+        if self._vehicle_s is None or t_s > self._vehicle_s:
+            self._vehicle_s = t_s
         self._last_setpoint = msg
         self._last_setpoint_s = now_s
         self.stats.setpoints_sent += 1
@@ -425,6 +341,7 @@ class OffboardProtocol:
                     messages.set_mode_params(px4.MODE_OFFBOARD, self._armed()),
                     self._on_offboard_result,
                     now_s,
+                    confirm=shows_mode(px4.MODE_OFFBOARD),
                 )
         return []
 
@@ -456,6 +373,7 @@ class OffboardProtocol:
                 (1.0,),
                 self._on_arm_result,
                 now_s,
+                confirm=shows_armed,
             )
         self._set_phase(Phase.WAIT_ARMED, now_s)
         self._log(now_s, "waiting for a pilot to arm (run with --arm to arm automatically)")
@@ -489,6 +407,7 @@ class OffboardProtocol:
             messages.set_mode_params(mode, True),
             self._on_finish_result,
             now_s,
+            confirm=shows_landing if mode == px4.MODE_LAND else shows_mode(mode),
         )
 
     def _on_finish_result(self, ok: bool, result: str, now_s: float) -> list[MAVLinkMessage]:
@@ -534,6 +453,7 @@ class OffboardProtocol:
             messages.set_mode_params(mode, self._armed()),
             self._on_failsafe_result,
             now_s,
+            confirm=shows_landing if mode == px4.MODE_LAND else shows_mode(mode),
         )
 
     def _on_failsafe_result(self, ok: bool, result: str, now_s: float) -> list[MAVLinkMessage]:
@@ -574,13 +494,16 @@ class OffboardProtocol:
             if cmd.retry_at_s is not None:
                 if now_s >= cmd.retry_at_s - _EPS_S:
                     out += self._send_command(cmd, now_s)
-            elif now_s - cmd.sent_at_s >= self.cfg.ack_timeout_s - _EPS_S:
+            elif self._elapsed(cmd.sent_at_s, cmd.sent_vehicle_s, now_s) >= self._ack_wait_s(cmd) - _EPS_S:
+                cmd.waited_s += self._ack_wait_s(cmd)
                 if cmd.attempts < self.cfg.command_attempts:
                     out += self._send_command(cmd, now_s)
                 else:
+                    no_hb = " and no HEARTBEAT showing it" if cmd.confirm is not None else ""
                     out += self._command_done(
                         False,
-                        f"no COMMAND_ACK after {cmd.attempts} attempts ({self.cfg.ack_timeout_s:g} s each)",
+                        f"no COMMAND_ACK{no_hb} after {cmd.attempts} attempts "
+                        f"({cmd.waited_s:g} s of vehicle time)",
                         now_s,
                     )
         for read in list(self._params.values()):
@@ -599,7 +522,14 @@ class OffboardProtocol:
         if self.done:
             return out
         since = now_s - self._phase_since_s
-        if self.phase is Phase.CONFIRM_OFFBOARD and since >= self.cfg.mode_confirm_timeout_s:
+        # confirmations: on the vehicle's clock, and only once HEARTBEATs have shown the old state
+        since_vehicle = self._elapsed(self._phase_since_s, self._phase_since_vehicle_s, now_s)
+        shown = self._phase_heartbeats >= self.cfg.confirm_heartbeats
+        if (
+            self.phase is Phase.CONFIRM_OFFBOARD
+            and since_vehicle >= self.cfg.mode_confirm_timeout_s - _EPS_S
+            and shown
+        ):
             mode = self.status.mode.name if self.status else "no heartbeat"
             self._finish(
                 ExitReason.COMMAND_FAILED,
@@ -609,12 +539,12 @@ class OffboardProtocol:
             )
             return out
         if self.phase is Phase.WAIT_ARMED:
-            limit = (
-                self.cfg.arm_confirm_timeout_s
-                if self._armed_command_accepted
-                else self.cfg.arm_wait_timeout_s
-            )
-            if limit is not None and since >= limit:
+            if self._armed_command_accepted:
+                limit: float | None = self.cfg.arm_confirm_timeout_s
+                waited, due = since_vehicle, shown
+            else:
+                limit, waited, due = self.cfg.arm_wait_timeout_s, since, True
+            if limit is not None and due and waited >= limit - _EPS_S:
                 self._finish(
                     ExitReason.COMMAND_FAILED, f"the vehicle was not armed within {limit:g} s", now_s
                 )

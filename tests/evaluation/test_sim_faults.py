@@ -25,11 +25,10 @@ def test_sim_with_five_percent_loss_completes_and_reports_the_dropped_datagrams(
     datagrams in each direction is 5 % within 4 binomial standard deviations
     (sqrt(0.05 * 0.95 / sent)); nothing duplicated, the rest delivered.
 
-    5 %, not 10 %: the daemon gives a command 3 attempts (as MAVSDK and QGC do), so a command
-    fails when 3 round trips in a row lose the command or its ACK; with 10 % each way that is
-    0.19^3 = 0.7 % per command, a few % per flight of ~5 commands (seen in CI: "DO_SET_MODE
-    AUTO.LAND: no COMMAND_ACK after 3 attempts"), where the failsafe is right and the test wrong;
-    at 5 % it is 0.0975^3 = 0.09 % per command."""
+    5 % keeps the binomial check tight on a short flight; commands under heavier loss (a mode
+    or arm command confirmed by HEARTBEAT as well as by its ACK, 5 attempts with backoff) are
+    tested in tests/link/test_commands_under_loss.py and by `offboard campaign hover_step
+    --fault both.loss_pct=15`."""
     out = tmp_path / "report.json"
     rc = main(
         [

@@ -205,20 +205,30 @@ def test_without_arm_flag_waits_for_a_human():
 
 
 def test_command_retries_on_missing_ack_then_fails():
-    """No COMMAND_ACK: resent after 1 s and 2 s with confirmation 1 and 2, then the run ends with
-    COMMAND_FAILED at 3 s and streaming stops."""
+    """No COMMAND_ACK and no HEARTBEAT showing OFFBOARD, vehicle time advancing with the wall
+    clock: resent after 1, 3 and 6 s (waits 1, 2, 3 s: backoff x2 capped at 3 s) and 9 s with
+    confirmation 1-4, then COMMAND_FAILED at 12 s (5 attempts) and streaming stops."""
     p = through_setup(OffboardProtocol(ProtocolConfig(heartbeat_period_s=100.0)))
     _, now, t = stream_until_mode_request(p)
-    p.setpoint_sent(setpoint(), t + 0.01, now + 0.99)
-    assert as_tuples(p.tick(now + 1.0)) == [cmd(176, 1, 1.0, 6.0, 0.0)]
-    p.setpoint_sent(setpoint(), t + 0.02, now + 1.99)
-    assert as_tuples(p.tick(now + 2.0)) == [cmd(176, 2, 1.0, 6.0, 0.0)]
-    p.setpoint_sent(setpoint(), t + 0.03, now + 2.99)
-    assert p.tick(now + 3.0) == []
-    assert p.exit_reason is ExitReason.COMMAND_FAILED
+    resent = {}
+    for k in range(1, 1300):
+        dt = k * 0.01
+        p.on_state(t + dt, now + dt)
+        out = [m for m in as_tuples(p.tick(now + dt)) if m[0] == "COMMAND_LONG"]
+        if out:
+            resent[round(dt, 2)] = out
+        if p.done:
+            break
+    assert resent == {
+        1.0: [cmd(176, 1, 1.0, 6.0, 0.0)],
+        3.0: [cmd(176, 2, 1.0, 6.0, 0.0)],
+        6.0: [cmd(176, 3, 1.0, 6.0, 0.0)],
+        9.0: [cmd(176, 4, 1.0, 6.0, 0.0)],
+    }
+    assert p.exit_reason is ExitReason.COMMAND_FAILED and round(dt, 2) == 12.0
     assert p.exit_detail == (
-        "DO_SET_MODE OFFBOARD: no COMMAND_ACK after 3 attempts (1 s each) "
-        "(is the setpoint stream reaching PX4?)"
+        "DO_SET_MODE OFFBOARD: no COMMAND_ACK and no HEARTBEAT showing it after 5 attempts "
+        "(12 s of vehicle time) (is the setpoint stream reaching PX4?)"
     )
     assert p.streaming is False
 
