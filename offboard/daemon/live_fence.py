@@ -4,7 +4,9 @@ With `autopilot_plan` set (the mission was downloaded from the autopilot), the d
 MISSION_CURRENT's plan ids (`offboard.link.plan_watch.PlanWatcher`); a new fence is downloaded
 between control steps, its zones go to the controller (`set_zones`) at once and the rest of the
 route is re-planned from the vehicle's position (`offboard.daemon.fence_update`); a vehicle
-inside a new zone holds (exit 5). A new mission is refused with a log line."""
+inside a new zone holds (exit 5). A new fence that cannot be downloaded for `fence_stale_s`
+(`[failsafe]` of `--config`, 10 s) holds too (exit 5): the fence in force is known to be out of
+date. A new mission is refused with a log line."""
 
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ from offboard.daemon.plan import FlightPlan
 from offboard.daemon.supervisor import Failsafe
 from offboard.link.messages import MAVLinkMessage
 from offboard.link.mission_protocol import TransferResult, current_plan_ids
-from offboard.link.protocol import ExitReason
+from offboard.link.protocol import ExitReason, Phase
 
 
 class LiveFence(DaemonBase):
@@ -61,6 +63,22 @@ class LiveFence(DaemonBase):
         got = watch.take_fence()
         if got is not None:
             self._apply_fence(got, now)
+        limit = self.supervisor.cfg.fence_stale_s
+        stale = watch.stale_s(now)
+        proto = self.proto
+        if stale >= limit and proto is not None and not proto.done and proto.phase is not Phase.FAILSAFE:
+            why = f" (last: {watch.last_error})" if watch.last_error else ""
+            self._failsafe(
+                Failsafe(
+                    ExitReason.FENCE_STALE,
+                    "hold",
+                    f"the autopilot announced fence {watch.outstanding_fence_id} {stale:.1f} s ago "
+                    f"and it could not be downloaded ({watch.failed_downloads} failed download(s)"
+                    f"{why}); the fence in force (id {watch.fence_id}) is out of date: holding "
+                    f"(failsafe.fence_stale_s = {limit:g} s)",
+                ),
+                now,
+            )
 
     def _apply_fence(self, fence: TransferResult, now: float) -> None:
         proto = self.proto

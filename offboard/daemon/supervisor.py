@@ -13,6 +13,9 @@ sentence for the log. The daemon hands it to the protocol, which stops streaming
 * Geofence: the vehicle's position outside the mission's geofence -> hold.
 * Low battery: remaining charge below `battery_min_percent` for `battery_debounce_s` (wall) ->
   `battery_action` (land by default; return or hold on request).
+* Stale fence: a new fence_id announced by the autopilot and still not in force after
+  `fence_stale_s` (10 s, wall: its re-downloads keep failing) -> hold (the daemon's
+  `LiveFence`, on `offboard.link.plan_watch.PlanWatcher.stale_s`).
 """
 
 from __future__ import annotations
@@ -41,9 +44,11 @@ class SupervisorConfig:
     battery_min_percent: float = 20.0
     battery_debounce_s: float = 2.0
     battery_action: str = "land"
+    #: a new fence announced and not downloaded for this long: hold (the fence in force is stale)
+    fence_stale_s: float = 10.0
 
     def __post_init__(self) -> None:
-        for name in ("telemetry_timeout_s", "heartbeat_timeout_s", "battery_debounce_s"):
+        for name in ("telemetry_timeout_s", "heartbeat_timeout_s", "battery_debounce_s", "fence_stale_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigError(name, f"{value!r} is not a positive number", "give a time in seconds > 0")

@@ -17,7 +17,9 @@ same values as the plan's MISSION_COUNT.opaque_id). The rules:
   back meanwhile) is dropped; one with opaque_id 0 (an autopilot that sends none) takes the
   announced id.
 * a failed download is logged; the next MISSION_CURRENT (1 s later) starts it again, since the
-  announced id is still not the one held.
+  announced id is still not the one held. `stale_s(now_s)` says for how long an announced fence
+  has not been in force (0 when none is outstanding), so the caller can stop flying on a fence
+  it knows to be out of date (the daemon holds after `fence_stale_s`).
 * `mission_id` different from the mission the flight started with -> refused: one log line per
   new id (the flight continues on the plan it started; MISSION_CURRENT's id going back to the
   flown plan's id re-arms the line).
@@ -50,6 +52,12 @@ class PlanWatcher:
         self._fetching_id: int | None = None  # the announced id the running download is for
         self._refused_mission_id: int | None = None
         self._ready: TransferResult | None = None
+        #: when a fence id other than the one held was first announced (None: none outstanding)
+        self._outstanding_since_s: float | None = None
+        self.outstanding_fence_id: int | None = None
+        #: the failed downloads of the outstanding fence, and why the last one failed
+        self.failed_downloads = 0
+        self.last_error = ""
 
     @property
     def busy(self) -> bool:
@@ -70,6 +78,10 @@ class PlanWatcher:
                 )
         else:
             self._refused_mission_id = None
+        if fence_id == self.fence_id:
+            self._outstanding(None, now_s)
+        else:
+            self._outstanding(fence_id, now_s)
         if fence_id == self.fence_id or fence_id == self._fetching_id:
             if fence_id == self.fence_id:
                 self._wanted_fence_id = None
@@ -78,6 +90,18 @@ class PlanWatcher:
             self._wanted_fence_id = fence_id
             return []
         return self._start(fence_id, now_s)
+
+    def _outstanding(self, fence_id: int | None, now_s: float) -> None:
+        if fence_id is None:
+            self._outstanding_since_s = self.outstanding_fence_id = None
+            self.failed_downloads, self.last_error = 0, ""
+        elif self._outstanding_since_s is None:
+            self._outstanding_since_s, self.outstanding_fence_id = now_s, fence_id
+
+    def stale_s(self, now_s: float) -> float:
+        """Seconds since a fence id other than the one held was first announced (0: none is
+        outstanding). A download that succeeds, or the id going back to the held one, ends it."""
+        return 0.0 if self._outstanding_since_s is None else now_s - self._outstanding_since_s
 
     def _start(self, fence_id: int, now_s: float) -> list[MAVLinkMessage]:
         self._wanted_fence_id = None
@@ -110,6 +134,8 @@ class PlanWatcher:
         c.events.clear()
         announced, self._fetching_id = self._fetching_id, None
         if c.error is not None:
+            self.failed_downloads += 1
+            self.last_error = str(c.error)
             self.events.append(
                 (
                     now_s,
@@ -128,6 +154,8 @@ class PlanWatcher:
                 self._ready = TransferResult(
                     c.result.op, c.result.mission_type, c.result.items, got, c.result.retries
                 )
+            if self._wanted_fence_id is None or self._wanted_fence_id == self.fence_id:
+                self._outstanding(None, now_s)
         wanted = self._wanted_fence_id
         if wanted is not None and wanted != self.fence_id:
             out = out + self._start(wanted, now_s)

@@ -46,6 +46,8 @@ class ExitReason(str, Enum):
     INSIDE_ZONE = "inside a new no-fly zone"
     #: a fence uploaded during the flight leaves no route for the rest of the mission
     REROUTE_FAILED = "no route with the new fence"
+    #: a fence uploaded during the flight could not be downloaded for `fence_stale_s`
+    FENCE_STALE = "new fence not downloaded"
 
     @property
     def exit_code(self) -> int:
@@ -70,6 +72,7 @@ _EXIT_CODES = {
     ExitReason.AUTOPILOT_RESTARTED: 5,
     ExitReason.INSIDE_ZONE: 5,
     ExitReason.REROUTE_FAILED: 5,
+    ExitReason.FENCE_STALE: 5,
 }
 
 

@@ -115,3 +115,44 @@ def test_failed_download_keeps_the_old_fence_and_is_retried_at_the_next_mission_
     assert w.fence_id == 22 and w.take_fence() is None
     assert "fence download failed" in w.events[-1][1]
     assert kinds(on_current(w, current(11, 33), t + 1.0)) == [("MISSION_REQUEST_LIST", FENCE)]
+
+
+def _fail_download(w: PlanWatcher, t: float) -> float:
+    """Tick an unanswered download (no MISSION_COUNT ever) until it gives up; the time then."""
+    while w.busy:
+        t += 0.05
+        w.tick(t)
+    return t
+
+
+def test_stale_s_counts_from_the_first_announcement_while_downloads_fail():
+    """fence 33 announced at t = 2 s and never downloadable: stale_s is 0 before, then the time
+    since 2 s through the first failed download, the MISSION_CURRENT that restarts it and the
+    second failure; failed_downloads counts both and last_error names the timeout."""
+    w = PlanWatcher(11, 22, CFG)
+    on_current(w, current(11, 22), 1.0)
+    assert w.stale_s(1.5) == 0.0
+    on_current(w, current(11, 33), 2.0)
+    t = _fail_download(w, 2.0)
+    assert w.stale_s(t) == t - 2.0 and w.failed_downloads == 1
+    on_current(w, current(11, 33), t + 1.0)
+    t = _fail_download(w, t + 1.0)
+    assert w.stale_s(t) == t - 2.0 and w.failed_downloads == 2
+    assert w.outstanding_fence_id == 33 and "MISSION_COUNT" in w.last_error
+
+
+def test_stale_s_ends_when_the_fence_arrives_or_the_id_goes_back():
+    """A download of 33 that succeeds after a failed one ends the staleness (0, no failures
+    counted); an announced 44 going back to the held 33 ends it too."""
+    w = PlanWatcher(11, 22, CFG)
+    on_current(w, current(11, 33), 0.0)
+    t = _fail_download(w, 0.0)
+    on_current(w, current(11, 33), t + 1.0)
+    w.on_message(count_msg(1, FENCE, 33), t + 1.1)
+    w.on_message(item_msg(item(0, FENCE, cmd=5004)), t + 1.2)
+    assert w.take_fence().opaque_id == 33
+    assert w.stale_s(t + 5.0) == 0.0 and w.failed_downloads == 0
+    on_current(w, current(11, 44), t + 6.0)
+    assert w.stale_s(t + 7.0) == 1.0
+    on_current(w, current(11, 33), t + 7.5)
+    assert w.stale_s(t + 8.0) == 0.0

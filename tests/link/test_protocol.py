@@ -365,6 +365,7 @@ def test_exit_codes():
         "AUTOPILOT_RESTARTED": 5,
         "INSIDE_ZONE": 5,
         "REROUTE_FAILED": 5,
+        "FENCE_STALE": 5,
     }
 
 
