@@ -11,7 +11,17 @@ from offboard import __version__
 from offboard.errors import OffboardError
 
 #: Subcommand modules, in the order `--help` lists them.
-COMMAND_MODULES: tuple[str, ...] = ("check", "run", "upload", "sim", "campaign", "tune", "bench", "faults")
+COMMAND_MODULES: tuple[str, ...] = (
+    "check",
+    "run",
+    "upload",
+    "sim",
+    "fleet",
+    "campaign",
+    "tune",
+    "bench",
+    "faults",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

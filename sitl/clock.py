@@ -16,8 +16,9 @@ speed that `FreeRun` sets per situation:
 The defaults make every case `lockstep_timeout_s` at real time (what `sitl --clock lockstep`
 serves); `offboard sim` and the fault matrix run the same loop with `SIM_FREE_RUN`.
 
-This is the only lockstep loop: `Sitl.serve_forever()` runs it, and every embedding (`offboard sim`,
-`offboard.robustness.reliability`, tests) goes through `serve_forever()`.
+This is the only lockstep loop of one SITL: `Sitl.serve_forever()` runs it, and every embedding
+(`offboard sim`, `offboard.robustness.reliability`, tests) goes through `serve_forever()`.
+`serve_fleet_lockstep` is the loop of several SITLs on one clock (`offboard fleet`).
 """
 
 from __future__ import annotations
@@ -46,6 +47,17 @@ class Sitl(Protocol):
     def step_period(self) -> None: ...
 
     def _drain(self, sock: Any, lockstep: bool, per_read: bool = False) -> bool: ...
+
+    @property
+    def offboard(self) -> Any: ...
+
+    def advance_period(self) -> None: ...
+
+    def emit_period(self) -> None: ...
+
+    def handle_datagram(self, link: Any, data: bytes, addr: Any) -> bool: ...
+
+    def _read_queued(self, sock: Any) -> list[tuple[bytes, Any]]: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -159,3 +171,78 @@ def serve_lockstep(
             next_free = None
             if on_period is not None:
                 on_period(sim.t_s)
+
+
+def serve_fleet_lockstep(
+    sitls: Sequence[Sitl],
+    awaited: Callable[[int], bool],
+    should_stop: Callable[[], bool],
+    on_period: Callable[[float], None] | None = None,
+    stall_s: float = 2.0,
+    start_wait_s: float = 60.0,
+    start_period_wall_s: float = 0.03,
+) -> float:
+    """One lockstep clock for several SITLs (`offboard fleet`); returns the simulated time the
+    shared clock started at (every SITL's clock reads the same).
+
+    1. Start: each SITL sends its HEARTBEAT and state at once; then, until every SITL has
+       received a first setpoint, all advance together one period every `start_period_wall_s`
+       of wall time (slow enough for every daemon's start-up to finish between two periods,
+       so that the shared clock's start is the same from run to run: the flights are functions
+       of the seed).
+    2. Then every period: all SITLs advance together (`Sitl.advance_period`, then each one's
+       `emit_period`: telemetry of one instant) once every SITL that `awaited(i)` has received
+       a setpoint since the last period, or after `stall_s` of wall time without one (a daemon
+       that hangs does not stop the others)."""
+    n = len(sitls)
+    owner: dict[Any, tuple[int, Any, Any]] = {}
+    for i, s in enumerate(sitls):
+        for link in s.links:
+            owner[link.sock] = (i, s, link)
+    socks = list(owner)
+    ready = [False] * n
+    engaged = [False] * n
+
+    def take(timeout_s: float) -> None:
+        try:
+            r, _, _ = select.select(socks, [], [], timeout_s)
+        except (OSError, ValueError):
+            return
+        for sock in r:
+            i, s, link = owner[sock]
+            for data, addr in s._read_queued(sock):
+                if s.handle_datagram(link, data, addr) and link is s.offboard:
+                    ready[i] = engaged[i] = True
+
+    for s in sitls:
+        for name in ("HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"):
+            if name in s.offboard.next_due:
+                s.offboard.next_due[name] = s.sim.t_s
+        s.emit_period()
+    deadline = time.monotonic() + start_wait_s
+    next_step = time.monotonic() + start_period_wall_s
+    while not all(engaged) and not should_stop() and time.monotonic() < deadline:
+        now = time.monotonic()
+        if now >= next_step:
+            next_step = now + start_period_wall_s
+            for s in sitls:
+                s.advance_period()
+            for s in sitls:
+                s.emit_period()
+            continue
+        take(max(0.0, min(0.01, next_step - now)))
+    t0 = sitls[0].sim.t_s
+    last = time.monotonic()
+    while not should_stop():
+        if all(ready[i] or not awaited(i) for i in range(n)) or time.monotonic() - last > stall_s:
+            for s in sitls:
+                s.advance_period()
+            for s in sitls:
+                s.emit_period()
+            ready = [False] * n
+            last = time.monotonic()
+            if on_period is not None:
+                on_period(sitls[0].sim.t_s)
+            continue
+        take(0.05)
+    return t0

@@ -154,6 +154,8 @@ class Sitl(Commands):
         self._consumed_mah = 0.0
         self._lat0 = math.radians(self.cfg.home_lat_deg)
         self.steps = 0
+        #: called at the start of each period's emission (`emit_period`), with this SITL
+        self.before_emit: Callable[[Sitl], None] | None = None
         self._cache_t = None
         self._cache = None
         self._pl_t = None
@@ -362,6 +364,13 @@ class Sitl(Commands):
                 return  # a new state sample reached the client, or nothing was sent (a freeze)
 
     def _step_once(self) -> None:
+        self.advance_period()
+        self.emit_period()
+
+    def advance_period(self) -> None:
+        """The first half of a period: the plant and the autopilot advance (nothing is sent).
+        `offboard fleet` advances every vehicle's SITL before any of them emits, so that each
+        one's telemetry and the traffic it carries describe the same instant."""
         sim = self.sim
         for link in self.links:
             if link.up is not None:
@@ -374,6 +383,12 @@ class Sitl(Commands):
             self._home_time_us = int(sim.t_s * 1e6)
         # battery: current ~ 1 A per N of thrust (+0.5 A avionics)
         self._consumed_mah += self._current_a() * self.period_s / 3.6
+
+    def emit_period(self) -> None:
+        """The second half of a period: what falls due is sent (telemetry, mission protocol,
+        status text; `before_emit(self)` first, e.g. the traffic a router would forward)."""
+        if self.before_emit is not None:
+            self.before_emit(self)
         self._emit_telemetry()
         self._emit_missions()
         self._flush_statustext()

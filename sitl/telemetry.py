@@ -20,6 +20,7 @@ from offboard.frames import (
     euler_zyx_to_quat,
     flu_to_frd,
     q_ned_frd_from_q_enu_flu,
+    unproject_ne,
     yaw_ned_from_enu,
 )
 from sitl import autopilot as ap
@@ -30,7 +31,6 @@ log = logging.getLogger("sitl")
 
 #: message ids by name
 MSG = {name: FORMATS[name].msgid for name in FORMATS}
-EARTH_RADIUS_M = 6378137.0
 #: AUTOPILOT_VERSION as recorded (capabilities 0xE8FF, version 1.17.0 dev)
 CAPABILITIES = 0xE8FF
 FLIGHT_SW_VERSION = 0x01110000
@@ -135,8 +135,9 @@ class Telemetry:
         texts.clear()
 
     def _geo(self, p_enu):
-        lat = self.cfg.home_lat_deg + math.degrees(p_enu[1] / EARTH_RADIUS_M)
-        lon = self.cfg.home_lon_deg + math.degrees(p_enu[0] / (EARTH_RADIUS_M * math.cos(self._lat0)))
+        # PX4's map projection about the origin (frames.unproject_ne: azimuthal equidistant,
+        # radius 6,371,000 m), the one the daemon and PX4 itself project with
+        lat, lon = unproject_ne(p_enu[1], p_enu[0], self.cfg.home_lat_deg, self.cfg.home_lon_deg)
         return int(round(lat * 1e7)), int(round(lon * 1e7)), self.cfg.home_alt_m + p_enu[2]
 
     def _cached(self):

@@ -23,7 +23,7 @@ SHELL_LANGS = {"", "bash", "sh", "shell", "console"}
 #: commands a page may already name although the parser does not have them yet, each with who
 #: adds it; test_not_yet_commands_are_still_missing fails as soon as one exists, so the entry
 #: goes when the command lands
-NOT_YET = {"offboard fleet": "the multi-vehicle deconfliction work (docs/guide/fleets.md)"}
+NOT_YET: dict[str, str] = {}
 #: the Quickstart commands, which the front page must keep exactly
 QUICKSTART = ("pip install -e . && offboard sim", 'pip install -e ".[test]" && pytest')
 FENCE = re.compile(r"^```([A-Za-z0-9_+-]*)[^\n]*\n(.*?)^```", re.M | re.S)

@@ -10,6 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from offboard.commands.check import summarize
+from offboard.control.traffic import TrafficParams
 from offboard.daemon import DaemonOptions, run_mission
 from offboard.daemon.autopilot_plan import fetch_mission, wait_autopilot
 from offboard.daemon.config import RunConfig, load_run_config
@@ -229,6 +230,45 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "the baseline); default: %(default)s",
     )
     p.add_argument(
+        "--traffic",
+        action="append",
+        default=[],
+        metavar="URL",
+        help="an extra endpoint that carries other aircraft only (a MAVLink router output, a "
+        "ground-station bus; the --connect forms), repeatable. Traffic is always also read on "
+        "the autopilot link: other systems' GLOBAL_POSITION_INT, ADSB_VEHICLE and "
+        "OPEN_DRONE_ID_LOCATION",
+    )
+    p.add_argument(
+        "--separation",
+        type=float,
+        default=TrafficParams().separation_m,
+        metavar="M",
+        help="metres to keep between this vehicle's centre and any other aircraft's (plus its "
+        "announced radius, plus --traffic-margin); default: %(default)s",
+    )
+    p.add_argument(
+        "--traffic-margin",
+        type=float,
+        default=TrafficParams().margin_m,
+        metavar="M",
+        help="metres added to --separation for the navigation error of both estimates; default: %(default)s",
+    )
+    p.add_argument(
+        "--cooperative",
+        action="append",
+        type=int,
+        default=[],
+        metavar="SYSID",
+        help="system id of a vehicle flown by another offboard daemon (it shares the avoidance, "
+        "half each); repeatable; any other aircraft is avoided in full",
+    )
+    p.add_argument(
+        "--no-traffic",
+        action="store_true",
+        help="ignore other aircraft (no traffic rows in the law)",
+    )
+    p.add_argument(
         "--bench-latency",
         action="store_true",
         help="instead of flying: measure telemetry-receipt -> setpoint-sent latency "
@@ -265,6 +305,14 @@ def _check_args(args: argparse.Namespace) -> None:
             f"{args.telemetry_rate_hz:g} is out of range",
             "give a rate in (0, 1000] Hz, e.g. 100",
         )
+    for flag, v in (("--separation", args.separation), ("--traffic-margin", args.traffic_margin)):
+        if not (v >= 0.0 and v < 1e4):
+            raise ConfigError(flag, f"{v!r} is not a distance", "give metres >= 0, e.g. 3")
+    for sid in args.cooperative:
+        if not 1 <= sid <= 255:
+            raise ConfigError("--cooperative", f"{sid} is not a MAVLink system id", "give 1-255")
+    for url in args.traffic:
+        parse_connection(url)  # a bad URL is the --connect error, naming the form
     if not args.heartbeat_timeout_s > 0:
         raise ConfigError(
             "--heartbeat-timeout-s", f"{args.heartbeat_timeout_s:g} is not positive", "give seconds, e.g. 10"
@@ -330,6 +378,11 @@ def run(args: argparse.Namespace) -> int:
         echo_events=args.verbose,
         signing_key=key,
         setpoint="position" if getattr(args, "controller", "predictive") == "px4" else "attitude",
+        traffic=None
+        if args.no_traffic
+        else TrafficParams(separation_m=args.separation, margin_m=args.traffic_margin),
+        cooperative_sysids=tuple(args.cooperative),
+        traffic_connections=tuple(args.traffic),
     )
     link = None
     autopilot_plan = None

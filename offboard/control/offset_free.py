@@ -60,7 +60,7 @@ from offboard.control.position import (
     _invalid_yaw,
     _row_labels,
 )
-from offboard.control.traffic import TrafficParams, TrafficRow, TrafficTrack, predict_rows, yield_bias
+from offboard.control.traffic import TrafficParams, TrafficRow, TrafficTrack, predict_rows, yield_offset
 from offboard.control.types import Reference, VehicleState
 from offboard.frames import Vec3
 from offboard.geometry import Zone
@@ -424,7 +424,18 @@ class OffsetFreeLaw:
             rpx, rpy, rpz = pd
             rvx, rvy, rvz = vd
             rax, ray, raz = ad
-        # ---- 3. the law at the predicted state
+        # ---- 3. the law at the predicted state (other aircraft at the same instant; the
+        # right-of-way rule moves the reference aside)
+        rows: tuple[TrafficRow, ...] = ()
+        if self._traffic:
+            tp = self._tparams
+            rows = predict_rows(self._traffic, t + delay, (qx, qy, qz), (wx, wy, wz), tp.horizon_s)
+            if rows and tp.right_of_way:
+                yx, yy = yield_offset(
+                    rows, (rpx, rpy, rpz), (rvx, rvy, rvz), tp.yield_buffer_m, tp.yield_lead_s
+                )
+                rpx += yx
+                rpy += yy
         Dx, Dy, Dz = dx_ - c * wx, dy_ - c * wy, dz_ - c * wz
         ex, ey, ez = qx - rpx, qy - rpy, qz - rpz
         evx, evy, evz = wx - rvx, wy - rvy, wz - rvz
@@ -439,15 +450,6 @@ class OffsetFreeLaw:
             ux = rax - Dx - k0 * ex - k1 * evx
             uy = ray - Dy - k0 * ey - k1 * evy
             uz = raz - Dz - k0 * ez - k1 * evz
-        rows: tuple[TrafficRow, ...] = ()
-        if self._traffic:
-            # other aircraft at the same predicted instant, and the right-of-way demand
-            tp = self._tparams
-            rows = predict_rows(self._traffic, t + delay, (qx, qy, qz), (wx, wy, wz), tp.horizon_s)
-            if rows:
-                yx, yy = yield_bias(rows, (qx, qy, qz), (wx, wy, wz), tp.yield_m_s2)
-                ux += yx
-                uy += yy
         out = _constrain(
             self.params,
             self._compiled,

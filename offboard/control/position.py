@@ -48,7 +48,7 @@ from offboard.control.traffic import (
     TrafficTrack,
     moving_sphere_row,
     predict_rows,
-    yield_bias,
+    yield_offset,
 )
 from offboard.control.types import Reference, VehicleState
 from offboard.control.zones import zone_row
@@ -211,20 +211,19 @@ def _position_step(
         pd, vd, ad = ref.p_enu_m, ref.v_enu_m_s, ref.a_enu_m_s2
         k0 = 2.0 / (h * h)
         k1 = 2.0 / h
+        rows: tuple[TrafficRow, ...] = ()
+        if traffic:
+            tp = tparams if tparams is not None else TrafficParams()
+            rows = predict_rows(traffic, state.t_s, (px, py, pz), (vx, vy, vz), tp.horizon_s)
+            if rows and tp.right_of_way:
+                yx, yy = yield_offset(rows, pd, vd, tp.yield_buffer_m, tp.yield_lead_s)
+                pd = (pd[0] + yx, pd[1] + yy, pd[2])
         ux = ad[0] - k0 * (px - pd[0]) - k1 * (vx - vd[0])
         uy = ad[1] - k0 * (py - pd[1]) - k1 * (vy - vd[1])
         uz = ad[2] - k0 * (pz - pd[2]) - k1 * (vz - vd[2])
         yaw = ref.yaw_enu_rad
         if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(uz) and math.isfinite(yaw)):
             return _invalid(ref, params)
-        rows: tuple[TrafficRow, ...] = ()
-        if traffic:
-            tp = tparams if tparams is not None else TrafficParams()
-            rows = predict_rows(traffic, state.t_s, (px, py, pz), (vx, vy, vz), tp.horizon_s)
-            if rows:
-                yx, yy = yield_bias(rows, (px, py, pz), (vx, vy, vz), tp.yield_m_s2)
-                ux += yx
-                uy += yy
         return _constrain(
             params, compiled, row_labels, px, py, pz, vx, vy, vz, ux, uy, uz, yaw, 0.0, 0.0, 0.0, rows
         )

@@ -22,12 +22,13 @@ barrier certificates for multi-robot collision avoidance, 2017).
 Deadlock. A symmetric encounter (two vehicles head-on on one line, an antipodal swap) is an
 equilibrium of the projection: every row's normal lies along the line, so both vehicles brake
 and stop facing each other. The rule that breaks it is the rules of the air's: **each yields to
-its right**. While an aircraft is closing and its predicted miss distance is below the required
-one, this vehicle's demand gets a horizontal acceleration to the right of the line of sight
-(`yield_m_s2`, fading with the miss distance and the range). Two vehicles head-on then both
-turn right and pass left side to left side; they never yield the same way in the world frame.
-The demand term changes only the objective of the projection, never a row: the barrier keeps
-its guarantee whatever it adds.
+its right**. While the reference closes on an aircraft with a predicted miss distance below the
+required one (plus `yield_buffer_m`), the reference moves to the right of the line of sight by
+what lacks (`yield_offset`, from `yield_lead_s` before the closest approach to 1 s after). Two
+vehicles head-on then both move right and pass left side to left side; they never yield the
+same way in the world frame; an overtaking vehicle passes to the right of the one it overtakes,
+which moves to its own right (the other way). The offset moves only the reference the
+projection tracks, never a row: the barrier keeps its guarantee whatever it does.
 
 Pure functions of (tracks, state, time): no clocks, no I/O.
 """
@@ -71,16 +72,21 @@ class TrafficParams:
         constant-velocity prediction's uncertainty), m/s.
     timeout_s: a track not refreshed for this long is dropped (with a log line), s.
     horizon_s: only aircraft that could close the gap within this time get a row, s.
-    yield_m_s2: the right-of-way demand's peak horizontal acceleration (0: off), m/s^2.
+    right_of_way: yield to the right (the reference moves aside, `yield_offset`); False: the
+        rows alone (a symmetric encounter then deadlocks).
+    yield_buffer_m: the reference passes at the required distance plus this, m.
+    yield_lead_s: the reference is fully aside from this long before the closest approach, s.
     reciprocal: share the avoidance with cooperative vehicles (1/2 each) instead of taking all
         of it."""
 
     separation_m: float = 3.0
-    margin_m: float = 0.5
+    margin_m: float = 1.5
     growth_m_s: float = 0.5
     timeout_s: float = 3.0
     horizon_s: float = 6.0
-    yield_m_s2: float = 2.0
+    right_of_way: bool = True
+    yield_buffer_m: float = 1.0
+    yield_lead_s: float = 4.0
     reciprocal: bool = True
 
     def __post_init__(self) -> None:
@@ -90,7 +96,8 @@ class TrafficParams:
             ("growth_m_s", "m/s", 0.0),
             ("timeout_s", "s", 1e-3),
             ("horizon_s", "s", 1e-3),
-            ("yield_m_s2", "m/s^2", 0.0),
+            ("yield_buffer_m", "m", 0.0),
+            ("yield_lead_s", "s", 1e-3),
         ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo:
@@ -135,38 +142,50 @@ def predict_rows(
     return tuple(out)
 
 
-def yield_bias(rows: Sequence[TrafficRow], p: Vec3, v: Vec3, yield_m_s2: float) -> tuple[float, float]:
-    """The right-of-way demand (ENU x, y, m/s^2): for each aircraft this vehicle is closing on
-    with a predicted miss distance below the required one, `yield_m_s2` to the right of the
-    horizontal line of sight, scaled by (1 - miss / D_buffer) and by the range (full within
-    2 D, none beyond 5 D). Zero when nothing conflicts."""
-    bx = by = 0.0
-    if yield_m_s2 <= 0.0:
-        return bx, by
-    px, py, pz = p
-    vx, vy, vz = v
-    for _, ox, oy, oz, wx, wy, wz, D, _share in rows:
-        rx, ry, rz = ox - px, oy - py, oz - pz  # line of sight, this vehicle -> the other
-        ux, uy, uz = vx - wx, vy - wy, vz - wz  # closing velocity (this relative to the other)
+def yield_offset(
+    rows: Sequence[TrafficRow], p_ref: Vec3, v_ref: Vec3, buffer_m: float, lead_s: float
+) -> tuple[float, float]:
+    """The right-of-way offset of the reference (ENU x, y, m). For each aircraft the reference
+    (where this vehicle is meant to be, moving as it is meant to move) closes on at constant
+    velocity with a miss distance below D + `buffer_m`, the reference moves to the right of the
+    horizontal line of sight by what lacks (D + buffer - miss), in full from `lead_s` before the
+    closest approach until 1 s after it (ramped over `lead_s` before and 1 s after). Computed on
+    the reference, not on the vehicle, so that yielding does not feed back into it. Zero when
+    nothing conflicts."""
+    ox = oy = 0.0
+    px, py, pz = p_ref
+    vx, vy, vz = v_ref
+    for _, qx, qy, qz, wx, wy, wz, D, _share in rows:
+        rx, ry, rz = qx - px, qy - py, qz - pz  # line of sight, the reference -> the other
+        ux, uy, uz = vx - wx, vy - wy, vz - wz  # the reference's velocity relative to the other
         uu = ux * ux + uy * uy + uz * uz
-        ru = rx * ux + ry * uy + rz * uz
-        if ru <= 0.0 or uu < 1e-12:
-            continue  # not closing
-        t_cpa = ru / uu
+        if uu < 1e-6:
+            continue  # no relative motion: nothing to pass
+        t_cpa = (rx * ux + ry * uy + rz * uz) / uu
+        if t_cpa <= -1.0:
+            continue  # passed more than 1 s ago
         mx, my, mz = rx - ux * t_cpa, ry - uy * t_cpa, rz - uz * t_cpa
         miss = math.sqrt(mx * mx + my * my + mz * mz)
-        buffer = D + 1.0
-        if miss >= buffer:
+        lack = D + buffer_m - miss
+        if lack <= 0.0:
             continue
-        rng = math.sqrt(rx * rx + ry * ry + rz * rz)
-        near = 1.0 if rng <= 2.0 * D else max(0.0, (5.0 * D - rng) / (3.0 * D))
+        if t_cpa > lead_s:
+            near = max(0.0, 1.0 - (t_cpa - lead_s) / lead_s)
+        elif t_cpa < 0.0:
+            near = 1.0 + t_cpa
+        else:
+            near = 1.0
         h = math.hypot(rx, ry)
         if h < 1e-9 or near <= 0.0:
-            continue
-        k = yield_m_s2 * (1.0 - miss / buffer) * near / h
-        bx += ry * k  # right of (rx, ry) in ENU: (ry, -rx)
-        by -= rx * k
-    return bx, by
+            # straight above or below: sideways along the relative velocity's right instead
+            h = math.hypot(ux, uy)
+            if h < 1e-9 or near <= 0.0:
+                continue
+            rx, ry = ux, uy
+        k = lack * near / h
+        ox += ry * k  # right of (rx, ry) in ENU: (ry, -rx)
+        oy -= rx * k
+    return ox, oy
 
 
 def moving_sphere_row(
@@ -205,5 +224,5 @@ __all__ = [
     "TrafficTrack",
     "moving_sphere_row",
     "predict_rows",
-    "yield_bias",
+    "yield_offset",
 ]

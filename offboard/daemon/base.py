@@ -23,6 +23,7 @@ from offboard.daemon.options import DaemonOptions
 from offboard.daemon.plan import FlightPlan
 from offboard.daemon.result import STATS_WINDOW
 from offboard.daemon.supervisor import Failsafe, Supervisor
+from offboard.daemon.traffic import TrafficPicture
 from offboard.link.messages import MAVLinkMessage
 from offboard.link.plan_watch import PlanWatcher
 from offboard.link.protocol import OffboardProtocol
@@ -58,6 +59,11 @@ class DaemonBase:
         #: fences applied in flight: (fence id, seconds the re-plan took)
         self.fence_updates: list[tuple[int, float]] = []
         self.controller = controller
+        #: the traffic picture (`offboard.daemon.traffic`), built once the vehicle is known
+        self.traffic: TrafficPicture | None = None
+        #: control steps whose traffic rows could not all be met (flown on the soft solution)
+        self.traffic_infeasible_steps = 0
+        self._traffic_links: list[Any] = []
         self.controller_params = controller_params
         self.controller_factory = controller_factory
         self.opt = options

@@ -28,12 +28,17 @@ from offboard.daemon.intake import HANDLED_MESSAGE_IDS, PLAN_MESSAGE_IDS, PLAN_M
 from offboard.daemon.options import AUTOPILOT_PARAMS, STATE_SOURCES, DaemonOptions
 from offboard.daemon.result import STATS_WINDOW, Result, Stats
 from offboard.daemon.supervisor import Failsafe
+from offboard.daemon.traffic import TrafficPicture
 from offboard.errors import HeartbeatTimeout
 from offboard.link import px4
+from offboard.link.address import parse_connection
 from offboard.link.announce import Announcer, no_heartbeat_hint
 from offboard.link.mission_protocol import MissionTransferConfig
 from offboard.link.plan_watch import PlanWatcher
 from offboard.link.protocol import ExitReason, OffboardProtocol, Phase, ProtocolConfig
+from offboard.link.traffic import DECODERS as TRAFFIC_DECODERS
+from offboard.link.traffic import TRAFFIC_MESSAGE_IDS
+from offboard.link.transport import MavlinkTransport
 
 __all__ = [
     "AUTOPILOT_PARAMS",
@@ -78,6 +83,8 @@ class Daemon(TelemetryIntake):
             self.events.write(self.link.now() - self._t0, f"exit: crashed: {type(exc).__name__}: {exc}")
             raise
         finally:
+            for tl in self._traffic_links:
+                tl.close()
             gc.unfreeze()
             self.status.clear()
             if self.flight_log is not None:
@@ -163,8 +170,14 @@ class Daemon(TelemetryIntake):
                 ap.fence_id,
                 MissionTransferConfig(self.target_system, px4.MAV_COMP_ID_AUTOPILOT1),
             )
+        if self.opt.traffic is not None:
+            self._start_traffic()
         if set_filter is not None:
-            set_filter(HANDLED_MESSAGE_IDS | (PLAN_MESSAGE_IDS if ap is not None else frozenset()))
+            set_filter(
+                HANDLED_MESSAGE_IDS
+                | (PLAN_MESSAGE_IDS if ap is not None else frozenset())
+                | (TRAFFIC_MESSAGE_IDS if self.traffic is not None else frozenset())
+            )
         # Everything loaded so far (numpy, scipy, pymavlink, the mission) is long-lived: move it
         # out of the collector's way so a full collection cannot stall a control step.
         gc.collect()
@@ -183,6 +196,10 @@ class Daemon(TelemetryIntake):
                 self._dispatch(msg, t_recv)
                 if proto.done:
                     break
+            for tl in self._traffic_links:  # traffic-only endpoints (`--traffic`)
+                for msg, t_recv in tl.poll(0.0):
+                    if msg.get_type() in TRAFFIC_DECODERS:
+                        self._on_traffic(msg, t_recv)
             now = self.link.now()
             self._send(proto.tick(now))
             if self.plan_watch is not None and self.plan_watch.busy and not proto.done:
@@ -198,6 +215,27 @@ class Daemon(TelemetryIntake):
             self._drain_events()
             self._status(now)
         self._drain_events()
+
+    def _start_traffic(self) -> None:
+        """The traffic picture for this vehicle and the traffic-only endpoints, opened here and
+        closed when the run ends (`run`)."""
+        params = self.opt.traffic
+        assert params is not None
+        self.traffic = TrafficPicture(params, self.target_system, self.opt.cooperative_sysids)
+        for url in self.opt.traffic_connections:
+            tl = MavlinkTransport(
+                parse_connection(url),
+                source_system=self.opt.source_system,
+                source_component=self.opt.source_component,
+            )
+            tl.set_message_filter(set(TRAFFIC_MESSAGE_IDS))
+            self._traffic_links.append(tl)
+        where = ", ".join(("the autopilot link", *self.opt.traffic_connections))
+        self._event(
+            self.link.now(),
+            f"traffic: on ({where}); separation {params.separation_m:g} m + margin {params.margin_m:g} m, "
+            f"cooperative systems {sorted(self.traffic.cooperative) or 'none'}",
+        )
 
     def _after_setup_check(self, now: float) -> None:
         proto = self.proto

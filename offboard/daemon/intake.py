@@ -14,6 +14,7 @@ from offboard.daemon.supervisor import Failsafe
 from offboard.link import messages, px4
 from offboard.link.messages import MAVLinkMessage
 from offboard.link.protocol import ExitReason, Phase, VehicleStatus
+from offboard.link.traffic import DECODERS as TRAFFIC_DECODERS
 
 #: Message ids the daemon reads (HEARTBEAT, SYS_STATUS, PARAM_VALUE, ATTITUDE_QUATERNION,
 #: LOCAL_POSITION_NED, COMMAND_ACK, BATTERY_STATUS, STATUSTEXT, ODOMETRY); the transport need not
@@ -38,6 +39,9 @@ class TelemetryIntake(ControlStep, LiveFence):
 
     def _dispatch(self, msg: MAVLinkMessage, t_recv: float) -> None:
         sysid = msg.get_srcSystem()
+        if self.traffic is not None and msg.get_type() in TRAFFIC_DECODERS:
+            self._on_traffic(msg, t_recv)
+            return
         if sysid != self.target_system:
             self.other_systems[sysid] = self.other_systems.get(sysid, 0) + 1
             return
@@ -61,6 +65,31 @@ class TelemetryIntake(ControlStep, LiveFence):
                 self.handler_errors += 1
                 if self.handler_errors == 1:
                     self._event(t_recv, f"ignored a malformed {msg.get_type()}: {type(exc).__name__}: {exc}")
+
+    def _on_traffic(self, msg: MAVLinkMessage, t_recv: float) -> None:
+        """A traffic message from any link (`offboard.daemon.traffic`): the vehicle's own
+        GLOBAL_POSITION_INT sets the local origin; every other report goes to the picture,
+        stamped on the vehicle's clock (the last state sample's time)."""
+        pic = self.traffic
+        assert pic is not None
+        last = self._last_state
+        typ = msg.get_type()
+        try:
+            if typ == "GLOBAL_POSITION_INT" and msg.get_srcSystem() == self.target_system:
+                if last is not None and msg.get_srcComponent() == px4.MAV_COMP_ID_AUTOPILOT1:
+                    pic.own_position(
+                        msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, last.p_enu_m, last.v_enu_m_s
+                    )
+            else:
+                pic.report(TRAFFIC_DECODERS[typ](msg), last.t_s if last is not None else 0.0)
+        except (ArithmeticError, AttributeError, TypeError, ValueError, KeyError, struct.error) as exc:
+            self.handler_errors += 1
+            if self.handler_errors == 1:
+                self._event(t_recv, f"ignored a malformed {typ}: {type(exc).__name__}: {exc}")
+        if pic.events:
+            for text in pic.events:
+                self._event(t_recv, text)
+            pic.events.clear()
 
     def _on_heartbeat(self, msg: MAVLinkMessage, t_recv: float) -> None:
         assert self.proto is not None

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from offboard.control.traffic import TrafficParams
 from offboard.daemon.plan import TakeoffSettings
 from offboard.daemon.supervisor import SupervisorConfig
 from offboard.errors import ConfigError
@@ -57,6 +58,16 @@ class DaemonOptions:
     #: PX4's own position controller)
     setpoint: str = "attitude"
     position_setpoint_rate_hz: float = 50.0
+    #: other aircraft as moving zones (`offboard.control.traffic`; None: traffic ignored):
+    #: GLOBAL_POSITION_INT of other systems, ADSB_VEHICLE and OPEN_DRONE_ID_LOCATION on the
+    #: autopilot link and on `traffic_connections`
+    traffic: TrafficParams | None = None
+    #: system ids of cooperative vehicles (other daemons of this project): they share the
+    #: avoidance (1/2 each); every other aircraft is avoided in full
+    cooperative_sysids: tuple[int, ...] = ()
+    #: extra endpoints that carry traffic only (`offboard run --traffic URL`, e.g. a MAVLink
+    #: router output or a ground-station bus): connection strings as --connect takes
+    traffic_connections: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.setpoint not in SETPOINT_KINDS:

@@ -28,6 +28,7 @@ from offboard.daemon.base import DaemonBase
 from offboard.daemon.flightlog import StepRecord
 from offboard.daemon.plan import FlightPlan
 from offboard.daemon.supervisor import Failsafe
+from offboard.daemon.traffic import TrafficPicture
 from offboard.geometry import signed_distance
 from offboard.link import messages
 from offboard.link.protocol import ExitReason, OffboardProtocol, Phase
@@ -153,6 +154,17 @@ class ControlStep(DaemonBase):
             _NO_OBSERVER,
         )
 
+    def _give_traffic(self, pic: TrafficPicture, state: VehicleState, t_recv: float) -> None:
+        """The live tracks to the law (stale ones dropped, with their log lines)."""
+        tracks = pic.tracks(state.t_s)
+        if pic.events:
+            for text in pic.events:
+                self._event(t_recv, text)
+            pic.events.clear()
+        set_traffic = getattr(self.controller, "set_traffic", None)
+        if set_traffic is not None and self.opt.traffic is not None:
+            set_traffic(tracks, self.opt.traffic)
+
     def _clearance(self, p_enu_m: tuple[float, float, float]) -> float:
         """Smallest signed distance to the mission's zones (inf without zones)."""
         zones = getattr(self.mission, "zones", ())
@@ -181,6 +193,9 @@ class ControlStep(DaemonBase):
             )
         t_c = time.perf_counter()
         try:
+            pic = self.traffic
+            if pic is not None:
+                self._give_traffic(pic, state, t_recv)
             out = self.controller.update(state, ref)
             target, u, active, clearance, infeasible = _control_fields(out)
             obs = _observer_fields(out)
@@ -294,6 +309,19 @@ class ControlStep(DaemonBase):
             if self.opt.keep_records:
                 self._records.append(rec)
         if proto.phase is Phase.FLYING and self.plan is not None:
+            # Rows of other aircraft that cannot all be met (a crowd closing from several sides)
+            # are no reason to hand over to PX4's Hold, which avoids nothing: the law keeps
+            # flying the least-violating command (the zones' slack stage) and the episode is
+            # counted; infeasible static zones alone still fail safe.
+            if infeasible and any(a.startswith("traffic:") for a in active):
+                self.traffic_infeasible_steps += 1
+                if self.traffic_infeasible_steps == 1:
+                    self._event(
+                        t_recv,
+                        "traffic: the rows of other aircraft cannot all be met; flying the "
+                        "least-violating command (counted, logged once)",
+                    )
+                infeasible = False
             fs = self.supervisor.check_control(state.t_s, infeasible, self._geofence_breach(state.p_enu_m))
             if fs is not None:
                 self._failsafe(fs, t_sent)

@@ -19,7 +19,7 @@ from offboard.control.traffic import (
     TrafficTrack,
     moving_sphere_row,
     predict_rows,
-    yield_bias,
+    yield_offset,
 )
 from offboard.control.types import Reference, VehicleState
 from offboard.control.zones import zone_row
@@ -101,14 +101,19 @@ def test_predict_rows_moves_the_track_and_grows_its_distance_with_age():
     assert pytest.approx(3.2) == D
 
 
-def test_yield_bias_points_right_of_the_line_of_sight_and_only_when_closing():
-    """Heading east (+x) at an aircraft ahead on the same line: the push is to the south (-y,
-    right of east); the same geometry opening (the other flying away faster) gives none."""
+def test_yield_offset_moves_the_reference_right_of_the_line_of_sight_by_what_lacks():
+    """A reference heading east (+x) at 2 m/s at an aircraft ahead on its line flying west at
+    2 m/s, D = 3 m, buffer 1 m, closest approach in 2 s (within the lead): the reference moves
+    south (right of east) by the whole D + buffer = 4 m; the same geometry opening (the other
+    flying away faster) gives nothing; a miss of 2.5 m gives the 1.5 m that lacks."""
     row = ("t", 8.0, 0.0, 0.0, -2.0, 0.0, 0.0, 3.0, 0.5)
-    bx, by = yield_bias((row,), (0.0, 0.0, 0.0), (2.0, 0.0, 0.0), 2.0)
-    assert abs(bx) < 1e-12 and by < -0.5
+    ox, oy = yield_offset((row,), (0.0, 0.0, 0.0), (2.0, 0.0, 0.0), 1.0, 4.0)
+    assert ox == pytest.approx(0.0, abs=1e-12) and oy == pytest.approx(-4.0)
     away = ("t", 8.0, 0.0, 0.0, 5.0, 0.0, 0.0, 3.0, 0.5)
-    assert yield_bias((away,), (0.0, 0.0, 0.0), (2.0, 0.0, 0.0), 2.0) == (0.0, 0.0)
+    assert yield_offset((away,), (0.0, 0.0, 0.0), (2.0, 0.0, 0.0), 1.0, 4.0) == (0.0, 0.0)
+    beside = ("t", 8.0, -2.5, 0.0, -2.0, 0.0, 0.0, 3.0, 0.5)
+    ox, oy = yield_offset((beside,), (0.0, 0.0, 0.0), (2.0, 0.0, 0.0), 1.0, 4.0)
+    assert math.hypot(ox, oy) == pytest.approx(1.5, rel=0.05)
 
 
 def test_bad_traffic_params_name_the_key():
@@ -117,12 +122,12 @@ def test_bad_traffic_params_name_the_key():
         TrafficParams(separation_m=-1.0)
 
 
-def _fly_pair(yield_m_s2: float, duration_s: float = 14.0):
+def _fly_pair(right_of_way: bool, duration_s: float = 14.0):
     """Two point masses (their acceleration is the law's command, at 50 Hz) swapping ends of a
     20 m line at 2 m/s, each running the paper's law with the other as a cooperative track
     (share 1/2, reports of the current sample). Returns (min distance, end positions, the y
     of vehicle 0 when the two were closest)."""
-    tp = TrafficParams(separation_m=3.0, margin_m=0.0, growth_m_s=0.0, yield_m_s2=yield_m_s2)
+    tp = TrafficParams(separation_m=3.0, margin_m=0.0, growth_m_s=0.0, right_of_way=right_of_way)
     ctl = [PredictiveController(PAPER), PredictiveController(PAPER)]
     start = [(-10.0, 0.0, 5.0), (10.0, 0.0, 5.0)]
     goal = [(10.0, 0.0, 5.0), (-10.0, 0.0, 5.0)]
@@ -160,16 +165,16 @@ def test_head_on_pair_keeps_separation_and_passes_left_to_left():
     """The symmetric swap of two cooperative vehicles: never closer than 3 m (measured on the
     simulated positions), both reach their goals within 0.2 m (no deadlock), and vehicle 0
     (flying east) passed on the south side (it yielded to its right, as did vehicle 1)."""
-    best, p, y0 = _fly_pair(yield_m_s2=2.0, duration_s=20.0)
+    best, p, y0 = _fly_pair(right_of_way=True, duration_s=20.0)
     assert best >= 3.0 - 1e-3
     assert math.dist(p[0], (10.0, 0.0, 5.0)) < 0.2 and math.dist(p[1], (-10.0, 0.0, 5.0)) < 0.2
     assert y0 < -0.5
 
 
 def test_without_the_right_of_way_rule_the_symmetric_swap_deadlocks():
-    """The same swap with yield_m_s2 = 0: the rows alone keep the distance but the vehicles stop
+    """The same swap with right_of_way off: the rows alone keep the distance but the vehicles stop
     facing each other on the line (neither reaches its goal): the rule is what resolves it."""
-    best, p, _ = _fly_pair(yield_m_s2=0.0, duration_s=20.0)
+    best, p, _ = _fly_pair(right_of_way=False, duration_s=20.0)
     assert best >= 3.0 - 1e-3
     assert math.dist(p[0], (10.0, 0.0, 5.0)) > 5.0
 
