@@ -5,13 +5,16 @@ An engine maps `worker(spec)` over run specs and hands each report back as it fi
 not-completed report naming the exception (`failed_report`); the campaign goes on.
 
 * `LocalEngine`: today's behaviour, a spawned `ProcessPoolExecutor` on this machine.
-* `RayEngine`: every run is one Ray task (one CPU). `address` None starts a local Ray cluster with
-  `workers` CPUs (and stops it at the end); `auto`, `HOST:PORT` or `ray://HOST:PORT` joins a
-  running one (`ray start --head`). A worker process that dies (killed, out of memory, a node
-  lost) takes only its task with it: Ray re-runs that task up to `max_retries` times (Ray's own
-  task retries; an exception raised by the run itself is a result, not retried), and a run that
-  still has no result becomes a not-completed report whose exit_reason is Ray's error. Runs are
-  idempotent (a report depends on the spec alone), so a retry is safe.
+* `RayEngine`: every run is one Ray task (one CPU). `address` None starts a local Ray cluster of
+  its own with `workers` CPUs (`ray.init(address="local")`: never one that `ray start` left on
+  the machine) and stops it at the end; `auto`, `HOST:PORT` or `ray://HOST:PORT` joins a
+  running one (`ray start --head`). A cluster that refuses the client (Ray >= 2.61 requires a
+  token on every cluster, `ray get-auth-token`) is a one-line ConfigError naming the fix. A
+  worker process that dies (killed, out of memory, a node lost) takes only its task with it:
+  Ray re-runs that task up to `max_retries` times (Ray's own task retries; an exception raised
+  by the run itself is a result, not retried), and a run that still has no result becomes a
+  not-completed report whose exit_reason is Ray's error. Runs are idempotent (a report depends
+  on the spec alone), so a retry is safe.
 
 Workers need not share a disk: a mission given as a file travels with the task as its text
 (`ShippedMission`) and is written to a temporary file of the same name on the worker, so the
@@ -167,10 +170,16 @@ class RayEngine:
         self._ray = ray
         if not ray.is_initialized():
             kw: dict[str, Any] = {"include_dashboard": False, "logging_level": "warning"}
-            if self.address:
-                ray.init(address=self.address, **kw)
-            else:
-                ray.init(num_cpus=self.workers, **kw)
+            refused = getattr(ray.exceptions, "AuthenticationError", ())  # Ray >= 2.61
+            try:
+                if self.address:
+                    ray.init(address=self.address, **kw)
+                else:
+                    # "local": a cluster of our own, never one `ray start` left on the machine
+                    # (nor RAY_ADDRESS's)
+                    ray.init(address="local", num_cpus=self.workers, **kw)
+            except refused as exc:
+                raise refused_error(self.address, exc) from None
             self._owned = True
         self.workers = max(1, int(ray.cluster_resources().get("CPU", self.workers)))
         self._remote = ray.remote(num_cpus=1, max_retries=self.max_retries, retry_exceptions=False)(
@@ -212,6 +221,20 @@ class RayEngine:
             for ref in pending:
                 ray.cancel(ref, force=True)
             raise
+
+
+def refused_error(address: str | None, exc: BaseException) -> ConfigError:
+    """The one-line error for a Ray cluster that refused this client (token authentication,
+    Ray >= 2.61: every cluster requires a token, and the client must hold the same one)."""
+    first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    reason = first.split(". ")[0].rstrip(".")
+    return ConfigError(
+        "--address",
+        f"the Ray cluster at {address or 'this machine'} refused this client ({reason})",
+        "copy the cluster's token (`ray get-auth-token` on its head node) to ~/.ray/auth_token "
+        "here, or point RAY_AUTH_TOKEN_PATH at it; a new cluster needs `ray get-auth-token "
+        "--generate` before `ray start --head`",
+    )
 
 
 def open_engine(

@@ -1,7 +1,7 @@
 """The Ray engine, the per-run store behind --resume, campaign.parquet and campaign.png.
 
 The Ray tests start a real local Ray cluster with 2 worker CPUs in this process (`ray.init`
-with num_cpus=2: a raylet and separate worker processes, not local_mode) once for the module
+with address="local", num_cpus=2: a raylet and separate worker processes, not local_mode) once for the module
 and stop it at the end (ray.shutdown)."""
 
 from __future__ import annotations
@@ -34,7 +34,8 @@ def ray_cluster():
     ray = pytest.importorskip("ray")
     old = os.environ.get("PYTHONPATH")
     os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), old) if p)
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="warning")
+    # "local": a cluster of its own, never one `ray start` left on the machine
+    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="warning")
     try:
         yield ray
     finally:
