@@ -38,7 +38,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         nargs="*",
         default=["default"],
         metavar="MISSION",
-        help="bundled mission names or mission files; default: default",
+        help="bundled mission names, mission files, fleet files (offboard fleet's format: each "
+        "run flies the fleet, seeded) or `encounters` (a random 2-4 vehicle encounter drawn from "
+        "each seed, offboard.mission.encounters); default: default",
+    )
+    p.add_argument(
+        "--no-deconfliction",
+        action="store_true",
+        help="fleets: fly them with traffic ignored (to count the losses the law prevents)",
     )
     p.add_argument(
         "--controller",
@@ -171,6 +178,7 @@ def run(args) -> int:
         duration_s=args.duration,
         faults=args.fault,
         profile=args.profile,
+        deconfliction=not args.no_deconfliction,
     )
     if args.address is not None and args.engine != "ray":
         raise ConfigError(

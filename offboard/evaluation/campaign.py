@@ -50,6 +50,9 @@ class RunSpec:
     faults: tuple[str, ...] = ()
     #: SITL plant profile (`--profile`, sitl.profiles); None: px4-sih, paper under preset paper
     profile: str | None = None
+    #: fleets (a fleet file or `encounters` as the mission): keep separation inside the law
+    #: (False: `--no-deconfliction`, traffic ignored)
+    deconfliction: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "preset", resolve_preset_profile(self.preset, self.profile)[0])
@@ -63,6 +66,7 @@ class RunSpec:
             self.disturbances,
             self.overrides,
             self.profile,
+            self.deconfliction,
         )
 
     def fault_config(self):
@@ -124,6 +128,7 @@ def expand(
     duration_s: float | None = None,
     faults: Sequence[str] = (),
     profile: str | None = None,
+    deconfliction: bool = True,
 ) -> list[RunSpec]:
     """Every combination, seeds innermost; `faults` (--fault items) and the plant `profile`
     apply to every run."""
@@ -139,6 +144,7 @@ def expand(
             duration_s=duration_s,
             faults=tuple(faults),
             profile=profile,
+            deconfliction=deconfliction,
         )
         for m in missions
         for c in controllers
@@ -147,8 +153,54 @@ def expand(
     ]
 
 
+def fleet_worker(spec: RunSpec) -> dict[str, Any]:
+    """Fly one fleet (a fleet file, or the encounter `offboard.mission.encounters` draws from the
+    seed) and return its report with the campaign's per-run keys: rmse_m (the vehicles' mean),
+    min_clearance_m (their worst), realtime_factor, and the fleet's min_margin_m,
+    separation_losses and delay_max_s / delays_s (each vehicle against its mission alone)."""
+    import tempfile  # lazy: fleets only
+
+    from offboard.evaluation.fleet import FleetRun, run_fleet  # lazy: fleets only
+    from offboard.mission.encounters import ENCOUNTERS, encounter_fleet  # lazy: fleets only
+    from offboard.mission.fleet import load_fleet  # lazy: fleets only
+
+    with tempfile.TemporaryDirectory(prefix="offboard-fleet-") as tmp:
+        fleet = encounter_fleet(spec.seed, tmp) if spec.mission == ENCOUNTERS else load_fleet(spec.mission)
+        rep = run_fleet(
+            fleet, FleetRun(profile=spec.profile, seed=spec.seed, deconfliction=spec.deconfliction)
+        ).report
+    vs = list(rep["vehicles"].values())
+    rmse = [v["rmse_m"] for v in vs if v["rmse_m"] is not None]
+    clear = [v["min_clearance_m"] for v in vs if v["min_clearance_m"] is not None]
+    delays = [v["delay_s"] for v in vs if v["delay_s"] is not None]
+    return {
+        **rep,
+        "mission": spec.mission,
+        "controller": spec.controller,
+        "preset": spec.preset,
+        "dynamics": spec.dynamics,
+        "overrides": dict(spec.overrides),
+        "rmse_m": float(np.mean(rmse)) if rmse else None,
+        "min_clearance_m": min(clear) if clear else None,
+        "zone_violation_s": 0.0,
+        "delays_s": delays,
+        "delay_max_s": max(delays) if delays else None,
+        "vehicles_n": len(vs),
+    }
+
+
+def _is_fleet(mission: str) -> bool:
+    from offboard.mission.encounters import ENCOUNTERS  # lazy: start-up time
+    from offboard.mission.fleet import is_fleet_file  # lazy: start-up time
+
+    return mission == ENCOUNTERS or is_fleet_file(mission)
+
+
 def sim_worker(spec: RunSpec) -> dict[str, Any]:
-    """Run one closed-loop sim for `spec` and return its report dict (in a worker process)."""
+    """Run one closed-loop sim for `spec` and return its report dict (in a worker process); a
+    fleet file or `encounters` as the mission flies a fleet (`fleet_worker`)."""
+    if _is_fleet(spec.mission):
+        return fleet_worker(spec)
 
     cfg = SimConfig(
         mission=spec.mission,
@@ -359,6 +411,17 @@ def aggregate(pairs: Iterable[tuple[RunSpec, Mapping[str, Any]]]) -> list[dict[s
                 "realtime_factor_mean": float(np.mean(rtf)) if rtf.size else None,
             }
         )
+        margins = _vals(reps, "min_margin_m")
+        if margins.size:  # fleets
+            delays = np.array([d for r in reps for d in (r.get("delays_s") or ())], dtype=float)
+            rows[-1].update(
+                {
+                    "min_margin_m": float(np.min(margins)),
+                    "separation_losses": int(sum(int(r.get("separation_losses") or 0) for r in reps)),
+                    "delay_median_s": float(np.median(delays)) if delays.size else None,
+                    "delay_p95_s": float(np.percentile(delays, 95)) if delays.size else None,
+                }
+            )
     return rows
 
 
@@ -390,10 +453,23 @@ def _cells(row: Mapping[str, Any]) -> list[Any]:
     return out
 
 
+#: the columns fleets add (`fleet_worker`)
+FLEET_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("min margin [m]", "min_margin_m"),
+    ("losses", "separation_losses"),
+    ("delay median [s]", "delay_median_s"),
+    ("delay p95 [s]", "delay_p95_s"),
+)
+
+
 def campaign_tables(rows: Sequence[Mapping[str, Any]]) -> tuple[str, str]:
-    """(plain text for the terminal, Markdown) of the aggregated rows."""
+    """(plain text for the terminal, Markdown) of the aggregated rows (with the fleet columns
+    when a row is a fleet's)."""
     headers = [h for h, _ in TABLE_COLUMNS]
     cells = [_cells(r) for r in rows]
+    if any("min_margin_m" in r for r in rows):
+        headers += [h for h, _ in FLEET_COLUMNS]
+        cells = [c + [r.get(k) for _, k in FLEET_COLUMNS] for c, r in zip(cells, rows)]
     return text_table(headers, cells), markdown_table(headers, cells)
 
 
@@ -483,6 +559,26 @@ def plot_campaign(reports: Sequence[Mapping[str, Any]], path: str | Path) -> Pat
     return path
 
 
+def plot_delays(reports: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
+    """campaign-delays.png: the fleets' delays (each vehicle's completion time minus that of its
+    mission flown alone), a histogram over every vehicle of every run. Needs matplotlib."""
+    plt = _pyplot()
+    delays = [float(d) for r in reports for d in (r.get("delays_s") or ())]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.hist(delays, bins=min(40, max(5, len(delays) // 5)), color="tab:blue", alpha=0.8)
+    ax.set_xlabel("delay against the mission flown alone [s]")
+    ax.set_ylabel("vehicles")
+    losses = sum(int(r.get("separation_losses") or 0) for r in reports)
+    done = sum(1 for r in reports if r.get("completed"))
+    ax.set_title(f"{len(reports)} fleets: {done} completed, {losses} separation losses")
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def write_outputs(result: CampaignResult, out_dir: str | Path) -> dict[str, Any]:
     """campaign.json (every report + rows), campaign.md (the table) in `out_dir`; and, when
     their packages are installed, campaign.parquet (pyarrow) and campaign.png (matplotlib).
@@ -507,10 +603,13 @@ def write_outputs(result: CampaignResult, out_dir: str | Path) -> dict[str, Any]
     )
     paths["markdown"].write_text(md + "\n")
     skipped: list[str] = []
-    for key, name, fn in (
+    outputs: list[tuple[str, str, Callable[..., Path]]] = [
         ("parquet", "campaign.parquet", write_parquet),
         ("png", "campaign.png", plot_campaign),
-    ):
+    ]
+    if any(r.get("delays_s") for r in result.reports):
+        outputs.append(("delays_png", "campaign-delays.png", plot_delays))
+    for key, name, fn in outputs:
         try:
             paths[key] = fn(result.reports, out / name)
         except ConfigError as exc:

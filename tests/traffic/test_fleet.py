@@ -169,3 +169,50 @@ def test_the_same_seed_gives_the_same_fleet_flight(tmp_path):
         a.pop(k)
         b.pop(k)
     assert a == b
+
+
+def test_an_encounter_is_drawn_from_its_seed_and_conflicts_by_construction(tmp_path):
+    """`encounters`: the same seed gives the same fleet, another seed another; 2-4 vehicles
+    whose straight lines (flown alone, at their speeds) come closer than the separation
+    somewhere (checked by sampling each line in time: a real conflict for the law)."""
+    from offboard.mission.encounters import encounter_fleet, encounter_fleet_text
+
+    assert encounter_fleet_text(5) == encounter_fleet_text(5) != encounter_fleet_text(6)
+    for seed in range(5):
+        f = encounter_fleet(seed, tmp_path / str(seed))
+        assert 2 <= len(f.vehicles) <= 4
+        paths = []
+        for v in f.vehicles:
+            a, b = (w.position_enu_m for w in v.mission.waypoints[-2:])
+            s = v.start_m
+            a, b = [x + y for x, y in zip(a, s)], [x + y for x, y in zip(b, s)]
+            speed = v.mission.waypoints[-1].speed_m_s or 2.0
+            paths.append((a, b, math.dist(a, b) / speed))
+        closest = min(
+            math.dist(
+                [p + (q - p) * min(t / ti, 1.0) for p, q in zip(ai, bi)],
+                [p + (q - p) * min(t / tj, 1.0) for p, q in zip(aj, bj)],
+            )
+            for i, (ai, bi, ti) in enumerate(paths)
+            for (aj, bj, tj) in paths[i + 1 :]
+            for t in [k * 0.1 for k in range(400)]
+        )
+        assert closest < f.separation_m
+
+
+@pytest.mark.e2e
+@pytest.mark.timeout(300)
+def test_a_campaign_takes_fleet_files(tmp_path):
+    """`offboard campaign` with a fleet file: the run flies the fleet (both vehicles complete,
+    no loss of separation), the table gets the fleet columns, campaign-delays.png is written."""
+    out = tmp_path / "camp"
+    rc = main(
+        ["campaign", str(_swap(tmp_path)), "--seeds", "1", "--workers", "1", "--quiet", "--out", str(out)]
+    )
+    data = json.loads((out / "campaign.json").read_text())
+    assert rc == 0
+    (r,) = data["reports"]
+    assert r["completed"] and r["separation_losses"] == 0 and r["min_margin_m"] >= 0.0
+    assert len(r["delays_s"]) == r["vehicles_n"] == 2
+    assert "min margin [m]" in (out / "campaign.md").read_text()
+    assert (out / "campaign-delays.png").stat().st_size > 0
