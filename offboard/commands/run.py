@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
-import re
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -15,6 +13,7 @@ from offboard.daemon import DaemonOptions, run_mission
 from offboard.daemon.autopilot_plan import fetch_mission, wait_autopilot
 from offboard.daemon.config import RunConfig, load_run_config
 from offboard.daemon.controllers import RUN_CONTROLLERS, control_rate_line, run_controller_factory
+from offboard.daemon.flightlog import new_run_dir
 from offboard.daemon.runner import open_link
 from offboard.daemon.supervisor import BATTERY_ACTIONS
 from offboard.errors import (
@@ -319,17 +318,6 @@ def _check_args(args: argparse.Namespace) -> None:
         )
 
 
-def _run_dir(log_dir: Path, mission_name: str) -> Path:
-    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", mission_name) or "mission"
-    path = log_dir / f"{stamp}-{safe}"
-    n = 1
-    while path.exists():
-        n += 1
-        path = log_dir / f"{stamp}-{safe}-{n}"
-    return path
-
-
 def run(args: argparse.Namespace) -> int:
     _check_args(args)
     if args.bench_latency:
@@ -360,7 +348,7 @@ def run(args: argparse.Namespace) -> int:
     key = None
     if args.signing_key:
         key = load_key(args.signing_key)
-    log_dir = _run_dir(args.log_dir, mission.name if mission else "autopilot") if args.log_dir else None
+    log_dir = new_run_dir(args.log_dir, mission.name if mission else "autopilot") if args.log_dir else None
     options = DaemonOptions(
         arm=args.arm,
         sysid=args.sysid,

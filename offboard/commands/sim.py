@@ -7,11 +7,13 @@ import json
 import sys
 from pathlib import Path
 
+from offboard.daemon.flightlog import new_run_dir
 from offboard.errors import ConfigError
 from offboard.evaluation import plots
 from offboard.evaluation.progress import ProgressBar
 from offboard.evaluation.report import _fmt, markdown_table, summary_table, text_table
 from offboard.evaluation.sim import CONTROLLERS, DYNAMICS, PRESETS, SimConfig, continuous_yaw, run_sim
+from offboard.evaluation.sim_config import load_sim_mission
 from offboard.link.signing import load_key
 from offboard.mission.bundled import bundled_mission_names
 from sitl.faults import parse_fault_flags
@@ -118,7 +120,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         type=Path,
         default=None,
         metavar="DIR",
-        help="keep the daemon's flight log / tlog and the SITL's log here",
+        help="keep the daemon's flight log / tlog and the SITL's log in DIR/<UTC>-<mission>/ "
+        "(a new directory per run, printed at the end)",
     )
     p.add_argument(
         "--set",
@@ -360,8 +363,16 @@ def table1_markdown(reports, with_paper: bool) -> str:
     return markdown_table(headers, rows)
 
 
+def _log_dir(args) -> Path | None:
+    """DIR/<UTC>-<mission> of --log-dir DIR (a new one per run, as `offboard run` makes)."""
+    if args.log_dir is None:
+        return None
+    return new_run_dir(args.log_dir, load_sim_mission(args.mission, args.duration).name)
+
+
 def run_compare(args, specs) -> int:
     faults, key = faults_and_key(args)
+    log_dir = _log_dir(args)
     results = []
     for ctrl, preset in specs:
         config = SimConfig(
@@ -375,7 +386,7 @@ def run_compare(args, specs) -> int:
             disturbances=not args.no_disturbances,
             realtime=args.realtime,
             duration_s=args.duration,
-            log_dir=(args.log_dir / f"{ctrl}-{preset}") if args.log_dir else None,
+            log_dir=(log_dir / f"{ctrl}-{preset}") if log_dir else None,
             overrides=parse_overrides(args.set),
             timeout_s=args.timeout,
             faults=faults,
@@ -412,6 +423,8 @@ def run_compare(args, specs) -> int:
     failed = [r for r in reports if not r["completed"]]
     for r in failed:
         print(f"offboard sim: {r['controller']}: mission not completed: {r['exit_reason']}", file=sys.stderr)
+    if log_dir is not None:
+        print(f"offboard sim: logs in {log_dir}", file=sys.stderr)
     return 0 if not failed else 1
 
 
@@ -419,6 +432,7 @@ def run(args) -> int:
     if args.compare:
         return run_compare(args, parse_compare(args.compare))
     faults, key = faults_and_key(args)
+    log_dir = _log_dir(args)
     config = SimConfig(
         mission=args.mission,
         controller=args.controller,
@@ -430,7 +444,7 @@ def run(args) -> int:
         disturbances=not args.no_disturbances,
         realtime=args.realtime,
         duration_s=args.duration,
-        log_dir=args.log_dir,
+        log_dir=log_dir,
         overrides=parse_overrides(args.set),
         timeout_s=args.timeout,
         faults=faults,
@@ -453,6 +467,8 @@ def run(args) -> int:
             print(f"report: {args.report}")
         if args.plot:
             print(f"plot:   {args.plot}")
+    if log_dir is not None:
+        print(f"offboard sim: logs in {log_dir}", file=sys.stderr)
     if report["completed"]:
         return 0
     print(f"offboard sim: mission not completed: {report['exit_reason']}", file=sys.stderr)

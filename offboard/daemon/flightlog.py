@@ -13,18 +13,35 @@ no-fly zone surface (empty if none); ``active`` active constraints (``;``-joined
 ``infeasible`` 0/1; ``latency_us`` telemetry receipt -> setpoint sent; ``step_us`` controller
 update time.
 
-The MAVLink traffic itself goes to ``flight.tlog`` (see `offboard.link.transport`).
+The MAVLink traffic itself goes to ``flight.tlog`` (see `offboard.link.transport`). Each flight
+of `offboard run` / `offboard sim --log-dir DIR` gets its own directory, ``DIR/<UTC>-<mission>``
+(`new_run_dir`), so a later run never overwrites an earlier one's logs.
 """
 
 from __future__ import annotations
 
 import csv
+import datetime as _dt
 import math
+import re
 import sys
 from dataclasses import dataclass, fields
 from operator import attrgetter
 from pathlib import Path
 from typing import IO, TextIO
+
+
+def new_run_dir(log_dir: Path, mission_name: str) -> Path:
+    """``log_dir/<UTC>-<mission>`` (e.g. ``20261224T013000Z-hover_step``), with ``-2``, ``-3``
+    ... appended when that exists already (two runs in one second). Not created here."""
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", mission_name) or "mission"
+    path = log_dir / f"{stamp}-{safe}"
+    n = 1
+    while path.exists():
+        n += 1
+        path = log_dir / f"{stamp}-{safe}-{n}"
+    return path
 
 
 @dataclass(frozen=True, slots=True)
