@@ -7,6 +7,10 @@ daemon against the bundled SITL over loopback UDP (`offboard.robustness.reliabil
 records off). Every `sample_every_s` of simulated time the process's resident memory
 (/proc/self/statm) and the median controller step time of the last interval are sampled.
 
+A soak shorter than one sample (`SAMPLE_EVERY_S`, 5 simulated minutes) has nothing to judge
+memory by: `run_soak` refuses it (a ConfigError naming `--sim-hours` and the minimum), and a
+verdict without samples (the flight ended before the first) says so.
+
 Verdict: the flight completes (lands at the end), no zone is entered, and neither memory nor
 per-step cost grows beyond noise: the last quarter's median vs the first quarter's (of the
 samples after `WARMUP_S`, while the daemon's bounded statistics window fills) within
@@ -24,6 +28,7 @@ from dataclasses import dataclass, field
 from typing import Any, TextIO
 
 from offboard.control.types import Reference
+from offboard.errors import ConfigError
 from offboard.evaluation.progress import ProgressBar
 from offboard.evaluation.sim import load_sim_mission
 from offboard.robustness.reliability import Flight
@@ -33,6 +38,8 @@ STEP_GROWTH_MAX = 1.5
 #: samples before this much simulated time are warm-up: the daemon's statistics window
 #: (offboard.daemon.core.STATS_WINDOW = 100,000 steps, 16.7 min at 100 Hz) is still filling
 WARMUP_S = 1200.0
+#: simulated seconds between two samples of memory and step time
+SAMPLE_EVERY_S = 300.0
 
 
 class PingPong:
@@ -124,13 +131,27 @@ class SoakResult:
                 "samples (sim min, RSS MB, step median us): "
                 + "; ".join(f"{x[0] / 60:.0f} {x[1]:.1f} {x[2]:.0f}" for x in self.samples)
             )
+        else:
+            out.append(
+                f"no memory sample: the flight ended after {self.sim_s / 60:.1f} simulated min, "
+                f"before the first sample (every {SAMPLE_EVERY_S / 60:g} min), so memory and step "
+                "time could not be judged"
+            )
         out.append("soak: " + ("PASS" if self.ok else "FAIL"))
         return out
 
 
 def run_soak(
-    sim_s: float, seed: int = 0, sample_every_s: float = 300.0, progress: TextIO | None = None
+    sim_s: float, seed: int = 0, sample_every_s: float = SAMPLE_EVERY_S, progress: TextIO | None = None
 ) -> SoakResult:
+    if not sim_s >= sample_every_s:
+        raise ConfigError(
+            "--sim-hours",
+            f"{sim_s / 3600:g} h is shorter than one memory sample ({sample_every_s / 60:g} "
+            "simulated minutes), so the soak could judge nothing",
+            f"give at least {sample_every_s / 3600:.3g} h; 1 h (the default) gives "
+            f"{int(3600 // sample_every_s)} samples",
+        )
     base = load_sim_mission("default")
     mission = dataclasses.replace(base, trajectory=PingPong(base.trajectory, sim_s))
     # a 200 Ah battery: the soak is about the software, not about the battery failsafe (which a

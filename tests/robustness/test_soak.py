@@ -8,8 +8,29 @@ from __future__ import annotations
 
 import pytest
 
+from offboard.cli import main
 from offboard.evaluation.sim import load_sim_mission
-from offboard.robustness.soak import PingPong, run_soak
+from offboard.robustness.soak import PingPong, SoakResult, run_soak
+
+
+def test_a_soak_shorter_than_one_memory_sample_is_refused(capsys):
+    """`offboard faults soak --sim-hours 0.02` (1.2 simulated min, a sample is every 5 min):
+    exit 2 at once, one stderr line naming --sim-hours, the sample interval and the minimum."""
+    assert main(["faults", "soak", "--sim-hours", "0.02"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "offboard faults: error: --sim-hours: 0.02 h is shorter than one memory sample (5 simulated "
+        "minutes), so the soak could judge nothing (give at least 0.0833 h; 1 h (the default) "
+        "gives 12 samples)"
+    ]
+
+
+def test_a_verdict_without_samples_says_why():
+    """A soak whose flight ended before the first sample: FAIL, with a line saying there was
+    no memory sample and when the flight ended."""
+    lines = SoakResult(sim_s=150.0, wall_s=20.0, completed=False, exit="x", min_clearance_m=1.0).lines()
+    assert lines[-1] == "soak: FAIL"
+    assert lines[-2].startswith("no memory sample: the flight ended after 2.5 simulated min")
 
 
 def test_ping_pong_runs_the_mission_back_and_forth():
