@@ -32,7 +32,6 @@ import math
 import os
 import platform
 import random
-import sys
 import time
 from collections.abc import Callable
 from typing import Any
@@ -212,11 +211,61 @@ def _update_case(seed: int):
     return update, make_args, stats
 
 
+def _update_traffic_case(seed: int):
+    """`_update_case` with 3 nearby aircraft as well: each call first hands the controller the
+    tracks (`set_traffic`, as the daemon does every sample with its picture's tracks: built
+    fresh, the reports 0-90 ms old) and then calls `update`. The aircraft fly the same circle
+    with the vehicle, one 4.5 m ahead (its row active), one crossing it, one 9 m out."""
+    from offboard.control.traffic import TrafficParams, TrafficTrack  # lazy: this case only
+
+    update, make_args, _ = _update_case(seed)
+    ctl = update.__self__
+    params = TrafficParams()
+    w = 0.5
+
+    def tracks_at(t: float) -> tuple:
+        t_rep = math.floor(t * 10.0) / 10.0  # reports at 10 Hz
+        out = []
+        for k, (dphi, r, z) in enumerate(((1.2, 4.0, 10.0), (-0.6, 6.0, 10.5), (2.5, 9.0, 9.0))):
+            a = w * t_rep + dphi
+            sign = -1.0 if k == 1 else 1.0
+            p = (r * math.cos(a), r * math.sin(a), z)
+            v = (-sign * w * r * math.sin(a), sign * w * r * math.cos(a), 0.0)
+            out.append(TrafficTrack(f"traffic:sys:{k + 2}", p, v, t_rep, 4.5, 0.5, 0.5))
+        return tuple(out)
+
+    def step(state, ref):
+        ctl.set_traffic(tracks_at(state.t_s), params)
+        return update(state, ref)
+
+    def stats() -> dict:
+        probe = PredictiveController(DEFAULT, ctl.zones)
+        outs = []
+        for i in range(STATES_PER_CASE):
+            st, ref = make_args(i)
+            probe.set_traffic(tracks_at(st.t_s), params)
+            outs.append(probe.update(st, ref))
+        n_traffic = [
+            sum(1 for a in o.diagnostics.active_constraints if a.startswith("traffic:")) for o in outs
+        ]
+        return {
+            "mean active traffic rows": sum(n_traffic) / len(n_traffic),
+            "states with >= 1 traffic row active": sum(1 for n in n_traffic if n) / len(n_traffic),
+        }
+
+    return step, make_args, stats
+
+
 #: name -> (description, builder(seed) -> (step function, argument tuples, stats))
 CASES: dict[str, tuple[str, _Builder]] = {
     "update": (
         "PredictiveController.update (default: offset-free law), 4 zones, GC ON, as the daemon calls it",
         _update_case,
+    ),
+    "update_traffic": (
+        "PredictiveController.update with 4 zones and 3 nearby aircraft (set_traffic each "
+        "call, as the daemon does), GC ON",
+        _update_traffic_case,
     ),
     "outer": ("PositionLaw.step: 4 zones present + tilt/thrust limits + attitude setpoint", _outer_case),
     "outer4": ("PositionLaw.step: 4 zone rows violated by u*, 3 zones active at the solution", _outer4_case),
@@ -224,7 +273,7 @@ CASES: dict[str, tuple[str, _Builder]] = {
 }
 
 #: cases timed with the garbage collector on, as in flight (the others time the bare law)
-GC_ON_CASES = frozenset({"update"})
+GC_ON_CASES = frozenset({"update", "update_traffic"})
 
 
 def time_steps(
@@ -278,9 +327,18 @@ def run_cases(names: list[str], steps: int, seed: int, show_progress: bool = Tru
         desc, builder = CASES[name]
         step, args, stats = builder(seed)
 
-        bar = ProgressBar(steps, f"  {name}", unit="steps", enabled=show_progress)
+        # a bar on a terminal; off one, a plain line every 5 s (a case runs for seconds)
+        bar = ProgressBar(
+            steps,
+            f"  {name}",
+            unit="steps",
+            enabled=None if show_progress else False,
+            lines_every_s=5.0 if show_progress else None,
+        )
         gc_on = name in GC_ON_CASES
         ns = sorted(time_steps(step, args, steps, bar.update if show_progress else None, gc_on))
+        if show_progress:
+            bar.update(steps)
         bar.close()
         results[name] = {
             "description": desc,
@@ -304,6 +362,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
             "PredictiveController.update of the default controller (the offset-free law: "
             "observer, drag estimate, lag and dead-time prediction) with 4 zones, on fresh "
             "state and reference records 10 ms apart, garbage collector ON as in the daemon; "
+            "(update_traffic) the same with 3 nearby aircraft handed over every call "
+            "(set_traffic), as with `offboard run` traffic or in a fleet; "
             "(outer) the bare outer predictive position step with 4 no-fly zones present "
             "near the vehicle, tilt/thrust limits and the attitude setpoint; (outer4) the "
             "same on states where all 4 zone rows bind the demand and 3 zone constraints "
@@ -325,7 +385,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--no-progress",
         action="store_true",
-        help="do not print progress to stderr (it is printed only to a terminal)",
+        help="do not print progress to stderr (a bar on a terminal, a line every 5 s per case elsewhere)",
     )
     add_suite_arguments(p)  # the closed-loop suite (offboard/evaluation/suite.py)
     p.set_defaults(func=run)
@@ -348,7 +408,7 @@ def run(args: argparse.Namespace) -> int:
         "(PredictiveController.update on fresh records, garbage collector ON as in flight); "
         "the other cases time the bare laws with the garbage collector off"
     )
-    show = not args.no_progress and sys.stderr.isatty()
+    show = not args.no_progress
     res = run_cases(names, args.steps, args.seed, show_progress=show)
     print(f"{'case':<7} {'median us':>10} {'p99 us':>9} {'max us':>9} {'gc':>3}  what")
     for name in names:
