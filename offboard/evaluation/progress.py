@@ -3,7 +3,10 @@
 place (``label [#####.....]  45%  45/100 runs  ETA 12 s``), and `note` lines for what a log
 must keep (a row's verdict, a soak sample), which print the same on a terminal and on a pipe.
 Off a terminal (a pipe, a log file, a captured stream) the bar itself writes nothing, so logs and
-machine-read outputs stay clean. Own module rather than tqdm: the bar's text is a pinned output
+machine-read outputs stay clean, unless the command asks for `lines_every_s`: then the bar's text
+goes out as a plain line (no control characters) at the first update, at most every
+`lines_every_s` after it, and at the end (`offboard bench`, whose cases run for tens of seconds
+with nothing else to show). Own module rather than tqdm: the bar's text is a pinned output
 of these commands, and it needs no dependency."""
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ class ProgressBar:
         width: int = 30,
         unit: str = "",
         min_interval_s: float = 0.1,
+        lines_every_s: float | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.total = float(total) if total > 0 else 1.0
@@ -36,6 +40,10 @@ class ProgressBar:
             isatty = getattr(self.stream, "isatty", None)
             enabled = bool(isatty and isatty())
         self.enabled = enabled
+        #: off a terminal: plain progress lines this often (None: none)
+        self.lines_every_s = None if enabled else lines_every_s
+        self._last_line_s: float | None = None
+        self._line_done: float | None = None
         self.width = width
         self.unit = unit
         self.min_interval_s = min_interval_s
@@ -64,6 +72,10 @@ class ProgressBar:
     def update(self, done: float) -> None:
         self._done = done
         if not self.enabled:
+            if self.lines_every_s is not None:
+                now = self._clock()
+                if self._last_line_s is None or now - self._last_line_s >= self.lines_every_s:
+                    self._line(now)
             return
         now = self._clock()
         if now - self._last_draw < self.min_interval_s and done < self.total:
@@ -82,7 +94,14 @@ class ProgressBar:
             self.stream.write(line + "\n")
         self.stream.flush()
 
+    def _line(self, now: float) -> None:
+        self._last_line_s, self._line_done = now, self._done
+        self.stream.write(self.render(self._done) + "\n")
+        self.stream.flush()
+
     def close(self) -> None:
+        if self.lines_every_s is not None and self._line_done != self._done:
+            self._line(self._clock())
         if self.enabled and self._drawn:
             self.stream.write("\r\x1b[2K")
             self.stream.flush()

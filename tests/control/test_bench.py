@@ -10,7 +10,7 @@ from offboard.commands.bench import percentile
 
 def test_bench_prints_table(capsys):
     """`offboard bench --steps 1000` exits 0, prints one row per case with median and p99, and,
-    stderr not being a terminal, nothing on stderr (no progress)."""
+    stderr not being a terminal, only plain progress lines there, each case's last at 100 %."""
     assert main(["bench", "--steps", "1000"]) == 0
     captured = capsys.readouterr()
     for case in ("update", "outer", "outer4", "inner"):
@@ -19,7 +19,10 @@ def test_bench_prints_table(capsys):
     assert "garbage collector ON as in flight" in captured.out
     assert re.search(r"^update\s.*\son\s", captured.out, re.M)
     assert re.search(r"^outer\s.*\soff\s", captured.out, re.M)
-    assert captured.err == ""
+    err = captured.err.splitlines()
+    assert err and all(re.match(r"^  \w+ \[[#.]+\] +\d+%  \d+/1000 steps", ln) for ln in err), err
+    for case in ("update", "outer", "outer4", "inner"):
+        assert f"  {case} [##############################] 100%  1000/1000 steps" in err
 
 
 def test_outer4_case_has_three_active_zones_and_four_violated_rows(capsys):

@@ -63,3 +63,23 @@ def test_note_on_a_terminal_goes_above_the_bar():
     bar.close()
     drawn = "faults [##..]  50%  1.0/2.0  ETA 1 s"
     assert out.getvalue() == "\r\x1b[2K" + drawn + "\r\x1b[2Krow 1 PASS\n" + drawn + "\r\x1b[2K"
+
+
+def test_lines_off_a_terminal_at_first_then_every_interval_then_at_the_end():
+    """Off a terminal with lines_every_s=5: a plain line (no control characters) at the first
+    update, none until 5 s later, one then, and the final state at close."""
+    out = io.StringIO()
+    t = [0.0]
+    bar = ProgressBar(100, "update", stream=out, unit="steps", lines_every_s=5.0, clock=lambda: t[0])
+    for t[0], done in ((0.0, 0), (2.0, 20), (4.9, 49), (5.0, 50), (7.0, 70)):
+        bar.update(done)
+    t[0] = 8.0
+    bar.update(100)
+    bar.close()
+    lines = out.getvalue().splitlines()
+    assert [ln.split("]")[1].split("steps")[0].strip() for ln in lines] == [
+        "0%  0/100",
+        "50%  50/100",
+        "100%  100/100",
+    ]
+    assert "\r" not in out.getvalue() and "\x1b" not in out.getvalue()
