@@ -24,6 +24,7 @@ imports it. CI has no PX4: the tests that use it are behind `pytest -m px4` with
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shutil
 import signal
@@ -32,6 +33,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -129,6 +131,23 @@ def busy_ports(ports: Px4Ports) -> list[tuple[int, str]]:
     return [(p, what) for p, what in wanted if not udp_port_free(p)]
 
 
+def check_home(home: Sequence[float] | None) -> tuple[float, float, float] | None:
+    """A home (lat_deg, lon_deg, alt_m) checked; Px4SitlError naming the fix otherwise."""
+    if home is None:
+        return None
+    try:
+        lat, lon, alt = (float(x) for x in home)
+    except (TypeError, ValueError):
+        raise Px4SitlError(
+            f"home {home!r} is not LAT,LON,ALT", "give degrees, degrees, metres AMSL"
+        ) from None
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
+        raise Px4SitlError(
+            f"home {lat}, {lon}, {alt} is not on the earth", "give degrees, degrees, metres AMSL"
+        )
+    return (lat, lon, alt)
+
+
 class Px4Sitl:
     """One PX4 SITL process (see the module docstring). Use as a context manager, or call
     `start()` and `stop()`; `stop()` is safe to call twice and after a failed start."""
@@ -139,8 +158,12 @@ class Px4Sitl:
         instance: int = 0,
         workdir: str | Path | None = None,
         ready_timeout_s: float = 60.0,
+        home: tuple[float, float, float] | None = None,
     ) -> None:
         self.build_dir = check_build_dir(build_dir)
+        #: (lat_deg, lon_deg, alt_m AMSL) where SIH puts the vehicle (PX4_HOME_LAT / _LON / _ALT,
+        #: which PX4's px4-rc.sihsim sets SIH_LOC_LAT0 / _LON0 / _H0 from); None: PX4's default
+        self.home = check_home(home)
         self.instance = check_instance(instance)
         self.ports = Px4Ports(self.instance)
         self._own_workdir = workdir is None
@@ -173,7 +196,7 @@ class Px4Sitl:
                 shutil.rmtree(self.workdir)
             self.workdir.mkdir(parents=True)
         self.log_path = self.workdir / "px4.log"
-        env = dict(os.environ, HEADLESS="1", PX4_SIMULATOR="sihsim", PX4_SIM_MODEL=SIH_MODEL)
+        env = self.environment()
         cmd = [
             str(self.build_dir / "bin" / "px4"),
             "-d",
@@ -208,6 +231,16 @@ class Px4Sitl:
                 f"see {self.log_path}",
             )
         return self
+
+    def environment(self) -> dict[str, str]:
+        """PX4's environment: headless SIH, and the home when one was given."""
+        env = dict(os.environ, HEADLESS="1", PX4_SIMULATOR="sihsim", PX4_SIM_MODEL=SIH_MODEL)
+        for k in ("PX4_HOME_LAT", "PX4_HOME_LON", "PX4_HOME_ALT"):
+            env.pop(k, None)
+        if self.home is not None:
+            lat, lon, alt = self.home
+            env.update(PX4_HOME_LAT=f"{lat:.7f}", PX4_HOME_LON=f"{lon:.7f}", PX4_HOME_ALT=f"{alt:.2f}")
+        return env
 
     def _read_output(self, stream: IO[bytes], log_path: Path) -> None:
         with open(log_path, "wb") as log:
@@ -312,6 +345,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="how long to wait for PX4's 'Ready for takeoff!' (seconds, default 60)",
     )
+    p.add_argument(
+        "--home",
+        default=None,
+        metavar="LAT,LON,ALT",
+        help="where SIH puts the vehicle (degrees, degrees, metres AMSL; PX4_HOME_LAT/_LON/_ALT): "
+        "give each instance of a multi-vehicle run its own; default: PX4's (47.397742, 8.545594, 488)",
+    )
     return p
 
 
@@ -319,7 +359,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         check_build_dir(args.build_dir, "DIR")
-        px4 = Px4Sitl(args.build_dir, args.instance, args.workdir, args.ready_timeout_s)
+        home = None if args.home is None else tuple(x.strip() for x in args.home.split(","))
+        px4 = Px4Sitl(args.build_dir, args.instance, args.workdir, args.ready_timeout_s, home)
         print(
             f"px4-sitl: starting PX4 SITL instance {px4.instance} (SIH) from {px4.build_dir} ...",
             file=sys.stderr,

@@ -145,3 +145,28 @@ def test_the_script_names_a_bad_folder_and_exits_2(tmp_path, capsys):
     assert main([str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("px4-sitl: DIR:") and "bin/px4" in err
+
+
+def test_a_home_reaches_px4_as_its_px4_home_variables(tmp_path):
+    """Px4Sitl(home=...) hands PX4 PX4_HOME_LAT / _LON / _ALT (what PX4's px4-rc.sihsim turns
+    into SIH_LOC_LAT0 / _LON0 / _H0), seen by the stand-in PX4 itself; without a home none is
+    passed on, even one set in this process's environment; a bad home is a named error."""
+    fake = FAKE_PX4.replace(
+        '+ os.environ.get("PX4_SIM_MODEL", ""))',
+        '+ os.environ.get("PX4_SIM_MODEL", "") + "\\n" + os.environ.get("PX4_HOME_LAT", "-") + ","'
+        ' + os.environ.get("PX4_HOME_LON", "-") + "," + os.environ.get("PX4_HOME_ALT", "-"))',
+    )
+    build = make_build(tmp_path)
+    (build / "bin" / "px4").write_text(fake.format(before_ready=""))
+    with Px4Sitl(build, instance=8, workdir=tmp_path / "w", home=(47.4, 8.5456, 500.0)):
+        home = (tmp_path / "w" / "args.txt").read_text().splitlines()[2]
+    assert home == "47.4000000,8.5456000,500.00"
+    os.environ["PX4_HOME_LAT"] = "1.0"
+    try:
+        with Px4Sitl(build, instance=8, workdir=tmp_path / "w2"):
+            home = (tmp_path / "w2" / "args.txt").read_text().splitlines()[2]
+    finally:
+        del os.environ["PX4_HOME_LAT"]
+    assert home == "-,-,-"
+    with pytest.raises(Px4SitlError, match="home"):
+        Px4Sitl(build, home=(95.0, 0.0, 0.0))
