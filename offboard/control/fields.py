@@ -2,7 +2,10 @@
 
 `build_dataclass(cls, mapping, prefix)` builds a frozen parameter dataclass from a mapping (a
 parsed TOML table or a dict), rejecting unknown keys with a ConfigError that names the key and
-lists the known ones, and re-raising validation errors with the full dotted field name.
+lists the known ones, rejecting a value of the wrong type as the mission loader does (a number
+field takes an int or a float, never a string or a boolean: ``h_s = "0.8"`` is an error naming
+`h_s`, not 0.8; a string field takes a string; a vector a list of numbers), and re-raising
+validation errors with the full dotted field name.
 `positive_float` / `positive_vec3` are the field checks the dataclasses' `__post_init__` use.
 
 Its own module so that `attitude`, `position` and `params` (which imports both) all import it at
@@ -13,6 +16,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
+import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
@@ -39,6 +44,9 @@ def build_dataclass(cls: type[T], data: object, prefix: str = "") -> T:
     for name, f in fields.items():
         if name not in data and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             raise ConfigError(f"{prefix}{name}", "missing", "add this key")
+    hints = typing.get_type_hints(cls)
+    for key, value in data.items():
+        _check_type(value, hints.get(key), f"{prefix}{key}")
     kwargs: dict[str, Any] = dict(data)
     try:
         return cls(**kwargs)
@@ -46,6 +54,50 @@ def build_dataclass(cls: type[T], data: object, prefix: str = "") -> T:
         raise ConfigError(f"{prefix}{exc.field}", exc.problem, exc.fix) from None
     except TypeError as exc:  # e.g. a list where a number belongs, caught by a constructor
         raise ConfigError(where, str(exc), "check the value types") from None
+
+
+def _show(value: object) -> str:
+    kind = {str: "a string", bool: "a boolean", list: "a list", dict: "a table"}.get(type(value))
+    text = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+    return f"{text} ({kind})" if kind else text
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _check_type(value: object, hint: object, key: str) -> None:
+    """A ConfigError naming `key` when `value` does not have the field's declared type (float,
+    int, str, bool, a tuple of floats, or an optional one of those); other types are left to
+    the dataclass's own checks."""
+    name = key.rsplit(".", 1)[-1].rsplit(" ", 1)[-1]
+    args = typing.get_args(hint)
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return
+        rest = [a for a in args if a is not type(None)]
+        if len(rest) == 1:
+            _check_type(value, rest[0], key)
+        return
+    if hint is float and not _is_number(value):
+        raise ConfigError(
+            key, f"expected a number, got {_show(value)}", f"write a number without quotes, e.g. {name} = 0.8"
+        )
+    if hint is int and not (isinstance(value, int) and not isinstance(value, bool)):
+        raise ConfigError(key, f"expected a whole number, got {_show(value)}", f"e.g. {name} = 3")
+    if hint is bool and not isinstance(value, bool):
+        raise ConfigError(key, f"expected true or false, got {_show(value)}", f"e.g. {name} = true")
+    if hint is str and not isinstance(value, str):
+        raise ConfigError(
+            key, f"expected a string, got {_show(value)}", f'write it in quotes, e.g. {name} = "..."'
+        )
+    if typing.get_origin(hint) is tuple and all(a is float for a in args):
+        if not isinstance(value, (list, tuple)) or not all(_is_number(v) for v in value):
+            raise ConfigError(
+                key,
+                f"expected a list of {len(args)} numbers, got {_show(value)}",
+                f"e.g. {name} = [1.0, 2.0, 3.0]",
+            )
 
 
 def positive_vec3(value: object, field_name: str, unit: str) -> Vec3:
