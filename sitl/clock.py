@@ -180,16 +180,17 @@ def serve_fleet_lockstep(
     on_period: Callable[[float], None] | None = None,
     stall_s: float = 2.0,
     start_wait_s: float = 60.0,
-    start_period_wall_s: float = 0.03,
+    start_period_wall_s: float = 0.05,
 ) -> float:
     """One lockstep clock for several SITLs (`offboard fleet`); returns the simulated time the
     shared clock started at (every SITL's clock reads the same).
 
     1. Start: each SITL sends its HEARTBEAT and state at once; then, until every SITL has
-       received a first setpoint, all advance together one period every `start_period_wall_s`
-       of wall time (slow enough for every daemon's start-up to finish between two periods,
-       so that the shared clock's start is the same from run to run: the flights are functions
-       of the seed).
+       received a first setpoint, nothing advances before every daemon has been heard once
+       (however long its start-up takes), then all advance together one period each time every
+       daemon has been silent for `start_period_wall_s` of wall time (each has handled what it
+       was sent and waits for the next instant), so that the shared
+       clock's start is the same from run to run: the flights are functions of the seed.
     2. Then every period: all SITLs advance together (`Sitl.advance_period`, then each one's
        `emit_period`: telemetry of one instant) once every SITL that `awaited(i)` has received
        a setpoint since the last period, or after `stall_s` of wall time without one (a daemon
@@ -202,17 +203,24 @@ def serve_fleet_lockstep(
     socks = list(owner)
     ready = [False] * n
     engaged = [False] * n
+    alive = [False] * n  # heard anything from the daemon yet
 
-    def take(timeout_s: float) -> None:
+    def take(timeout_s: float) -> bool:
+        """Handle what arrives within `timeout_s`; True if anything did."""
         try:
             r, _, _ = select.select(socks, [], [], timeout_s)
         except (OSError, ValueError):
-            return
+            return False
+        got = False
         for sock in r:
             i, s, link = owner[sock]
             for data, addr in s._read_queued(sock):
+                got = True
+                if link is s.offboard:
+                    alive[i] = True
                 if s.handle_datagram(link, data, addr) and link is s.offboard:
                     ready[i] = engaged[i] = True
+        return got
 
     for s in sitls:
         for name in ("HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"):
@@ -220,17 +228,20 @@ def serve_fleet_lockstep(
                 s.offboard.next_due[name] = s.sim.t_s
         s.emit_period()
     deadline = time.monotonic() + start_wait_s
-    next_step = time.monotonic() + start_period_wall_s
+    heard = [time.monotonic()]  # wall time of the last datagram from any daemon
     while not all(engaged) and not should_stop() and time.monotonic() < deadline:
         now = time.monotonic()
-        if now >= next_step:
-            next_step = now + start_period_wall_s
+        if all(alive) and now - heard[0] >= start_period_wall_s:
+            # every daemon has been silent for a while: each has handled what it was sent and
+            # waits for the next instant
             for s in sitls:
                 s.advance_period()
             for s in sitls:
                 s.emit_period()
+            heard[0] = time.monotonic()
             continue
-        take(max(0.0, min(0.01, next_step - now)))
+        if take(max(0.0, min(0.01, heard[0] + start_period_wall_s - now))):
+            heard[0] = time.monotonic()
     t0 = sitls[0].sim.t_s
     last = time.monotonic()
     while not should_stop():

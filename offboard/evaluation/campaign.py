@@ -166,9 +166,11 @@ def fleet_worker(spec: RunSpec) -> dict[str, Any]:
 
     with tempfile.TemporaryDirectory(prefix="offboard-fleet-") as tmp:
         fleet = encounter_fleet(spec.seed, tmp) if spec.mission == ENCOUNTERS else load_fleet(spec.mission)
-        rep = run_fleet(
-            fleet, FleetRun(profile=spec.profile, seed=spec.seed, deconfliction=spec.deconfliction)
-        ).report
+        # without deconfliction the flight only shows the losses: no delays to measure
+        run = FleetRun(
+            profile=spec.profile, seed=spec.seed, deconfliction=spec.deconfliction, solo=spec.deconfliction
+        )
+        rep = run_fleet(fleet, run).report
     vs = list(rep["vehicles"].values())
     rmse = [v["rmse_m"] for v in vs if v["rmse_m"] is not None]
     clear = [v["min_clearance_m"] for v in vs if v["min_clearance_m"] is not None]

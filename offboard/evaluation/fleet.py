@@ -15,7 +15,8 @@ The report (`FLEET_REPORT_KEYS`): completed (all vehicles), separation_m, min_ma
 pair, vehicles and intruders, and every period: true distance minus the required one, from the
 plants' truth and the intruders' tracks; >= 0: no loss), separation_losses (pair-episodes below
 the required distance), vehicles (per vehicle: completed, rmse_m, max_error_m, min_clearance_m,
-delay_s = its completion time minus that of the same mission flown alone, same seed), and the
+delay_s = its flight time, arming to completion, minus that of the same mission flown alone,
+same seed), and the
 closest approach. `DIR/fleet.csv`: t_s, vehicle, e_m, n_m, u_m of every vehicle (and intruder)
 at every control period, t_s from the fleet's start.
 """
@@ -340,8 +341,10 @@ def _fly_fleet(fleet: Fleet, run: FleetRun, progress: Callable[[float], None] | 
 
 
 def _vehicle_report(v: _Vehicle, t0: float, wall_s: float) -> tuple[dict[str, Any], float]:
-    """(the vehicle's report entry, its completion time from the fleet's start)."""
-    done_t = flight_end_s(v.sitl.sim) - t0
+    """(the vehicle's report entry, its flight time: from its arming to its end, which the same
+    mission flown alone is compared with)."""
+    sim = v.sitl.sim
+    done_t = flight_end_s(sim) - (sim.armed_at_s if sim.armed_at_s >= 0.0 else t0)
     if v.result is None:
         reason = f"daemon failed: {type(v.error).__name__}: {v.error}" if v.error else "daemon did not finish"
         return {
