@@ -51,6 +51,8 @@ ONBOARD_RATES = {
     "ATTITUDE_TARGET": 10.0,
     "VFR_HUD": 10.0,
     "GPS_RAW_INT": 8.0,
+    # PX4 feeds a Remote ID transponder its own location on every link (mavlink_main.cpp)
+    "OPEN_DRONE_ID_LOCATION": 1.0,
 }
 NORMAL_RATES = {
     "HEARTBEAT": 1.0,
@@ -65,6 +67,7 @@ NORMAL_RATES = {
     "SYS_STATUS": 1.0,
     "BATTERY_STATUS": 0.5,
     "HOME_POSITION": 0.5,
+    "OPEN_DRONE_ID_LOCATION": 1.0,
 }
 STREAMABLE = set(ONBOARD_RATES) | set(NORMAL_RATES)
 
@@ -216,20 +219,54 @@ class Telemetry:
                 100,
             )
         if name == "GLOBAL_POSITION_INT":
-            lat, lon, alt = self._geo(s.p_enu_m)
+            # EKF2's global position is its local one projected about its origin: the estimate,
+            # like LOCAL_POSITION_NED (it was the truth here: the two disagreed by EKF2's error)
+            w = sim.wire_state
+            lat, lon, alt = self._geo(w.p_enu_m)
             v = self._cached()[3]
-            hdg = int(round(math.degrees(yaw_ned_from_enu(s.euler_rad[2])) * 100.0)) % 36000
+            hdg = int(round(math.degrees(yaw_ned_from_enu(w.euler_rad[2])) * 100.0)) % 36000
             return _P(
                 "GLOBAL_POSITION_INT",
                 ms,
                 lat,
                 lon,
                 int(round(alt * 1000)),
-                int(round(s.p_enu_m[2] * 1000)),
+                int(round(w.p_enu_m[2] * 1000)),
                 _i16(v[0] * 100),
                 _i16(v[1] * 100),
                 _i16(v[2] * 100),
                 hdg,
+            )
+        if name == "OPEN_DRONE_ID_LOCATION":
+            # the vehicle's own location for a Remote ID transponder, as PX4 sends it: empty
+            # id_or_mac, geodetic altitude, direction/speeds from the estimate
+            w = sim.wire_state
+            lat, lon, alt = self._geo(w.p_enu_m)
+            ve, vn, vu = w.v_enu_m_s
+            spd = math.hypot(ve, vn)
+            direction = int(round(math.degrees(math.atan2(ve, vn)) * 100.0)) % 36000 if spd > 0.05 else 36100
+            airborne = not s.on_ground
+            return _P(
+                "OPEN_DRONE_ID_LOCATION",
+                lat,
+                lon,
+                -1000.0,
+                float(alt),
+                float(w.p_enu_m[2] - sim.home_enu_m[2]),
+                float(t % 3600.0),
+                direction,
+                min(int(round(spd * 100.0)), 25425),
+                max(-6200, min(6200, int(round(vu * 100.0)))),
+                0,
+                0,
+                *([0] * 20),
+                2 if airborne else 1,
+                1,
+                0,
+                0,
+                0,
+                0,
+                0,
             )
         if name == "HEARTBEAT":
             return _P("HEARTBEAT", sim.custom_mode(), 2, 12, sim.base_mode(), sim.system_status(), 3)

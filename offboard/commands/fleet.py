@@ -71,11 +71,18 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def _progress(quiet: bool):
+    """Progress on stderr: one updating line on a terminal, else a line per 10 simulated s."""
     if quiet:
         return None
+    tty = sys.stderr.isatty()
+    last: dict[str, float] = {}
 
     def show(what: str, t_s: float) -> None:
-        print(f"\rfleet: {what}: {t_s:6.1f} s simulated", end="", file=sys.stderr, flush=True)
+        if tty:
+            print(f"\rfleet: {what}: {t_s:6.1f} s simulated   ", end="", file=sys.stderr, flush=True)
+        elif what not in last or t_s - last[what] >= 10.0:
+            last[what] = t_s
+            print(f"fleet: {what}: {t_s:.1f} s simulated", file=sys.stderr, flush=True)
 
     return show
 
@@ -95,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
     result = run_fleet(fleet, run_cfg, _progress(args.quiet))
     rep = result.report
     if not args.quiet:
-        print(file=sys.stderr)
+        if sys.stderr.isatty():
+            print(file=sys.stderr)
         rows = [
             [
                 name,

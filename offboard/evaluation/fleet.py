@@ -15,8 +15,8 @@ The report (`FLEET_REPORT_KEYS`): completed (all vehicles), separation_m, min_ma
 pair, vehicles and intruders, and every period: true distance minus the required one, from the
 plants' truth and the intruders' tracks; >= 0: no loss), separation_losses (pair-episodes below
 the required distance), vehicles (per vehicle: completed, rmse_m, max_error_m, min_clearance_m,
-delay_s = its flight time, arming to completion, minus that of the same mission flown alone,
-same seed), and the
+delay_s = its arrival at its last waypoint, counted from its arming, minus that of the same
+mission flown alone, same seed), and the
 closest approach. `DIR/fleet.csv`: t_s, vehicle, e_m, n_m, u_m of every vehicle (and intruder)
 at every control period, t_s from the fleet's start.
 """
@@ -340,11 +340,30 @@ def _fly_fleet(fleet: Fleet, run: FleetRun, progress: Callable[[float], None] | 
             v.close()
 
 
-def _vehicle_report(v: _Vehicle, t0: float, wall_s: float) -> tuple[dict[str, Any], float]:
-    """(the vehicle's report entry, its flight time: from its arming to its end, which the same
-    mission flown alone is compared with)."""
+#: a vehicle has arrived when its estimate is this close to its mission's last waypoint (m)
+ARRIVED_M = 0.5
+
+
+def _arrival_s(v: _Vehicle, t0: float) -> float:
+    """Seconds from the vehicle's arming to its arrival: the first sample of its mission whose
+    estimate is within ARRIVED_M of the mission's last waypoint (the reference runs on its own
+    timeline, so a vehicle that yielded arrives late); the flight's end if it never did."""
     sim = v.sitl.sim
-    done_t = flight_end_s(sim) - (sim.armed_at_s if sim.armed_at_s >= 0.0 else t0)
+    armed = sim.armed_at_s if sim.armed_at_s >= 0.0 else t0
+    wps = v.fv.mission.waypoints
+    records = getattr(v.result, "records", None) or ()
+    if wps:
+        gx, gy, gz = wps[-1].position_enu_m
+        for r in records:
+            if r.plan == "mission" and math.dist((r.p_e_m, r.p_n_m, r.p_u_m), (gx, gy, gz)) < ARRIVED_M:
+                return float(r.t_s) - armed
+    return flight_end_s(sim) - armed
+
+
+def _vehicle_report(v: _Vehicle, t0: float, wall_s: float) -> tuple[dict[str, Any], float]:
+    """(the vehicle's report entry, its arrival time from arming (`_arrival_s`), which the same
+    mission flown alone is compared with)."""
+    done_t = _arrival_s(v, t0)
     if v.result is None:
         reason = f"daemon failed: {type(v.error).__name__}: {v.error}" if v.error else "daemon did not finish"
         return {

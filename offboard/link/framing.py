@@ -91,6 +91,7 @@ FORMATS = {
         mavlink.MAVLink_set_attitude_target_message,
         mavlink.MAVLink_ping_message,
         mavlink.MAVLink_timesync_message,
+        mavlink.MAVLink_open_drone_id_location_message,
     )
 }
 

@@ -8,7 +8,10 @@
   a still aircraft), the vertical speed with ADSB_FLAGS_VERTICAL_VELOCITY_VALID; `tslc` (time
   since last contact) is the report's age.
 * OPEN_DRONE_ID_LOCATION (Remote ID): the id_or_mac bytes; the geodetic altitude (-1000 m is
-  "unknown": the report is dropped), direction and speeds when not at their "unknown" codes.
+  "unknown": the report is dropped), direction and speeds when not at their "unknown" codes. An
+  empty id_or_mac is the sender's own location (PX4 sends its own to a Remote ID transponder):
+  it is that system's track ("sys:<id>"), so the vehicle's own is ignored and another vehicle's
+  is not tracked twice.
 
 Each decoder returns a `TrafficReport` (geodetic, NED velocity) or None for a report that says
 nothing usable (non-finite or out-of-range fields, invalid flags). The conversion to the local
@@ -104,7 +107,12 @@ def from_open_drone_id_location(msg: Any) -> TrafficReport | None:
     if abs(msg.speed_vertical) < 6300:
         vd = -msg.speed_vertical * 0.01
     raw = bytes(msg.id_or_mac) if not isinstance(msg.id_or_mac, str) else msg.id_or_mac.encode()
-    ident = raw.rstrip(b"\x00").hex() or "0"
+    ident = raw.rstrip(b"\x00").hex()
+    if not ident:
+        # no id: the sender's own location (an autopilot feeding its Remote ID transponder, as
+        # PX4 does), i.e. the same aircraft as that system's GLOBAL_POSITION_INT
+        sysid = int(msg.get_srcSystem())
+        return TrafficReport(f"sys:{sysid}", lat, lon, alt, (vn, ve, vd), 0.0, None, sysid)
     return TrafficReport(f"odid:{ident}", lat, lon, alt, (vn, ve, vd))
 
 

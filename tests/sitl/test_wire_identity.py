@@ -138,8 +138,8 @@ names = pytest.mark.parametrize("name", sorted(FORMATS))
 
 
 def test_every_format_is_covered():
-    """The 23 formats the SITL frames, and each is pymavlink's own struct layout."""
-    assert len(FORMATS) == 23
+    """The 24 formats the SITL frames, and each is pymavlink's own struct layout."""
+    assert len(FORMATS) == 24
     for name, fmt in FORMATS.items():
         cls = _cls(name)
         assert (cls.msgname, cls.crc_extra, fmt.struct.format) == (name, fmt.crc_extra, cls.unpacker.format)

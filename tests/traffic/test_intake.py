@@ -141,6 +141,49 @@ def test_open_drone_id_location_with_unknown_altitude_is_dropped():
     assert rep is not None and rep.v_ned_m_s == pytest.approx((-3.0, 0.0, 0.0), abs=1e-9)
 
 
+def test_open_drone_id_without_an_id_is_its_senders_own_location():
+    """PX4 sends its own OPEN_DRONE_ID_LOCATION (empty id_or_mac) for a Remote ID transponder:
+    it is the sending system's track (key sys:<id>), so a vehicle's own is ignored by its
+    picture and another vehicle's refreshes the same track as its GLOBAL_POSITION_INT (seen on
+    the real PX4 752ecd3d: without this each vehicle saw itself as an intruder at take-off)."""
+    lat, lon = unproject_ne(0.0, 0.0, LAT0, LON0)
+    fields = (
+        0,
+        0,
+        bytes(20),
+        2,
+        0,
+        0,
+        0,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        0.0,
+        ALT0,
+        0,
+        0.0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
+    own = from_open_drone_id_location(
+        _wire(mavlink2.MAVLink_open_drone_id_location_message(*fields), sysid=1)
+    )
+    other = from_open_drone_id_location(
+        _wire(mavlink2.MAVLink_open_drone_id_location_message(*fields), sysid=2)
+    )
+    assert own is not None and own.key == "sys:1" and own.sysid == 1
+    assert other is not None and other.key == "sys:2"
+    pic = _picture()
+    pic.report(own, 1.0)
+    pic.report(other, 1.0)
+    pic.report(from_global_position_int(_gpi(0.0, 0.0, 0.0, sysid=2)), 1.1)
+    assert [t.label for t in pic.tracks(1.1)] == ["traffic:sys:2"]
+    assert pic.counters == {"own vehicle": 1}
+
+
 def _picture(**kw) -> TrafficPicture:
     pic = TrafficPicture(TrafficParams(**kw), own_sysid=1, cooperative=(2,))
     # the vehicle stands 5 m east of its origin: its GLOBAL_POSITION_INT says where that is
@@ -225,3 +268,24 @@ def test_the_sitl_sends_positions_in_px4s_projection():
     geo = sitl._geo((300.0, 400.0, 10.0))
     n, e = project_ne(geo[0] * 1e-7, geo[1] * 1e-7, sitl.cfg.home_lat_deg, sitl.cfg.home_lon_deg)
     assert math.hypot(n - 400.0, e - 300.0) < 0.02
+
+
+def test_the_sitls_remote_id_location_is_its_own_and_matches_its_position():
+    """The bundled SITL sends OPEN_DRONE_ID_LOCATION (1 Hz, as PX4 does) of itself: pymavlink
+    decodes the SITL's frame; the decoder makes it the sender's own track (sys:1), at the
+    SITL's estimated position (PX4's projection, 2 cm) and geodetic altitude."""
+    from sitl.server import Sitl, SitlConfig
+
+    sitl = Sitl(SitlConfig(offboard_port=0, gcs_port=0))
+    sitl.start()
+    try:
+        frame = sitl._encode(sitl.offboard, "OPEN_DRONE_ID_LOCATION")
+    finally:
+        sitl.stop()
+    msg = mavlink2.MAVLink(None).parse_char(frame)
+    rep = from_open_drone_id_location(msg)
+    assert rep is not None and rep.key == "sys:1"
+    w = sitl.sim.wire_state.p_enu_m
+    n, e = project_ne(rep.lat_deg, rep.lon_deg, sitl.cfg.home_lat_deg, sitl.cfg.home_lon_deg)
+    assert math.hypot(n - w[1], e - w[0]) < 0.02
+    assert rep.alt_amsl_m == pytest.approx(sitl.cfg.home_alt_m + w[2], abs=0.01)
