@@ -48,7 +48,9 @@ def encounter_fleet_text(seed: int) -> tuple[str, dict[str, str]]:
             f"[[waypoints]]\nposition_m = [{x:.3f}, {y:.3f}, {ALTITUDE_M}]\n"
             f"[[waypoints]]\nposition_m = [{gx:.3f}, {gy:.3f}, {ALTITUDE_M}]\n"
         )
-        vehicles.append(f'[[vehicles]]\nname = "v{i}"\nstart_m = [{x:.3f}, {y:.3f}, 0.0]\nmission = "{name}"\n')
+        vehicles.append(
+            f'[[vehicles]]\nname = "v{i}"\nstart_m = [{x:.3f}, {y:.3f}, 0.0]\nmission = "{name}"\n'
+        )
     fleet = f'name = "encounter-{seed}"\nseparation_m = {SEPARATION_M}\n' + "\n".join(vehicles)
     return fleet, missions
 
