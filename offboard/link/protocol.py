@@ -147,8 +147,18 @@ class OffboardProtocol:
         on_result: Callable[[bool, str, float], list[MAVLinkMessage]],
         now_s: float,
         confirm: Callable[[VehicleStatus], bool] | None = None,
+        wall_clock: bool = False,
+        attempts_max: int | None = None,
     ) -> list[MAVLinkMessage]:
-        cmd = _Command(label, command, tuple(params), on_result, confirm)
+        cmd = _Command(
+            label,
+            command,
+            tuple(params),
+            on_result,
+            confirm,
+            wall_clock=wall_clock,
+            attempts_max=attempts_max,
+        )
         if self._pending is not None:
             self._queue.append(cmd)
             return []
@@ -454,6 +464,11 @@ class OffboardProtocol:
             self._on_failsafe_result,
             now_s,
             confirm=shows_landing if mode == px4.MODE_LAND else shows_mode(mode),
+            # telemetry lost: the vehicle's clock stands still and PX4 runs its own offboard-loss
+            # failsafe (COM_OF_LOSS_T); ask on the wall clock, 3 times (1 + 2 + 3 s), not for the
+            # 4 x 12 s the stalled-clock rule would wait
+            wall_clock=reason is ExitReason.TELEMETRY_LOST,
+            attempts_max=3 if reason is ExitReason.TELEMETRY_LOST else None,
         )
 
     def _on_failsafe_result(self, ok: bool, result: str, now_s: float) -> list[MAVLinkMessage]:
@@ -494,16 +509,20 @@ class OffboardProtocol:
             if cmd.retry_at_s is not None:
                 if now_s >= cmd.retry_at_s - _EPS_S:
                     out += self._send_command(cmd, now_s)
-            elif self._elapsed(cmd.sent_at_s, cmd.sent_vehicle_s, now_s) >= self._ack_wait_s(cmd) - _EPS_S:
+            elif (
+                (now_s - cmd.sent_at_s)
+                if cmd.wall_clock
+                else self._elapsed(cmd.sent_at_s, cmd.sent_vehicle_s, now_s)
+            ) >= self._ack_wait_s(cmd) - _EPS_S:
                 cmd.waited_s += self._ack_wait_s(cmd)
-                if cmd.attempts < self.cfg.command_attempts:
+                if cmd.attempts < (cmd.attempts_max or self.cfg.command_attempts):
                     out += self._send_command(cmd, now_s)
                 else:
                     no_hb = " and no HEARTBEAT showing it" if cmd.confirm is not None else ""
                     out += self._command_done(
                         False,
                         f"no COMMAND_ACK{no_hb} after {cmd.attempts} attempts "
-                        f"({cmd.waited_s:g} s of vehicle time)",
+                        f"({cmd.waited_s:g} s of {'wall' if cmd.wall_clock else 'vehicle'} time)",
                         now_s,
                     )
         for read in list(self._params.values()):

@@ -172,6 +172,10 @@ class PendingCommand:
     #: vehicle seconds waited in all, over the attempts so far
     waited_s: float = 0.0
     retry_at_s: float | None = None
+    #: the waits run on the wall clock, `attempts_max` transmissions at most (a failsafe after
+    #: the telemetry was lost: the vehicle's clock stands still, so it cannot time them)
+    wall_clock: bool = False
+    attempts_max: int | None = None
 
 
 @dataclass(slots=True)

@@ -271,7 +271,7 @@ def test_telemetry_loss_against_sitl():
 def test_resume_after_takeover_against_sitl():
     """With resume_after_takeover (lockstep): a ground station selects Hold mid-mission, then
     OFFBOARD again; the daemon pauses without sending any command, resumes, and completes the
-    mission at the last waypoint (the SITL's plant within 0.3 m)."""
+    mission at the last waypoint (the SITL's estimate within 0.3 m, its truth within 1 m)."""
     from dataclasses import replace
 
     mission = loads_mission(LONG)
@@ -315,9 +315,13 @@ def test_resume_after_takeover_against_sitl():
             on_daemon=lambda d: holder.__setitem__("d", d),
         )
         p = sitl.sim.state.p_enu_m
+        p_est = sitl.sim.wire_state.p_enu_m
     gcs.close()
     assert r.exit_reason is ExitReason.COMPLETED, r.detail
-    assert math.dist(p, (20.0, 0.0, 2.0)) < 0.3
+    # the end of the leg on the estimate the daemon flies (0.3 m), and in truth within px4-sih's
+    # EKF2 error (1 m: decimetres, as PX4's; 0.33-0.5 m seen against a 0.3 m bound before)
+    assert math.dist(p_est, (20.0, 0.0, 2.0)) < 0.3
+    assert math.dist(p, (20.0, 0.0, 2.0)) < 1.0
     commands = [
         m
         for t, kind, m in relay.log

@@ -116,3 +116,26 @@ def test_offboard_confirmation_needs_heartbeats_showing_the_old_mode():
     p.tick(now + 5.1)
     assert p.exit_reason is ExitReason.COMMAND_FAILED
     assert p.exit_detail.startswith("DO_SET_MODE OFFBOARD was accepted but the heartbeat still shows")
+
+
+def test_after_telemetry_loss_the_hold_request_gives_up_on_the_wall_clock_in_6_s():
+    """Telemetry lost (the vehicle's clock stands still) and the autopilot gone: DO_SET_MODE
+    hold is sent 3 times on the wall clock (at 0, 1 and 3 s) and the run ends at 6 s with
+    TELEMETRY_LOST, not after the stalled-clock rule's 4 x 12 s (a killed SITL kept the daemon
+    waiting 48 s). Any other failsafe keeps the vehicle-clock schedule: still pending at 6 s."""
+    p, now = engaged_flying()
+    out = p.failsafe(ExitReason.TELEMETRY_LOST, "hold", "no telemetry for 0.5 s", now)
+    sent = [0.0] if commands(out) else []
+    for k in range(1, 700):
+        if commands(p.tick(now + k * 0.01)):
+            sent.append(round(k * 0.01, 2))
+        if p.phase is Phase.DONE:
+            break
+    assert sent == [0.0, 1.0, 3.0]
+    assert p.phase is Phase.DONE and p.exit_reason is ExitReason.TELEMETRY_LOST
+    assert round(k * 0.01, 2) == 6.0
+    q, now = engaged_flying()
+    q.failsafe(ExitReason.LOW_BATTERY, "hold", "battery 10 %", now)
+    for k in range(1, 601):
+        q.tick(now + k * 0.01)
+    assert q.phase is Phase.FAILSAFE
