@@ -200,15 +200,30 @@ def serve_fleet_lockstep(
     for i, s in enumerate(sitls):
         for link in s.links:
             owner[link.sock] = (i, s, link)
-    socks = list(owner)
     ready = [False] * n
     engaged = [False] * n
     alive = [False] * n  # heard anything from the daemon yet
 
+    #: what a daemon sent after its setpoint of this period (a command after the last setpoint of
+    #: the mission): handled right after the step, so that it takes effect at the same instant
+    #: whether it came in the setpoint's read or later (and not depending on the other daemons)
+    deferred: list[list[tuple[Any, bytes, Any]]] = [[] for _ in range(n)]
+
+    def handle(i: int, s: Any, link: Any, data: bytes, addr: Any) -> None:
+        if link is s.offboard:
+            alive[i] = True
+            if ready[i]:
+                deferred[i].append((link, data, addr))
+                return
+        if s.handle_datagram(link, data, addr) and link is s.offboard:
+            ready[i] = engaged[i] = True
+
     def take(timeout_s: float) -> bool:
-        """Handle what arrives within `timeout_s`; True if anything did."""
+        """Handle what arrives within `timeout_s` (a SITL whose setpoint of this period came is
+        not read until the step); True if anything did."""
+        wait = [k for k, (i, s, link) in owner.items() if not (ready[i] and link is s.offboard)]
         try:
-            r, _, _ = select.select(socks, [], [], timeout_s)
+            r, _, _ = select.select(wait, [], [], timeout_s)
         except (OSError, ValueError):
             return False
         got = False
@@ -216,11 +231,19 @@ def serve_fleet_lockstep(
             i, s, link = owner[sock]
             for data, addr in s._read_queued(sock):
                 got = True
-                if link is s.offboard:
-                    alive[i] = True
-                if s.handle_datagram(link, data, addr) and link is s.offboard:
-                    ready[i] = engaged[i] = True
+                handle(i, s, link, data, addr)
         return got
+
+    def step_all() -> None:
+        for s in sitls:
+            s.advance_period()
+        for s in sitls:
+            s.emit_period()
+        for i in range(n):
+            ready[i] = False
+            queued, deferred[i] = deferred[i], []
+            for link, data, addr in queued:
+                handle(i, sitls[i], link, data, addr)
 
     for s in sitls:
         for name in ("HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"):
@@ -234,10 +257,7 @@ def serve_fleet_lockstep(
         if all(alive) and now - heard[0] >= start_period_wall_s:
             # every daemon has been silent for a while: each has handled what it was sent and
             # waits for the next instant
-            for s in sitls:
-                s.advance_period()
-            for s in sitls:
-                s.emit_period()
+            step_all()
             heard[0] = time.monotonic()
             continue
         if take(max(0.0, min(0.01, heard[0] + start_period_wall_s - now))):
@@ -246,11 +266,7 @@ def serve_fleet_lockstep(
     last = time.monotonic()
     while not should_stop():
         if all(ready[i] or not awaited(i) for i in range(n)) or time.monotonic() - last > stall_s:
-            for s in sitls:
-                s.advance_period()
-            for s in sitls:
-                s.emit_period()
-            ready = [False] * n
+            step_all()
             last = time.monotonic()
             if on_period is not None:
                 on_period(sitls[0].sim.t_s)

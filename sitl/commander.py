@@ -164,6 +164,8 @@ class Commander(SimulationState):
 
     def _enter_mode(self, target: tuple[int, int], user: bool) -> None:
         prev = self.mode
+        if prev == OFFBOARD and target != OFFBOARD:
+            self.left_offboard_at_s = self.t_s
         self.mode = target
         if target != prev:
             self._xi_hist.clear()  # a new setpoint source: no finite differences across it

@@ -166,8 +166,10 @@ class SimulationState:
         self.failsafe = False
         self.landed_state = LANDED_ON_GROUND
         self.armed_at_s = -1.0
-        #: the simulated instant of the last disarm (None before any)
+        #: the simulated instant of the last disarm, of the last switch out of OFFBOARD (None
+        #: before any)
         self.disarmed_at_s: float | None = None
+        self.left_offboard_at_s: float | None = None
         self._takeoff_announced = True
         self._was_airborne = False
         self._ground_since_s: float | None = None

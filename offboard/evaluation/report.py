@@ -32,7 +32,7 @@ Definitions (every key of `Report.to_dict()`; SI units):
 * ``controller_step_us``: {median, p99} of the offboard controller's compute time per step, us.
 * ``latency_ms``: {median, p99} telemetry-received -> setpoint-sent latency, ms.
 * ``sim_time_s`` (simulated seconds flown: from the SITL's start to the disarm, or to the
-  daemon's last setpoint if the vehicle is still armed; a function of the seed in lockstep),
+  daemon's handing over to Hold, or its last setpoint; a function of the seed in lockstep),
   ``wall_time_s``, ``realtime_factor`` = sim_time_s / wall_time_s.
 * ``completed``, ``exit_reason``, ``controller``, ``dynamics``, ``seed``, ``mission``.
 """

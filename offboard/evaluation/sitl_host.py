@@ -198,12 +198,15 @@ def _start_sitl(
 
 def flight_end_s(sim: Any) -> float:
     """The simulated instant the flight ended: the disarm, if the vehicle is disarmed after
-    having flown; else the last setpoint the daemon sent (the autopilot holds on its own after
-    that); else now. A function of the seed in lockstep: the SITL's clock when it is stopped is
-    not (after the daemon leaves OFFBOARD the plant free-runs on the wall clock,
-    `sitl.clock.SIM_FREE_RUN`)."""
+    having flown; else its switch out of OFFBOARD (the daemon handed it to Hold); else the last
+    setpoint the daemon sent; else now. A function of the seed in lockstep: the SITL's clock when
+    it is stopped is not (after the daemon leaves OFFBOARD the plant free-runs on the wall clock,
+    `sitl.clock.SIM_FREE_RUN`), nor is the last setpoint once the mode has changed (how many the
+    daemon streams before it sees the ACK depends on its thread's timing)."""
     if not sim.armed and sim.disarmed_at_s is not None:
         return float(sim.disarmed_at_s)
+    if sim.left_offboard_at_s is not None and sim.mode != ap.OFFBOARD:
+        return float(sim.left_offboard_at_s)
     if sim.last_setpoint is not None:
         return float(sim.last_setpoint.t_s)
     return float(sim.t_s)
