@@ -79,4 +79,4 @@ nav:
       - Bundled suite, 2026-12-17 (uncalibrated plant): figures/suite/suite.md
       - Default-mission campaign, 2026-12-17: figures/campaign/campaign.md
       - Paper Table 1, 2026-12-12: figures/paper_table1.md
-      - Random encounters, 2026-12-24: figures/fleets/encounters-24.md
+      - Random encounters, 2026-12-24: figures/fleets/encounters-64.md
