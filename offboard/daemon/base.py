@@ -108,6 +108,14 @@ class DaemonBase:
         self._last_position_sp_t = -math.inf
 
     # -- helpers ---------------------------------------------------------------------------
+    def _traffic_events(self, now_s: float) -> None:
+        """The traffic picture's log lines to the event log."""
+        pic = self.traffic
+        if pic is not None and pic.events:
+            for text in pic.events:
+                self._event(now_s, text)
+            pic.events.clear()
+
     def _event(self, now_s: float, text: str) -> None:
         self._drain_events()
         self.events.write(now_s - self._t0, text)

@@ -86,10 +86,7 @@ class TelemetryIntake(ControlStep, LiveFence):
             self.handler_errors += 1
             if self.handler_errors == 1:
                 self._event(t_recv, f"ignored a malformed {typ}: {type(exc).__name__}: {exc}")
-        if pic.events:
-            for text in pic.events:
-                self._event(t_recv, text)
-            pic.events.clear()
+        self._traffic_events(t_recv)
 
     def _on_heartbeat(self, msg: MAVLinkMessage, t_recv: float) -> None:
         assert self.proto is not None

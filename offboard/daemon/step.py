@@ -157,10 +157,7 @@ class ControlStep(DaemonBase):
     def _give_traffic(self, pic: TrafficPicture, state: VehicleState, t_recv: float) -> None:
         """The live tracks to the law (stale ones dropped, with their log lines)."""
         tracks = pic.tracks(state.t_s)
-        if pic.events:
-            for text in pic.events:
-                self._event(t_recv, text)
-            pic.events.clear()
+        self._traffic_events(t_recv)
         set_traffic = getattr(self.controller, "set_traffic", None)
         if set_traffic is not None and self.opt.traffic is not None:
             set_traffic(tracks, self.opt.traffic)

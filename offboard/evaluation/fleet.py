@@ -42,7 +42,7 @@ from offboard.evaluation.controllers import controller_params_for
 from offboard.evaluation.sim import _daemon_options, _report, _Setup
 from offboard.evaluation.sim_config import SimConfig
 from offboard.evaluation.sitl_host import PlantRecorder, _plant_done, _sitl_config, flight_end_s, preboot
-from offboard.frames import enu_to_ned, unproject_ne
+from offboard.frames import unproject_ne
 from offboard.link.address import parse_connection
 from offboard.link.transport import MavlinkTransport
 from offboard.mission.fleet import Fleet, FleetVehicle, Intruder
@@ -158,7 +158,6 @@ class _Vehicle:
         self.error: BaseException | None = None
         self.thread = threading.Thread(target=self._fly, name=f"daemon-{fv.name}", daemon=True)
         self.was_offboard = False
-        self.encoder = mavlink2.MAVLink(None, srcSystem=self.sysid, srcComponent=1)
 
     def _fly(self) -> None:
         try:
@@ -184,24 +183,10 @@ class _Vehicle:
         return (s[0] + p[0], s[1] + p[1], s[2] + p[2])
 
     def global_position_int(self) -> bytes:
-        """This vehicle's GLOBAL_POSITION_INT as its autopilot sends it (its estimate)."""
-        sim = self.sitl.sim
-        w = sim.wire_state
-        cfg = self.sitl.cfg
-        lat, lon = unproject_ne(w.p_enu_m[1], w.p_enu_m[0], cfg.home_lat_deg, cfg.home_lon_deg)
-        vn, ve, vd = enu_to_ned(w.v_enu_m_s)
-        msg = mavlink2.MAVLink_global_position_int_message(
-            int(sim.t_s * 1000),
-            int(round(lat * 1e7)),
-            int(round(lon * 1e7)),
-            int(round((cfg.home_alt_m + w.p_enu_m[2]) * 1000)),
-            int(round(w.p_enu_m[2] * 1000)),
-            int(round(vn * 100)),
-            int(round(ve * 100)),
-            int(round(vd * 100)),
-            65535,
-        )
-        return bytes(msg.pack(self.encoder))
+        """This vehicle's GLOBAL_POSITION_INT as its autopilot sends it (its estimate): the
+        SITL's own frame, framed on its ground-station link (whose datagrams go to a sink, so
+        the sequence numbers it uses up are nobody's)."""
+        return bytes(self.sitl._encode(self.sitl.gcs, "GLOBAL_POSITION_INT"))
 
     def close(self) -> None:
         self.link.close()
