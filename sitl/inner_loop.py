@@ -7,7 +7,6 @@ the plant step with its actuator limits, external forces and faults."""
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import replace
 
 from offboard.control.attitude import attitude_step
@@ -23,8 +22,10 @@ from offboard.frames import Vec3, deg_to_rad, quat_to_euler_zyx
 from sitl.commander import Commander
 from sitl.disturbances import thrust_disturbance_n, torque_disturbance_nm
 from sitl.px4_modes import AUTO_LAND, AUTO_LOITER, AUTO_TAKEOFF, MANUAL_MODES, OFFBOARD
-from sitl.px4_sih import allocate_quad_x, allocated_torque, rotor_wrench
+from sitl.px4_sih import R_PER, px4_inner_step_kernel, rotor_coefficients, rotor_output_kernel
 from sitl.setpoints import SetpointIntake
+
+_NO_RATES = (0.0, 0.0, 0.0)
 
 
 class InnerLoop(Commander, SetpointIntake):
@@ -240,43 +241,36 @@ class InnerLoop(Commander, SetpointIntake):
         return f, tx, ty, tz
 
     def _rotor_step(self, s, om: Vec3, dt: float) -> tuple[float, float, float, float]:
-        """Rotor model: PX4's inner loop (sitl.px4_sih) -> rotor commands -> SIH rotor lag ->
-        (collective thrust N, FLU torque N m)."""
+        """Rotor model: PX4's inner loop (sitl.px4_sih, one compiled kernel per step) -> rotor
+        commands -> SIH rotor lag -> (collective thrust N, FLU torque N m)."""
         m = self.model
         loop = self._px4_loop
         assert loop is not None  # the rotor model's loop (sim_state builds it with the rotors)
-        rate_f, acc_f = loop.filter_gyro(om)
-        if m is not self._per_unit_model:  # the model is frozen: computed once per model
-            self._per_unit_model, self._per_unit_nm = m, m.rotor_torque_per_unit_nm
-        per = self._per_unit_nm
-        u_sp: Sequence[float]
-        if not self.armed:
-            u_sp = (0.0, 0.0, 0.0, 0.0)
-            tn = (0.0, 0.0, 0.0)
-            loop.integral = [0.0, 0.0, 0.0]
+        if m is not self._per_unit_model or dt != self._rotor_dt:  # the model is frozen: once per model
+            self._per_unit_model, self._rotor_dt = m, dt
+            self._rotor_c = rotor_coefficients(m, dt)
+        out = self._rotor_out
+        if self.armed and self._rates_sp is None and self.attitude_controller == "predictive":
+            loop.filter_gyro(om)  # the filters run on every sample, whichever law flies
+            xi_d, xi_d_dot, xi_d_ddot = self._xi_reference()
+            tau = attitude_step(s.euler_rad, om, xi_d, xi_d_dot, xi_d_ddot, self._att_params).torque_flu_nm
+            rc = self._rotor_c
+            rotor_output_kernel(
+                loop.st, rc, self._rotor_u, self._thrust_sp,
+                tau[0] / rc[R_PER], tau[1] / rc[R_PER + 1], tau[2] / rc[R_PER + 2], True, out,
+            )  # fmt: skip
         else:
-            if self._rates_sp is None and self.attitude_controller == "predictive":
-                xi_d, xi_d_dot, xi_d_ddot = self._xi_reference()
-                tau = attitude_step(
-                    s.euler_rad, om, xi_d, xi_d_dot, xi_d_ddot, self._att_params
-                ).torque_flu_nm
-                tn = (tau[0] / per[0], tau[1] / per[1], tau[2] / per[2])
-            else:
-                if self._rates_sp is not None:
-                    rate_sp = self._rates_sp
-                else:
-                    rate_sp = px4_attitude_rate_sp(s.q_enu_flu, self._att_sp, self._yaw_rate_sp, self.px4_att)
-                tn = loop.update(rate_f, acc_f, rate_sp, s.on_ground)
-            u_sp = allocate_quad_x(self._thrust_sp, tn[0], tn[1], tn[2])
-            loop.report_allocation(tn, allocated_torque(u_sp))
-        self.torque_cmd = (tn[0] * per[0], tn[1] * per[1], tn[2] * per[2])
-        k = dt / m.motor_tau_s if m.motor_tau_s > dt else 1.0  # SIH: u += dt / SIH_T_TAU (u_sp - u)
-        u = self._rotor_u  # unrolled (every inner step; the same sums as the loop, 1 us less)
-        u[0] += k * (u_sp[0] - u[0])
-        u[1] += k * (u_sp[1] - u[1])
-        u[2] += k * (u_sp[2] - u[2])
-        u[3] += k * (u_sp[3] - u[3])
-        return rotor_wrench(u, m.rotor_thrust_max_n, m.arm_length_m, m.rotor_yaw_torque_max_nm)
+            q, d, r = s.q_enu_flu, self._att_sp, self._rates_sp
+            use_rates = r is not None
+            if r is None:
+                r = _NO_RATES
+            px4_inner_step_kernel(
+                loop.st, loop.c, self._rotor_c, self._rotor_u, om[0], om[1], om[2],
+                q[0], q[1], q[2], q[3], use_rates, r[0], r[1], r[2],
+                d[0], d[1], d[2], d[3], self._yaw_rate_sp, self._thrust_sp, self.armed, s.on_ground, out,
+            )  # fmt: skip
+        self.torque_cmd = (float(out[4]), float(out[5]), float(out[6]))
+        return float(out[0]), float(out[1]), float(out[2]), float(out[3])
 
     def _attitude_control(self, s, om: Vec3, dt: float) -> Vec3:
         m = self.model

@@ -9,6 +9,8 @@ import math
 from collections import deque
 from dataclasses import dataclass, field, replace
 
+import numpy as np
+
 from offboard.control.attitude import AttitudeParams
 from offboard.control.baselines.px4 import Px4AttitudeParams, Px4PositionState, Px4RateState
 from offboard.errors import ConfigError
@@ -154,7 +156,10 @@ class SimulationState:
         if cfg.model.has_rotors:  # PX4's inner loop on the rotor model: its MC_ROLL_P / MC_PITCH_P too
             self.px4_att = replace(self.px4_att, roll_p=cfg.px4_inner.roll_p, pitch_p=cfg.px4_inner.pitch_p)
             self._px4_loop = Px4RateLoop(self.px4_att, cfg.px4_inner, self.dt_s)
-        self._rotor_u = [0.0, 0.0, 0.0, 0.0]
+        self._rotor_u = np.zeros(4)  # the lagged rotor commands (the rotor kernel's memory)
+        self._rotor_out = np.zeros(7)  # the rotor kernel's output: thrust, torque, commanded torque
+        self._rotor_c = np.zeros(0)
+        self._rotor_dt = -1.0
         self.t_s = 0.0
         self._n_steps = 0  # sim time = steps * dt (no accumulated rounding in time_boot_ms)
         self.statustexts: list[tuple[int, str]] = []
@@ -231,7 +236,7 @@ class SimulationState:
     def rotor_commands(self) -> tuple[float, float, float, float]:
         """Rotor model: the lagged rotor commands u_i in [0, 1] (PX4 numbering); zeros otherwise."""
         u = self._rotor_u
-        return (u[0], u[1], u[2], u[3])
+        return (float(u[0]), float(u[1]), float(u[2]), float(u[3]))
 
     def set_plant_state(self, p_enu_m: Vec3, v_enu_m_s: Vec3, q_enu_flu: Quat, omega_flu_rad_s: Vec3) -> None:
         """Put the plant in the given (airborne) state; the estimate restarts there. Controller

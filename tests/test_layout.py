@@ -20,6 +20,7 @@ ROOT_MODULES = {
     "cli.py",
     "state.py",
     "mission_item.py",
+    "jit.py",  # the one compiler switch, used by the law (offboard.control) and the plant (sitl)
 }
 #: package -> the packages it must never import (at any level): the link knows no control law,
 #: missions know no wire; a type both sides use lives below both (the package root)

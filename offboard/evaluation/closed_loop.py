@@ -133,7 +133,7 @@ def simulate(
     xi0 = quat_to_euler_zyx(start.q_enu_flu) if start else (0.0, 0.0, 0.0)
     om0 = start.omega_flu_rad_s if start else (0.0, 0.0, 0.0)
     # x = (p ENU, v ENU, xi = (phi, theta, psi), Omega FLU), as `rk4_step` integrates it
-    state = [*p0, *v0, *xi0, *om0]
+    state = tuple(float(v) for v in (*p0, *v0, *xi0, *om0))
     n_inner = int(round(inner_hz / outer_hz))
     dt = 1.0 / inner_hz
     t_h = position.hover_thrust_norm

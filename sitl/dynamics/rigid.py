@@ -18,6 +18,7 @@ import math
 from collections.abc import Sequence
 
 from offboard.frames import GRAVITY_M_S2, Vec3, euler_zyx_to_quat, quat_to_euler_zyx
+from offboard.jit import njit
 from sitl.dynamics.base import PlantState
 from sitl.vehicle import VehicleModel
 
@@ -26,6 +27,7 @@ _cos = math.cos
 _PI = math.pi
 
 
+@njit
 def _deriv(phi, theta, psi, p, q, r, a, gx, gy, gz, tx, ty, tz, jx, jy, jz, jyz, jzx, jxy):
     """(v_dot, xi_dot, Omega_dot) of eqs. (2a), (3b), (2b) at attitude xi, body rates Omega;
     `a` = f_T / m, (gx, gy, gz) = F_ext / m, j.. = J differences (jyz = J_y - J_z, ...)."""
@@ -58,18 +60,27 @@ def rk4_step(
     fz: float,
     mass_kg: float,
     inertia_kg_m2: Vec3,
-) -> list[float]:
+) -> tuple[float, ...]:
     """One classical RK4 step of eqs. (2)-(5) with thrust, FLU torque and ENU world force held:
     x = (p ENU, v ENU, xi = (phi, theta, psi), Omega FLU) -> the state `h` later, yaw wrapped to
     (-pi, pi]. No ground. The one rigid-body integrator of the project: the SITL's `rigid`
-    backend and the closed-loop study (offboard.evaluation.closed_loop) both step with it.
+    backend and the closed-loop study (offboard.evaluation.closed_loop) both step with it
+    (`rk4_kernel`, compiled, on the state as a tuple of 12 floats)."""
+    xt = x if type(x) is tuple else tuple(x)
+    return rk4_kernel(
+        xt, float(h), float(thrust_n), float(tx), float(ty), float(tz), float(fx), float(fy), float(fz),
+        float(mass_kg), float(inertia_kg_m2[0]), float(inertia_kg_m2[1]), float(inertia_kg_m2[2]),
+    )  # fmt: skip
 
-    Hot path (4 calls per 10 ms period on px4-sih): the stages are scalars (p_dot = v needs no
-    derivative call; the velocities of each stage are v + c h v_dot), measured 10.7 us -> 6 us per
-    step against the loop over 12-element lists it replaces, with the same floating-point
-    operations in the same order (bit-identical results)."""
+
+@njit
+def rk4_kernel(
+    x: tuple[float, ...], h: float, thrust_n: float, tx: float, ty: float, tz: float,
+    fx: float, fy: float, fz: float, mass_kg: float, jx: float, jy: float, jz: float,
+) -> tuple[float, ...]:  # fmt: skip
+    """`rk4_step` compiled (`offboard.jit`): the stages are scalars (p_dot = v needs no
+    derivative call; the velocities of each stage are v + c h v_dot)."""
     m = mass_kg
-    jx, jy, jz = inertia_kg_m2
     jyz, jzx, jxy = jy - jz, jz - jx, jx - jy
     a = thrust_n / m
     gx, gy, gz = fx / m, fy / m, fz / m
@@ -95,7 +106,7 @@ def rk4_step(
     psi_n = psi + h6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
     if psi_n > _PI or psi_n <= -_PI:  # keep yaw in (-pi, pi]
         psi_n = math.atan2(_sin(psi_n), _cos(psi_n))
-    return [
+    return (
         px + h6 * (vx + 2.0 * vx2 + 2.0 * vx3 + vx4),
         py + h6 * (vy + 2.0 * vy2 + 2.0 * vy3 + vy4),
         pz + h6 * (vz + 2.0 * vz2 + 2.0 * vz3 + vz4),
@@ -108,7 +119,7 @@ def rk4_step(
         p + h6 * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6]),
         q + h6 * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7]),
         r + h6 * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8]),
-    ]
+    )
 
 
 class RigidBodyDynamics:
@@ -122,7 +133,7 @@ class RigidBodyDynamics:
 
     def reset(self, p_enu_m: Vec3 = (0.0, 0.0, 0.0), yaw_enu_rad: float = 0.0) -> None:
         self.t_s = 0.0
-        self._x = [
+        x = [
             float(p_enu_m[0]),
             float(p_enu_m[1]),
             float(p_enu_m[2]),
@@ -138,12 +149,13 @@ class RigidBodyDynamics:
         ]
         self._landed = p_enu_m[2] <= 0.0
         if self._landed:
-            self._x[2] = 0.0
+            x[2] = 0.0
+        self._x: tuple[float, ...] = tuple(x)
 
     def set_state(self, p_enu_m: Vec3, v_enu_m_s: Vec3, q_enu_flu, omega_flu_rad_s: Vec3) -> None:
         """Put the vehicle in this state (airborne if z > 0; at z <= 0 it is landed at rest)."""
         phi, theta, psi = quat_to_euler_zyx(q_enu_flu)
-        self._x = [
+        x = [
             float(p_enu_m[0]),
             float(p_enu_m[1]),
             float(p_enu_m[2]),
@@ -159,9 +171,10 @@ class RigidBodyDynamics:
         ]
         self._landed = p_enu_m[2] <= 0.0
         if self._landed:
-            self._x[2:6] = [0.0, 0.0, 0.0, 0.0]
-            self._x[6] = self._x[7] = 0.0
-            self._x[9:12] = [0.0, 0.0, 0.0]
+            x[2:6] = [0.0, 0.0, 0.0, 0.0]
+            x[6] = x[7] = 0.0
+            x[9:12] = [0.0, 0.0, 0.0]
+        self._x = tuple(x)
 
     def step(
         self,
@@ -183,12 +196,10 @@ class RigidBodyDynamics:
                 self.t_s += dt_s
                 return
             self._landed = False
-        nx = rk4_step(x, dt_s, thrust_n, tx, ty, tz, fx, fy, fz, self._m, self._inertia)
-        if nx[2] <= 0.0:  # touchdown
-            nx[2] = 0.0
-            nx[3] = nx[4] = nx[5] = 0.0
-            nx[6] = nx[7] = 0.0
-            nx[9] = nx[10] = nx[11] = 0.0
+        j = self._inertia
+        nx = rk4_kernel(x, dt_s, thrust_n, tx, ty, tz, fx, fy, fz, self._m, j[0], j[1], j[2])
+        if nx[2] <= 0.0:  # touchdown: velocities and tilt zeroed, yaw kept
+            nx = (nx[0], nx[1], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, nx[8], 0.0, 0.0, 0.0)
             self._landed = True
         self._x = nx
         self.t_s += dt_s

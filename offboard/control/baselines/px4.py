@@ -69,10 +69,9 @@ from offboard.frames import (
     GRAVITY_M_S2,
     Quat,
     Vec3,
-    quat_conjugate,
-    quat_rotate,
     rotmat_to_quat,
 )
+from offboard.jit import njit
 
 _DEG = math.pi / 180.0
 
@@ -393,14 +392,30 @@ class Px4RateState:
 def px4_attitude_rate_sp(
     q_enu_flu: Quat, q_sp_enu_flu: Quat, yaw_rate_sp_rad_s: float, p: Px4AttitudeParams
 ) -> Vec3:
-    """PX4 AttitudeControl::update: body-rate setpoint (FLU) from attitude and setpoint.
+    """PX4 AttitudeControl::update: body-rate setpoint (FLU) from attitude and setpoint
+    (`attitude_rate_sp_kernel` with the parameters unpacked)."""
+    return attitude_rate_sp_kernel(
+        q_enu_flu[0], q_enu_flu[1], q_enu_flu[2], q_enu_flu[3],
+        q_sp_enu_flu[0], q_sp_enu_flu[1], q_sp_enu_flu[2], q_sp_enu_flu[3],
+        yaw_rate_sp_rad_s, p.roll_p, p.pitch_p, p.yaw_p, p.yaw_weight,
+        p.roll_rate_max, p.pitch_rate_max, p.yaw_rate_max,
+    )  # fmt: skip
 
-    Hot path: the SITL's px4-sih inner loop calls it at 400 Hz, so the quaternion rotations and
-    products (`quat_rotate` of e3, `quat_multiply`, `quat_conjugate`) are written out in their
-    own operation order (measured: 5.8 us -> 3.1 us per call; bit-identical on 300k random
-    attitudes and setpoints)."""
-    qw, qx, qy, qz = q_enu_flu
-    dw, dx, dy, dz = q_sp_enu_flu
+
+@njit
+def attitude_rate_sp_kernel(
+    qw: float, qx: float, qy: float, qz: float,
+    dw: float, dx: float, dy: float, dz: float,
+    yaw_rate_sp_rad_s: float, roll_p: float, pitch_p: float, yaw_p: float, yaw_weight: float,
+    roll_rate_max: float, pitch_rate_max: float, yaw_rate_max: float,
+) -> tuple[float, float, float]:  # fmt: skip
+    """PX4 AttitudeControl::update on scalars (compiled, `offboard.jit`): attitude q and setpoint
+    qd (ENU/FLU quaternions), the yaw-rate feed-forward and MC_ROLL_P, MC_PITCH_P, MC_YAW_P,
+    MC_YAW_WEIGHT and the rate limits -> the FLU body-rate setpoint.
+
+    The SITL's px4-sih inner loop runs it at 400 Hz: the quaternion rotations and products
+    (`quat_rotate` of e3, `quat_multiply`, `quat_conjugate`) are written out in their own
+    operation order."""
     # e_z = R(q) e3 and e_z_d = R(qd) e3: quat_rotate(q, (0, 0, 1)) with t = 2 q_vec x e3
     tx, ty = 2.0 * qy, -2.0 * qx
     ez0, ez1, ez2 = qw * tx - qz * ty, qw * ty + qz * tx, 1.0 + (qx * ty - qy * tx)
@@ -427,7 +442,7 @@ def px4_attitude_rate_sp(
         mw, mz = -mw, -mz
     mw = -1.0 if mw < -1.0 else (1.0 if mw > 1.0 else mw)
     mz = -1.0 if mz < -1.0 else (1.0 if mz > 1.0 else mz)
-    yw = p.yaw_weight
+    yw = yaw_weight
     yw = 0.0 if yw < 0.0 else (1.0 if yw > 1.0 else yw)
     # qd = qd_red * (cos(yw acos mw), 0, 0, sin(yw asin mz)); qe = conj(q) * qd
     bw, bz = math.cos(yw * math.acos(mw)), math.sin(yw * math.asin(mz))
@@ -440,20 +455,27 @@ def px4_attitude_rate_sp(
     ey = qw * sy + qx * sz - qy * sw - qz * sx
     ez = qw * sz - qx * sy + qy * sx - qz * sw
     sgn = 2.0 if ew >= 0.0 else -2.0
-    out_x = sgn * ex * p.roll_p
-    out_y = sgn * ey * p.pitch_p
+    out_x = sgn * ex * roll_p
+    out_y = sgn * ey * pitch_p
     # PX4 setProportionalGain: the yaw gain is divided by the yaw weight, which compensates the
     # weight's rescaling of the yaw error (so MC_YAW_P is the small-error yaw gain)
-    out_z = sgn * ez * (p.yaw_p / yw if yw > 1e-4 else p.yaw_p)
+    out_z = sgn * ez * (yaw_p / yw if yw > 1e-4 else yaw_p)
     if yaw_rate_sp_rad_s != 0.0:
-        zb = quat_rotate(quat_conjugate(q_enu_flu), (0.0, 0.0, 1.0))
-        out_x += zb[0] * yaw_rate_sp_rad_s
-        out_y += zb[1] * yaw_rate_sp_rad_s
-        out_z += zb[2] * yaw_rate_sp_rad_s
+        # zb = quat_rotate(quat_conjugate(q), e3), written out in quat_rotate's order
+        cwx, cwy, cwz = -qx, -qy, -qz
+        t0 = 2.0 * (cwy * 1.0 - cwz * 0.0)
+        t1 = 2.0 * (cwz * 0.0 - cwx * 1.0)
+        t2 = 2.0 * (cwx * 0.0 - cwy * 0.0)
+        zb0 = 0.0 + qw * t0 + (cwy * t2 - cwz * t1)
+        zb1 = 0.0 + qw * t1 + (cwz * t0 - cwx * t2)
+        zb2 = 1.0 + qw * t2 + (cwx * t1 - cwy * t0)
+        out_x += zb0 * yaw_rate_sp_rad_s
+        out_y += zb1 * yaw_rate_sp_rad_s
+        out_z += zb2 * yaw_rate_sp_rad_s
     return (
-        _clip(out_x, -p.roll_rate_max, p.roll_rate_max),
-        _clip(out_y, -p.pitch_rate_max, p.pitch_rate_max),
-        _clip(out_z, -p.yaw_rate_max, p.yaw_rate_max),
+        -roll_rate_max if out_x < -roll_rate_max else (roll_rate_max if out_x > roll_rate_max else out_x),
+        -pitch_rate_max if out_y < -pitch_rate_max else (pitch_rate_max if out_y > pitch_rate_max else out_y),
+        -yaw_rate_max if out_z < -yaw_rate_max else (yaw_rate_max if out_z > yaw_rate_max else out_z),
     )
 
 

@@ -1,0 +1,72 @@
+"""The one switch between compiled and interpreted hot paths: `njit`.
+
+The plant's and the law's inner arithmetic (scalar code over floats and small float64 arrays) is
+written once, in plain Python, and compiled by numba (nopython mode, the on-disk cache so that a
+compilation is paid once per install, the GIL released while a kernel runs). The same source runs
+interpreted for debugging with ``NUMBA_DISABLE_JIT=1`` (numba then hands back the Python function
+itself); `tests/sitl/test_kernels.py` checks that both give the same outputs.
+
+Kept to IEEE semantics (no ``fastmath``) and Python's error model (a division by zero raises), so
+that a compiled kernel computes what its source says, operation for operation.
+
+numba is imported, and every kernel handed to it, at the first call of any kernel: importing numba
+costs ~0.6 s, which a command that flies nothing (``offboard check``, ``--help``) should not pay.
+Each kernel's module name is then rebound to numba's dispatcher (so kernels calling kernels see
+compiled functions); a reference taken before that (``from m import kernel``) goes through the
+thin `_Lazy` forwarder, one Python call more."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+_PENDING: list[_Lazy] = []
+
+
+class _Lazy:
+    # A kernel not yet handed to numba; the first call of any kernel hands them all over.
+    __slots__ = ("__doc__", "__name__", "__wrapped__", "_compiled", "py_func")
+
+    def __init__(self, fn: Callable[..., Any]) -> None:
+        self.py_func = fn
+        self.__name__ = fn.__name__
+        self.__doc__ = fn.__doc__
+        self.__wrapped__ = fn
+        self._compiled: Callable[..., Any] | None = None
+
+    def __call__(self, *args: Any) -> Any:
+        c = self._compiled
+        if c is None:
+            _bind_all()
+            c = self._compiled
+            assert c is not None
+        return c(*args)
+
+
+def _bind_all() -> None:
+    # lazy: numba's import (~0.6 s) is paid by the first kernel call, not by every command
+    import numba
+
+    for k in _PENDING:
+        if k._compiled is None:
+            k._compiled = numba.njit(cache=True, nogil=True)(k.py_func)
+    for k in _PENDING:  # module globals that name a kernel (its own module's, or imported ones)
+        g = k.py_func.__globals__
+        for name, value in list(g.items()):
+            if isinstance(value, _Lazy) and value._compiled is not None:
+                g[name] = value._compiled
+
+
+def njit(fn: F) -> F:
+    """Compile `fn` with numba in nopython mode (cached on disk, GIL released), at first use."""
+    lazy = _Lazy(fn)
+    _PENDING.append(lazy)
+    return cast(F, lazy)
+
+
+def compiled() -> bool:
+    """True when kernels are compiled (False under ``NUMBA_DISABLE_JIT=1``)."""
+    return os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")

@@ -1,0 +1,100 @@
+"""The compiled kernels (`offboard.jit`: the px4-sih inner loop, the rigid-body RK4, PX4's
+attitude controller) against their own source run by the interpreter (``NUMBA_DISABLE_JIT=1``):
+the same flight, step for step, to 1e-12. Evidence: an independent execution of the same source
+(CPython instead of numba's LLVM code), on a flight that exercises every branch the kernels have
+(allocator saturation and desaturation, the integrators' freeze, rate and attitude setpoints,
+the predictive attitude law on the rotor model, disarming)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+#: a scripted px4-sih flight on the rigid plant, printed as JSON: every period's true state, the
+#: rotor commands, the rate integrators and the closed-loop study's RK4 state
+FLIGHT = r"""
+import json, math
+import sitl.autopilot as ap
+from offboard.frames import q_ned_frd_from_q_enu_flu, euler_zyx_to_quat
+from offboard.jit import compiled
+from sitl.dynamics.rigid import rk4_step
+from sitl.profiles import sim_config
+from sitl.sensors import GyroNoiseParams
+
+out = {"compiled": compiled(), "periods": []}
+for controller in ("px4", "predictive"):
+    sim = ap.Simulation(sim_config("px4-sih", dynamics="rigid", boot_s=0.0, attitude_controller=controller))
+    sim.setpoint((1.0, 0.0, 0.0, 0.0), 0.5, 7, None)
+    assert sim.set_mode(ap.BASE_CUSTOM, ap.MAIN_OFFBOARD, 0) == ap.RESULT_ACCEPTED
+    sim.set_plant_state((0.0, 0.0, 30.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert sim.arm_disarm(True, False) == ap.RESULT_ACCEPTED
+    for k in range(400):
+        t = 0.01 * k
+        if k < 120:  # attitude steps that saturate the allocator
+            q = euler_zyx_to_quat(0.6 * math.sin(3.0 * t), -0.5 * math.cos(2.0 * t), 1.5 * math.sin(t))
+            sim.setpoint(q_ned_frd_from_q_enu_flu(q), 0.95 if k % 40 < 20 else 0.05, 7, None)
+        elif k < 250:  # body-rate setpoints with a yaw rate (type_mask: attitude ignored)
+            sim.setpoint(None, 0.5, 128, (2.0 * math.sin(4.0 * t), -1.0, 3.0))
+        elif k < 380:
+            q = euler_zyx_to_quat(0.1, 0.05, -0.3)
+            sim.setpoint(q_ned_frd_from_q_enu_flu(q), 0.55, 7, None)
+        elif k == 380:
+            sim.arm_disarm(False, True)  # forced disarm in the air: the rotors spin down
+        sim.advance(0.01)
+        s = sim.state
+        out["periods"].append(
+            [*s.p_enu_m, *s.v_enu_m_s, *s.q_enu_flu, *s.omega_flu_rad_s, *sim.rotor_commands,
+             *sim._px4_loop.integral, *sim.torque_cmd]
+        )
+x = tuple(float(i) for i in range(12))
+for k in range(200):
+    x = rk4_step(x, 0.002, 12.0 + math.sin(k), 0.01, -0.02, 0.003 * k, 0.1, 0.0, -0.1, 1.2, (0.01, 0.012, 0.02))
+out["rk4"] = list(x)
+print(json.dumps(out))
+"""
+
+
+def _fly(disable_jit: bool) -> dict:
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1" if disable_jit else "0")
+    proc = subprocess.run(
+        [sys.executable, "-c", FLIGHT], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout)
+
+
+def test_compiled_kernels_fly_as_their_interpreted_source():
+    """The px4-sih inner loop, the rigid plant and RK4 compiled vs interpreted: every period's
+    state, rotor commands, integrators and commanded torque within 1e-12 (absolute, or relative
+    where a value exceeds 1), over 8 s of saturating attitude, rate and disarm commands."""
+    jit, interp = _fly(False), _fly(True)
+    assert jit["compiled"] and not interp["compiled"]
+    assert len(jit["periods"]) == len(interp["periods"]) == 800
+    worst = 0.0
+    for a, b in zip(jit["periods"] + [jit["rk4"]], interp["periods"] + [interp["rk4"]], strict=True):
+        for x, y in zip(a, b, strict=True):
+            worst = max(worst, abs(x - y) / max(1.0, abs(y)))
+    assert worst <= 1e-12, worst
+    # the flight went where the branches are: saturated rotors, then spun down
+    us = [p[13:17] for p in interp["periods"]]
+    assert any(max(u) > 0.99 for u in us) and any(min(u) < 0.01 for u in us)
+    assert max(us[-1]) < 0.2
+
+
+def test_kernels_are_compiled_in_flight():
+    """The SITL's hot path runs compiled: after a first call the kernels are numba dispatchers
+    (not the interpreted source), unless NUMBA_DISABLE_JIT is set."""
+    if os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0"):
+        pytest.skip("NUMBA_DISABLE_JIT is set")
+    from numba.core.registry import CPUDispatcher
+
+    import sitl.px4_sih as px4_sih
+    from sitl.dynamics import rigid
+
+    assert px4_sih.allocate_quad_x(0.5, 0.0, 0.0, 0.0) == (0.5, 0.5, 0.5, 0.5)
+    for fn in (px4_sih.px4_inner_step_kernel, px4_sih.allocate_quad_x, rigid.rk4_kernel):
+        assert isinstance(fn, CPUDispatcher), fn
