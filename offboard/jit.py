@@ -2,12 +2,17 @@
 
 The plant's and the law's inner arithmetic (scalar code over floats and small float64 arrays) is
 written once, in plain Python, and compiled by numba (nopython mode, the on-disk cache so that a
-compilation is paid once per install, the GIL released while a kernel runs). The same source runs
+compilation is paid once per install). The same source runs
 interpreted for debugging with ``NUMBA_DISABLE_JIT=1`` (numba then hands back the Python function
 itself); `tests/sitl/test_kernels.py` checks that both give the same outputs.
 
 Kept to IEEE semantics (no ``fastmath``) and Python's error model (a division by zero raises), so
 that a compiled kernel computes what its source says, operation for operation.
+
+The GIL is kept while a kernel runs (no ``nogil``): a kernel is a few microseconds, and releasing
+the GIL for it would offer the interpreter to the other thread at every call (with the SITL in a
+thread of the daemon's process, ``offboard sim`` in lockstep, the two ends alternate anyway, so
+there is nothing to run in parallel).
 
 numba is imported, and every kernel handed to it, at the first call of any kernel: importing numba
 costs ~0.6 s, which a command that flies nothing (``offboard check``, ``--help``) should not pay.
@@ -52,7 +57,7 @@ def _bind_all() -> None:
 
     for k in _PENDING:
         if k._compiled is None:
-            k._compiled = numba.njit(cache=True, nogil=True)(k.py_func)
+            k._compiled = numba.njit(cache=True)(k.py_func)
     for k in _PENDING:  # module globals that name a kernel (its own module's, or imported ones)
         g = k.py_func.__globals__
         for name, value in list(g.items()):
@@ -61,7 +66,7 @@ def _bind_all() -> None:
 
 
 def njit(fn: F) -> F:
-    """Compile `fn` with numba in nopython mode (cached on disk, GIL released), at first use."""
+    """Compile `fn` with numba in nopython mode (cached on disk), at first use."""
     lazy = _Lazy(fn)
     _PENDING.append(lazy)
     return cast(F, lazy)

@@ -5,7 +5,7 @@
   (as the offboard daemon does), arms in OFFBOARD and hovers; real-time factor = simulated time /
   wall time over the measured window;
 * plant cost per 10 ms control period in process (inner-loop steps + dynamics + telemetry
-  encoding and sending), median and p99 of wall time per period;
+  encoding and sending), median and p99 of wall time per period, and CPU time per period;
 * `--derivatives`: RMS attitude tracking error of the predictive inner loop for a sinusoidal
   attitude setpoint stream, with finite-difference setpoint derivatives vs none.
 """
@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import multiprocessing as mp
 import os
@@ -152,8 +153,10 @@ def plant_cost_us(
     attitude_controller: str | None,
     inner_hz: float | None,
     profile: str = "paper",
-) -> tuple[float, float]:
-    """(median, p99) wall microseconds per control period, armed hover, telemetry sent."""
+) -> tuple[float, float, float]:
+    """(median, p99) wall microseconds per control period, armed hover, telemetry sent, and the
+    process's CPU microseconds per period over the timed periods (what a noisy neighbour on a
+    shared machine does not add to)."""
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
     port = sink.getsockname()[1]
@@ -180,13 +183,19 @@ def plant_cost_us(
         sim.setpoint((1.0, 0.0, 0.0, 0.0), 0.55, 7, None)
         sim.arm_disarm(True, False)
         times = []
+        gc.collect()
+        gc.freeze()  # as `Sitl.serve_forever` does before it serves
+        cpu0 = 0.0
         for k in range(periods + 200):
             sim.setpoint((1.0, 0.0, 0.0, 0.0), 0.55 if k < 200 else 0.5, 7, None)
+            if k == 200:
+                cpu0 = time.process_time()
             t0 = time.perf_counter()
             sitl.step_period()
             times.append(time.perf_counter() - t0)
+        cpu_us = (time.process_time() - cpu0) / periods * 1e6
         times = sorted(times[200:])
-        return statistics.median(times) * 1e6, times[int(0.99 * (len(times) - 1))] * 1e6
+        return statistics.median(times) * 1e6, times[int(0.99 * (len(times) - 1))] * 1e6, cpu_us
     finally:
         sitl.stop()
         sink.close()
@@ -272,12 +281,13 @@ def main(argv=None) -> int:
             f"{cfg.attitude_controller} attitude law, telemetry on both links"
         )
         for b in backends:
-            med, p99 = plant_cost_us(b, args.periods, args.attitude_controller, args.inner_hz, prof)
+            med, p99, cpu = plant_cost_us(b, args.periods, args.attitude_controller, args.inner_hz, prof)
             rtf, sim, wall, cpu_rtf = lockstep_rtf(
                 b, args.sim_s, args.attitude_controller, args.inner_hz, prof
             )
             print(
-                f"  {b:7s} plant per period: median {med:4.0f} us, p99 {p99:5.0f} us | UDP lockstep vs "
+                f"  {b:7s} plant per period: median {med:4.0f} us, p99 {p99:5.0f} us, CPU {cpu:4.0f} us | "
+                f"UDP lockstep vs "
                 f"scripted client: {rtf:5.1f}x real time ({sim:.1f} sim s in {wall:.2f} s wall), "
                 f"SITL CPU {cpu_rtf:5.1f}x"
             )

@@ -29,6 +29,7 @@ real time (`SitlConfig.free_run` refines that free run per situation).
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import math
 import select
@@ -286,6 +287,10 @@ class Sitl(Commands):
             def stop() -> bool:
                 return self._stop.is_set() or ask()
 
+        # everything built so far (the plant, JSBSim, pymavlink's tables) lives as long as the
+        # server: out of the collector's way, so that a full collection cannot stall a period
+        gc.collect()
+        gc.freeze()
         if self.cfg.clock == "lockstep":
             serve_lockstep(self, stop, on_period)
         else:

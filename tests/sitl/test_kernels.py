@@ -98,3 +98,16 @@ def test_kernels_are_compiled_in_flight():
     assert px4_sih.allocate_quad_x(0.5, 0.0, 0.0, 0.0) == (0.5, 0.5, 0.5, 0.5)
     for fn in (px4_sih.px4_inner_step_kernel, px4_sih.allocate_quad_x, rigid.rk4_kernel):
         assert isinstance(fn, CPUDispatcher), fn
+
+
+def test_sitl_bench_plant_cost_reports_wall_and_cpu_per_period():
+    """`sitl bench`'s plant cost: median <= p99 wall microseconds per period and the CPU per
+    period, all positive and of a plausible size for a 10 ms period run in lockstep (the plant
+    runs faster than real time: under 10,000 us). Evidence: the process clock against the wall
+    clock of the same loop (CPU time cannot exceed the wall time by more than the noise)."""
+    from sitl.bench import plant_cost_us
+
+    med, p99, cpu = plant_cost_us("rigid", 1000, None, None, "px4-sih")
+    assert 0.0 < med <= p99 < 10_000.0
+    assert 0.0 < cpu < 10_000.0
+    assert cpu < 3.0 * p99
