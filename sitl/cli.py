@@ -287,6 +287,9 @@ def serve(argv: Sequence[str]) -> int:
         sitl.request_stop()
 
     signal.signal(signal.SIGTERM, _term)
+    # Ctrl-C / `kill -INT` stop it too when started in the background (the shell hands it SIGINT
+    # ignored, and Python then installs no KeyboardInterrupt handler of its own)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         sitl.serve_forever()
     except KeyboardInterrupt:

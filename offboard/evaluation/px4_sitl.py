@@ -355,8 +355,17 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # SIGINT (Ctrl-C, `kill -INT`) and SIGTERM stop PX4 and exit 0, also when this was started
+    # in the background, where the shell hands it SIGINT ignored (Python then installs no
+    # handler of its own, and a supervisor's SIGINT would be lost)
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         check_build_dir(args.build_dir, "DIR")
         home = None if args.home is None else tuple(x.strip() for x in args.home.split(","))
@@ -370,14 +379,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"px4-sitl: {exc}", file=sys.stderr)
         return exc.exit_code
     ports = px4.ports
-    print(
-        f"px4-sitl: ready (system id {ports.sysid}); fly it with\n"
-        f"  offboard run --connect {ports.offboard_url} --mission default --arm\n"
-        f"ground station: {ports.gcs_url}; PX4's console log: {px4.log_path}\n"
-        "Ctrl-C stops it.",
-        file=sys.stderr,
-    )
     try:
+        print(
+            f"px4-sitl: ready (system id {ports.sysid}); fly it with\n"
+            f"  offboard run --connect {ports.offboard_url} --mission default --arm\n"
+            f"ground station: {ports.gcs_url}; PX4's console log: {px4.log_path}\n"
+            "Ctrl-C stops it.",
+            file=sys.stderr,
+            flush=True,
+        )
         while px4.running:
             px4.wait(1.0)
         print("px4-sitl: PX4 exited on its own; see its log", file=sys.stderr)

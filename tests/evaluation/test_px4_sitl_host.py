@@ -10,6 +10,7 @@ import stat
 import subprocess
 import sys
 import textwrap
+import threading
 from pathlib import Path
 
 import pytest
@@ -115,29 +116,44 @@ def test_the_script_starts_prints_where_to_connect_and_stops_on_ctrl_c(tmp_path)
     ready; SIGINT stops PX4 and the script exits 0, its temporary working directory removed."""
     build = make_build(tmp_path)
     script = Path(__file__).resolve().parents[2] / "scripts" / "px4-sitl"
+    # started with SIGINT ignored, as a shell starts a background job: the script must still
+    # obey SIGINT (it installs its own handler)
     proc = subprocess.Popen(
         [sys.executable, str(script), str(build), "--instance", "6"],
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
     )
     try:
-        lines = []
-        for line in proc.stderr:
-            lines.append(line)
-            if "Ctrl-C stops it" in line:
-                break
+        lines: list[str] = []
+        done = threading.Event()
+
+        def read() -> None:
+            assert proc.stderr is not None
+            for line in proc.stderr:
+                lines.append(line)
+                if "Ctrl-C stops it" in line:
+                    break
+            done.set()
+
+        threading.Thread(target=read, daemon=True).start()
+        assert done.wait(30), "the script did not say it was ready within 30 s: " + "".join(lines)
         text = "".join(lines)
         assert "udpin://0.0.0.0:14546" in text
         workdir = text.split("PX4's console log: ")[1].split("\n")[0].rsplit("/", 1)[0]
         proc.send_signal(signal.SIGINT)
-        rest = proc.stderr.read()
-        assert proc.wait(20) == 0
+        _, rest = proc.communicate(timeout=20)
+        assert proc.returncode == 0
         assert "stopped (exit status 0)" in rest
         assert not Path(workdir).exists()
     finally:
         if proc.poll() is None:
-            proc.kill()
-            proc.wait(10)
+            proc.terminate()  # SIGTERM: the script stops its PX4 too (SIGKILL would orphan it)
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(10)
 
 
 def test_the_script_names_a_bad_folder_and_exits_2(tmp_path, capsys):
