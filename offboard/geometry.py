@@ -29,9 +29,13 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
 
 from offboard.errors import ConfigError
 from offboard.frames import Vec3
+from offboard.jit import njit
 
 Vec2 = tuple[float, float]
 
@@ -155,6 +159,8 @@ class PolygonZone:
     )
     # Convex polygons only (else ()): per edge its outward line (nx, ny, c), n^T p = c on it.
     _lines: tuple[tuple[float, float, float], ...] = field(init=False, repr=False, compare=False, default=())
+    # `polygon_buffer` as a float64 array, for the compiled distance
+    _buf: Any = field(init=False, repr=False, compare=False, default=None)
 
     def __post_init__(self) -> None:
         try:
@@ -230,6 +236,7 @@ class PolygonZone:
         object.__setattr__(self, "z_max_m", hi)
         object.__setattr__(self, "name", str(self.name))
         object.__setattr__(self, "_edges", tuple(edges))
+        object.__setattr__(self, "_buf", np.array(polygon_buffer(self), dtype=np.float64))
 
 
 Zone = SphereZone | CylinderZone | PolygonZone
@@ -237,42 +244,57 @@ Zone = SphereZone | CylinderZone | PolygonZone
 
 def _polygon_sdf2(zone: PolygonZone, x: float, y: float) -> tuple[float, float, float]:
     """Signed horizontal distance to the polygon boundary (< 0 inside) and its unit outward
-    gradient (gx, gy).
+    gradient (gx, gy) (`polygon_sdf2_kernel` on the zone's packed edges)."""
+    buf = zone._buf
+    return polygon_sdf2_kernel(buf, 0, len(zone._edges), len(zone._lines) > 0, x, y)
+
+
+def polygon_buffer(zone: PolygonZone) -> list[float]:
+    """The zone's edges (8 numbers each: ax, ay, by, dx, dy, 1/len^2, outward nx, ny), then for a
+    convex polygon its edge lines (3 each: nx, ny, c), flat: what `polygon_sdf2_kernel` reads."""
+    out = [v for e in zone._edges for v in e]
+    out += [v for ln in zone._lines for v in ln]
+    return out
+
+
+@njit
+def polygon_sdf2_kernel(
+    buf: np.ndarray, off: int, m: int, convex: bool, x: float, y: float
+) -> tuple[float, float, float]:
+    """Signed horizontal distance from (x, y) to the boundary of the polygon whose `m` edges (and,
+    if `convex`, lines) are packed in `buf` from `off` (`polygon_buffer`), and its unit outward
+    gradient (compiled, `offboard.jit`; the zone rows of the law call it at every step).
 
     Convex polygons first take a shortcut: the polygon is the intersection of its edges'
     half-planes, so the distance is at least e = max_i n_i^T p - c_i (the farthest edge line).
     Inside (e <= 0) it is exactly -e (the nearest edge line's foot lies on that edge), gradient
     n_i; outside it is exactly e when the foot of p on that line lies within the edge.
     Otherwise (outside near a vertex, or non-convex) every edge is examined."""
-    lines = zone._lines
-    if lines:
+    lo = off + 8 * m  # the lines
+    if convex:
         emax = -math.inf
         imax = 0
-        i = 0
-        for nx, ny, c in lines:
-            e = nx * x + ny * y - c
+        for i in range(m):
+            e = buf[lo + 3 * i] * x + buf[lo + 3 * i + 1] * y - buf[lo + 3 * i + 2]
             if e > emax:
                 emax = e
                 imax = i
-            i += 1  # noqa: SIM113 -- per-step distance path: a counter costs less than enumerate's tuples
         if emax < 0.0:
-            nx, ny, _ = lines[imax]
-            return emax, nx, ny
+            return emax, buf[lo + 3 * imax], buf[lo + 3 * imax + 1]
         if emax > 0.0:
-            edges = zone._edges
-            ax, ay, _, dx, dy, inv_l2, nx, ny = edges[imax]
-            t = ((x - ax) * dx + (y - ay) * dy) * inv_l2
+            k = off + 8 * imax
+            t = ((x - buf[k]) * buf[k + 3] + (y - buf[k + 1]) * buf[k + 4]) * buf[k + 5]
             if 0.0 <= t <= 1.0:
-                return emax, nx, ny
+                return emax, buf[k + 6], buf[k + 7]
             # near a vertex: the nearest point lies on an edge that faces p (e_i >= 0)
             best = math.inf
             bx = by = 0.0
-            i = 0
-            for nx, ny, c in lines:
-                if nx * x + ny * y - c >= 0.0:
-                    ax, ay, _, dx, dy, inv_l2, _, _ = edges[i]
-                    px, py = x - ax, y - ay
-                    t = (px * dx + py * dy) * inv_l2
+            for i in range(m):
+                if buf[lo + 3 * i] * x + buf[lo + 3 * i + 1] * y - buf[lo + 3 * i + 2] >= 0.0:
+                    k = off + 8 * i
+                    dx, dy = buf[k + 3], buf[k + 4]
+                    px, py = x - buf[k], y - buf[k + 1]
+                    t = (px * dx + py * dy) * buf[k + 5]
                     if t < 0.0:
                         t = 0.0
                     elif t > 1.0:
@@ -281,14 +303,15 @@ def _polygon_sdf2(zone: PolygonZone, x: float, y: float) -> tuple[float, float, 
                     d2 = rx * rx + ry * ry
                     if d2 < best:
                         best, bx, by = d2, rx, ry
-                i += 1  # noqa: SIM113 -- per-step distance path, as above
             dist = math.sqrt(best)
             return dist, bx / dist, by / dist
     best = math.inf
     bx = by = 0.0  # vector from closest boundary point to p
     bnx, bny = 1.0, 0.0  # normal of the closest edge (for p on the boundary)
     inside = False
-    for ax, ay, by_, dx, dy, inv_l2, nx, ny in zone._edges:
+    for i in range(m):
+        k = off + 8 * i
+        ax, ay, by_, dx, dy, inv_l2 = buf[k], buf[k + 1], buf[k + 2], buf[k + 3], buf[k + 4], buf[k + 5]
         px, py = x - ax, y - ay
         t = (px * dx + py * dy) * inv_l2
         if t < 0.0:
@@ -298,7 +321,7 @@ def _polygon_sdf2(zone: PolygonZone, x: float, y: float) -> tuple[float, float, 
         rx, ry = px - t * dx, py - t * dy
         d2 = rx * rx + ry * ry
         if d2 < best:
-            best, bx, by, bnx, bny = d2, rx, ry, nx, ny
+            best, bx, by, bnx, bny = d2, rx, ry, buf[k + 6], buf[k + 7]
         # crossing-number test on the half-open edge [a, b)
         if (ay > y) != (by_ > y) and x < ax + (y - ay) * dx / dy:
             inside = not inside

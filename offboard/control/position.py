@@ -37,10 +37,29 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from functools import partial
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 from offboard.control.position_params import PositionParams as PositionParams  # re-exported
-from offboard.control.qp import FEAS_TOL, project, project3
+from offboard.control.qp import project, project3
+from offboard.control.rows import (
+    FAST,
+    ONE_ROW,
+    R_CLEAR,
+    R_IWORST,
+    R_LAZY_C,
+    R_STATUS,
+    R_SX,
+    R_SY,
+    R_SZ,
+    R_T,
+    R_THRUST_LIM,
+    R_TILT_LIM,
+    R_X0,
+    R_X1,
+    R_X2,
+    Workspace,
+    constrain_kernel,
+)
 from offboard.control.setpoint import attitude_from_thrust
 from offboard.control.traffic import (
     TrafficParams,
@@ -53,7 +72,7 @@ from offboard.control.traffic import (
 from offboard.control.types import Reference, VehicleState
 from offboard.control.zones import zone_row
 from offboard.frames import GRAVITY_M_S2, Quat, Vec3
-from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone, _polygon_sdf2
+from offboard.geometry import Zone
 
 _TILT_SLACK_W = 100.0
 _ZONE_SLACK_W = 1000.0
@@ -91,48 +110,21 @@ class PositionOutput(NamedTuple):
 
 _new_output = tuple.__new__  # PositionOutput without NamedTuple.__new__'s Python frame
 
-#: One zone's row constants, prepared by `_compile_zones`: (kind, label, ...), the rest depending
-#: on the kind (a flat tuple, unpacked in the step: cheaper than an object per kind there).
-CompiledZone = tuple[Any, ...]
+
+class CompiledZones(NamedTuple):
+    """The zones of a law prepared once per configuration: their row labels, the zones (for the
+    one_step rows, computed here), and the compiled step's workspace (`offboard.control.rows`)."""
+
+    labels: tuple[str, ...]
+    zones: tuple[Zone, ...]
+    work: Workspace
 
 
-def _compile_zones(zones: Sequence[Zone], params: PositionParams) -> tuple[CompiledZone, ...]:
-    """Per-zone constants of the rows, computed once per configuration: (kind, label, ...).
-
-    kind 0: barrier sphere (ox, oy, oz, radius, D = radius + margin, D^2); kind 1: barrier
-    cylinder (cx, cy, radius, z_centre, half height); kind 2: barrier polygon prism (zone, z_centre, half height);
-    kind 3: any zone in one_step mode (zone, through `zones.zone_row`)."""
-    out: list[CompiledZone] = []
-    barrier = params.zone_mode == "barrier"
-    margin = params.zone_margin_m
-    for i, zone in enumerate(zones):
-        label = f"zone:{zone.name}" if zone.name else f"zone:{i}"
-        if not barrier:
-            out.append((3, label, zone))
-        elif type(zone) is SphereZone:
-            ox, oy, oz = zone.center_enu_m
-            D = zone.radius_m + margin
-            out.append((0, label, ox, oy, oz, zone.radius_m, D, D * D))
-        elif type(zone) is CylinderZone:
-            cx, cy = zone.center_enu_m
-            out.append(
-                (
-                    1,
-                    label,
-                    cx,
-                    cy,
-                    zone.radius_m,
-                    0.5 * (zone.z_min_m + zone.z_max_m),
-                    0.5 * (zone.z_max_m - zone.z_min_m),
-                )
-            )
-        elif type(zone) is PolygonZone:
-            out.append(
-                (2, label, zone, 0.5 * (zone.z_min_m + zone.z_max_m), 0.5 * (zone.z_max_m - zone.z_min_m))
-            )
-        else:
-            raise TypeError(f"not a zone: {zone!r}")
-    return tuple(out)
+def _compile_zones(zones: Sequence[Zone], params: PositionParams) -> CompiledZones:
+    """Per-zone constants of the rows, computed once per configuration (`rows.Workspace`)."""
+    zs = tuple(zones)
+    labels = tuple(f"zone:{z.name}" if z.name else f"zone:{i}" for i, z in enumerate(zs))
+    return CompiledZones(labels, zs, Workspace(zs, params))
 
 
 class PositionLaw:
@@ -154,9 +146,9 @@ class PositionLaw:
         )
 
 
-def _row_labels(compiled: tuple[CompiledZone, ...], params: PositionParams) -> tuple[str, ...]:
+def _row_labels(compiled: CompiledZones, params: PositionParams) -> tuple[str, ...]:
     """Label of every row of the stage-1 problem: zones, minimum thrust, tilt facets."""
-    return tuple(c[1] for c in compiled) + ("thrust_min",) + ("tilt",) * params.tilt_facets
+    return compiled.labels + ("thrust_min",) + ("tilt",) * params.tilt_facets
 
 
 def position_step(
@@ -193,7 +185,7 @@ def _invalid_yaw(yaw: object, params: PositionParams) -> PositionOutput:
 
 def _position_step(
     params: PositionParams,
-    compiled: tuple[CompiledZone, ...],
+    compiled: CompiledZones,
     row_labels: tuple[str, ...],
     state: VehicleState,
     ref: Reference,
@@ -233,7 +225,7 @@ def _position_step(
 
 def _constrain(
     params: PositionParams,
-    compiled: tuple[CompiledZone, ...],
+    compiled: CompiledZones,
     row_labels: tuple[str, ...],
     px: float,
     py: float,
@@ -263,159 +255,43 @@ def _constrain(
     the tilt and thrust limits stay on u (they are limits of the thrust vector u + g e3).
     Finite inputs are the caller's duty; arithmetic trouble gives `_invalid`'s hover command.
 
-    The body is one flat function, with the presaturation, the zone rows and the one-row
-    shortcut inlined: it runs once per control step and `offboard bench` holds it to ~20 us on a
-    2-core machine; splitting it into helpers costs a Python frame each (~0.1-0.3 us)."""
+    The presaturation, the zone rows and the two shortcuts run compiled (`rows.constrain_kernel`);
+    the general projection, rare, stays in `offboard.control.qp`."""
     try:
         g = GRAVITY_M_S2
         h = params.h_s
         demand = (ux, uy, uz)
-        t_min, t_max = params._t_min, params._t_max
-
-        # 1. PX4-style presaturation (`limits.presaturate`, inlined with the per-params constants):
-        # vertical first, then the horizontal part by the thrust left and the tilt polygon
-        tz = uz + g
-        thrust_limited = tilt_limited = False
-        if tz < t_min:
-            tz = t_min
-            thrust_limited = True
-        elif tz > t_max:
-            tz = t_max
-            thrust_limited = True
-        sx, sy, sz = ux, uy, tz - g
-        lazy_c = params._tan_tilt * params._cos_sector  # inscribed-circle slope of the tilt polygon
-        hxy2 = ux * ux + uy * uy
-        ct = lazy_c * tz
-        lt2 = t_max * t_max - tz * tz
-        # inside the inscribed circle and the thrust ball (1e-9 relative margin): nothing to cut
-        if not (hxy2 < ct * ct * (1.0 - 1e-9) and hxy2 < lt2 * (1.0 - 1e-9)):
-            hxy = math.hypot(ux, uy)
-            lim_thrust = math.sqrt(lt2 if lt2 > 0.0 else 0.0)
-            lim_tilt = params._tan_tilt * tz
-            if hxy > 0.0:
-                # radial extent of the inscribed polygon in the direction of u_xy
-                sector = params._sector
-                delta = abs((math.atan2(uy, ux) + 0.5 * sector) % sector - 0.5 * sector)
-                lim_tilt *= params._cos_sector / math.cos(delta)
-            lim = lim_thrust if lim_thrust < lim_tilt else lim_tilt
-            if hxy > lim:
-                if lim_tilt <= lim_thrust:
-                    tilt_limited = True
-                else:
-                    thrust_limited = True
-                f = lim / hxy
-                sx = ux * f
-                sy = uy * f
-
-        # 2. zone rows (n^T u >= b, unit n), the clearance, and the slack of u_sat in every row
-        ra: list[Sequence[float]] = []
-        rb: list[float] = []
-        clearance = math.inf
-        worst = 0.0  # smallest slack n^T u_sat - b over the zone rows, in row iworst
-        iworst = -1
-        omega0 = omega = params.barrier_omega_rad_s
-        w2 = omega * omega
-        brake = params._barrier_brake  # e * braking acceleration (0: constant omega)
-        omega_max = params.barrier_omega_max_rad_s
-        margin = params.zone_margin_m
-        vv = vx * vx + vy * vy + vz * vz
-        for c in compiled:
-            kind = c[0]
-            if kind == 0:  # barrier sphere, H = |r|^2 - D^2
-                rx, ry, rz = px - c[2], py - c[3], pz - c[4]
-                r2 = rx * rx + ry * ry + rz * rz
-                dist = math.sqrt(r2)
-                if dist > 1e-9:
-                    inv = 1.0 / dist
-                    nx, ny, nz = rx * inv, ry * inv, rz * inv
-                    rv = rx * vx + ry * vy + rz * vz
-                    if brake > 0.0:  # speed-aware rate: peak braking s w / e <= a_brake
-                        sa = -rv * inv  # approach speed
-                        omega = omega_max if sa * omega_max <= brake else brake / sa
-                        if omega < omega0:
-                            omega = omega0
-                        w2 = omega * omega
-                    b = -(vv + 2.0 * omega * rv + 0.5 * w2 * (r2 - c[7])) * inv
-                else:  # at the centre: an infeasible row, the slack stage takes over
-                    nx, ny, nz, b = 0.0, 0.0, 1.0, 1e9
-                dd = dist - c[5]
-            elif kind == 1:  # barrier cylinder: exact signed distance (geometry._combine, inlined)
-                rx, ry = px - c[2], py - c[3]
-                rho = math.sqrt(rx * rx + ry * ry)
-                if rho > 0.0:
-                    gx, gy = rx / rho, ry / rho
-                else:
-                    gx, gy = 1.0, 0.0
-                s_h = rho - c[4]
-                hz = abs(pz - c[5]) - c[6]
-                sgn = 1.0 if pz >= c[5] else -1.0
-                if s_h > 0.0 and hz > 0.0:
-                    dd = math.hypot(s_h, hz)
-                    nx, ny, nz = s_h / dd * gx, s_h / dd * gy, hz / dd * sgn
-                elif s_h >= hz:
-                    dd = s_h
-                    nx, ny, nz = gx, gy, 0.0
-                else:
-                    dd = hz
-                    nx, ny, nz = 0.0, 0.0, sgn
-                nv = nx * vx + ny * vy + nz * vz
-                if brake > 0.0:
-                    omega = omega_max if -nv * omega_max <= brake else -brake / nv
-                    if omega < omega0:
-                        omega = omega0
-                    w2 = omega * omega
-                b = -2.0 * omega * nv - w2 * (dd - margin)
-            elif kind == 2:  # barrier polygon prism (horizontal distance, then geometry._combine inlined)
-                s_h, gx, gy = _polygon_sdf2(c[2], px, py)
-                hz = abs(pz - c[3]) - c[4]
-                sgn = 1.0 if pz >= c[3] else -1.0
-                if s_h > 0.0 and hz > 0.0:
-                    dd = math.hypot(s_h, hz)
-                    nx, ny, nz = s_h / dd * gx, s_h / dd * gy, hz / dd * sgn
-                elif s_h >= hz:
-                    dd = s_h
-                    nx, ny, nz = gx, gy, 0.0
-                else:
-                    dd = hz
-                    nx, ny, nz = 0.0, 0.0, sgn
-                nv = nx * vx + ny * vy + nz * vz
-                if brake > 0.0:
-                    omega = omega_max if -nv * omega_max <= brake else -brake / nv
-                    if omega < omega0:
-                        omega = omega0
-                    w2 = omega * omega
-                b = -2.0 * omega * nv - w2 * (dd - margin)
-            else:  # one_step mode
-                nx, ny, nz, b, d = zone_row(c[2], (px, py, pz), (vx, vy, vz), "one_step", h, omega, margin)
-                dd = d + margin
-            b -= nx * dx + ny * dy + nz * dz  # the known acceleration d acts on the vehicle too
-            s = nx * sx + ny * sy + nz * sz - b
-            if s < worst:
-                worst = s
-                iworst = len(ra)
-            ra.append((nx, ny, nz))
-            rb.append(b)
-            if dd < clearance:
-                clearance = dd
-        if traffic:
-            for row in traffic:
-                nx, ny, nz, b, _gap = moving_sphere_row(
-                    row, (px, py, pz), (vx, vy, vz), omega0, brake, omega_max
+        t_max = params._t_max
+        work = compiled.work
+        n_zones = work.n_zones
+        n_extra = len(traffic)
+        rows = work.room(n_zones + n_extra) if n_extra else work.rows
+        if work.one_step:  # the paper's one-step rows (zones.zone_row), before the kernel
+            omega = params.barrier_omega_rad_s
+            for i, zone in enumerate(compiled.zones):
+                nx, ny, nz, b, d = zone_row(
+                    zone, (px, py, pz), (vx, vy, vz), "one_step", h, omega, params.zone_margin_m
                 )
-                b -= nx * dx + ny * dy + nz * dz
-                s = nx * sx + ny * sy + nz * sz - b
-                if s < worst:
-                    worst = s
-                    iworst = len(ra)
-                ra.append((nx, ny, nz))
-                rb.append(b)
-            nstat = len(compiled)
-            row_labels = row_labels[:nstat] + tuple(r[0] for r in traffic) + row_labels[nstat:]
-        nzr = len(ra)
-
-        if worst >= -FEAS_TOL:
-            # u_sat meets every zone row; presaturate made it meet the limit rows and the ball:
-            # it is the projection (the QP would return it unchanged after one scan)
+                rows[i] = (nx, ny, nz, b, d + params.zone_margin_m)
+        if n_extra:
+            omega0 = params.barrier_omega_rad_s
+            for j, row in enumerate(traffic):
+                rows[n_zones + j] = moving_sphere_row(
+                    row,
+                    (px, py, pz),
+                    (vx, vy, vz),
+                    omega0,
+                    params._barrier_brake,
+                    params.barrier_omega_max_rad_s,
+                )
+            row_labels = row_labels[:n_zones] + tuple(r[0] for r in traffic) + row_labels[n_zones:]
+        kr = work.res  # the kernel's results
+        constrain_kernel(work.ws, rows, kr, n_extra, px, py, pz, vx, vy, vz, ux, uy, uz, dx, dy, dz)
+        status = kr[R_STATUS]
+        sx, sy, sz = float(kr[R_SX]), float(kr[R_SY]), float(kr[R_SZ])
+        thrust_limited, tilt_limited = kr[R_THRUST_LIM] != 0.0, kr[R_TILT_LIM] != 0.0
+        clearance = float(kr[R_CLEAR])
+        if status == FAST:
             x: tuple[float, ...] = (sx, sy, sz)
             tx, ty, tz = sx, sy, sz + g
             q = attitude_from_thrust(tx, ty, tz, yaw)
@@ -439,38 +315,10 @@ def _constrain(
                     True,
                 ),
             )
-
-        # 3. one zone row violated most: the dual method's first step puts u on that row,
-        # x = u_sat + t n (t = -slack / |n|^2 > 0, the multiplier). If x meets every other row and
-        # the ball, it is the KKT point with that row alone active (the dual method stops there
-        # with the same x and multiplier), so the general solver is skipped.
-        n0, n1, n2 = ra[iworst]
-        t = -worst / (n0 * n0 + n1 * n1 + n2 * n2)
-        x0, x1, x2 = sx + t * n0, sy + t * n1, sz + t * n2
-        ok = True
-        for j in range(nzr):
-            if j != iworst:
-                a = ra[j]
-                if a[0] * x0 + a[1] * x1 + a[2] * x2 - rb[j] < -FEAS_TOL:
-                    ok = False
-                    break
-        if ok:
-            tz = x2 + g
-            rr = t_max * (1.0 + 1e-12)
-            if x2 - params._limit_b[0] < -FEAS_TOL or x0 * x0 + x1 * x1 + tz * tz > rr * rr:
-                ok = False
-            else:
-                rhs = lazy_c * tz - FEAS_TOL
-                if rhs < 0.0 or x0 * x0 + x1 * x1 > rhs * rhs:  # outside the inscribed circle
-                    la, lb = params._limit_a, params._limit_b
-                    for j in range(1, len(la)):
-                        a = la[j]
-                        if a[0] * x0 + a[1] * x1 + a[2] * x2 - lb[j] < -FEAS_TOL:
-                            ok = False
-                            break
-        if ok:
+        if status == ONE_ROW:  # the most violated row alone is the KKT point
+            x0, x1, x2 = float(kr[R_X0]), float(kr[R_X1]), float(kr[R_X2])
             x = (x0, x1, x2)
-            tx, ty = x0, x1
+            tx, ty, tz = x0, x1, x2 + g
             q = attitude_from_thrust(tx, ty, tz, yaw)
             t_norm = params.hover_thrust_norm * math.sqrt(tx * tx + ty * ty + tz * tz) / g
             return _new_output(
@@ -481,8 +329,8 @@ def _constrain(
                     (tx, ty, tz),
                     q,
                     t_norm,
-                    (row_labels[iworst],),
-                    (t,),
+                    (row_labels[int(kr[R_IWORST])],),
+                    (float(kr[R_T]),),
                     thrust_limited,
                     tilt_limited,
                     False,
@@ -492,6 +340,11 @@ def _constrain(
                     True,
                 ),
             )
+        nzr = n_zones + n_extra
+        rl = rows[:nzr].tolist()
+        ra: list[Sequence[float]] = [(r[0], r[1], r[2]) for r in rl]
+        rb: list[float] = [r[3] for r in rl]
+        lazy_c = float(kr[R_LAZY_C])
 
         # 4. the general exact projection
         ra += params._limit_a

@@ -58,10 +58,54 @@ print(json.dumps(out))
 """
 
 
-def _fly(disable_jit: bool) -> dict:
+#: the outer laws (the offset-free default and the paper's law in one_step mode) over noisy
+#: samples of a circle through every zone kind and past three other aircraft: every output
+LAW = r"""
+import json, math, random
+from dataclasses import replace
+from offboard.control.interface import PredictiveController
+from offboard.control.params import DEFAULT, PAPER
+from offboard.control.position import PositionLaw
+from offboard.control.traffic import TrafficParams, TrafficTrack
+from offboard.control.types import Reference, VehicleState
+from offboard.geometry import CylinderZone, PolygonZone, SphereZone
+from offboard.jit import compiled
+
+zones = (
+    SphereZone((6.0, 0.0, 10.0), 3.0, "s"),
+    CylinderZone((-5.0, -4.0), 2.0, 0.0, 12.0, "c"),
+    PolygonZone(((2.0, -8.0), (6.0, -8.0), (6.0, -4.0), (3.0, -3.0)), 0.0, 25.0, "convex"),
+    PolygonZone(((-8.0, 3.0), (-3.0, 3.0), (-3.0, 8.0), (-5.0, 5.0), (-8.0, 8.0)), 8.0, 11.0, "notch"),
+)
+rng = random.Random(7)
+out = {"compiled": compiled(), "outputs": []}
+ctl = PredictiveController(DEFAULT, zones)
+one_step = PositionLaw(replace(PAPER.position, zone_mode="one_step"), zones)
+for k in range(3000):
+    t = 0.01 * k
+    w = 0.7
+    c, s = math.cos(w * t), math.sin(w * t)
+    p = (5.0 * c + rng.gauss(0, 0.3), 5.0 * s + rng.gauss(0, 0.3), 10.0 + rng.gauss(0, 0.3))
+    v = (-3.5 * s + rng.gauss(0, 0.5), 3.5 * c + rng.gauss(0, 0.5), rng.gauss(0, 0.3))
+    ref = Reference((6.0 * c, 6.0 * s, 10.0), (-4.2 * s, 4.2 * c, 0.0), (-2.9 * c, -2.9 * s, 0.0), 0.3, t)
+    if k % 500 == 250:
+        tracks = [TrafficTrack(f"traffic:t:{i}", (p[0] + 3.0 - i, p[1] + 2.0 * i, p[2]), (-1.0, 0.5, 0.0), t, 1.0)
+                  for i in range(3)]
+        ctl.set_traffic(tracks, TrafficParams())
+    elif k % 500 == 0:
+        ctl.set_traffic([], TrafficParams())
+    o = ctl.update(VehicleState(t, p, v, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), ref)
+    q = one_step.step(VehicleState(t, p, v), ref)
+    out["outputs"].append([*o.target.q_enu_flu, o.target.thrust_norm, *o.accel_enu_m_s2, *q.accel_enu_m_s2, q.clearance_m, len(q.active),
+                           len(o.diagnostics.active_constraints)])
+print(json.dumps(out))
+"""
+
+
+def _fly(disable_jit: bool, script: str = FLIGHT) -> dict:
     env = dict(os.environ, NUMBA_DISABLE_JIT="1" if disable_jit else "0")
     proc = subprocess.run(
-        [sys.executable, "-c", FLIGHT], env=env, capture_output=True, text=True, timeout=300
+        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout)
@@ -83,6 +127,23 @@ def test_compiled_kernels_fly_as_their_interpreted_source():
     us = [p[13:17] for p in interp["periods"]]
     assert any(max(u) > 0.99 for u in us) and any(min(u) < 0.01 for u in us)
     assert max(us[-1]) < 0.2
+
+
+def test_compiled_law_steps_as_its_interpreted_source():
+    """The outer law's compiled presaturation, zone rows (sphere, cylinder, convex and notched
+    polygon prisms, the one_step mode) and shortcuts against the same source interpreted: 3,000
+    steps of the offset-free default (with three other aircraft coming and going) and of the
+    paper's law give the same attitude, thrust, command, clearance and active sets to 1e-12."""
+    jit, interp = _fly(False, LAW), _fly(True, LAW)
+    assert jit["compiled"] and not interp["compiled"]
+    worst = 0.0
+    for a, b in zip(jit["outputs"], interp["outputs"], strict=True):
+        for x, y in zip(a, b, strict=True):
+            worst = max(worst, abs(x - y) / max(1.0, abs(y)))
+    assert worst <= 1e-12, worst
+    # the steps went through every stage: free, one zone row, several constraints
+    active = [o[-1] for o in interp["outputs"]]
+    assert 0 in active and 1 in active and max(active) >= 2
 
 
 def test_kernels_are_compiled_in_flight():
