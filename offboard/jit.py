@@ -6,6 +6,11 @@ compilation is paid once per install). The same source runs
 interpreted for debugging with ``NUMBA_DISABLE_JIT=1`` (numba then hands back the Python function
 itself); `tests/sitl/test_kernels.py` checks that both give the same outputs.
 
+Compiled: the px4-sih inner loop (`sitl.px4_sih`), the rigid plant's RK4 (`sitl.dynamics.rigid`),
+PX4's attitude controller (`offboard.control.baselines.px4`), the offset-free law's state update
+and prediction (`offboard.control.lag_kernel`), the outer law's rows and shortcuts
+(`offboard.control.rows`) and the polygon distance (`offboard.geometry`).
+
 Kept to IEEE semantics (no ``fastmath``) and Python's error model (a division by zero raises), so
 that a compiled kernel computes what its source says, operation for operation.
 

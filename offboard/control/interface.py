@@ -212,7 +212,7 @@ class PredictiveController:
                 out.accel_demand_enu_m_s2,
                 out.valid,
                 dist,
-                of._c,
+                of.drag_estimate_per_s,
             )
             return ControlOutput(AttitudeTarget(out.q_enu_flu, out.thrust_norm), out.accel_enu_m_s2, diag)
         except Exception:

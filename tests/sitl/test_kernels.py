@@ -130,8 +130,10 @@ def test_compiled_kernels_fly_as_their_interpreted_source():
 
 
 def test_compiled_law_steps_as_its_interpreted_source():
-    """The outer law's compiled presaturation, zone rows (sphere, cylinder, convex and notched
-    polygon prisms, the one_step mode) and shortcuts against the same source interpreted: 3,000
+    """The outer law's compiled steps (the offset-free law's observer, lag filter, setpoint
+    history and dead-time prediction; the presaturation, the zone rows of sphere, cylinder,
+    convex and notched polygon prisms and the one_step mode; the shortcuts) against the same
+    source interpreted: 3,000
     steps of the offset-free default (with three other aircraft coming and going) and of the
     paper's law give the same attitude, thrust, command, clearance and active sets to 1e-12."""
     jit, interp = _fly(False, LAW), _fly(True, LAW)
