@@ -21,6 +21,11 @@ there is nothing to run in parallel).
 
 numba is imported, and every kernel handed to it, at the first call of any kernel: importing numba
 costs ~0.6 s, which a command that flies nothing (``offboard check``, ``--help``) should not pay.
+A program that flies calls `warm_up()` before it flies: the first call of a kernel compiles it
+(several seconds after an install, the cache then written) or loads it from the cache (~1 s for
+all of them, LLVM's start), and neither may fall into a control loop (a 1.5 s stall is a
+telemetry-loss failsafe). The daemon and the SITL warm up as they start; ``offboard compile``
+fills the cache ahead of time.
 Each kernel's module name is then rebound to numba's dispatcher (so kernels calling kernels see
 compiled functions); a reference taken before that (``from m import kernel``) goes through the
 thin `_Lazy` forwarder, one Python call more."""
@@ -28,12 +33,15 @@ thin `_Lazy` forwarder, one Python call more."""
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 _PENDING: list[_Lazy] = []
+_WARMERS: list[Callable[[], None]] = []
+_WARM: set[Callable[[], None]] = set()
 
 
 class _Lazy:
@@ -75,6 +83,24 @@ def njit(fn: F) -> F:
     lazy = _Lazy(fn)
     _PENDING.append(lazy)
     return cast(F, lazy)
+
+
+def warmer(fn: Callable[[], None]) -> Callable[[], None]:
+    """Register `fn` (no arguments) as a warm-up: it calls its module's kernels the way flight
+    does (the same argument types), so that `warm_up()` compiles or loads them ahead of time."""
+    _WARMERS.append(fn)
+    return fn
+
+
+def warm_up() -> float:
+    """Run every registered warm-up not yet run in this process (those of the modules imported
+    so far); returns the seconds it took. Cheap once done."""
+    t0 = time.perf_counter()
+    for fn in list(_WARMERS):
+        if fn not in _WARM:
+            fn()
+            _WARM.add(fn)
+    return time.perf_counter() - t0
 
 
 def compiled() -> bool:

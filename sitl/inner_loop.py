@@ -9,8 +9,11 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import numpy as np
+
 from offboard.control.attitude import attitude_step
 from offboard.control.baselines.px4 import (
+    Px4AttitudeParams,
     Px4PositionParams,
     attitude_from_thrust_dir,
     px4_attitude_rate_sp,
@@ -19,11 +22,21 @@ from offboard.control.baselines.px4 import (
 )
 from offboard.control.types import VehicleState
 from offboard.frames import Vec3, deg_to_rad, quat_to_euler_zyx
+from offboard.jit import warmer
 from sitl.commander import Commander
 from sitl.disturbances import thrust_disturbance_n, torque_disturbance_nm
+from sitl.dynamics.rigid import rk4_step
 from sitl.px4_modes import AUTO_LAND, AUTO_LOITER, AUTO_TAKEOFF, MANUAL_MODES, OFFBOARD
-from sitl.px4_sih import R_PER, px4_inner_step_kernel, rotor_coefficients, rotor_output_kernel
+from sitl.px4_sih import (
+    R_PER,
+    Px4InnerParams,
+    Px4RateLoop,
+    px4_inner_step_kernel,
+    rotor_coefficients,
+    rotor_output_kernel,
+)
 from sitl.setpoints import SetpointIntake
+from sitl.vehicle import VehicleModel
 
 _NO_RATES = (0.0, 0.0, 0.0)
 
@@ -287,3 +300,23 @@ class InnerLoop(Commander, SetpointIntake):
             om, rate_sp, m.inertia_kg_m2, m.torque_max_nm, self.px4_att, self._rate_state, dt
         )
         return tau
+
+
+@warmer
+def _warm_up_plant() -> None:
+    """The plant's compiled steps with the argument types flight passes (`offboard.jit.warm_up`):
+    PX4's inner loop on the rotor model, armed and not, on attitude and on rate setpoints, the
+    rotor output of the predictive branch, and the rigid-body RK4."""
+    loop = Px4RateLoop(Px4AttitudeParams(), Px4InnerParams(), 0.0025)
+    rc = rotor_coefficients(VehicleModel(rotor_thrust_max_n=5.0), 0.0025)
+    u = np.zeros(4)
+    out = np.zeros(7)
+    for armed in (False, True):
+        for rates in (False, True):
+            px4_inner_step_kernel(
+                loop.st, loop.c, rc, u, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, rates, 0.0, 0.0, 0.0,
+                1.0, 0.0, 0.0, 0.0, 0.0, 0.5, armed, False, out,
+            )  # fmt: skip
+    loop.filter_gyro((0.0, 0.0, 0.0))
+    rotor_output_kernel(loop.st, rc, u, 0.5, 0.0, 0.0, 0.0, True, out)
+    rk4_step((0.0,) * 12, 0.0025, 9.8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, (0.025, 0.025, 0.03))

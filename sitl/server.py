@@ -43,6 +43,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from offboard.errors import ConfigError
+from offboard.jit import warm_up
 from offboard.link.signing import Signer, SigningKey, Verifier
 from sitl.autopilot import SimConfig, Simulation
 from sitl.clock import FreeRun, serve_lockstep, serve_realtime
@@ -167,6 +168,8 @@ class Sitl(Commands):
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Sitl:
+        # the compiled plant is loaded (or compiled, after an install) now, not while serving
+        warm_up()
         c = self.cfg
         i = c.instance
 

@@ -42,7 +42,8 @@ from offboard.control.setpoint import attitude_from_thrust
 from offboard.control.traffic import TrafficParams, TrafficTrack
 from offboard.control.types import AttitudeTarget, Reference, VehicleState
 from offboard.frames import GRAVITY_M_S2, Vec3
-from offboard.geometry import Zone, min_clearance
+from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone, min_clearance
+from offboard.jit import warmer
 
 
 class Diagnostics(NamedTuple):
@@ -217,3 +218,30 @@ class PredictiveController:
             return ControlOutput(AttitudeTarget(out.q_enu_flu, out.thrust_norm), out.accel_enu_m_s2, diag)
         except Exception:
             return invalid_output(self.hover_thrust_norm, self.zones, state, ref)
+
+
+@warmer
+def _warm_up_laws() -> None:
+    """The outer laws' compiled steps as flight calls them (`offboard.jit.warm_up`): the
+    offset-free default and the paper's law in the one_step mode, over every zone kind, with
+    and without another aircraft nearby."""
+    from dataclasses import replace  # lazy: the warm-up alone needs it
+
+    from offboard.control.params import DEFAULT, PAPER  # lazy: params imports this module's types
+
+    zones = (
+        SphereZone((6.0, 0.0, 10.0), 3.0, "s"),
+        CylinderZone((-5.0, -4.0), 2.0, 0.0, 12.0, "c"),
+        PolygonZone(((2.0, -8.0), (6.0, -8.0), (6.0, -4.0), (3.0, -3.0)), 0.0, 25.0, "convex"),
+        PolygonZone(((-8.0, 3.0), (-3.0, 3.0), (-3.0, 8.0), (-5.0, 5.0), (-8.0, 8.0)), 8.0, 11.0, "notch"),
+    )
+    ref = Reference((0.0, 0.0, 10.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0)
+    ctl = PredictiveController(DEFAULT, zones)
+    for k in range(3):
+        if k == 2:
+            track = TrafficTrack("traffic:warm-up:1", (3.0, 0.0, 10.0), (-1.0, 0.0, 0.0), 0.02, 1.0)
+            ctl.set_traffic((track,), TrafficParams())
+        ctl.update(VehicleState(0.01 * k, (0.0, 0.0, 10.0), (1.0, 0.0, 0.0)), ref)
+    PositionLaw(replace(PAPER.position, zone_mode="one_step"), zones).step(
+        VehicleState(0.0, (0.0, 0.0, 10.0), (1.0, 0.0, 0.0)), ref
+    )

@@ -247,9 +247,11 @@ class OffsetFreeLaw:
         the dead-time prediction, then the demand, compiled (`offboard.control.lag_kernel`);
         other aircraft and the right-of-way rule in between, then the exact projection."""
         m = self._m
+        f = float  # the compiled step's argument types, whatever numbers the records carry
         predict_kernel(
-            m, t, px, py, pz, vx, vy, vz, pd[0], pd[1], pd[2], vd[0], vd[1], vd[2], ad[0], ad[1], ad[2]
-        )
+            m, f(t), f(px), f(py), f(pz), f(vx), f(vy), f(vz), f(pd[0]), f(pd[1]), f(pd[2]),
+            f(vd[0]), f(vd[1]), f(vd[2]), f(ad[0]), f(ad[1]), f(ad[2]),
+        )  # fmt: skip
         # ---- 3. the law at the predicted state (other aircraft at the same instant; the
         # right-of-way rule moves the reference aside)
         rows: tuple[TrafficRow, ...] = ()

@@ -286,7 +286,11 @@ def _constrain(
                 )
             row_labels = row_labels[:n_zones] + tuple(r[0] for r in traffic) + row_labels[n_zones:]
         kr = work.res  # the kernel's results
-        constrain_kernel(work.ws, rows, kr, n_extra, px, py, pz, vx, vy, vz, ux, uy, uz, dx, dy, dz)
+        f = float  # the compiled step's argument types, whatever numbers the records carry
+        constrain_kernel(
+            work.ws, rows, kr, n_extra, f(px), f(py), f(pz), f(vx), f(vy), f(vz),
+            f(ux), f(uy), f(uz), f(dx), f(dy), f(dz),
+        )  # fmt: skip
         status = kr[R_STATUS]
         sx, sy, sz = float(kr[R_SX]), float(kr[R_SY]), float(kr[R_SZ])
         thrust_limited, tilt_limited = kr[R_THRUST_LIM] != 0.0, kr[R_TILT_LIM] != 0.0

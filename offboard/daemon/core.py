@@ -30,6 +30,7 @@ from offboard.daemon.result import STATS_WINDOW, Result, Stats
 from offboard.daemon.supervisor import Failsafe
 from offboard.daemon.traffic import TrafficPicture
 from offboard.errors import HeartbeatTimeout
+from offboard.jit import warm_up
 from offboard.link import px4
 from offboard.link.address import parse_connection
 from offboard.link.announce import Announcer, no_heartbeat_hint
@@ -75,6 +76,8 @@ class Daemon(TelemetryIntake):
 
     def run(self) -> Result:
         try:
+            # the compiled law is loaded (or compiled, after an install) now, not in the loop
+            warm_up()
             self._t0 = self.link.now()
             if self._wait_heartbeat():
                 self._loop()

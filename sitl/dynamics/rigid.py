@@ -127,8 +127,8 @@ class RigidBodyDynamics:
 
     def __init__(self, model: VehicleModel) -> None:
         self.model = model
-        self._m = model.mass_kg
-        self._inertia = model.inertia_kg_m2
+        self._m = float(model.mass_kg)  # floats: the compiled step's argument types
+        self._inertia = tuple(float(v) for v in model.inertia_kg_m2)
         self.reset()
 
     def reset(self, p_enu_m: Vec3 = (0.0, 0.0, 0.0), yaw_enu_rad: float = 0.0) -> None:

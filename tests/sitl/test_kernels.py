@@ -174,3 +174,38 @@ def test_sitl_bench_plant_cost_reports_wall_and_cpu_per_period():
     assert 0.0 < med <= p99 < 10_000.0
     assert 0.0 < cpu < 10_000.0
     assert cpu < 3.0 * p99
+
+
+def _signatures() -> dict[str, int]:
+    from offboard.jit import _PENDING
+
+    return {k.__name__: len(getattr(k._compiled, "signatures", ())) for k in _PENDING if k._compiled is not None}
+
+
+def test_flights_compile_nothing_after_the_warm_up():
+    """After `warm_up()` (what the daemon and the SITL run as they start), flights compile no
+    new kernel specialisation: a compilation in the control loop is a stall of seconds (after an
+    install) or ~1 s (from the cache), a telemetry-loss failsafe in a real-time flight. Evidence:
+    numba's own record of the signatures each kernel was compiled for, before and after flying
+    the default mission (px4-sih on JSBSim, zones), the head-on mission on the rigid plant and
+    the paper's profile, in this process."""
+    if os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0"):
+        pytest.skip("NUMBA_DISABLE_JIT is set")
+    import offboard.control.interface  # noqa: F401 (registers the law's warm-up)
+    import sitl.inner_loop  # noqa: F401 (registers the plant's warm-up)
+    from offboard.evaluation.sim import run_sim
+    from offboard.evaluation.sim_config import SimConfig
+    from offboard.jit import warm_up
+
+    warm_up()
+    before = _signatures()
+    entries = ("predict_kernel", "demand_kernel", "remember_kernel", "constrain_kernel")
+    entries += ("px4_inner_step_kernel", "rk4_kernel", "polygon_sdf2_kernel")
+    assert all(before.get(name, 0) >= 1 for name in entries), before
+    for cfg in (
+        SimConfig(mission="default", duration_s=8.0),
+        SimConfig(mission="head_on", dynamics="rigid", duration_s=6.0),
+        SimConfig(mission="default", profile="paper", duration_s=6.0),
+    ):
+        run_sim(cfg)
+    assert _signatures() == before
