@@ -179,7 +179,9 @@ def test_sitl_bench_plant_cost_reports_wall_and_cpu_per_period():
 def _signatures() -> dict[str, int]:
     from offboard.jit import _PENDING
 
-    return {k.__name__: len(getattr(k._compiled, "signatures", ())) for k in _PENDING if k._compiled is not None}
+    return {
+        k.__name__: len(getattr(k._compiled, "signatures", ())) for k in _PENDING if k._compiled is not None
+    }
 
 
 def test_flights_compile_nothing_after_the_warm_up():
