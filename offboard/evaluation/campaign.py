@@ -572,7 +572,9 @@ def plot_delays(reports: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
     ax.set_ylabel("vehicles")
     losses = sum(int(r.get("separation_losses") or 0) for r in reports)
     done = sum(1 for r in reports if r.get("completed"))
-    ax.set_title(f"{len(reports)} fleets: {done} completed, {losses} separation losses")
+    ax.set_title(
+        f"{len(reports)} fleets: {done} completed, {losses} separation loss{'' if losses == 1 else 'es'}"
+    )
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
     path = Path(path)
