@@ -80,3 +80,4 @@ nav:
       - Default-mission campaign, 2026-12-17: figures/campaign/campaign.md
       - Paper Table 1, 2026-12-12: figures/paper_table1.md
       - Random encounters, 2026-12-24: figures/fleets/encounters-64.md
+      - 100 more random encounters on Ray, 2026-12-24: figures/fleets/encounters-100.md
