@@ -19,11 +19,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from offboard.control.position_params import PositionParams
+from offboard.control.qp import FEAS_TOL  # the projection's feasibility tolerance, one value
 from offboard.frames import GRAVITY_M_S2
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone, polygon_buffer, polygon_sdf2_kernel
 from offboard.jit import njit
-
-FEAS_TOL = 1e-9  # the projection's feasibility tolerance (offboard.control.qp.FEAS_TOL)
 
 # workspace layout: parameters, then 8 numbers per zone, then the polygons' packed edges
 W_TMIN, W_TMAX, W_TAN, W_COS, W_SECTOR, W_OMEGA0, W_BRAKE, W_OMEGA_MAX, W_MARGIN = range(9)
