@@ -39,7 +39,7 @@ from offboard.control.offset_free import ObserverState, OffsetFreeLaw
 from offboard.control.params import ControllerParams
 from offboard.control.position import PositionLaw, PositionOutput, PositionParams
 from offboard.control.setpoint import attitude_from_thrust
-from offboard.control.traffic import TrafficParams, TrafficTrack
+from offboard.control.traffic import Y_T, TrafficParams, TrafficTrack, new_yield_state, yield_at_rest
 from offboard.control.types import AttitudeTarget, Reference, VehicleState
 from offboard.frames import GRAVITY_M_S2, Vec3
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone, min_clearance
@@ -157,6 +157,9 @@ class PredictiveController:
         self._of = OffsetFreeLaw(pp, self.zones) if self.offset_free else None
         self._traffic: tuple[TrafficTrack, ...] = ()
         self._tparams = TrafficParams()
+        #: the paper's law's right-of-way smoother (`traffic.smooth_yield`; the offset-free law
+        #: keeps its own)
+        self._ys = new_yield_state()
 
     @property
     def hover_thrust_norm(self) -> float:
@@ -171,6 +174,7 @@ class PredictiveController:
         """Clear the offset-free law's observer and setpoint history (the paper's law is a pure
         function of the current sample: nothing to clear). `on_ground`: the flight starts on the
         ground (the observer holds until lift-off)."""
+        self._ys = new_yield_state()
         if self._of is not None:
             self._of.reset(on_ground)
 
@@ -196,8 +200,12 @@ class PredictiveController:
         try:
             of = self._of
             if of is None:
-                if self._traffic:
-                    return control_output(self._law.step(state, ref, self._traffic, self._tparams))
+                ys = self._ys
+                if self._traffic or ys[Y_T] == ys[Y_T]:  # traffic, or an offset still decaying
+                    out = self._law.step(state, ref, self._traffic, self._tparams, ys)
+                    if not self._traffic and yield_at_rest(ys):
+                        ys[Y_T] = math.nan  # settled with nothing around: skip until traffic returns
+                    return control_output(out)
                 return control_output(self._law.step(state, ref))
             out, dist = of.step(state, ref)
             # the offset-free law's fields as control_output's, plus its disturbance and drag

@@ -322,23 +322,31 @@ def predict_kernel(
 
 
 @njit
-def demand_kernel(m: np.ndarray, yx: float, yy: float, shifted: bool) -> None:
-    """Step 3: the law's demand u* at the predicted state (the reference moved aside by (yx, yy)
-    if `shifted`: the right-of-way rule's offset) into m[M_U], and D = d_hat - c_hat w into
-    m[M_DT]."""
+def demand_kernel(m: np.ndarray, ys: np.ndarray, shifted: bool) -> None:
+    """Step 3: the law's demand u* at the predicted state into m[M_U], and D = d_hat - c_hat w
+    into m[M_DT]. `shifted`: the reference moves aside by the right-of-way offset in `ys`
+    (`offboard.control.traffic.smooth_yield`'s state: offset, velocity, acceleration and jerk
+    in x and y, all added to the reference's)."""
     tau, h, c = m[M_TAU], m[M_H], m[M_CH]
     ax_, ay_, az_ = m[M_AP], m[M_AP + 1], m[M_AP + 2]
     wx, wy, wz = m[M_W], m[M_W + 1], m[M_W + 2]
     rpx, rpy, rpz = m[M_RP], m[M_RP + 1], m[M_RP + 2]
+    rvx, rvy = m[M_RV], m[M_RV + 1]
+    rax, ray, raz = m[M_RA], m[M_RA + 1], m[M_RA + 2]
+    jx, jy, jz = m[M_J], m[M_J + 1], m[M_J + 2]
     if shifted:
-        rpx += yx
-        rpy += yy
+        rpx += ys[0]
+        rpy += ys[1]
+        rvx += ys[2]
+        rvy += ys[3]
+        rax += ys[4]
+        ray += ys[5]
+        jx += ys[6]
+        jy += ys[7]
     Dx, Dy, Dz = m[M_DH] - c * wx, m[M_DH + 1] - c * wy, m[M_DH + 2] - c * wz
     ex, ey, ez = m[M_Q] - rpx, m[M_Q + 1] - rpy, m[M_Q + 2] - rpz
-    evx, evy, evz = wx - m[M_RV], wy - m[M_RV + 1], wz - m[M_RV + 2]
-    rax, ray, raz = m[M_RA], m[M_RA + 1], m[M_RA + 2]
+    evx, evy, evz = wx - rvx, wy - rvy, wz - m[M_RV + 2]
     if tau > 0.0:
-        jx, jy, jz = m[M_J], m[M_J + 1], m[M_J + 2]
         hh = 0.5 * h * h
         k3 = 6.0 / (h * h * h)
         ux = ax_ + tau * (jx + c * (ax_ + Dx) - k3 * (ex + h * evx + hh * (ax_ + Dx - rax)))

@@ -79,7 +79,16 @@ from offboard.control.position import (
     _invalid_yaw,
     _row_labels,
 )
-from offboard.control.traffic import TrafficParams, TrafficRow, TrafficTrack, predict_rows, yield_offset
+from offboard.control.traffic import (
+    Y_T,
+    TrafficParams,
+    TrafficRow,
+    TrafficTrack,
+    new_yield_state,
+    predict_rows,
+    smooth_yield,
+    yield_offset,
+)
 from offboard.control.types import Reference, VehicleState
 from offboard.frames import Vec3
 from offboard.geometry import Zone
@@ -142,6 +151,7 @@ class OffsetFreeLaw:
         starts on the ground, so the observer holds until the vehicle has climbed 0.2 m above
         the first sample after this call (the ground's reaction is no disturbance to learn)."""
         reset_memory(self._m, self.params.drag_per_s, bool(on_ground))
+        self._ys = new_yield_state()
 
     def set_zones(self, zones: Iterable[Zone]) -> None:
         """Replace the no-fly zones (their row constants and labels) in flight; the observer's
@@ -255,17 +265,26 @@ class OffsetFreeLaw:
         # ---- 3. the law at the predicted state (other aircraft at the same instant; the
         # right-of-way rule moves the reference aside)
         rows: tuple[TrafficRow, ...] = ()
-        yx = yy = 0.0
         shifted = False
-        if self._traffic:
+        ys = self._ys
+        if self._traffic or ys[Y_T] == ys[Y_T]:  # traffic now, or an offset that may still decay
             tp = self._tparams
-            v = m[M_Q : M_RV + 3].tolist()
-            q, w, rp, rv = (v[0], v[1], v[2]), (v[3], v[4], v[5]), (v[9], v[10], v[11]), (v[12], v[13], v[14])
-            rows = predict_rows(self._traffic, t + self._delay, q, w, tp.horizon_s)
-            if rows and tp.right_of_way:
-                yx, yy = yield_offset(rows, rp, rv, tp.yield_buffer_m, tp.yield_lead_s)
-                shifted = True
-        demand_kernel(m, yx, yy, shifted)
+            yx = yy = 0.0
+            if self._traffic:
+                v = m[M_Q : M_RV + 3].tolist()
+                q, w, rp, rv = (
+                    (v[0], v[1], v[2]),
+                    (v[3], v[4], v[5]),
+                    (v[9], v[10], v[11]),
+                    (v[12], v[13], v[14]),
+                )
+                rows = predict_rows(self._traffic, t + self._delay, q, w, tp.horizon_s)
+                if rows and tp.right_of_way:
+                    yx, yy = yield_offset(rows, rp, rv, tp.yield_buffer_m, tp.yield_lead_s)
+            shifted = smooth_yield(ys, t, yx, yy, tp.yield_smooth_s, tp.yield_max_m)
+            if not shifted and not self._traffic:
+                ys[Y_T] = math.nan  # at rest and nothing around: skip the smoother until traffic returns
+        demand_kernel(m, ys, shifted)
         qx, qy, qz, wx, wy, wz = m[M_Q : M_W + 3].tolist()
         ux, uy, uz, Dx, Dy, Dz = m[M_U : M_DT + 3].tolist()
         out = _constrain(

@@ -39,6 +39,8 @@ from collections.abc import Callable, Sequence
 from functools import partial
 from typing import NamedTuple
 
+import numpy as np
+
 from offboard.control.position_params import PositionParams as PositionParams  # re-exported
 from offboard.control.qp import project, project3
 from offboard.control.rows import (
@@ -62,11 +64,15 @@ from offboard.control.rows import (
 )
 from offboard.control.setpoint import attitude_from_thrust
 from offboard.control.traffic import (
+    Y_AX,
+    Y_OX,
+    Y_VX,
     TrafficParams,
     TrafficRow,
     TrafficTrack,
     moving_sphere_row,
     predict_rows,
+    smooth_yield,
     yield_offset,
 )
 from offboard.control.types import Reference, VehicleState
@@ -191,11 +197,15 @@ def _position_step(
     ref: Reference,
     traffic: Sequence[TrafficTrack] = (),
     tparams: TrafficParams | None = None,
+    ys: np.ndarray | None = None,
 ) -> PositionOutput:
     """The outer step on prepared zones (`PositionLaw.step` is this function with the first
     three arguments bound). Never raises: bad input gives `_invalid`'s hover command. Unrolled
     per axis, like `_constrain` (see there for the measured reason): the daemon's per-step path.
-    `traffic`: other aircraft (`offboard.control.traffic`), predicted to the sample's time."""
+    `traffic`: other aircraft (`offboard.control.traffic`), predicted to the sample's time.
+    `ys`: the caller's right-of-way smoother (`traffic.new_yield_state`; the law itself keeps no
+    state): the reference follows the offset through it, with its velocity and acceleration;
+    None applies the offset as computed."""
     try:
         h = params.h_s
         px, py, pz = state.p_enu_m
@@ -204,12 +214,20 @@ def _position_step(
         k0 = 2.0 / (h * h)
         k1 = 2.0 / h
         rows: tuple[TrafficRow, ...] = ()
-        if traffic:
+        if traffic or ys is not None:
             tp = tparams if tparams is not None else TrafficParams()
-            rows = predict_rows(traffic, state.t_s, (px, py, pz), (vx, vy, vz), tp.horizon_s)
-            if rows and tp.right_of_way:
-                yx, yy = yield_offset(rows, pd, vd, tp.yield_buffer_m, tp.yield_lead_s)
+            yx = yy = 0.0
+            if traffic:
+                rows = predict_rows(traffic, state.t_s, (px, py, pz), (vx, vy, vz), tp.horizon_s)
+                if rows and tp.right_of_way:
+                    yx, yy = yield_offset(rows, pd, vd, tp.yield_buffer_m, tp.yield_lead_s)
+            if ys is None:
                 pd = (pd[0] + yx, pd[1] + yy, pd[2])
+            elif smooth_yield(ys, float(state.t_s), yx, yy, tp.yield_smooth_s, tp.yield_max_m):
+                o = ys.tolist()
+                pd = (pd[0] + o[Y_OX], pd[1] + o[Y_OX + 1], pd[2])
+                vd = (vd[0] + o[Y_VX], vd[1] + o[Y_VX + 1], vd[2])
+                ad = (ad[0] + o[Y_AX], ad[1] + o[Y_AX + 1], ad[2])
         ux = ad[0] - k0 * (px - pd[0]) - k1 * (vx - vd[0])
         uy = ad[1] - k0 * (py - pd[1]) - k1 * (vy - vd[1])
         uz = ad[2] - k0 * (pz - pd[2]) - k1 * (vz - vd[2])

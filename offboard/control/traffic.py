@@ -30,6 +30,17 @@ same way in the world frame; an overtaking vehicle passes to the right of the on
 which moves to its own right (the other way). The offset moves only the reference the
 projection tracks, never a row: the barrier keeps its guarantee whatever it does.
 
+Smoothing. The offset as computed jumps: every report of another aircraft restarts its
+constant-velocity prediction (at 10 Hz, by up to 0.6 m in a four-vehicle crowd), and a track
+entering or leaving the horizon adds or removes its whole share. The law tracks its reference
+stiffly, so a 0.6 m step is a saturated tilt command; in a crowd each vehicle's swerve moves the
+others' offsets and the fleet fell into a limit cycle at the tilt limit (encounter seed 136:
+5.9 m/s on a 1.3 m/s mission, the disturbance observer fooled by the attitude lag, and a loss of
+separation). So the reference follows the offset through a critically damped second-order
+filter (`smooth_yield`, time constant `yield_smooth_s`, its target capped at `yield_max_m`),
+with the filter's velocity, acceleration and jerk fed forward: a continuous reference whose
+acceleration steps by at most what a target step over the time constant squared gives.
+
 Pure functions of (tracks, state, time): no clocks, no I/O.
 """
 
@@ -39,7 +50,10 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from offboard.errors import ConfigError
+from offboard.jit import njit
 
 Vec3 = tuple[float, float, float]
 
@@ -76,17 +90,23 @@ class TrafficParams:
         rows alone (a symmetric encounter then deadlocks).
     yield_buffer_m: the reference passes at the required distance plus this, m.
     yield_lead_s: the reference is fully aside from this long before the closest approach, s.
+    yield_smooth_s: time constant of the critically damped filter the reference follows the
+        offset through (`smooth_yield`), s; 0 applies the offset as computed.
+    yield_max_m: the offset's target is capped at this length (several aircraft's offsets
+        add), m.
     reciprocal: share the avoidance with cooperative vehicles (1/2 each) instead of taking all
         of it."""
 
     separation_m: float = 3.0
-    margin_m: float = 1.5
+    margin_m: float = 2.0
     growth_m_s: float = 0.5
     timeout_s: float = 3.0
     horizon_s: float = 6.0
     right_of_way: bool = True
     yield_buffer_m: float = 1.0
     yield_lead_s: float = 4.0
+    yield_smooth_s: float = 1.0
+    yield_max_m: float = 6.0
     reciprocal: bool = True
 
     def __post_init__(self) -> None:
@@ -98,6 +118,8 @@ class TrafficParams:
             ("horizon_s", "s", 1e-3),
             ("yield_buffer_m", "m", 0.0),
             ("yield_lead_s", "s", 1e-3),
+            ("yield_smooth_s", "s", 0.0),
+            ("yield_max_m", "m", 0.0),
         ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo:
@@ -188,6 +210,83 @@ def yield_offset(
     return ox, oy
 
 
+#: `smooth_yield`'s state: offset x, y (m); its velocity (m/s), acceleration (m/s^2) and jerk
+#: (m/s^3) in x, y; the time of the last update (s, NaN before the first)
+Y_OX, Y_VX, Y_AX, Y_JX, Y_T = 0, 2, 4, 6, 8
+YIELD_STATE_N = 9
+#: a gap between updates longer than this counts as this long (s)
+_YIELD_DT_MAX_S = 0.25
+
+
+def new_yield_state() -> np.ndarray:
+    """A `smooth_yield` state at rest: no offset, no update yet."""
+    s = np.zeros(YIELD_STATE_N)
+    s[Y_T] = math.nan
+    return s
+
+
+@njit
+def smooth_yield(s: np.ndarray, t_s: float, tx: float, ty: float, tau_s: float, cap_m: float) -> bool:
+    """Move the reference's right-of-way offset toward (tx, ty) (ENU, m; capped at `cap_m`) over
+    the time since the last call, through a critically damped second-order filter of time
+    constant `tau_s` solved exactly for a target held over the interval (stable at any step),
+    and leave in `s` the offset and its velocity, acceleration and jerk (the reference's feed
+    forward). `tau_s` <= 0: the offset is the target (no derivatives). Returns whether any
+    offset is in force (False: the reference is the mission's)."""
+    n = math.sqrt(tx * tx + ty * ty)
+    if n > cap_m:
+        k = cap_m / n if n > 0.0 else 0.0
+        tx *= k
+        ty *= k
+    t0 = s[Y_T]
+    dt = t_s - t0 if t0 == t0 else 0.0
+    if dt < 0.0:
+        dt = 0.0
+    elif dt > _YIELD_DT_MAX_S:
+        dt = _YIELD_DT_MAX_S
+    s[Y_T] = t_s
+    if tau_s <= 0.0:
+        s[Y_OX], s[Y_OX + 1] = tx, ty
+        for i in range(Y_VX, Y_T):
+            s[i] = 0.0
+        return tx != 0.0 or ty != 0.0
+    if (
+        tx == 0.0
+        and ty == 0.0
+        and s[Y_OX] == 0.0
+        and s[Y_OX + 1] == 0.0
+        and s[Y_VX] == 0.0
+        and s[Y_VX + 1] == 0.0
+    ):
+        return False
+    w = 1.0 / tau_s
+    f = math.exp(-w * dt)
+    active = False
+    for i, tgt in ((0, tx), (1, ty)):
+        e0 = s[Y_OX + i] - tgt
+        v0 = s[Y_VX + i]
+        c = v0 + w * e0
+        e = (e0 + c * dt) * f
+        v = (v0 - w * c * dt) * f
+        if abs(e) < 1e-6 and abs(v) < 1e-6 and tgt == 0.0:
+            e = v = 0.0  # settled at no offset: the reference is the mission's again
+        a = -w * w * e - 2.0 * w * v
+        s[Y_OX + i] = tgt + e
+        s[Y_VX + i] = v
+        s[Y_AX + i] = a
+        s[Y_JX + i] = -w * w * v - 2.0 * w * a
+        if s[Y_OX + i] != 0.0 or v != 0.0:
+            active = True
+    return active
+
+
+def yield_at_rest(s: np.ndarray) -> bool:
+    """Whether a `smooth_yield` state holds no offset and no motion (the reference is the
+    mission's)."""
+    o = s.tolist()
+    return bool(o[Y_OX] == 0.0 and o[Y_OX + 1] == 0.0 and o[Y_VX] == 0.0 and o[Y_VX + 1] == 0.0)
+
+
 def moving_sphere_row(
     row: TrafficRow,
     p: Vec3,
@@ -219,10 +318,14 @@ def moving_sphere_row(
 
 
 __all__ = [
+    "YIELD_STATE_N",
     "TrafficParams",
     "TrafficRow",
     "TrafficTrack",
     "moving_sphere_row",
+    "new_yield_state",
     "predict_rows",
+    "smooth_yield",
+    "yield_at_rest",
     "yield_offset",
 ]

@@ -15,10 +15,17 @@ from offboard.control.interface import PredictiveController
 from offboard.control.params import PAPER
 from offboard.control.position import PositionLaw
 from offboard.control.traffic import (
+    Y_AX,
+    Y_JX,
+    Y_OX,
+    Y_VX,
     TrafficParams,
     TrafficTrack,
     moving_sphere_row,
+    new_yield_state,
     predict_rows,
+    smooth_yield,
+    yield_at_rest,
     yield_offset,
 )
 from offboard.control.types import Reference, VehicleState
@@ -114,6 +121,84 @@ def test_yield_offset_moves_the_reference_right_of_the_line_of_sight_by_what_lac
     beside = ("t", 8.0, -2.5, 0.0, -2.0, 0.0, 0.0, 3.0, 0.5)
     ox, oy = yield_offset((beside,), (0.0, 0.0, 0.0), (2.0, 0.0, 0.0), 1.0, 4.0)
     assert math.hypot(ox, oy) == pytest.approx(1.5, rel=0.05)
+
+
+def test_smooth_yield_follows_the_critically_damped_step_response_at_any_step():
+    """From rest, a held target T is followed as the closed form of the critically damped filter
+    of time constant tau: y = T (1 - (1 + t/tau) e^(-t/tau)), its velocity T t/tau^2 e^(-t/tau),
+    acceleration T/tau^2 (1 - t/tau) e^(-t/tau) and jerk T/tau^3 (t/tau - 2) e^(-t/tau), whether
+    the filter is stepped at 100 Hz or at 4 Hz (its solution is exact for a held target)."""
+    tau, T = 0.8, (3.0, -2.0)
+    for dt in (0.01, 0.25):
+        s = new_yield_state()
+        smooth_yield(s, 0.0, T[0], T[1], tau, 10.0)  # first call: the clock starts, nothing moves
+        t = 0.0
+        while t < 4.0 - 1e-9:
+            t += dt
+            assert smooth_yield(s, t, T[0], T[1], tau, 10.0)
+            f = math.exp(-t / tau)
+            for i in (0, 1):
+                assert s[Y_OX + i] == pytest.approx(T[i] * (1.0 - (1.0 + t / tau) * f), abs=1e-12)
+                assert s[Y_VX + i] == pytest.approx(T[i] * t / tau**2 * f, abs=1e-12)
+                assert s[Y_AX + i] == pytest.approx(T[i] / tau**2 * (1.0 - t / tau) * f, abs=1e-12)
+                assert s[Y_JX + i] == pytest.approx(T[i] / tau**3 * (t / tau - 2.0) * f, abs=1e-12)
+
+
+def test_smooth_yield_caps_the_target_and_settles_back_to_no_offset():
+    """A 10 m target with a 6 m cap ends at 6 m along the same direction; a zero target then
+    brings the offset back to exactly zero (at rest: the reference is the mission's again);
+    tau = 0 applies the target at once."""
+    s = new_yield_state()
+    for k in range(2001):
+        smooth_yield(s, 0.01 * k, 6.0, 8.0, 0.5, 6.0)
+    assert (s[Y_OX], s[Y_OX + 1]) == pytest.approx((3.6, 4.8), abs=1e-9)
+    active = True
+    for k in range(2001, 6001):
+        active = smooth_yield(s, 0.01 * k, 0.0, 0.0, 0.5, 6.0)
+    assert not active and yield_at_rest(s)
+    s0 = new_yield_state()
+    assert smooth_yield(s0, 0.0, 1.0, -1.0, 0.0, 6.0) and (s0[Y_OX], s0[Y_OX + 1]) == (1.0, -1.0)
+
+
+def _demand_jumps(yield_smooth_s: float) -> float:
+    """The largest change of the law's command between two 100 Hz steps while an aircraft's
+    reports (10 Hz) jump sideways by 1 m each, over the 2 s before its row could bind (the
+    default, offset-free law, as in a fleet): a point
+    mass (its acceleration is the command) holding the origin, the other (D = 1 m) 10 m east
+    closing at 2 m/s, reported 0.5 m and 1.5 m north of the line in turn (the reference moves
+    1.5 m or 0.5 m south: what lacks to D + the 1 m buffer)."""
+    from offboard.control.params import DEFAULT
+
+    tp = TrafficParams(yield_smooth_s=yield_smooth_s)
+    ctl = PredictiveController(DEFAULT)
+    ref = Reference((0.0, 0.0, 5.0))
+    p, v = [0.0, 0.0, 5.0], [0.0, 0.0, 0.0]
+    worst, last, dt = 0.0, None, 0.01
+    for k in range(200):
+        t = dt * k
+        tr = 0.1 * (k // 10)
+        side = 1.5 if (k // 10) % 2 else 0.5
+        track = TrafficTrack("traffic:x", (10.0 - 2.0 * tr, side, 5.0), (-2.0, 0.0, 0.0), tr, 1.0, 1.0)
+        ctl.set_traffic([track], tp)
+        out = ctl.update(VehicleState(t, tuple(p), tuple(v)), ref)
+        assert "traffic:x" not in out.diagnostics.active_constraints
+        a = out.accel_enu_m_s2
+        for i in range(3):
+            p[i] += v[i] * dt + 0.5 * a[i] * dt * dt
+            v[i] += a[i] * dt
+        if last is not None and k > 20:
+            worst = max(worst, math.dist(a, last))
+        last = a
+    return worst
+
+
+def test_the_smoothed_offset_keeps_the_command_continuous_when_reports_jump():
+    """With the smoother the command changes by < 3 m/s^2 per step while the reports jump (the
+    feed-forward acceleration steps by the target's step over tau^2); applying the offset as
+    computed (yield_smooth_s = 0) makes it jump by > 10 m/s^2: the stiff tracking law's answer
+    to a reference step, what set a four-vehicle crowd oscillating at the tilt limit."""
+    assert _demand_jumps(1.0) < 3.0
+    assert _demand_jumps(0.0) > 10.0
 
 
 def test_bad_traffic_params_name_the_key():
