@@ -42,7 +42,7 @@ from typing import NamedTuple
 import numpy as np
 
 from offboard.control.position_params import PositionParams as PositionParams  # re-exported
-from offboard.control.qp import project, project3
+from offboard.control.qp import project3_arrays, project_arrays
 from offboard.control.rows import (
     FAST,
     ONE_ROW,
@@ -59,8 +59,11 @@ from offboard.control.rows import (
     R_X0,
     R_X1,
     R_X2,
+    TILT_SLACK_W,
+    ZONE_SLACK_W,
     Workspace,
     constrain_kernel,
+    slack_rows_kernel,
 )
 from offboard.control.setpoint import attitude_from_thrust
 from offboard.control.traffic import (
@@ -80,8 +83,6 @@ from offboard.control.zones import zone_row
 from offboard.frames import GRAVITY_M_S2, Quat, Vec3
 from offboard.geometry import Zone
 
-_TILT_SLACK_W = 100.0
-_ZONE_SLACK_W = 1000.0
 _BALL = (0.0, 0.0, GRAVITY_M_S2)  # thrust ball centre: |u + g e3| <= T_max
 
 
@@ -363,17 +364,15 @@ def _constrain(
                 ),
             )
         nzr = n_zones + n_extra
-        rl = rows[:nzr].tolist()
-        ra: list[Sequence[float]] = [(r[0], r[1], r[2]) for r in rl]
-        rb: list[float] = [r[3] for r in rl]
         lazy_c = float(kr[R_LAZY_C])
 
-        # 4. the general exact projection
-        ra += params._limit_a
-        rb += params._limit_b
-        n_rows = len(ra)
+        # 4. the general exact projection, compiled (`qp.project3_arrays`): the zone and traffic
+        # rows, then the minimum-thrust row and the tilt facets (lazy), then room for the cuts
+        qa, qb = work.qp_rows(nzr)
+        n_rows = nzr + work.la.shape[0]
         nt = params.tilt_facets
-        res = project3(sx, sy, sz, ra, rb, nzr + 1, lazy_c, g, _BALL, t_max)
+        sc = work.scratch
+        res, _ = project3_arrays(sx, sy, sz, qa, qb, n_rows, nzr + 1, lazy_c, g, _BALL, t_max, scratch=sc)
         n_extra = 0  # slack non-negativity rows appended after the n_rows rows
         tilt_relaxed = False
         infeasible = False
@@ -384,21 +383,11 @@ def _constrain(
         else:
             ball = _BALL
             # stage 3: soft tilt (variable 4 = 100 * s_t)
-            a4: list[tuple[float, ...]] = []
-            b4: list[float] = []
-            for i in range(n_rows):
-                a = ra[i]
-                if nzr < i <= nzr + nt:
-                    w = 1.0 / _TILT_SLACK_W
-                    nrm = math.sqrt(1.0 + w * w)
-                    a4.append((a[0] / nrm, a[1] / nrm, a[2] / nrm, w / nrm))
-                    b4.append(rb[i] / nrm)
-                else:
-                    a4.append((a[0], a[1], a[2], 0.0))
-                    b4.append(rb[i])
-            a4.append((0.0, 0.0, 0.0, 1.0))
-            b4.append(0.0)
-            res = project((sx, sy, sz, 0.0), a4, b4, ball, t_max, exact_ball=False)
+            a4, b4 = work.a4, work.b4
+            slack_rows_kernel(qa, qb, n_rows, nzr + 1, nzr + nt, 1.0 / TILT_SLACK_W, 3, a4, b4)
+            res = project_arrays(
+                (sx, sy, sz, 0.0), a4, b4, n_rows + 1, ball, t_max, exact_ball=False, scratch=sc
+            )
             n_extra = 1
             tilt_relaxed = True
             if res.feasible:
@@ -406,26 +395,16 @@ def _constrain(
                 act, lam = res.active, res.multipliers
             else:
                 # stage 4: soft zones too (variable 5 = 1000 * s_z)
-                a5: list[tuple[float, ...]] = []
-                b5: list[float] = []
-                for i in range(len(a4)):
-                    a = a4[i]
-                    if i < nzr:
-                        w = 1.0 / _ZONE_SLACK_W
-                        nrm = math.sqrt(1.0 + w * w)
-                        a5.append((a[0] / nrm, a[1] / nrm, a[2] / nrm, 0.0, w / nrm))
-                        b5.append(b4[i] / nrm)
-                    else:
-                        a5.append((a[0], a[1], a[2], a[3], 0.0))
-                        b5.append(b4[i])
-                a5.append((0.0, 0.0, 0.0, 0.0, 1.0))
-                b5.append(0.0)
-                res = project((sx, sy, sz, 0.0, 0.0), a5, b5, ball, t_max, exact_ball=False)
+                a5, b5 = work.a5, work.b5
+                slack_rows_kernel(a4, b4, n_rows + 1, 0, nzr - 1, 1.0 / ZONE_SLACK_W, 4, a5, b5)
+                res = project_arrays(
+                    (sx, sy, sz, 0.0, 0.0), a5, b5, n_rows + 2, ball, t_max, exact_ball=False, scratch=sc
+                )
                 n_extra = 2
                 infeasible = True
                 if res.feasible:
                     x = res.x
-                    zone_slack = max(x[4], 0.0) / _ZONE_SLACK_W
+                    zone_slack = max(x[4], 0.0) / ZONE_SLACK_W
                     act, lam = res.active, res.multipliers
                 else:  # cannot happen with consistent thrust limits; keep the limited demand
                     x = (sx, sy, sz)

@@ -19,10 +19,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from offboard.control.position_params import PositionParams
-from offboard.control.qp import FEAS_TOL  # the projection's feasibility tolerance, one value
+from offboard.control.qp import FEAS_TOL, QPScratch  # the projection's tolerance, one value
 from offboard.frames import GRAVITY_M_S2
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone, polygon_buffer, polygon_sdf2_kernel
-from offboard.jit import njit
+from offboard.jit import njit, warmer
 
 # workspace layout: parameters, then 8 numbers per zone, then the polygons' packed edges
 W_TMIN, W_TMAX, W_TAN, W_COS, W_SECTOR, W_OMEGA0, W_BRAKE, W_OMEGA_MAX, W_MARGIN = range(9)
@@ -35,6 +35,12 @@ R_X0, R_X1, R_X2, R_LAZY_C, R_NROWS = 10, 11, 12, 13, 14
 R_N = 15
 FAST, ONE_ROW, GENERAL = 0.0, 1.0, 2.0
 ROW_COLS = 5  # nx, ny, nz, b, signed distance
+#: weights of the slack variables of the general projection's fallback stages (soft tilt, then
+#: soft zones): the slack's cost relative to the demand's
+TILT_SLACK_W = 100.0
+ZONE_SLACK_W = 1000.0
+#: room for the thrust ball's tangent cuts after the rows of a projection (qp.project's max_cuts)
+QP_CUTS = 4
 
 
 @njit
@@ -52,7 +58,22 @@ class Workspace:
     rows and result arrays of its steps. `one_step`: the zones are in the paper's one_step mode,
     their rows computed by the caller (`offboard.control.zones.zone_row`)."""
 
-    __slots__ = ("n_zones", "one_step", "res", "rows", "ws")
+    __slots__ = (
+        "a4",
+        "a5",
+        "b4",
+        "b5",
+        "la",
+        "lb",
+        "n_zones",
+        "one_step",
+        "qa",
+        "qb",
+        "res",
+        "rows",
+        "scratch",
+        "ws",
+    )
 
     def __init__(self, zones: Sequence[Zone], params: PositionParams) -> None:
         self.one_step = params.zone_mode != "barrier"
@@ -100,12 +121,65 @@ class Workspace:
         self.ws = np.array(head + zbuf + pbuf, dtype=np.float64)
         self.rows = np.zeros((max(len(zones), 1) + 4, ROW_COLS))
         self.res = np.zeros(R_N)
+        #: the limit rows (minimum thrust, tilt facets) as the general projection takes them
+        self.la = np.array(la, dtype=np.float64).reshape(-1, 3)
+        self.lb = np.array(lb, dtype=np.float64)
+        self._qp_alloc(self.rows.shape[0] + len(la))
+
+    def _qp_alloc(self, n_rows: int) -> None:
+        cap = n_rows + 1 + QP_CUTS  # the slack stages add one row
+        self.qa, self.qb = np.zeros((cap, 3)), np.zeros(cap)
+        self.a4, self.b4 = np.zeros((cap, 4)), np.zeros(cap)
+        self.a5, self.b5 = np.zeros((cap, 5)), np.zeros(cap)
+        self.scratch = QPScratch(cap)
+
+    def qp_rows(self, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
+        """The general projection's rows of this step: rows[:n_rows] (zones, other aircraft) then
+        the limit rows, in arrays with room for the slack stages and the ball's cuts (`qa`,
+        `qb`; `a4`, `b4`, `a5`, `b5` for the stages, `scratch` for the results)."""
+        m = n_rows + self.la.shape[0]
+        if self.qa.shape[0] < m + 1 + QP_CUTS:
+            self._qp_alloc(2 * m)
+        qa, qb = self.qa, self.qb
+        qa[:n_rows] = self.rows[:n_rows, :3]
+        qb[:n_rows] = self.rows[:n_rows, 3]
+        qa[n_rows:m] = self.la
+        qb[n_rows:m] = self.lb
+        return qa, qb
 
     def room(self, n_rows: int) -> np.ndarray:
         """The rows array, grown to hold `n_rows` rows (other aircraft come and go)."""
         if self.rows.shape[0] < n_rows:
             self.rows = np.zeros((2 * n_rows, ROW_COLS))
         return self.rows
+
+
+@njit
+def slack_rows_kernel(
+    a: np.ndarray, b: np.ndarray, n_rows: int, first: int, last: int, w: float, col: int,
+    out_a: np.ndarray, out_b: np.ndarray,
+) -> None:  # fmt: skip
+    """The rows of a fallback stage of the general projection: rows a[:n_rows] (n columns) with
+    one more variable, the slack s (column `col` = n of out_a): rows first..last soften to
+    (a_i, w) / sqrt(1 + w^2) . (x, s) >= b_i / sqrt(1 + w^2), the others keep s out, and a last
+    row s >= 0 (out row n_rows). w = 1 / the slack's weight."""
+    n = a.shape[1]
+    nrm = math.sqrt(1.0 + w * w)
+    for i in range(n_rows):
+        if first <= i <= last:
+            for j in range(n):
+                out_a[i, j] = a[i, j] / nrm
+            out_a[i, col] = w / nrm
+            out_b[i] = b[i] / nrm
+        else:
+            for j in range(n):
+                out_a[i, j] = a[i, j]
+            out_a[i, col] = 0.0
+            out_b[i] = b[i]
+    for j in range(col):
+        out_a[n_rows, j] = 0.0
+    out_a[n_rows, col] = 1.0
+    out_b[n_rows] = 0.0
 
 
 @njit
@@ -267,3 +341,12 @@ def constrain_kernel(
             if ws[k] * x0 + ws[k + 1] * x1 + ws[k + 2] * x2 - ws[k + 3] < -FEAS_TOL:
                 return
     res[R_STATUS] = ONE_ROW
+
+
+@warmer
+def _warm_up_rows() -> None:
+    """The fallback stages' row builder as `_constrain` calls it (`offboard.jit.warm_up`; the
+    presaturation and the rows are warmed with the laws, `offboard.control.interface`)."""
+    a = np.zeros((3, 3))
+    b = np.zeros(3)
+    slack_rows_kernel(a, b, 2, 1, 1, 1.0 / TILT_SLACK_W, 3, np.zeros((3, 4)), np.zeros(3))

@@ -102,6 +102,53 @@ print(json.dumps(out))
 """
 
 
+#: the exact projection's compiled loops on seeded random problems of every shape the law poses:
+#: 3 variables with the thrust ball, a lazy tilt cone and contradicting rows; 4 and 5 variables
+#: (the slack stages) with the ball by vertical priority; the exact ball search; every result
+QP = r"""
+import json, math, random
+from offboard.control.qp import project, project3
+from offboard.jit import compiled
+
+rng = random.Random(11)
+g = 9.80665
+out = {"compiled": compiled(), "results": []}
+def unit(n):
+    v = [rng.gauss(0, 1) for _ in range(n)]
+    s = math.sqrt(sum(x * x for x in v))
+    return tuple(x / s for x in v)
+def tilt_rows(n, tan_t):
+    return [(-math.cos(2 * math.pi * i / n), -math.sin(2 * math.pi * i / n), tan_t) for i in range(n)]
+for case in range(600):
+    kind = case % 4
+    if kind in (0, 1):  # the outer problem: zone rows, minimum thrust, 8 tilt facets, the ball
+        nz = rng.randint(0, 4)
+        rows = [unit(3) for _ in range(nz)] + [(0.0, 0.0, 1.0)]
+        b = [rng.uniform(-8.0, 8.0) for _ in range(nz)] + [-g + 2.0]
+        tan_t = math.tan(math.radians(45.0)) * math.cos(math.pi / 8)
+        cone = tilt_rows(8, tan_t)
+        rows += [(a0 / math.sqrt(1 + tan_t**2), a1 / math.sqrt(1 + tan_t**2), a2 / math.sqrt(1 + tan_t**2)) for a0, a1, a2 in cone]
+        b += [-tan_t * g / math.sqrt(1 + tan_t**2)] * 8
+        x0 = [rng.uniform(-15, 15), rng.uniform(-15, 15), rng.uniform(-12, 15)]
+        r = project3(*x0, rows, b, nz + 1, 1.0, g, (0.0, 0.0, g), rng.uniform(12.0, 25.0), exact_ball=kind == 0)
+    elif kind == 2:  # a slack stage: 4 or 5 variables, vertical priority on the ball
+        n = rng.choice((4, 5))
+        m = rng.randint(2, 12)
+        rows = [unit(n) for _ in range(m)] + [tuple(1.0 if j == n - 1 else 0.0 for j in range(n))]
+        b = [rng.uniform(-6.0, 6.0) for _ in range(m)] + [0.0]
+        x0 = [rng.uniform(-15, 15) for _ in range(3)] + [0.0] * (n - 3)
+        r = project(x0, rows, b, (0.0, 0.0, g), rng.uniform(12.0, 25.0), exact_ball=False)
+    else:  # the exact ball search on few rows, some contradicting
+        m = rng.randint(1, 5)
+        rows = [unit(3) for _ in range(m)]
+        b = [rng.uniform(-10.0, 4.0) for _ in range(m)]
+        x0 = [rng.uniform(-25, 25), rng.uniform(-25, 25), rng.uniform(-5, 30)]
+        r = project(x0, rows, b, (0.0, 0.0, g), rng.uniform(5.0, 20.0))
+    out["results"].append([list(r.x), list(r.active), list(r.multipliers), r.feasible, r.iterations, r.ball_scaled])
+print(json.dumps(out))
+"""
+
+
 def _fly(disable_jit: bool, script: str = FLIGHT) -> dict:
     env = dict(os.environ, NUMBA_DISABLE_JIT="1" if disable_jit else "0")
     proc = subprocess.run(
@@ -146,6 +193,27 @@ def test_compiled_law_steps_as_its_interpreted_source():
     # the steps went through every stage: free, one zone row, several constraints
     active = [o[-1] for o in interp["outputs"]]
     assert 0 in active and 1 in active and max(active) >= 2
+
+
+def test_compiled_projection_solves_as_its_interpreted_source():
+    """The exact projection's compiled loops (the 3-variable dual method with the ball's cuts and
+    the lazy cone, the n-variable one with its Gram solve, the exact ball search, the polish
+    onto the sphere) against the same source interpreted: 600 seeded problems of every shape
+    the law poses give the same points to 1e-12, the same active sets and multipliers, the same
+    feasibility and iteration counts; the problems reach every ending (feasible, contradicting
+    rows, the ball by search and by vertical priority)."""
+    jit, interp = _fly(False, QP), _fly(True, QP)
+    assert jit["compiled"] and not interp["compiled"]
+    worst = 0.0
+    for a, b in zip(jit["results"], interp["results"], strict=True):
+        assert a[1] == b[1] and a[3:] == b[3:], (a, b)
+        for x, y in zip(a[0] + a[2], b[0] + b[2], strict=True):
+            worst = max(worst, abs(x - y) / max(1.0, abs(y)))
+    assert worst <= 1e-12, worst
+    res = interp["results"]
+    assert any(not r[3] for r in res) and any(r[3] for r in res)  # infeasible and feasible
+    assert any(r[5] for r in res)  # the ball by vertical priority or a polyhedron off the ball
+    assert any(len(r[1]) >= 3 for r in res)  # several rows active at once
 
 
 def test_kernels_are_compiled_in_flight():
@@ -202,7 +270,8 @@ def test_flights_compile_nothing_after_the_warm_up():
     warm_up()
     before = _signatures()
     entries = ("predict_kernel", "demand_kernel", "remember_kernel", "constrain_kernel")
-    entries += ("px4_inner_step_kernel", "rk4_kernel", "polygon_sdf2_kernel")
+    entries += ("px4_inner_step_kernel", "rk4_kernel", "polygon_sdf2_kernel", "smooth_yield")
+    entries += ("_p3_kernel", "_pn_kernel", "_ball_search_kernel", "_polish_kernel", "slack_rows_kernel")
     assert all(before.get(name, 0) >= 1 for name in entries), before
     for cfg in (
         SimConfig(mission="default", duration_s=8.0),
