@@ -24,6 +24,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+from offboard.jit import njit
+
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -242,12 +244,14 @@ def rad_to_deg(rad: float) -> float:
     return rad * (180.0 / math.pi)
 
 
+@njit
 def rotmat_elements_to_quat(
     m00: float, m01: float, m02: float, m10: float, m11: float, m12: float, m20: float, m21: float, m22: float
 ) -> Quat:
     """`rotmat_to_quat` of R = [[m00, m01, m02], [m10, m11, m12], [m20, m21, m22]] given as nine
     floats (the control loop's form: no nested tuples). Same result: Shepperd's method, unit
-    quaternion with w >= 0; ValueError for a non-finite or zero result."""
+    quaternion with w >= 0; ValueError for a non-finite or zero result. Compiled
+    (`offboard.jit`): the outer law's attitude setpoint calls it at every step."""
     tr = m00 + m11 + m22
     if tr > 0.0:
         s = 2.0 * math.sqrt(1.0 + tr)
@@ -263,7 +267,7 @@ def rotmat_elements_to_quat(
         w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if not math.isfinite(n) or n < 1e-12:
-        raise ValueError(f"quaternion {(w, x, y, z)} cannot be normalised")
+        raise ValueError("the rotation matrix gives no unit quaternion (zero or not finite)")
     k = 1.0 / n if w >= 0.0 else -1.0 / n
     return (w * k, x * k, y * k, z * k)
 

@@ -8,8 +8,11 @@ itself); `tests/sitl/test_kernels.py` checks that both give the same outputs.
 
 Compiled: the px4-sih inner loop (`sitl.px4_sih`), the rigid plant's RK4 (`sitl.dynamics.rigid`),
 PX4's attitude controller (`offboard.control.baselines.px4`), the offset-free law's state update
-and prediction (`offboard.control.lag_kernel`), the outer law's rows and shortcuts
-(`offboard.control.rows`) and the polygon distance (`offboard.geometry`).
+and prediction and its whole step when no traffic is near (`offboard.control.lag_kernel`), the
+outer law's rows and shortcuts (`offboard.control.rows`), the exact projection's loops
+(`offboard.control.qp_kernels`), the attitude setpoint (`offboard.control.setpoint`,
+`offboard.frames.rotmat_elements_to_quat`), the right-of-way smoother
+(`offboard.control.traffic.smooth_yield`) and the polygon distance (`offboard.geometry`).
 
 Kept to IEEE semantics (no ``fastmath``) and Python's error model (a division by zero raises), so
 that a compiled kernel computes what its source says, operation for operation.
@@ -26,13 +29,15 @@ A program that flies calls `warm_up()` before it flies: the first call of a kern
 all of them, LLVM's start), and neither may fall into a control loop (a 1.5 s stall is a
 telemetry-loss failsafe). The daemon and the SITL warm up as they start; ``offboard compile``
 fills the cache ahead of time.
-Each kernel's module name is then rebound to numba's dispatcher (so kernels calling kernels see
-compiled functions); a reference taken before that (``from m import kernel``) goes through the
-thin `_Lazy` forwarder, one Python call more."""
+Each kernel's name is then rebound to numba's dispatcher in its own module and in every module of
+the project that imported it (so kernels calling kernels see compiled functions, and a call from
+the law costs the dispatcher alone); a reference held elsewhere (a test's ``from m import
+kernel`` taken before) goes through the thin `_Lazy` forwarder, one Python call more."""
 
 from __future__ import annotations
 
 import os
+import sys
 import time
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
@@ -40,6 +45,8 @@ from typing import Any, TypeVar, cast
 F = TypeVar("F", bound=Callable[..., Any])
 
 _PENDING: list[_Lazy] = []
+#: the packages whose modules get their imported kernels rebound to the compiled dispatchers
+_PACKAGES = ("offboard", "sitl")
 _WARMERS: list[Callable[[], None]] = []
 _WARM: set[Callable[[], None]] = set()
 
@@ -71,8 +78,14 @@ def _bind_all() -> None:
     for k in _PENDING:
         if k._compiled is None:
             k._compiled = numba.njit(cache=True)(k.py_func)
-    for k in _PENDING:  # module globals that name a kernel (its own module's, or imported ones)
-        g = k.py_func.__globals__
+    # module globals that name a kernel: its own module's, and every module of the project that
+    # imported one (`from offboard.control.lag_kernel import predict_kernel`), so that a call
+    # from there costs the dispatcher alone, not the forwarder too
+    spaces = {id(k.py_func.__globals__): k.py_func.__globals__ for k in _PENDING}
+    for name, mod in list(sys.modules.items()):
+        if name.split(".", 1)[0] in _PACKAGES and mod is not None:
+            spaces.setdefault(id(mod.__dict__), mod.__dict__)
+    for g in spaces.values():
         for name, value in list(g.items()):
             if isinstance(value, _Lazy) and value._compiled is not None:
                 g[name] = value._compiled

@@ -12,6 +12,22 @@ import math
 
 import numpy as np
 
+from offboard.control.rows import (
+    FAST,
+    ONE_ROW,
+    R_STATUS,
+    R_SX,
+    R_SY,
+    R_SZ,
+    R_THRUST_LIM,
+    R_TILT_LIM,
+    R_X0,
+    R_X1,
+    R_X2,
+    constrain_kernel,
+)
+from offboard.control.setpoint import attitude_from_thrust
+from offboard.frames import GRAVITY_M_S2
 from offboard.jit import njit
 
 #: a gap in the samples longer than this restarts the observer's velocity estimate (s)
@@ -376,3 +392,38 @@ def remember_kernel(m: np.ndarray, t: float, ux: float, uy: float, uz: float, li
         j += 4
         m[j], m[j + 1], m[j + 2], m[j + 3] = t, ux, uy, uz
         m[M_HN] = float(n + 1)
+
+
+@njit
+def fast_step_kernel(
+    m: np.ndarray, ws: np.ndarray, rows: np.ndarray, kr: np.ndarray, ys: np.ndarray, shifted: bool,
+    t: float, px: float, py: float, pz: float, vx: float, vy: float, vz: float,
+    pdx: float, pdy: float, pdz: float, vdx: float, vdy: float, vdz: float,
+    adx: float, ady: float, adz: float, yaw: float, hover: float, out: np.ndarray,
+) -> None:  # fmt: skip
+    """One whole step of the offset-free law in one call when no traffic row is in it (the
+    daemon's usual step): `predict_kernel`, `demand_kernel`, the rows and shortcuts of
+    `offboard.control.rows.constrain_kernel` at the predicted state, and, when a shortcut
+    settles the step (kr[R_STATUS] FAST or ONE_ROW), the attitude setpoint (out[0:4], the thrust
+    in out[4]) and `remember_kernel`. When the general projection is needed (GENERAL) the caller
+    finishes the step (projection, setpoint, remember). The same arithmetic as the separate
+    calls, in the same order."""
+    predict_kernel(m, t, px, py, pz, vx, vy, vz, pdx, pdy, pdz, vdx, vdy, vdz, adx, ady, adz)
+    demand_kernel(m, ys, shifted)
+    constrain_kernel(
+        ws, rows, kr, 0, m[M_Q], m[M_Q + 1], m[M_Q + 2], m[M_W], m[M_W + 1], m[M_W + 2],
+        m[M_U], m[M_U + 1], m[M_U + 2], m[M_DT], m[M_DT + 1], m[M_DT + 2],
+    )  # fmt: skip
+    status = kr[R_STATUS]
+    if status == FAST:
+        x0, x1, x2 = kr[R_SX], kr[R_SY], kr[R_SZ]
+    elif status == ONE_ROW:
+        x0, x1, x2 = kr[R_X0], kr[R_X1], kr[R_X2]
+    else:
+        return
+    g = GRAVITY_M_S2
+    tx, ty, tz = x0, x1, x2 + g
+    w, qx, qy, qz = attitude_from_thrust(tx, ty, tz, yaw)
+    out[0], out[1], out[2], out[3] = w, qx, qy, qz
+    out[4] = hover * math.sqrt(tx * tx + ty * ty + tz * tz) / g
+    remember_kernel(m, t, x0, x1, x2, kr[R_THRUST_LIM] != 0.0 or kr[R_TILT_LIM] != 0.0)

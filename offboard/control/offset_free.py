@@ -51,6 +51,8 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
+import numpy as np
+
 from offboard.control.lag_kernel import (
     M_A,
     M_C,
@@ -65,6 +67,7 @@ from offboard.control.lag_kernel import (
     M_W,
     M_WGT,
     demand_kernel,
+    fast_step_kernel,
     new_memory,
     pred_weights_kernel,
     predict_kernel,
@@ -76,8 +79,27 @@ from offboard.control.position import (
     PositionParams,
     _compile_zones,
     _constrain,
+    _general,
     _invalid_yaw,
+    _new_output,
     _row_labels,
+)
+from offboard.control.rows import (
+    FAST,
+    GENERAL,
+    R_CLEAR,
+    R_IWORST,
+    R_STATUS,
+    R_SX,
+    R_SY,
+    R_SZ,
+    R_T,
+    R_THRUST_LIM,
+    R_TILT_LIM,
+    R_X0,
+    R_X1,
+    R_X2,
+    Workspace,
 )
 from offboard.control.traffic import (
     Y_T,
@@ -90,7 +112,7 @@ from offboard.control.traffic import (
     yield_offset,
 )
 from offboard.control.types import Reference, VehicleState
-from offboard.frames import Vec3
+from offboard.frames import GRAVITY_M_S2, Vec3
 from offboard.geometry import Zone
 
 _ZERO = (0.0, 0.0, 0.0)
@@ -138,6 +160,8 @@ class OffsetFreeLaw:
         self._vbias_on = wb > 0.0
         self._traffic: tuple[TrafficTrack, ...] = ()
         self._tparams = TrafficParams()
+        self._hover = float(p.hover_thrust_norm)
+        self._fast_out = np.zeros(5)  # `fast_step_kernel`'s attitude setpoint and thrust
         #: the estimates, the setpoint history and the step's intermediate values
         #: (`offboard.control.lag_kernel`): one float64 array the compiled steps work on
         self._m = new_memory(
@@ -258,6 +282,12 @@ class OffsetFreeLaw:
         other aircraft and the right-of-way rule in between, then the exact projection."""
         m = self._m
         f = float  # the compiled step's argument types, whatever numbers the records carry
+        ys = self._ys
+        work = self._compiled.work
+        if not self._traffic and ys[Y_T] != ys[Y_T] and not work.one_step:
+            return self._fast_step(
+                m, work, f(t), f(px), f(py), f(pz), f(vx), f(vy), f(vz), pd, vd, ad, f(yaw)
+            )
         predict_kernel(
             m, f(t), f(px), f(py), f(pz), f(vx), f(vy), f(vz), f(pd[0]), f(pd[1]), f(pd[2]),
             f(vd[0]), f(vd[1]), f(vd[2]), f(ad[0]), f(ad[1]), f(ad[2]),
@@ -266,7 +296,6 @@ class OffsetFreeLaw:
         # right-of-way rule moves the reference aside)
         rows: tuple[TrafficRow, ...] = ()
         shifted = False
-        ys = self._ys
         if self._traffic or ys[Y_T] == ys[Y_T]:  # traffic now, or an offset that may still decay
             tp = self._tparams
             yx = yy = 0.0
@@ -309,4 +338,61 @@ class OffsetFreeLaw:
         # ---- 4. remember what was sent (its effect is predicted from now on)
         u = out[0]
         remember_kernel(m, t, u[0], u[1], u[2], out[7] or out[8])  # thrust_limited, tilt_limited
+        return out, (Dx, Dy, Dz)
+
+    def _fast_step(
+        self,
+        m: np.ndarray,
+        work: Workspace,
+        t: float,
+        px: float,
+        py: float,
+        pz: float,
+        vx: float,
+        vy: float,
+        vz: float,
+        pd: Vec3,
+        vd: Vec3,
+        ad: Vec3,
+        yaw: float,
+    ) -> tuple[PositionOutput, Vec3]:
+        """`_step` with no other aircraft and no right-of-way offset in force: the whole step in
+        one compiled call (`lag_kernel.fast_step_kernel`), the general projection finished here
+        when a shortcut does not settle it. The same results as `_step`'s separate calls."""
+        kr = work.res
+        o = self._fast_out
+        f = float
+        fast_step_kernel(
+            m, work.ws, work.rows, kr, self._ys, False, t, px, py, pz, vx, vy, vz,
+            f(pd[0]), f(pd[1]), f(pd[2]), f(vd[0]), f(vd[1]), f(vd[2]), f(ad[0]), f(ad[1]), f(ad[2]),
+            yaw, self._hover, o,
+        )  # fmt: skip
+        r = kr.tolist()
+        ux, uy, uz, Dx, Dy, Dz = m[M_U : M_DT + 3].tolist()
+        status = r[R_STATUS]
+        thrust_limited, tilt_limited = r[R_THRUST_LIM] != 0.0, r[R_TILT_LIM] != 0.0
+        if status == GENERAL:
+            out = _general(
+                self.params, work, self._labels, kr, (ux, uy, uz), yaw, work.n_zones, thrust_limited,
+                tilt_limited, r[R_CLEAR],
+            )  # fmt: skip
+            u = out[0]
+            remember_kernel(m, t, u[0], u[1], u[2], out[7] or out[8])  # thrust_limited, tilt_limited
+            return out, (Dx, Dy, Dz)
+        if status == FAST:
+            x = (r[R_SX], r[R_SY], r[R_SZ])
+            labels: tuple[str, ...] = ()
+            mults: tuple[float, ...] = ()
+        else:  # ONE_ROW: the most violated row alone is the KKT point
+            x = (r[R_X0], r[R_X1], r[R_X2])
+            labels = (self._labels[int(r[R_IWORST])],)
+            mults = (r[R_T],)
+        q = o.tolist()
+        out = _new_output(
+            PositionOutput,
+            (
+                x, (ux, uy, uz), (x[0], x[1], x[2] + GRAVITY_M_S2), (q[0], q[1], q[2], q[3]), q[4], labels,
+                mults, thrust_limited, tilt_limited, False, False, 0.0, r[R_CLEAR], True,
+            ),
+        )  # fmt: skip
         return out, (Dx, Dy, Dz)

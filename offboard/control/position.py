@@ -280,7 +280,6 @@ def _constrain(
         g = GRAVITY_M_S2
         h = params.h_s
         demand = (ux, uy, uz)
-        t_max = params._t_max
         work = compiled.work
         n_zones = work.n_zones
         n_extra = len(traffic)
@@ -363,7 +362,41 @@ def _constrain(
                     True,
                 ),
             )
-        nzr = n_zones + n_extra
+        return _general(
+            params,
+            work,
+            row_labels,
+            kr,
+            demand,
+            yaw,
+            n_zones + n_extra,
+            thrust_limited,
+            tilt_limited,
+            clearance,
+        )
+    except (ArithmeticError, TypeError, ValueError, IndexError, AttributeError):
+        return _invalid_yaw(yaw, params)
+
+
+def _general(
+    params: PositionParams,
+    work: Workspace,
+    row_labels: tuple[str, ...],
+    kr: np.ndarray,
+    demand: Vec3,
+    yaw: float,
+    nzr: int,
+    thrust_limited: bool,
+    tilt_limited: bool,
+    clearance: float,
+) -> PositionOutput:
+    """The rest of `_constrain` when neither shortcut holds: the general exact projection of the
+    presaturated demand (in kr) on the rows work.rows[:nzr] (zones, other aircraft) and the
+    limits, its fallback stages, and the attitude setpoint."""
+    try:
+        g = GRAVITY_M_S2
+        t_max = params._t_max
+        sx, sy, sz = float(kr[R_SX]), float(kr[R_SY]), float(kr[R_SZ])
         lazy_c = float(kr[R_LAZY_C])
 
         # 4. the general exact projection, compiled (`qp.project3_arrays`): the zone and traffic

@@ -19,7 +19,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from offboard.control.position_params import PositionParams
-from offboard.control.qp import FEAS_TOL, QPScratch  # the projection's tolerance, one value
+from offboard.control.qp import QPScratch
+from offboard.control.qp_kernels import FEAS_TOL  # the projection's tolerance, one value
 from offboard.frames import GRAVITY_M_S2
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone, polygon_buffer, polygon_sdf2_kernel
 from offboard.jit import njit, warmer

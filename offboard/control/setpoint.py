@@ -14,10 +14,13 @@ from __future__ import annotations
 import math
 
 from offboard.frames import GRAVITY_M_S2, Quat, rotmat_elements_to_quat
+from offboard.jit import njit
 
 
+@njit
 def attitude_from_thrust(tx: float, ty: float, tz: float, yaw_enu_rad: float) -> Quat:
-    """q_enu_flu with body z along T = (tx, ty, tz) and ZYX yaw `yaw_enu_rad`."""
+    """q_enu_flu with body z along T = (tx, ty, tz) and ZYX yaw `yaw_enu_rad`. Compiled
+    (`offboard.jit`): the outer law's setpoint at every step."""
     n = math.sqrt(tx * tx + ty * ty + tz * tz)
     if n < 1e-12:
         zx, zy, zz = 0.0, 0.0, 1.0

@@ -272,6 +272,7 @@ def test_flights_compile_nothing_after_the_warm_up():
     entries = ("predict_kernel", "demand_kernel", "remember_kernel", "constrain_kernel")
     entries += ("px4_inner_step_kernel", "rk4_kernel", "polygon_sdf2_kernel", "smooth_yield")
     entries += ("_p3_kernel", "_pn_kernel", "_ball_search_kernel", "_polish_kernel", "slack_rows_kernel")
+    entries += ("fast_step_kernel", "attitude_from_thrust")
     assert all(before.get(name, 0) >= 1 for name in entries), before
     for cfg in (
         SimConfig(mission="default", duration_s=8.0),
