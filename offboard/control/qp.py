@@ -210,14 +210,9 @@ def project3_arrays(
             # ball_c is not None here (use_ball)
             rs = _ball_search((x0, y0, z0), Aa[:m0].tolist(), Ba[:m0].tolist(), ball_c, ball_r, max_iter)  # type: ignore[arg-type]
             return rs, m
-        tx, ty, tz = xs[0] + bcx, xs[1] + bcy, xs[2] + bcz
-        tz = min(tz, ball_r)
-        hxy = math.hypot(tx, ty)
-        fs = math.sqrt(max(ball_r * ball_r - tz * tz, 0.0)) / hxy if hxy > 0.0 else 0.0
+        vx, vy, vz = _vertical_priority(xs[0], xs[1], xs[2], bcx, bcy, bcz, ball_r)
         lam_out = tuple(v if v > 0.0 else 0.0 for v in lams)
-        return _new_result(
-            QPResult, ((tx * fs - bcx, ty * fs - bcy, tz - bcz), active, lam_out, True, iterations, True)
-        ), m
+        return _new_result(QPResult, ((vx, vy, vz), active, lam_out, True, iterations, True)), m
     if status == ST_CUT_ACTIVE:  # a tangent cut is active: put the point on the sphere itself
         xs = _polish_on_ball((x0, y0, z0), xs, Aa, Ba, act, q, m0, (bcx, bcy, bcz), float(ball_r), out)
     lam_out = tuple(v if v > 0.0 else 0.0 for v in lams)
@@ -251,6 +246,18 @@ def _polish_on_ball(
     )  # fmt: skip
     o = out.tolist()
     return (o[0], o[1], o[2])
+
+
+def _vertical_priority(
+    x: float, y: float, z: float, cx: float, cy: float, cz: float, r: float
+) -> tuple[float, float, float]:
+    """(x, y, z) brought onto the ball |(x, y, z) + c| <= r by PX4's vertical priority: the
+    third component of x + c kept (at most r), the first two shortened (exact_ball=False)."""
+    tx, ty, tz = x + cx, y + cy, z + cz
+    tz = min(tz, r)
+    hxy = math.hypot(tx, ty)
+    f = math.sqrt(max(r * r - tz * tz, 0.0)) / hxy if hxy > 0.0 else 0.0
+    return tx * f - cx, ty * f - cy, tz - cz
 
 
 def _project_n(
@@ -308,12 +315,7 @@ def project_arrays(
     if status == ST_BALL_OUT:
         if exact_ball:
             return _ball_search(x0, Aa[:m0].tolist(), Ba[:m0].tolist(), b, ball_r, max_iter)
-        # vertical priority (PX4): keep the third component of x + c, shorten the first two
-        tx, ty, tz = x[0] + b[0], x[1] + b[1], x[2] + b[2]
-        tz = min(tz, ball_r)
-        hxy = math.hypot(tx, ty)
-        f = math.sqrt(max(ball_r * ball_r - tz * tz, 0.0)) / hxy if hxy > 0.0 else 0.0
-        x[0], x[1], x[2] = tx * f - b[0], ty * f - b[1], tz - b[2]
+        x[0], x[1], x[2] = _vertical_priority(x[0], x[1], x[2], b[0], b[1], b[2], ball_r)
         lam_out = tuple(v if v > 0.0 else 0.0 for v in lams)
         return QPResult(tuple(x), active, lam_out, True, iterations, True)
     lam_out = tuple(v if v > 0.0 else 0.0 for v in lams)
