@@ -84,7 +84,7 @@ def _p3_kernel(
                         if inact:
                             worst = s
                             p = i
-        if p < 0 and use_ball and cuts < max_cuts:
+        if p < 0 and use_ball and cuts < max_cuts and m < A.shape[0]:  # (room: the caller's)
             tx, ty, tz = x + bcx, y + bcy, z + bcz
             nt2 = tx * tx + ty * ty + tz * tz
             if nt2 > ball_thr2:
@@ -297,7 +297,7 @@ def _pn_kernel(
                 if inact:
                     worst = s
                     p = i
-        if p < 0 and use_ball and cuts < max_cuts:
+        if p < 0 and use_ball and cuts < max_cuts and m < A.shape[0]:  # (room: the caller's)
             tx, ty, tz = x[0] + bcx, x[1] + bcy, x[2] + bcz
             nt = math.sqrt(tx * tx + ty * ty + tz * tz)
             if nt > ball_r * (1.0 + 1e-12) + FEAS_TOL:

@@ -128,7 +128,7 @@ class Workspace:
         self._qp_alloc(self.rows.shape[0] + len(la))
 
     def _qp_alloc(self, n_rows: int) -> None:
-        cap = n_rows + 1 + QP_CUTS  # the slack stages add one row
+        cap = n_rows + 2 + QP_CUTS  # the slack stages add a row each (the zones' stage has two)
         self.qa, self.qb = np.zeros((cap, 3)), np.zeros(cap)
         self.a4, self.b4 = np.zeros((cap, 4)), np.zeros(cap)
         self.a5, self.b5 = np.zeros((cap, 5)), np.zeros(cap)
@@ -139,7 +139,7 @@ class Workspace:
         the limit rows, in arrays with room for the slack stages and the ball's cuts (`qa`,
         `qb`; `a4`, `b4`, `a5`, `b5` for the stages, `scratch` for the results)."""
         m = n_rows + self.la.shape[0]
-        if self.qa.shape[0] < m + 1 + QP_CUTS:
+        if self.qa.shape[0] < m + 2 + QP_CUTS:
             self._qp_alloc(2 * m)
         qa, qb = self.qa, self.qb
         qa[:n_rows] = self.rows[:n_rows, :3]
