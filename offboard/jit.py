@@ -37,6 +37,7 @@ kernel`` taken before) goes through the thin `_Lazy` forwarder, one Python call 
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -105,15 +106,66 @@ def warmer(fn: Callable[[], None]) -> Callable[[], None]:
     return fn
 
 
+#: modules whose kernels a first run compiles in a second process, beside the others (the
+#: projection's loops: ~45 % of all the compilation, and no other warm-up calls them)
+_SPLIT = ("offboard.control.qp", "offboard.control.rows")
+#: the modules that define those kernels (whose cache entries say whether this is a first run)
+_SPLIT_KERNELS = ("offboard.control.qp_kernels", "offboard.control.rows")
+_CHILD_ENV = "OFFBOARD_JIT_SPLIT_CHILD"
+
+
 def warm_up() -> float:
     """Run every registered warm-up not yet run in this process (those of the modules imported
-    so far); returns the seconds it took. Cheap once done."""
+    so far); returns the seconds it took. Cheap once done. The first run after an install
+    compiles everything (~50 s on one core of the development machine): when the `_SPLIT`
+    modules' kernels are not in the cache yet, a second process compiles them at the same time
+    (the cache is shared), and this one then loads them from it."""
     t0 = time.perf_counter()
+    child = _start_split() if compiled() else None
+    try:
+        for fn in list(_WARMERS):
+            if fn not in _WARM and (child is None or fn.__module__ not in _SPLIT):
+                fn()
+                _WARM.add(fn)
+    finally:
+        if child is not None:
+            try:
+                child.wait(timeout=600)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
     for fn in list(_WARMERS):
         if fn not in _WARM:
             fn()
             _WARM.add(fn)
     return time.perf_counter() - t0
+
+
+def _start_split() -> subprocess.Popen[bytes] | None:
+    """The second compiling process of a first run (see `warm_up`), or None when the `_SPLIT`
+    modules are not imported here, their warm-ups have run, or their kernels are cached."""
+    if os.environ.get(_CHILD_ENV):
+        return None  # this is the second process: it compiles, it does not split again
+    mods = [m for m in _SPLIT if m in sys.modules]
+    pending = [fn for fn in _WARMERS if fn not in _WARM and fn.__module__ in mods]
+    if not pending:
+        return None
+    _bind_all()
+    try:
+        cold = any(
+            not os.path.exists(k._compiled._cache._cache_file._index_path)  # type: ignore[attr-defined]
+            for k in _PENDING
+            if k.py_func.__module__ in _SPLIT_KERNELS and k._compiled is not None
+        )
+    except AttributeError:  # numba's cache layout is not what this expects: compile here
+        return None
+    if not cold:
+        return None
+    code = "import importlib, sys\nfor m in sys.argv[1:]: importlib.import_module(m)\nfrom offboard.jit import warm_up\nwarm_up()"
+    env = dict(os.environ, **{_CHILD_ENV: "1"})
+    return subprocess.Popen(
+        [sys.executable, "-c", code, *mods], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env
+    )
 
 
 def compiled() -> bool:

@@ -39,7 +39,7 @@ from offboard.control.qp_kernels import (
     ST_BALL_OUT,
     ST_CUT_ACTIVE,
     ST_INFEASIBLE,
-    _ball_search_kernel,
+    _bs_scale,
     _p3_kernel,
     _pn_kernel,
     _polish_kernel,
@@ -333,8 +333,10 @@ def _ball_search(
     """Exact solution when the ball is active and the cuts have not converged: for a ball
     multiplier mu >= 0, x(mu) = argmin 1/2|x - x0|^2 + mu/2 |x[:3] + c|^2 over the polyhedron
     is a projection in the scaled variable y = D x, D = diag(sqrt(1+mu) I3, I); |x(mu)[:3] + c|
-    decreases with mu, and the KKT point has |x(mu*)[:3] + c| = R (Illinois regula falsi),
-    compiled (`_ball_search_kernel`)."""
+    decreases with mu, and the KKT point has |x(mu*)[:3] + c| = R (Illinois regula falsi). Rare
+    (thrust saturation with zones): the search runs here, each point's scaling and projection
+    compiled (`_bs_scale`, then `_p3_kernel` or `_pn_kernel`; one kernel holding the whole search
+    took 14 s to compile, a quarter of all the kernels)."""
     n = len(x0)
     m0 = len(rows_a)
     xa = np.array([float(v) for v in x0])
@@ -344,21 +346,94 @@ def _ball_search(
         Aa[:m0] = rows_a
         Ba[:m0] = rows_b
     ca = np.array([float(c[0]), float(c[1]), float(c[2])])
-    x_out = np.empty(n)
-    act = np.empty(m0 + 2, np.int64)
-    lam = np.empty(m0 + 2)
-    out = np.empty(S_X + 3)
-    _ball_search_kernel(xa, Aa, Ba, m0, ca, float(R), int(max_iter), x_out, act, lam, out)
-    o = out.tolist()
-    q, iterations = int(o[S_Q]), int(o[S_ITER])
-    feasible = o[S_STATUS] != ST_INFEASIBLE
+    A2 = np.empty((m0 + 1, n))
+    B2 = np.empty(m0 + 1)
+    y0 = np.empty(n)
+    sc = QPScratch(m0 + 1)
+    act, lam, out = sc.act, sc.lam, sc.out
+    inf = math.inf
+
+    def solve(mu: float) -> tuple[list[float], QPResult, float]:
+        s = math.sqrt(1.0 + mu)
+        _bs_scale(mu, xa, Aa, Ba, m0, ca, A2, B2, y0)
+        if n == 3:
+            y = y0.tolist()
+            _p3_kernel(
+                y[0],
+                y[1],
+                y[2],
+                A2,
+                B2,
+                m0,
+                m0,
+                0.0,
+                0.0,
+                False,
+                0.0,
+                0.0,
+                0.0,
+                inf,
+                0,
+                max_iter,
+                act,
+                lam,
+                out,
+            )
+            o = out.tolist()
+            xs = o[S_X : S_X + 3]
+        else:
+            _pn_kernel(y0, A2, B2, m0, False, 0.0, 0.0, 0.0, inf, 0, max_iter, act, lam, out)
+            o = out.tolist()
+            xs = y0.tolist()
+        q = int(o[S_Q])
+        feasible = o[S_STATUS] != ST_INFEASIBLE
+        lams = lam[:q].tolist()
+        if feasible:
+            lams = [v if v > 0.0 else 0.0 for v in lams]
+        r = QPResult(tuple(xs), tuple(act[:q].tolist()), tuple(lams), feasible, int(o[S_ITER]))
+        x = [xs[k] / s if k < 3 else xs[k] for k in range(n)]
+        dist = math.sqrt(sum((x[k] + c[k]) ** 2 for k in range(3)))
+        return x, r, dist - R
+
+    lo, hi = 0.0, 1.0
+    _x_lo, _r_lo, f_lo = solve(lo)
+    x_hi, r_hi, f_hi = solve(hi)
+    doublings = 0
+    while f_hi > 0.0 and doublings < 40:
+        lo, f_lo = hi, f_hi
+        hi *= 4.0
+        x_hi, r_hi, f_hi = solve(hi)
+        doublings += 1
+    if f_hi > 0.0 or not r_hi.feasible:
+        # the polyhedron does not meet the ball
+        return QPResult(tuple(x_hi), r_hi.active, r_hi.multipliers, False, r_hi.iterations, True)
+    side = 0
+    x, r, mu = x_hi, r_hi, hi
+    for _ in range(60):
+        mu = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
+        x, r, f = solve(mu)
+        if abs(f) <= 1e-13 * R or hi - lo <= 1e-15 * hi:
+            break
+        if f > 0.0:
+            lo, f_lo = mu, f
+            if side == 1:
+                f_hi *= 0.5
+            side = 1
+        else:
+            hi, f_hi = mu, f
+            if side == -1:
+                f_lo *= 0.5
+            side = -1
+    s = math.sqrt(1.0 + mu)
+    # stationarity in x: x - x0 = sum lambda_i a_i - mu (x + c), with lambda_i = lambda_y,i / |a_i/D|;
+    # the ball's multiplier per unit radial normal is mu R
+    lams_x: list[float] = []
+    for j, lam_y in zip(r.active, r.multipliers):
+        a = rows_a[j]
+        na = math.sqrt(sum((a[k] / s if k < 3 else a[k]) ** 2 for k in range(n)))
+        lams_x.append(lam_y / na)
     return QPResult(
-        tuple(x_out.tolist()),
-        tuple(act[:q].tolist()),
-        tuple(lam[:q].tolist()),
-        feasible,
-        iterations,
-        o[S_M] == 1.0,
+        tuple(x), tuple(r.active) + (m0,), tuple(lams_x) + (mu * R,), r.feasible, r.iterations, False
     )
 
 

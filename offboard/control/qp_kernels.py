@@ -2,7 +2,7 @@
 `offboard.control.qp` for 3 variables (`_p3_kernel`: the closed forms of an active set of at most
 3 rows, the lazy tilt cone, the thrust ball's tangent cuts) and for any number (`_pn_kernel`, its
 Gram solve `_solve_gram_kernel`), the exact search on the ball's multiplier
-(`_ball_search_kernel`) and the polish of a final cut onto the sphere (`_polish_kernel`). The
+(the scaling of its problem, `_bs_scale`) and the polish of a final cut onto the sphere (`_polish_kernel`). The
 problem, the method and the adapters that call these: `offboard.control.qp`.
 """
 
@@ -467,15 +467,13 @@ def _polish_kernel(
 
 
 @njit
-def _bs_solve(
-    mu: float, x0: np.ndarray, A: np.ndarray, B: np.ndarray, m0: int, c: np.ndarray, R: float,
-    max_iter: int, A2: np.ndarray, B2: np.ndarray, xs: np.ndarray, act: np.ndarray,
-    lam: np.ndarray, out: np.ndarray,
-) -> float:  # fmt: skip
-    """One point of `_ball_search`: the projection of the scaled problem for the ball multiplier
-    mu (rows A[:m0] scaled and normalised into A2, B2), unscaled into xs; the active set and
-    multipliers (those of the scaled rows) in act, lam, the status in out; returns
-    |xs[:3] + c| - R."""
+def _bs_scale(
+    mu: float, x0: np.ndarray, A: np.ndarray, B: np.ndarray, m0: int, c: np.ndarray,
+    A2: np.ndarray, B2: np.ndarray, y0: np.ndarray,
+) -> None:  # fmt: skip
+    """The scaled problem of `qp._ball_search` for the ball multiplier mu: rows A[:m0] with their
+    first three columns divided by sqrt(1 + mu), normalised, into A2, B2; the start
+    (x0[:3] - mu c) / (1 + mu) * sqrt(1 + mu) (the other components kept) into y0."""
     n = x0.shape[0]
     s = math.sqrt(1.0 + mu)
     for i in range(m0):
@@ -489,101 +487,4 @@ def _bs_solve(
             A2[i, kk] = A2[i, kk] / na
         B2[i] = B[i] / na
     for kk in range(n):
-        xs[kk] = (x0[kk] - mu * c[kk]) / (1.0 + mu) * s if kk < 3 else x0[kk]
-    if n == 3:
-        _p3_kernel(
-            xs[0], xs[1], xs[2], A2, B2, m0, m0, 0.0, 0.0, False, 0.0, 0.0, 0.0, math.inf, 0, max_iter,
-            act, lam, out,
-        )  # fmt: skip
-        xs[0], xs[1], xs[2] = out[S_X], out[S_X + 1], out[S_X + 2]
-    else:
-        _pn_kernel(xs, A2, B2, m0, False, 0.0, 0.0, 0.0, math.inf, 0, max_iter, act, lam, out)
-    if out[S_STATUS] != ST_INFEASIBLE:  # a feasible projection reports lambda >= 0
-        for j in range(int(out[S_Q])):
-            if not lam[j] > 0.0:
-                lam[j] = 0.0
-    for kk in range(3):
-        xs[kk] = xs[kk] / s
-    d2 = 0.0
-    for kk in range(3):
-        d2 += (xs[kk] + c[kk]) ** 2
-    return math.sqrt(d2) - R
-
-
-@njit
-def _ball_search_kernel(
-    x0: np.ndarray, A: np.ndarray, B: np.ndarray, m0: int, c: np.ndarray, R: float, max_iter: int,
-    x_out: np.ndarray, act: np.ndarray, lam: np.ndarray, out: np.ndarray,
-) -> None:  # fmt: skip
-    """`_ball_search`'s regula falsi, compiled (see there): the result in x_out, act[:q], lam[:q]
-    (the active rows' multipliers, the ball's last), out[S_STATUS] ST_DONE or ST_INFEASIBLE and
-    out[S_M] 1 when the polyhedron does not meet the ball (then act, lam are the scaled
-    problem's, the ball not among them)."""
-    n = x0.shape[0]
-    cap = act.shape[0]
-    A2 = np.empty((m0 + 1, n))
-    B2 = np.empty(m0 + 1)
-    xs = np.empty(n)
-    x_hi = np.empty(n)
-    act_hi = np.empty(cap, np.int64)
-    lam_hi = np.empty(cap)
-    out_hi = np.empty(out.shape[0])
-    lo, hi = 0.0, 1.0
-    f_lo = _bs_solve(lo, x0, A, B, m0, c, R, max_iter, A2, B2, xs, act, lam, out)
-    f_hi = _bs_solve(hi, x0, A, B, m0, c, R, max_iter, A2, B2, x_hi, act_hi, lam_hi, out_hi)
-    doublings = 0
-    while f_hi > 0.0 and doublings < 40:
-        lo, f_lo = hi, f_hi
-        hi *= 4.0
-        f_hi = _bs_solve(hi, x0, A, B, m0, c, R, max_iter, A2, B2, x_hi, act_hi, lam_hi, out_hi)
-        doublings += 1
-    if f_hi > 0.0 or out_hi[S_STATUS] == ST_INFEASIBLE:
-        # the polyhedron does not meet the ball
-        for kk in range(n):
-            x_out[kk] = x_hi[kk]
-        for j in range(int(out_hi[S_Q])):
-            act[j], lam[j] = act_hi[j], lam_hi[j]
-        out[S_STATUS] = ST_INFEASIBLE
-        out[S_ITER] = out_hi[S_ITER]
-        out[S_Q] = out_hi[S_Q]
-        out[S_M] = 1.0
-        return
-    side = 0
-    for kk in range(n):
-        xs[kk] = x_hi[kk]
-    for j in range(int(out_hi[S_Q])):
-        act[j], lam[j] = act_hi[j], lam_hi[j]
-    for j in range(out.shape[0]):
-        out[j] = out_hi[j]
-    mu = hi
-    for _ in range(60):
-        mu = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
-        f = _bs_solve(mu, x0, A, B, m0, c, R, max_iter, A2, B2, xs, act, lam, out)
-        if abs(f) <= 1e-13 * R or hi - lo <= 1e-15 * hi:
-            break
-        if f > 0.0:
-            lo, f_lo = mu, f
-            if side == 1:
-                f_hi *= 0.5
-            side = 1
-        else:
-            hi, f_hi = mu, f
-            if side == -1:
-                f_lo *= 0.5
-            side = -1
-    s = math.sqrt(1.0 + mu)
-    # stationarity in x: x - x0 = sum lambda_i a_i - mu (x + c), with lambda_i = lambda_y,i / |a_i/D|;
-    # the ball's multiplier per unit radial normal is mu R
-    q = int(out[S_Q])
-    for j in range(q):
-        a = act[j]
-        na2 = 0.0
-        for kk in range(n):
-            na2 += (A[a, kk] / s if kk < 3 else A[a, kk]) ** 2
-        lam[j] = lam[j] / math.sqrt(na2)
-    act[q] = m0
-    lam[q] = mu * R
-    for kk in range(n):
-        x_out[kk] = xs[kk]
-    out[S_Q] = q + 1
-    out[S_M] = 0.0
+        y0[kk] = (x0[kk] - mu * c[kk]) / (1.0 + mu) * s if kk < 3 else x0[kk]

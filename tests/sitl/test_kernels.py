@@ -271,7 +271,7 @@ def test_flights_compile_nothing_after_the_warm_up():
     before = _signatures()
     entries = ("predict_kernel", "demand_kernel", "remember_kernel", "constrain_kernel")
     entries += ("px4_inner_step_kernel", "rk4_kernel", "polygon_sdf2_kernel", "smooth_yield")
-    entries += ("_p3_kernel", "_pn_kernel", "_ball_search_kernel", "_polish_kernel", "slack_rows_kernel")
+    entries += ("_p3_kernel", "_pn_kernel", "_bs_scale", "_polish_kernel", "slack_rows_kernel")
     entries += ("fast_step_kernel", "attitude_from_thrust")
     assert all(before.get(name, 0) >= 1 for name in entries), before
     for cfg in (
@@ -281,3 +281,43 @@ def test_flights_compile_nothing_after_the_warm_up():
     ):
         run_sim(cfg)
     assert _signatures() == before
+
+
+SPLIT = r"""
+import offboard.control.qp
+from offboard import jit
+p = jit._start_split()
+print("split" if p is not None else "none")
+if p is not None:
+    p.kill()
+    p.wait()
+"""
+
+
+def test_a_first_run_compiles_the_projection_in_a_second_process(tmp_path):
+    """With an empty numba cache (a first run after an install) `warm_up` starts a second process
+    for the projection's kernels; not in that second process itself (no chain of them), and not
+    once they are cached (here: the project's own cache, which `offboard compile` filled)."""
+    if os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0"):
+        pytest.skip("NUMBA_DISABLE_JIT is set")
+
+    def run(**env: str) -> str:
+        proc = subprocess.run(
+            [sys.executable, "-c", SPLIT],
+            env=dict(os.environ, **env),
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        return proc.stdout.strip()
+
+    assert run(NUMBA_CACHE_DIR=str(tmp_path)) == "split"
+    assert run(NUMBA_CACHE_DIR=str(tmp_path), OFFBOARD_JIT_SPLIT_CHILD="1") == "none"
+    import offboard.control.qp  # noqa: F401 (the kernels whose cache entries are checked)
+    from offboard.jit import warm_up
+
+    warm_up()  # the project's cache holds the projection's kernels now
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    proc = subprocess.run([sys.executable, "-c", SPLIT], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "none", proc.stderr[-2000:]
