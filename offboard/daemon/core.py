@@ -24,7 +24,13 @@ import math
 from dataclasses import replace
 
 from offboard.daemon.base import DEFAULT_OPTIONS, DaemonBase
-from offboard.daemon.intake import HANDLED_MESSAGE_IDS, PLAN_MESSAGE_IDS, PLAN_MESSAGES, TelemetryIntake
+from offboard.daemon.intake import (
+    HANDLED_MESSAGE_IDS,
+    PLAN_MESSAGE_IDS,
+    PLAN_MESSAGES,
+    UNREAD_STATE_IDS,
+    TelemetryIntake,
+)
 from offboard.daemon.options import AUTOPILOT_PARAMS, STATE_SOURCES, DaemonOptions
 from offboard.daemon.result import STATS_WINDOW, Result, Stats
 from offboard.daemon.supervisor import Failsafe
@@ -177,7 +183,7 @@ class Daemon(TelemetryIntake):
             self._start_traffic()
         if set_filter is not None:
             set_filter(
-                HANDLED_MESSAGE_IDS
+                (HANDLED_MESSAGE_IDS - UNREAD_STATE_IDS.get(self.opt.state_source, frozenset()))
                 | (PLAN_MESSAGE_IDS if ap is not None else frozenset())
                 | (TRAFFIC_MESSAGE_IDS if self.traffic is not None else frozenset())
             )

@@ -20,6 +20,10 @@ from offboard.link.traffic import DECODERS as TRAFFIC_DECODERS
 #: LOCAL_POSITION_NED, COMMAND_ACK, BATTERY_STATUS, STATUSTEXT, ODOMETRY); the transport need not
 #: decode anything else (it still goes to the .tlog).
 HANDLED_MESSAGE_IDS = frozenset({0, 1, 22, 31, 32, 77, 147, 253, 331})
+#: ... less the state stream its `state_source` does not read (ODOMETRY when it flies on
+#: ATTITUDE_QUATERNION + LOCAL_POSITION_NED, those two when it flies on ODOMETRY): their
+#: handlers return at once, so they are not decoded either (PX4 sends ODOMETRY at 30 Hz)
+UNREAD_STATE_IDS = {"local": frozenset({331}), "odometry": frozenset({31, 32})}
 #: ... and, when the plan came from the autopilot (live fence updates): MISSION_CURRENT and the
 #: mission-protocol messages of a fence download
 PLAN_MESSAGE_IDS = frozenset({42, 44, 73, 39, 51, 40, 47})

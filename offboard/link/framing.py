@@ -207,13 +207,17 @@ def _fast_decoders() -> dict[int, FastDecode]:
         mavlink.MAVLink_attitude_quaternion_message,
         mavlink.MAVLink_odometry_message,
         mavlink.MAVLink_heartbeat_message,
+        # traffic (every other vehicle's, 5-50 Hz each, with deconfliction on) and the battery
+        mavlink.MAVLink_global_position_int_message,
+        mavlink.MAVLink_sys_status_message,
     ):
         if "char" not in cls.fieldtypes and "s" not in cls.unpacker.format:
             out[cls.id] = FastDecode(cls)
     return out
 
 
-#: message id -> fast decoder, for the messages the daemon reads many times a second
+#: message id -> fast decoder, for the messages the daemon reads many times a second (the
+#: state streams, HEARTBEAT, the traffic's GLOBAL_POSITION_INT, SYS_STATUS)
 FAST_DECODERS: dict[int, FastDecode] = _fast_decoders()
 
 

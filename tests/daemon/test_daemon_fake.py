@@ -382,6 +382,36 @@ def test_odometry_state_source():
     assert math.dist(px.p, LINE[-1]) < 0.05
 
 
+class _FilteringLink(FakeLink):
+    """A FakeLink that decodes only what `set_message_filter` asks for, as MavlinkTransport
+    does (the other frames are dropped)."""
+
+    accepted: frozenset[int] | None = None
+
+    def set_message_filter(self, ids):
+        self.accepted = None if ids is None else frozenset(ids)
+
+    def poll(self, timeout_s: float):
+        got = super().poll(timeout_s)
+        ok = self.accepted
+        return got if ok is None else [(m, t) for m, t in got if m.get_msgId() in ok]
+
+
+@pytest.mark.parametrize("source, unread", [("local", {331}), ("odometry", {31, 32})])
+def test_the_transport_decodes_only_the_state_stream_the_daemon_flies_on(source, unread):
+    """The message filter leaves out the state stream `state_source` does not read (ODOMETRY
+    on the local stream, ATTITUDE_QUATERNION + LOCAL_POSITION_NED on odometry) and keeps the
+    one it does: the flight still completes at the end point on the filtered link."""
+    px = FakePx4()
+    link = _FilteringLink(px)
+    options = DaemonOptions(arm=True, heartbeat_timeout_s=3.0, state_source=source)
+    r = Daemon(link, waypoint_mission(LINE), options=options).run()
+    assert link.accepted is not None and not (link.accepted & unread)
+    assert {0, 1, 77, 147, 253} <= link.accepted
+    assert r.exit_reason is ExitReason.COMPLETED
+    assert math.dist(px.p, LINE[-1]) < 0.05
+
+
 def test_status_line_only_on_a_tty():
     """The live status line writes to a tty (rewritten in place, at most every 0.2 s) and
     nothing otherwise."""

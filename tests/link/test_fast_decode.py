@@ -1,5 +1,5 @@
 """The transport's fast decode of the state streams (LOCAL_POSITION_NED, ATTITUDE_QUATERNION,
-ODOMETRY, HEARTBEAT) against pymavlink's own `MAVLink.decode` of the same bytes."""
+ODOMETRY, HEARTBEAT, GLOBAL_POSITION_INT, SYS_STATUS) against pymavlink's own `MAVLink.decode` of the same bytes."""
 
 from __future__ import annotations
 
@@ -107,6 +107,26 @@ def test_heartbeat_decodes_as_pymavlink_does(typ, ap, base, custom, status):
     _assert_identical(_frame(mavlink2.MAVLink_heartbeat_message(typ, ap, base, custom, status, 3), 1, 1, 1))
 
 
+i32 = st.integers(-(2**31), 2**31 - 1)
+i16 = st.integers(-(2**15), 2**15 - 1)
+u16 = st.integers(0, 2**16 - 1)
+
+
+@given(u32, i32, i32, i32, i32, i16, i16, i16, u16, u8, u8)
+def test_global_position_int_decodes_as_pymavlink_does(ms, lat, lon, alt, rel, vx, vy, vz, hdg, seq, sysid):
+    """Independent evidence: pymavlink's decoder (the traffic of other vehicles: signed
+    integers, any system id)."""
+    msg = mavlink2.MAVLink_global_position_int_message(ms, lat, lon, alt, rel, vx, vy, vz, hdg)
+    _assert_identical(_frame(msg, seq, sysid, 1))
+
+
+@given(u32, u32, u32, u16, u16, i16, st.integers(-128, 127), u16, u32, u32, u32)
+def test_sys_status_decodes_as_pymavlink_does(p, e, h, load, mv, ca, rem, drop, e2, e3, e4):
+    """Independent evidence: pymavlink's decoder (SYS_STATUS with its extension fields)."""
+    msg = mavlink2.MAVLink_sys_status_message(p, e, h, load, mv, ca, rem, drop, 0, 0, 0, 0, 0, e2, e3, e4)
+    _assert_identical(_frame(msg, 3, 1, 1))
+
+
 def test_bad_checksum_is_a_bad_packet_not_a_message():
     """A flipped payload bit: the fast path declines, pymavlink's path rejects it, the transport
     counts one bad packet and returns nothing (as before the fast path existed)."""
@@ -150,7 +170,7 @@ def test_datagram_of_fast_and_other_frames_keeps_order():
 
 
 def test_fast_decoders_cover_the_state_streams():
-    """The four types the daemon reads many times a second are fast-decoded (the tests above
+    """The types the daemon reads many times a second are fast-decoded (the tests above
     check each against pymavlink)."""
     assert sorted(FAST_DECODERS) == sorted(
         c.id
@@ -159,6 +179,8 @@ def test_fast_decoders_cover_the_state_streams():
             mavlink2.MAVLink_local_position_ned_message,
             mavlink2.MAVLink_attitude_quaternion_message,
             mavlink2.MAVLink_odometry_message,
+            mavlink2.MAVLink_global_position_int_message,
+            mavlink2.MAVLink_sys_status_message,
         )
     )
 
