@@ -31,7 +31,8 @@ The inertial noise is rotated from the body with the true attitude. Each GPS and
 sample corrects the errors with the gains and its own measurement noise. The wire's state is the
 truth plus the output predictor's errors; the attitude carries the tilt error.
 
-Per inner step: six normal draws (from one seeded numpy generator, in blocks) and ~60 flops.
+Per inner step: six normal draws (from one seeded numpy generator, in blocks) and ~60 flops, in
+one compiled call (`ekf2_push_kernel`).
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ from functools import lru_cache
 import numpy as np
 
 from offboard.errors import ConfigError
-from offboard.frames import quat_multiply, quat_normalize, quat_to_euler_zyx, quat_to_rotmat
+from offboard.frames import quat_multiply, quat_normalize, quat_to_euler_zyx
+from offboard.jit import njit, warmer
 from sitl.dynamics.base import PlantState
 
 G_M_S2 = 9.80665
@@ -166,9 +168,92 @@ def ekf2_gains(p: Ekf2Params) -> tuple[tuple[float, ...], tuple[float, ...], tup
     )
 
 
+#: the error state `Ekf2Estimator` keeps (one float64 array, `ekf2_push_kernel`'s `s`): the
+#: horizontal filter errors [p, v, th] per axis (E: pE, vE, thN; N: pN, vN, -thE), the vertical
+#: [p, v], the output predictor's [p, v] per axis (E, N, U), the next GPS and barometer times
+S_E, S_N, S_U, S_O, S_T_GPS, S_T_BARO, S_LEN = 0, 3, 6, 8, 14, 15, 16
+#: its coefficients (`ekf2_push_kernel`'s `c`): delta-velocity and delta-angle noise per step
+#: (FLU), dt, the output predictor's time constants, the GPS and barometer periods and noises,
+#: the gains (horizontal 3 x 2 row-major, GPS vertical 2 x 2, barometer 2)
+C_SA, C_SG, C_DT, C_TAU_V, C_TAU_P, C_GPS_T, C_BARO_T = 0, 3, 6, 7, 8, 9, 10
+C_GPS_P, C_GPS_V, C_GPS_H, C_BARO_N, C_KH, C_KG, C_KB, C_LEN = 11, 12, 15, 16, 17, 23, 27, 29
+#: normal draws one push can take (its own, a GPS fusion's, a barometer fusion's)
+_DRAWS_PER_PUSH = 3
+
+
+@njit
+def ekf2_push_kernel(s, c, nb, k, qw, qx, qy, qz, t):
+    """One inner step of the error model (`Ekf2Estimator.push`) ending at time `t` with the
+    true attitude q_enu_flu = (qw, qx, qy, qz): propagate `s` with the normal draws of row `k`
+    of `nb`, then fuse a GPS and a barometer sample where due (one row each); returns the next
+    row. The arithmetic of the module docstring's model, in this order."""
+    # the rotation matrix of q (offboard.frames.quat_to_rotmat's arithmetic)
+    xx, yy, zz = qx * qx, qy * qy, qz * qz
+    xy, xz, yz = qx * qy, qx * qz, qy * qz
+    wx, wy, wz = qw * qx, qw * qy, qw * qz
+    r00, r01, r02 = 1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy)
+    r10, r11, r12 = 2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx)
+    r20, r21, r22 = 2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy)
+    dt = c[C_DT]
+    ax, ay, az = c[C_SA] * nb[k, 0], c[C_SA + 1] * nb[k, 1], c[C_SA + 2] * nb[k, 2]
+    gx, gy, gz = c[C_SG] * nb[k, 3], c[C_SG + 1] * nb[k, 4], c[C_SG + 2] * nb[k, 5]
+    k += 1
+    dvE = r00 * ax + r01 * ay + r02 * az
+    dvN = r10 * ax + r11 * ay + r12 * az
+    dvU = r20 * ax + r21 * ay + r22 * az
+    dthE = r00 * gx + r01 * gy + r02 * gz
+    dthN = r10 * gx + r11 * gy + r12 * gz
+    e, n, u, o = S_E, S_N, S_U, S_O
+    g = G_M_S2
+    # tilt random walk; the tilt error rotates the specific force (~ g up)
+    s[e + 2] = s[e + 2] + dthN
+    s[n + 2] = s[n + 2] - dthE
+    aE = g * s[e + 2] * dt + dvE
+    aN = g * s[n + 2] * dt + dvN
+    s[e + 1] = s[e + 1] + aE
+    s[e] = s[e] + s[e + 1] * dt
+    s[n + 1] = s[n + 1] + aN
+    s[n] = s[n] + s[n + 1] * dt
+    s[u + 1] = s[u + 1] + dvU
+    s[u] = s[u] + s[u + 1] * dt
+    # output predictor: the same inertial errors, corrected towards the filter's states
+    kv, kp = dt / c[C_TAU_V], dt / c[C_TAU_P]
+    s[o + 1] = s[o + 1] + (aE + (s[e + 1] - s[o + 1]) * kv)
+    s[o] = s[o] + (s[o + 1] * dt + (s[e] - s[o]) * kp)
+    s[o + 3] = s[o + 3] + (aN + (s[n + 1] - s[o + 3]) * kv)
+    s[o + 2] = s[o + 2] + (s[o + 3] * dt + (s[n] - s[o + 2]) * kp)
+    s[o + 5] = s[o + 5] + (dvU + (s[u + 1] - s[o + 5]) * kv)
+    s[o + 4] = s[o + 4] + (s[o + 5] * dt + (s[u] - s[o + 4]) * kp)
+    if t >= s[S_T_GPS]:
+        s[S_T_GPS] = t + c[C_GPS_T]
+        # innovation: the estimate's error minus the measurement's error
+        for x, zp, zv in (
+            (e, c[C_GPS_P] * nb[k, 0], c[C_GPS_V + 1] * nb[k, 1]),
+            (n, c[C_GPS_P] * nb[k, 2], c[C_GPS_V] * nb[k, 3]),
+        ):
+            y0, y1 = s[x] - zp, s[x + 1] - zv
+            s[x] = s[x] - (c[C_KH] * y0 + c[C_KH + 1] * y1)
+            s[x + 1] = s[x + 1] - (c[C_KH + 2] * y0 + c[C_KH + 3] * y1)
+            s[x + 2] = s[x + 2] - (c[C_KH + 4] * y0 + c[C_KH + 5] * y1)
+        y0, y1 = s[u] - c[C_GPS_H] * nb[k, 4], s[u + 1] - c[C_GPS_V + 2] * nb[k, 5]
+        s[u] = s[u] - (c[C_KG] * y0 + c[C_KG + 1] * y1)
+        s[u + 1] = s[u + 1] - (c[C_KG + 2] * y0 + c[C_KG + 3] * y1)
+        k += 1
+    if t >= s[S_T_BARO]:
+        s[S_T_BARO] = t + c[C_BARO_T]
+        y = s[u] - c[C_BARO_N] * nb[k, 0]
+        s[u] = s[u] - c[C_KB] * y
+        s[u + 1] = s[u + 1] - c[C_KB + 1] * y
+        k += 1
+    return k
+
+
 class Ekf2Estimator:
     """The wire's view of the plant through the EKF2 error model (module docstring); the same
-    interface as `sitl.estimator.Estimator` (reset, push, estimate, set_armed)."""
+    interface as `sitl.estimator.Estimator` (reset, push, estimate, set_armed). Each push is one
+    call of the compiled `ekf2_push_kernel`; the normal draws come from one seeded numpy
+    generator in blocks of `_BLOCK` rows of six, taken in order (a block is drawn before the
+    current one runs out, the rest of it carried over: the same sequence of draws)."""
 
     _BLOCK = 4096
 
@@ -176,9 +261,22 @@ class Ekf2Estimator:
         self.p = params
         self.dt_s = float(dt_s)
         self._rng = np.random.default_rng((seed ^ 0xEEF2) & 0xFFFFFFFF)
-        self._buf: list[list[float]] = []
+        self._nb = np.empty((0, 6))
         self._k = 0
         self._kh, self._kb, self._kg = ekf2_gains(params)
+        self._s = np.zeros(S_LEN)
+        c = np.zeros(C_LEN)
+        c[C_DT] = self.dt_s
+        c[C_TAU_V], c[C_TAU_P] = params.tau_vel_s, params.tau_pos_s
+        c[C_GPS_T], c[C_BARO_T] = params.gps_period_s, params.baro_period_s
+        c[C_GPS_P], c[C_GPS_H], c[C_BARO_N] = (
+            params.gps_pos_noise_m,
+            params.gps_alt_noise_m,
+            params.baro_noise_m,
+        )
+        c[C_GPS_V : C_GPS_V + 3] = params.gps_vel_noise_m_s
+        c[C_KH : C_KH + 6], c[C_KG : C_KG + 4], c[C_KB : C_KB + 2] = self._kh, self._kg, self._kb
+        self._c = c
         self._armed = False
         self._scales()
         self._now: PlantState | None = None
@@ -187,22 +285,16 @@ class Ekf2Estimator:
         self._zero()
 
     def _zero(self) -> None:
-        # filter errors: horizontal [p, v, th] per axis (th: the tilt error that drives it),
-        # vertical [p, v]; output predictor errors [p, v] per axis (E, N, U)
-        self._e = [0.0, 0.0, 0.0]  # pE, vE, thN
-        self._n = [0.0, 0.0, 0.0]  # pN, vN, -thE
-        self._u = [0.0, 0.0]  # pU, vU
-        self._o = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # opE, ovE, opN, ovN, opU, ovU
-        self._t_gps = 0.0
-        self._t_baro = 0.0
+        self._s[:] = 0.0
 
     def _scales(self) -> None:
         p = self.p
         k = math.sqrt(self.dt_s / p.imu_rate_hz)
         acc = p.acc_noise_armed if self._armed else p.acc_noise_disarmed
         gyr = p.gyro_noise_armed if self._armed else p.gyro_noise_disarmed
-        self._sa = (acc[0] * k, acc[1] * k, acc[2] * k)  # delta-velocity noise per step (m/s)
-        self._sg = (gyr[0] * k, gyr[1] * k, gyr[2] * k)  # delta-angle noise per step (rad)
+        c = self._c
+        c[C_SA : C_SA + 3] = (acc[0] * k, acc[1] * k, acc[2] * k)  # delta-velocity noise per step (m/s)
+        c[C_SG : C_SG + 3] = (gyr[0] * k, gyr[1] * k, gyr[2] * k)  # delta-angle noise per step (rad)
 
     def set_armed(self, armed: bool) -> None:
         if bool(armed) != self._armed:
@@ -215,103 +307,38 @@ class Ekf2Estimator:
         self._now = state
         self._cache_t = None
 
-    def _normals(self) -> list[float]:
-        k = self._k
-        if k >= len(self._buf):
-            self._buf = self._rng.standard_normal((self._BLOCK, 6)).tolist()
-            k = 0
-        self._k = k + 1
-        return self._buf[k]
-
     def push(self, state: PlantState) -> None:
         """One inner step of `dt_s` ending at `state`: propagate, and fuse what is due."""
         self._now = state
-        dt = self.dt_s
-        n = self._normals()
-        sa, sg = self._sa, self._sg
-        R = quat_to_rotmat(state.q_enu_flu)
-        ax, ay, az = sa[0] * n[0], sa[1] * n[1], sa[2] * n[2]
-        gx, gy, gz = sg[0] * n[3], sg[1] * n[4], sg[2] * n[5]
-        r0, r1, r2 = R
-        dvE = r0[0] * ax + r0[1] * ay + r0[2] * az
-        dvN = r1[0] * ax + r1[1] * ay + r1[2] * az
-        dvU = r2[0] * ax + r2[1] * ay + r2[2] * az
-        dthE = r0[0] * gx + r0[1] * gy + r0[2] * gz
-        dthN = r1[0] * gx + r1[1] * gy + r1[2] * gz
-        e, nn, u, o = self._e, self._n, self._u, self._o
-        g = G_M_S2
-        # tilt random walk; the tilt error rotates the specific force (~ g up)
-        e[2] += dthN
-        nn[2] -= dthE
-        aE = g * e[2] * dt + dvE
-        aN = g * nn[2] * dt + dvN
-        e[1] += aE
-        e[0] += e[1] * dt
-        nn[1] += aN
-        nn[0] += nn[1] * dt
-        u[1] += dvU
-        u[0] += u[1] * dt
-        # output predictor: the same inertial errors, corrected towards the filter's states
-        kv, kp = dt / self.p.tau_vel_s, dt / self.p.tau_pos_s
-        o[1] += aE + (e[1] - o[1]) * kv
-        o[0] += o[1] * dt + (e[0] - o[0]) * kp
-        o[3] += aN + (nn[1] - o[3]) * kv
-        o[2] += o[3] * dt + (nn[0] - o[2]) * kp
-        o[5] += dvU + (u[1] - o[5]) * kv
-        o[4] += o[5] * dt + (u[0] - o[4]) * kp
-        t = state.t_s
-        if t >= self._t_gps:
-            self._t_gps = t + self.p.gps_period_s
-            self._fuse_gps()
-        if t >= self._t_baro:
-            self._t_baro = t + self.p.baro_period_s
-            self._fuse_baro()
-
-    def _fuse_gps(self) -> None:
-        p = self.p
-        z = self._normals()
-        k = self._kh
-        for x, zp, zv in (
-            (self._e, p.gps_pos_noise_m * z[0], p.gps_vel_noise_m_s[1] * z[1]),
-            (self._n, p.gps_pos_noise_m * z[2], p.gps_vel_noise_m_s[0] * z[3]),
-        ):
-            y0, y1 = x[0] - zp, x[1] - zv  # innovation: estimate error minus measurement error
-            x[0] -= k[0] * y0 + k[1] * y1
-            x[1] -= k[2] * y0 + k[3] * y1
-            x[2] -= k[4] * y0 + k[5] * y1
-        u, kg = self._u, self._kg
-        y0, y1 = u[0] - p.gps_alt_noise_m * z[4], u[1] - p.gps_vel_noise_m_s[2] * z[5]
-        u[0] -= kg[0] * y0 + kg[1] * y1
-        u[1] -= kg[2] * y0 + kg[3] * y1
-
-    def _fuse_baro(self) -> None:
-        u, kb = self._u, self._kb
-        y = u[0] - self.p.baro_noise_m * self._normals()[0]
-        u[0] -= kb[0] * y
-        u[1] -= kb[1] * y
+        k, nb = self._k, self._nb
+        if k + _DRAWS_PER_PUSH > nb.shape[0]:
+            nb = self._nb = np.concatenate((nb[k:], self._rng.standard_normal((self._BLOCK, 6))))
+            k = 0
+        q = state.q_enu_flu
+        self._k = ekf2_push_kernel(self._s, self._c, nb, k, q[0], q[1], q[2], q[3], state.t_s)
 
     @property
     def errors_enu(
         self,
     ) -> tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float]]:
         """(position error, velocity error, tilt error (E, N)) on the wire (ENU; for tests)."""
-        o = self._o
-        return (o[0], o[2], o[4]), (o[1], o[3], o[5]), (-self._n[2], self._e[2])
+        s, o = self._s.tolist(), S_O
+        return (s[o], s[o + 2], s[o + 4]), (s[o + 1], s[o + 3], s[o + 5]), (-s[S_N + 2], s[S_E + 2])
 
     def estimate(self) -> PlantState:
         now = self._now
         assert now is not None, "reset() before estimate()"
         if self._cache_t == now.t_s and self._cache is not None:
             return self._cache
-        o = self._o
+        s, o = self._s.tolist(), S_O  # Python floats at once (numpy's scalars are slow to index)
         p, v = now.p_enu_m, now.v_enu_m_s
-        thE, thN = -self._n[2], self._e[2]
+        thE, thN = -s[S_N + 2], s[S_E + 2]
         dq = quat_normalize((1.0, 0.5 * thE, 0.5 * thN, 0.0))
         q = quat_multiply(dq, now.q_enu_flu)
         est = PlantState(
             now.t_s,
-            (p[0] + o[0], p[1] + o[2], p[2] + o[4]),
-            (v[0] + o[1], v[1] + o[3], v[2] + o[5]),
+            (p[0] + s[o], p[1] + s[o + 2], p[2] + s[o + 4]),
+            (v[0] + s[o + 1], v[1] + s[o + 3], v[2] + s[o + 5]),
             q,
             quat_to_euler_zyx(q),
             now.omega_flu_rad_s,
@@ -319,3 +346,14 @@ class Ekf2Estimator:
         )
         self._cache_t, self._cache = now.t_s, est
         return est
+
+
+@warmer
+def _warm_up_ekf2() -> None:
+    """The error model's push with the argument types flight passes (`offboard.jit.warm_up`)."""
+    est = Ekf2Estimator(Ekf2Params(), 0.0025, 0)
+    state = PlantState(
+        0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True
+    )
+    est.reset(state)
+    est.push(state)

@@ -216,6 +216,50 @@ def test_compiled_projection_solves_as_its_interpreted_source():
     assert any(len(r[1]) >= 3 for r in res)  # several rows active at once
 
 
+#: the EKF2 error model (sitl.ekf2_model) on 12,000 inner steps of random attitudes, armed and
+#: disarmed: the wire's estimate and the error state every 5th step
+EKF2 = r"""
+import json
+import numpy as np
+from offboard.jit import compiled
+from sitl.dynamics.base import PlantState
+from sitl.ekf2_model import Ekf2Estimator, Ekf2Params
+
+rng = np.random.default_rng(11)
+est = Ekf2Estimator(Ekf2Params(), 0.0025, 3)
+z = (0.0, 0.0, 0.0)
+est.reset(PlantState(0.0, z, z, (1.0, 0.0, 0.0, 0.0), z, z, True))
+out = {"compiled": compiled(), "steps": []}
+for k in range(12000):
+    est.set_armed(300 <= k < 11000)
+    q = rng.standard_normal(4)
+    q = tuple(float(x) for x in q / np.linalg.norm(q))
+    p, v = tuple(float(x) for x in rng.standard_normal(3)), tuple(float(x) for x in rng.standard_normal(3))
+    est.push(PlantState((k + 1) * 0.0025, p, v, q, z, z, False))
+    if k % 5 == 0:
+        w = est.estimate()
+        e = est.errors_enu
+        out["steps"].append([*w.p_enu_m, *w.v_enu_m_s, *w.q_enu_flu, *e[0], *e[1], *e[2]])
+print(json.dumps(out))
+"""
+
+
+def test_compiled_ekf2_model_estimates_as_its_interpreted_source():
+    """The EKF2 error model's compiled push (propagation, output predictor, GPS and barometer
+    fusion, its draws taken across four blocks of normals) against the same source
+    interpreted: the wire's position, velocity and attitude and the error state agree to 1e-12
+    over 12,000 inner steps of random attitudes, disarmed, armed and disarmed again; the errors
+    are the model's decimetres, not zero."""
+    jit, interp = _fly(False, EKF2), _fly(True, EKF2)
+    assert jit["compiled"] and not interp["compiled"]
+    worst = 0.0
+    for a, b in zip(jit["steps"], interp["steps"], strict=True):
+        for x, y in zip(a, b, strict=True):
+            worst = max(worst, abs(x - y) / max(1.0, abs(y)))
+    assert worst <= 1e-12, worst
+    assert max(abs(s[10]) for s in interp["steps"]) > 0.01  # the position error is not zero
+
+
 def test_kernels_are_compiled_in_flight():
     """The SITL's hot path runs compiled: after a first call the kernels are numba dispatchers
     (not the interpreted source), unless NUMBA_DISABLE_JIT is set."""
@@ -272,7 +316,7 @@ def test_flights_compile_nothing_after_the_warm_up():
     entries = ("predict_kernel", "demand_kernel", "remember_kernel", "constrain_kernel")
     entries += ("px4_inner_step_kernel", "rk4_kernel", "polygon_sdf2_kernel", "smooth_yield")
     entries += ("_p3_kernel", "_pn_kernel", "_bs_scale", "_polish_kernel", "slack_rows_kernel")
-    entries += ("fast_step_kernel", "attitude_from_thrust")
+    entries += ("fast_step_kernel", "attitude_from_thrust", "ekf2_push_kernel")
     assert all(before.get(name, 0) >= 1 for name in entries), before
     for cfg in (
         SimConfig(mission="default", duration_s=8.0),
