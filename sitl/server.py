@@ -106,6 +106,10 @@ class SitlConfig:
     #: lockstep: how the plant runs while no setpoint comes (`sitl.clock.FreeRun`; the default:
     #: after `lockstep_timeout_s`, at real time; `offboard sim` uses `sitl.clock.SIM_FREE_RUN`)
     free_run: FreeRun = field(default_factory=FreeRun)
+    #: False: the ground-station link streams only HEARTBEAT (1 Hz), not PX4's "normal" set
+    #: (~260 messages/s), for a run where nothing reads that link (`offboard sim`/`fleet`
+    #: `--no-gcs-streams`); it still answers what it is sent, SET_MESSAGE_INTERVAL included
+    gcs_streams: bool = True
 
     def __post_init__(self) -> None:
         if self.clock not in ("realtime", "lockstep"):
@@ -189,8 +193,9 @@ class Sitl(Commands):
             ONBOARD_RATES,
             signers[0],
         )
+        gcs_rates = NORMAL_RATES if c.gcs_streams else {"HEARTBEAT": NORMAL_RATES["HEARTBEAT"]}
         self.gcs = Link(
-            "gcs", gcs, (c.remote_host, port(c.gcs_remote_port, 14550)), c.sysid, NORMAL_RATES, signers[1]
+            "gcs", gcs, (c.remote_host, port(c.gcs_remote_port, 14550)), c.sysid, gcs_rates, signers[1]
         )
         self.links = [self.offboard, self.gcs]
         if c.signing_key is not None:

@@ -48,6 +48,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="fleets: fly them with traffic ignored (to count the losses the law prevents)",
     )
     p.add_argument(
+        "--no-gcs-streams",
+        action="store_true",
+        help="the SITLs' ground-station links (which nothing reads in a campaign) send only "
+        "their HEARTBEAT instead of PX4's normal streams: the same runs, faster (not part of "
+        "a run's key: --resume takes runs flown either way)",
+    )
+    p.add_argument(
         "--controller",
         default="predictive",
         metavar="NAMES",
@@ -179,6 +186,7 @@ def run(args) -> int:
         faults=args.fault,
         profile=args.profile,
         deconfliction=not args.no_deconfliction,
+        gcs_streams=not args.no_gcs_streams,
     )
     if args.address is not None and args.engine != "ray":
         raise ConfigError(

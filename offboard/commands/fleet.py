@@ -59,6 +59,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="skip flying each mission alone (the report's delay_s is then null); faster",
     )
     p.add_argument(
+        "--no-gcs-streams",
+        action="store_true",
+        help="each SITL's ground-station link (which nothing reads here) sends only its 1 Hz "
+        "HEARTBEAT instead of PX4's normal streams; the same flights, faster",
+    )
+    p.add_argument(
         "--margin",
         type=float,
         default=TrafficParams().margin_m,
@@ -98,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         log_dir=args.log_dir,
         traffic=TrafficParams(margin_m=args.margin),
         solo=not args.no_solo,
+        gcs_streams=not args.no_gcs_streams,
     )
     result = run_fleet(fleet, run_cfg, _progress(args.quiet))
     rep = result.report

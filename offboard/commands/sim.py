@@ -162,6 +162,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "SET_MESSAGE_INTERVAL -1, which is faster)",
     )
     p.add_argument(
+        "--no-gcs-streams",
+        action="store_true",
+        help="the SITL's ground-station link (which nothing reads in a sim: its datagrams go to "
+        "a sink) sends only its 1 Hz HEARTBEAT instead of PX4's normal streams (~260 "
+        "messages/s); the same flight, a faster one. Default: PX4's streams on both links",
+    )
+    p.add_argument(
         "--sitl-in",
         choices=("auto", "thread", "process"),
         default="auto",
@@ -393,6 +400,7 @@ def run_compare(args, specs) -> int:
             signing_key=key,
             mass_scale=args.mass_scale,
             wind_enu_m_s=tuple(args.wind_enu_m_s) if args.wind_enu_m_s else None,
+            gcs_streams=not args.no_gcs_streams,
         )
         bar = None if args.quiet else ProgressBar(1.0, config.label, unit="s")
         results.append(run_sim(config, progress=bar, sitl_in=args.sitl_in, trim=not args.all_streams))
@@ -451,6 +459,7 @@ def run(args) -> int:
         signing_key=key,
         mass_scale=args.mass_scale,
         wind_enu_m_s=tuple(args.wind_enu_m_s) if args.wind_enu_m_s else None,
+        gcs_streams=not args.no_gcs_streams,
     )
     bar = None if args.quiet else ProgressBar(1.0, "sim", unit="s")
     result = run_sim(config, progress=bar, sitl_in=args.sitl_in, trim=not args.all_streams)

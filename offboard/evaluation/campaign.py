@@ -53,6 +53,9 @@ class RunSpec:
     #: fleets (a fleet file or `encounters` as the mission): keep separation inside the law
     #: (False: `--no-deconfliction`, traffic ignored)
     deconfliction: bool = True
+    #: False (`--no-gcs-streams`): the SITLs' ground-station links stream only HEARTBEAT; not
+    #: part of the run's key (`spec_key`): the flight and its report are the same
+    gcs_streams: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "preset", resolve_preset_profile(self.preset, self.profile)[0])
@@ -129,6 +132,7 @@ def expand(
     faults: Sequence[str] = (),
     profile: str | None = None,
     deconfliction: bool = True,
+    gcs_streams: bool = True,
 ) -> list[RunSpec]:
     """Every combination, seeds innermost; `faults` (--fault items) and the plant `profile`
     apply to every run."""
@@ -145,6 +149,7 @@ def expand(
             faults=tuple(faults),
             profile=profile,
             deconfliction=deconfliction,
+            gcs_streams=gcs_streams,
         )
         for m in missions
         for c in controllers
@@ -168,7 +173,11 @@ def fleet_worker(spec: RunSpec) -> dict[str, Any]:
         fleet = encounter_fleet(spec.seed, tmp) if spec.mission == ENCOUNTERS else load_fleet(spec.mission)
         # without deconfliction the flight only shows the losses: no delays to measure
         run = FleetRun(
-            profile=spec.profile, seed=spec.seed, deconfliction=spec.deconfliction, solo=spec.deconfliction
+            profile=spec.profile,
+            seed=spec.seed,
+            deconfliction=spec.deconfliction,
+            solo=spec.deconfliction,
+            gcs_streams=spec.gcs_streams,
         )
         rep = run_fleet(fleet, run).report
     vs = list(rep["vehicles"].values())
@@ -215,6 +224,7 @@ def sim_worker(spec: RunSpec) -> dict[str, Any]:
         duration_s=spec.duration_s,
         faults=spec.fault_config(),
         profile=spec.profile,
+        gcs_streams=spec.gcs_streams,
     )
     # One SITL thread inside the worker: the campaign's parallelism is the worker processes.
     result = run_sim(cfg, sitl_in="thread")
@@ -253,6 +263,7 @@ def spec_key(spec: RunSpec) -> str:
     """The inputs a run's report depends on, as one JSON string: every RunSpec field, and for a
     mission file the SHA-256 of its text (an edited file is a different run)."""
     data = dataclasses.asdict(spec)
+    del data["gcs_streams"]  # how fast, not what: the same report either way
     path = Path(spec.mission)
     data["mission_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
     return json.dumps(data, sort_keys=True, default=list)

@@ -87,6 +87,9 @@ class FleetRun:
     solo: bool = True
     dynamics: str = "rigid"
     timeout_s: float = 900.0
+    #: False: each SITL's ground-station link (its datagrams go to a sink) streams only its
+    #: HEARTBEAT (`--no-gcs-streams`; the same flights)
+    gcs_streams: bool = True
 
 
 @dataclass
@@ -115,6 +118,7 @@ class _Vehicle:
             profile=run.profile,
             dynamics=run.dynamics,
             log_dir=(run.log_dir / fv.name) if run.log_dir is not None else None,
+            gcs_streams=run.gcs_streams,
         )
         self.link = MavlinkTransport(parse_connection("udpin://127.0.0.1:0"))
         self.sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -63,6 +63,9 @@ class SimConfig:
     mass_scale: float = 1.0
     #: a steady wind (ENU, m/s; the profile's drag acts on airspeed); None = calm
     wind_enu_m_s: tuple[float, float, float] | None = None
+    #: False (`--no-gcs-streams`): the SITL's ground-station link, which nothing reads in a sim,
+    #: streams only its HEARTBEAT (the flight is the same, the plant's period ~7 % cheaper)
+    gcs_streams: bool = True
 
     def __post_init__(self) -> None:
         if self.profile is not None:

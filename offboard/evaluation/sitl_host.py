@@ -103,6 +103,7 @@ def _sitl_config(config: SimConfig, remote_port: int, gcs_remote_port: int):
         clock="realtime" if config.realtime else "lockstep",
         lockstep_period_s=CONTROL_PERIOD_S,
         free_run=SIM_FREE_RUN,
+        gcs_streams=config.gcs_streams,
     )
 
 

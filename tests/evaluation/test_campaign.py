@@ -13,6 +13,7 @@ from offboard.evaluation.campaign import (
     parse_grid,
     parse_seeds,
     run_campaign,
+    spec_key,
 )
 from tests.evaluation._workers import fake_worker
 
@@ -91,3 +92,13 @@ def test_tables_have_one_line_per_group():
 def test_runspec_group_key_ignores_seed():
     """Runs that differ only by seed share a group."""
     assert RunSpec("m", seed=1).group_key() == RunSpec("m", seed=2).group_key()
+
+
+def test_gcs_streams_is_not_part_of_a_runs_key():
+    """--no-gcs-streams changes how fast a run flies, not its report: a run's key (what
+    --resume matches) is the same either way, while any flight input (here the seed) changes
+    it; the campaign's flag reaches every spec."""
+    assert spec_key(RunSpec("default", seed=4)) == spec_key(RunSpec("default", seed=4, gcs_streams=False))
+    assert spec_key(RunSpec("default", seed=4)) != spec_key(RunSpec("default", seed=5))
+    specs = expand(["default", "encounters"], ["predictive"], [0, 1], gcs_streams=False)
+    assert specs and all(s.gcs_streams is False for s in specs)

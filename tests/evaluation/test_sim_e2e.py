@@ -201,3 +201,32 @@ def test_plant_recorder_records_the_applied_torque_not_the_command():
     sim.attitude_setpoint_q_enu_flu = (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
     sim.after_inner_step(sim)
     assert rec.rows[-1][7:10] == pytest.approx((0.0, 0.0, math.pi / 2), abs=1e-12)
+
+
+def test_no_gcs_streams_flies_the_same_flight():
+    """`--no-gcs-streams` (SimConfig.gcs_streams=False) changes what the SITL sends to the
+    ground-station sink, not the flight: the report of a short px4-sih flight on JSBSim equals
+    the default's key for key (every key but the wall-clock ones). Evidence: the same seeded
+    flight flown both ways; the flag reached the SITL's config (what that does on the wire:
+    tests/sitl/test_server.py)."""
+    import offboard.evaluation.sitl_host as host
+
+    seen = []
+    make = host._sitl_config
+
+    def spy(config, *a):
+        cfg = make(config, *a)
+        seen.append(cfg.gcs_streams)
+        return cfg
+
+    timing = ("wall", "realtime", "step_us", "latency")
+    reports = []
+    for gcs in (True, False):
+        host_cfg = SimConfig(mission="default", duration_s=6.0, seed=3, gcs_streams=gcs)
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(host, "_sitl_config", spy)
+            r = run_sim(host_cfg, sitl_in="thread").report.to_dict()
+        reports.append({k: v for k, v in r.items() if not any(t in k for t in timing)})
+    assert seen == [True, False]
+    assert reports[0]["completed"] is True
+    assert reports[0] == reports[1]

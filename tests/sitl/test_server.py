@@ -14,7 +14,7 @@ from pymavlink.dialects.v20 import common as mavlink
 import sitl.clock
 from offboard.errors import ConfigError
 from sitl.clock import SIM_FREE_RUN, FreeRun
-from sitl.server import Sitl, SitlConfig
+from sitl.server import STREAMABLE, Sitl, SitlConfig
 from sitl.wire import Framer, crc_mcrf4xx
 from tests.sitl.helpers import Client, hand_stepped_sitl, quick_sim, run_for, step
 
@@ -450,3 +450,27 @@ def test_free_run_rejects_nonsense():
         FreeRun(after_offboard_speed=0.0)
     with pytest.raises(ConfigError, match="stalled_s"):
         FreeRun(stalled_s=-1.0)
+
+
+def test_gcs_streams_off_leaves_the_ground_link_its_heartbeat_only():
+    """SitlConfig(gcs_streams=False): over 2 simulated s the ground-station client receives
+    HEARTBEAT and no other telemetry stream (the mission protocol's MISSION_CURRENT is not one)
+    while the offboard client gets PX4's onboard streams; a
+    SET_MESSAGE_INTERVAL on the ground link still turns a stream on there. Evidence: what two
+    pymavlink clients on the two links receive."""
+    with hand_stepped_sitl(gcs_streams=False) as (sitl, off, gcs):
+        off.heartbeat(18)
+        gcs.heartbeat(6)
+        run_for(sitl, 2.0, (off, gcs))
+        got = {m.get_type() for m in gcs.log if m.get_srcSystem() == 1}
+        assert got & STREAMABLE == {"HEARTBEAT"}
+        assert {"ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "SYS_STATUS"} <= {
+            m.get_type() for m in off.log
+        }
+        gcs.read()
+        gcs.command(511, float(mavlink.MAVLINK_MSG_ID_ATTITUDE), 20_000.0)
+        ack = gcs.wait_for(lambda m: m.get_type() == "COMMAND_ACK", pump=lambda: sitl.poll(0.01))
+        assert ack is not None and ack.command == 511 and ack.result == 0
+        run_for(sitl, 1.0, (off, gcs))
+        att = [m for m in gcs.read() if m.get_type() == "ATTITUDE"]
+        assert 40 <= len(att) <= 60  # 50 Hz for a simulated second

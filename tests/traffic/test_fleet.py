@@ -161,10 +161,17 @@ def test_a_non_cooperative_intruder_head_on_is_avoided(tmp_path):
 @pytest.mark.timeout(240)
 def test_the_same_seed_gives_the_same_fleet_flight(tmp_path):
     """Two runs of the swap with seed 3: identical reports but for the wall-clock fields (one
-    lockstep clock for all vehicles, started the same way)."""
-    f = load_fleet(_swap(tmp_path))
-    a = run_fleet(f, FleetRun(seed=3, solo=False)).report
-    b = run_fleet(f, FleetRun(seed=3, solo=False)).report
+    lockstep clock for all vehicles, started the same way). The second is flown through the
+    CLI with --no-gcs-streams (the SITLs' ground links, which nothing reads, silent but for
+    HEARTBEAT): that flag changes nothing in the flight either."""
+    path = _swap(tmp_path)
+    a = run_fleet(load_fleet(path), FleetRun(seed=3, solo=False)).report
+    out = tmp_path / "b.json"
+    rc = main(
+        ["fleet", str(path), "--seed", "3", "--no-solo", "--no-gcs-streams", "--quiet", "--report", str(out)]
+    )
+    assert rc == 0
+    b = json.loads(out.read_text())
     for k in ("wall_time_s", "realtime_factor"):
         a.pop(k)
         b.pop(k)
