@@ -181,6 +181,7 @@ def serve_fleet_lockstep(
     stall_s: float = 2.0,
     start_wait_s: float = 60.0,
     start_period_wall_s: float = 0.05,
+    stats: dict[str, int] | None = None,
 ) -> float:
     """One lockstep clock for several SITLs (`offboard fleet`); returns the simulated time the
     shared clock started at (every SITL's clock reads the same).
@@ -194,7 +195,8 @@ def serve_fleet_lockstep(
     2. Then every period: all SITLs advance together (`Sitl.advance_period`, then each one's
        `emit_period`: telemetry of one instant) once every SITL that `awaited(i)` has received
        a setpoint since the last period, or after `stall_s` of wall time without one (a daemon
-       that hangs does not stop the others)."""
+       that hangs does not stop the others). Such a period is a function of the machine's
+       load, not of the seed: `stats["stalled_periods"]` counts them (0 in a healthy run)."""
     n = len(sitls)
     owner: dict[Any, tuple[int, Any, Any]] = {}
     for i, s in enumerate(sitls):
@@ -264,8 +266,12 @@ def serve_fleet_lockstep(
             heard[0] = time.monotonic()
     t0 = sitls[0].sim.t_s
     last = time.monotonic()
+    if stats is not None:
+        stats.setdefault("stalled_periods", 0)
     while not should_stop():
         if all(ready[i] or not awaited(i) for i in range(n)) or time.monotonic() - last > stall_s:
+            if stats is not None and not all(ready[i] or not awaited(i) for i in range(n)):
+                stats["stalled_periods"] += 1
             step_all()
             last = time.monotonic()
             if on_period is not None:

@@ -3,8 +3,10 @@ its own daemon with the others (and any intruders) as traffic.
 
 Per vehicle i (fleet file order): a SITL instance i (system id i + 1, its own ports, its home the
 fleet origin moved to the vehicle's start, so the geodetic positions on the wire agree with the
-fleet frame under PX4's map projection) and a daemon in a thread of this process, flying the
-vehicle's mission moved into its own frame. All SITLs advance together
+fleet frame under PX4's map projection) and a daemon flying the vehicle's mission moved into its
+own frame: in a forked process of its own where that is safe (`FleetRun.daemons_in`: this
+process has no other thread, as under `offboard fleet`; the daemons then run on every core, not
+one interpreter), else in a thread of this process (a campaign's Ray worker). All SITLs advance together
 (`sitl.clock.serve_fleet_lockstep`). What the daemons see of each other is what a MAVLink router
 would forward: every other vehicle's GLOBAL_POSITION_INT (its own estimate, as PX4 sends it, with
 its system id) at 10 Hz on each vehicle's link; the intruders arrive as ADSB_VEHICLE from each
@@ -26,6 +28,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import multiprocessing
 import socket
 import threading
 import time
@@ -90,6 +93,10 @@ class FleetRun:
     #: False: each SITL's ground-station link (its datagrams go to a sink) streams only its
     #: HEARTBEAT (`--no-gcs-streams`; the same flights)
     gcs_streams: bool = True
+    #: where the daemons run: "process" (one forked process each), "thread" (threads of this
+    #: process) or "auto": processes where forking is safe (`_can_fork`), else threads. The same
+    #: flights either way (the lockstep clock paces them)
+    daemons_in: str = "auto"
 
 
 @dataclass
@@ -159,8 +166,11 @@ class _Vehicle:
             expected_s=0.0,
         )
         self.result: Any = None
-        self.error: BaseException | None = None
+        #: why the daemon failed ("ValueError: ..."), from its thread or its process
+        self.error: str | None = None
         self.thread = threading.Thread(target=self._fly, name=f"daemon-{fv.name}", daemon=True)
+        self.proc: Any = None  # the daemon's process (`start(in_process=True)`)
+        self._conn: Any = None  # the read end of its pipe: ("result", Result) or ("error", text)
         self.was_offboard = False
 
     def _fly(self) -> None:
@@ -169,12 +179,59 @@ class _Vehicle:
                 self.link, self.setup.mission, None, self.setup.options, controller_params=self.setup.params
             )
         except BaseException as exc:  # reported by the fleet, never lost in the thread
-            self.error = exc
+            self.error = f"{type(exc).__name__}: {exc}"
+
+    def start(self, in_process: bool) -> None:
+        """Start the daemon: in a forked process that sends its result back through a pipe, or
+        in a thread."""
+        if not in_process:
+            self.thread.start()
+            return
+        ctx = multiprocessing.get_context("fork")
+        r, w = ctx.Pipe(duplex=False)
+        self.proc = ctx.Process(
+            target=_daemon_process,
+            args=(w, self.link, self.setup.mission, self.setup.options, self.setup.params),
+            name=f"daemon-{self.fv.name}",
+            daemon=True,
+        )
+        self.proc.start()
+        w.close()
+        self._conn = r
+
+    def running(self) -> bool:
+        """The daemon has not finished (a process whose result is in the pipe has)."""
+        if self.proc is None:
+            return self.thread.is_alive()
+        return bool(self.proc.is_alive() and not self._conn.poll())
+
+    def finish(self, timeout_s: float) -> None:
+        """Wait for the daemon's end; a process's result (or its error) is read back here."""
+        if self.proc is None:
+            self.thread.join(timeout=timeout_s)
+            return
+        try:
+            if self._conn.poll(timeout_s):
+                kind, value = self._conn.recv()
+                if kind == "result":
+                    self.result = value
+                else:
+                    self.error = str(value)
+            else:
+                self.error = f"the daemon's process sent no result within {timeout_s:g} s"
+        except (EOFError, OSError):
+            self.error = f"the daemon's process ended without a result (exit code {self.proc.exitcode})"
+        finally:
+            self.proc.join(timeout=5.0)
+            if self.proc.is_alive():
+                self.proc.kill()
+                self.proc.join(timeout=5.0)
+            self._conn.close()
 
     def awaited(self) -> bool:
         """The clock waits for this vehicle's setpoint: its daemon runs and has not left
         OFFBOARD after flying in it (then the autopilot flies alone: hold or land)."""
-        if not self.thread.is_alive():
+        if not self.running():
             return False
         offboard = self.sitl.sim.mode == OFFBOARD
         if offboard:
@@ -193,8 +250,33 @@ class _Vehicle:
         return bytes(self.sitl._encode(self.sitl.gcs, "GLOBAL_POSITION_INT"))
 
     def close(self) -> None:
+        if self.proc is not None and self.proc.is_alive():  # an error in the fleet: stop it
+            self.proc.kill()
+            self.proc.join(timeout=5.0)
         self.link.close()
         self.sink.close()
+
+
+def _daemon_process(conn: Any, link: Any, mission: Any, options: Any, params: Any) -> None:
+    """A fleet daemon's forked process: fly, then send ("result", Result) or ("error", text)."""
+    try:
+        result = run_mission(link, mission, None, options, controller_params=params)
+        conn.send(("result", result))
+    except BaseException as exc:  # the parent reports it; nothing may be lost in the child
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
+
+
+def _can_fork() -> bool:
+    """Forking is safe here: the platform has it, this process runs no other thread (a child
+    forked beside a running thread can inherit a lock that thread holds) and may have children
+    (a daemonic worker process may not)."""
+    return (
+        "fork" in multiprocessing.get_all_start_methods()
+        and threading.active_count() == 1
+        and not multiprocessing.current_process().daemon
+    )
 
 
 def _adsb(encoder: Any, k: int, intr: Intruder, p: tuple[float, float, float]) -> bytes:
@@ -250,7 +332,9 @@ class _Separation:
 
 
 def _fly_fleet(fleet: Fleet, run: FleetRun, progress: Callable[[float], None] | None = None):
-    """Fly `fleet` once; returns (vehicles, rows, separation, t0, t_end, wall_s)."""
+    """Fly `fleet` once; returns (vehicles, rows, separation, t0, t_end, wall_s, stalls): stalls
+    = the lockstep periods stepped on a wall-clock stall, without every daemon's setpoint (a
+    starved or stopped process: 0 in a healthy run, whose flight is then a function of the seed)."""
     sysids = tuple(i + 1 for i in range(len(fleet.vehicles)))
     vehicles: list[_Vehicle] = []
     try:
@@ -284,8 +368,11 @@ def _fly_fleet(fleet: Fleet, run: FleetRun, progress: Callable[[float], None] | 
 
         for v in vehicles:
             v.sitl.before_emit = before_emit_for(v)
+        if run.daemons_in not in ("auto", "process", "thread"):
+            raise ValueError(f"FleetRun.daemons_in: {run.daemons_in!r}, not auto, process or thread")
+        in_process = run.daemons_in == "process" or (run.daemons_in == "auto" and _can_fork())
         for v in vehicles:
-            v.thread.start()
+            v.start(in_process)
         t_start = time.monotonic()
 
         def on_period(t: float) -> None:
@@ -310,19 +397,20 @@ def _fly_fleet(fleet: Fleet, run: FleetRun, progress: Callable[[float], None] | 
         def should_stop() -> bool:
             if time.monotonic() - t_start > run.timeout_s:
                 return True
-            return not any(v.thread.is_alive() for v in vehicles)
+            return not any(v.running() for v in vehicles)
 
+        stats: dict[str, int] = {}
         serve_fleet_lockstep(
-            [v.sitl for v in vehicles], lambda i: vehicles[i].awaited(), should_stop, on_period
+            [v.sitl for v in vehicles], lambda i: vehicles[i].awaited(), should_stop, on_period, stats=stats
         )
         for v in vehicles:
-            v.thread.join(timeout=30.0)
+            v.finish(30.0)
         wall_s = time.monotonic() - t_start
         t0 = clock["t0"] if clock["t0"] is not None else vehicles[0].sitl.sim.t_s
         # the last vehicle's end (disarm or last setpoint): a function of the seed, unlike the
         # clock's reading when the last daemon thread is seen to have stopped
         t_end = max(flight_end_s(v.sitl.sim) for v in vehicles) - t0
-        return vehicles, rows, sep, t0, t_end, wall_s
+        return vehicles, rows, sep, t0, t_end, wall_s, stats.get("stalled_periods", 0)
     finally:
         for v in vehicles:
             v.sitl.stop()
@@ -354,7 +442,7 @@ def _vehicle_report(v: _Vehicle, t0: float, wall_s: float) -> tuple[dict[str, An
     mission flown alone is compared with)."""
     done_t = _arrival_s(v, t0)
     if v.result is None:
-        reason = f"daemon failed: {type(v.error).__name__}: {v.error}" if v.error else "daemon did not finish"
+        reason = f"daemon failed: {v.error}" if v.error else "daemon did not finish"
         return {
             "completed": False,
             "rmse_m": None,
@@ -384,7 +472,7 @@ def run_fleet(
         if progress is not None:
             progress("fleet", t)
 
-    vehicles, rows, sep, t0, t_end, wall_s = _fly_fleet(fleet, run, fleet_progress)
+    vehicles, rows, sep, t0, t_end, wall_s, stalls = _fly_fleet(fleet, run, fleet_progress)
     entries: dict[str, dict[str, Any]] = {}
     done_at: dict[str, float] = {}
     for v in vehicles:
@@ -395,7 +483,8 @@ def run_fleet(
             solo_run = dataclasses.replace(run, log_dir=None, solo=False)
             if progress is not None:
                 progress(f"{fv.name} alone", 0.0)
-            sv, _, _, s0, _, s_wall = _fly_fleet(alone, solo_run)
+            sv, _, _, s0, _, s_wall, s_stalls = _fly_fleet(alone, solo_run)
+            stalls += s_stalls
             _, solo_t = _vehicle_report(sv[0], s0, s_wall)
             if entries[fv.name]["completed"]:
                 entries[fv.name]["delay_s"] = round(done_at[fv.name] - solo_t, 3)
@@ -422,6 +511,9 @@ def run_fleet(
         "sim_time_s": round(t_end, 3),
         "wall_time_s": round(wall_s, 3),
         "realtime_factor": round(t_end / wall_s, 3) if wall_s > 0 else None,
+        # periods the clock stepped on a wall-clock stall (the fleet's and the solo flights'):
+        # 0 unless a process was starved or stopped; then the figures above are not the seed's
+        "lockstep_stalls": stalls,
     }
     return FleetResult(report, rows, closest)
 

@@ -161,21 +161,68 @@ def test_a_non_cooperative_intruder_head_on_is_avoided(tmp_path):
 @pytest.mark.timeout(240)
 def test_the_same_seed_gives_the_same_fleet_flight(tmp_path):
     """Two runs of the swap with seed 3: identical reports but for the wall-clock fields (one
-    lockstep clock for all vehicles, started the same way). The second is flown through the
-    CLI with --no-gcs-streams (the SITLs' ground links, which nothing reads, silent but for
-    HEARTBEAT): that flag changes nothing in the flight either."""
-    path = _swap(tmp_path)
-    a = run_fleet(load_fleet(path), FleetRun(seed=3, solo=False)).report
-    out = tmp_path / "b.json"
-    rc = main(
-        ["fleet", str(path), "--seed", "3", "--no-solo", "--no-gcs-streams", "--quiet", "--report", str(out)]
-    )
-    assert rc == 0
-    b = json.loads(out.read_text())
+    lockstep clock for all vehicles, started the same way). The first runs the daemons in
+    threads of this process, the second in forked processes of their own and with the SITLs'
+    ground links (which nothing reads) silent but for HEARTBEAT: neither changes the flight."""
+    f = load_fleet(_swap(tmp_path))
+    a = run_fleet(f, FleetRun(seed=3, solo=False, daemons_in="thread")).report
+    b = run_fleet(f, FleetRun(seed=3, solo=False, daemons_in="process", gcs_streams=False)).report
+    assert a["lockstep_stalls"] == 0  # every period waited for every daemon's setpoint
     for k in ("wall_time_s", "realtime_factor"):
         a.pop(k)
         b.pop(k)
     assert a == b
+
+
+def test_fleet_cli_passes_its_flags_to_the_run(tmp_path, monkeypatch):
+    """`offboard fleet --no-gcs-streams --no-solo --seed 4` reaches `run_fleet` as those
+    FleetRun settings (the flight itself is the test above's)."""
+    import offboard.commands.fleet as cmd
+
+    seen = []
+
+    def fake(fleet, run, progress=None):
+        seen.append(run)
+        raise SystemExit(9)
+
+    monkeypatch.setattr(cmd, "run_fleet", fake)
+    with pytest.raises(SystemExit):
+        main(["fleet", str(_swap(tmp_path)), "--no-gcs-streams", "--no-solo", "--seed", "4", "--quiet"])
+    (run,) = seen
+    assert (run.gcs_streams, run.solo, run.seed, run.daemons_in) == (False, False, 4, "auto")
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("daemons_in", ["thread", "process"])
+def test_a_daemon_that_fails_is_reported_not_waited_for(tmp_path, monkeypatch, daemons_in):
+    """A daemon that raises (here every run_mission: ValueError) ends the fleet at once with
+    each vehicle not completed and the error as its exit reason, from a thread or from a
+    forked process (whose error comes back through its pipe)."""
+    import offboard.evaluation.fleet as fleet_mod
+
+    def boom(*a, **k):
+        raise ValueError("boom")
+
+    monkeypatch.setattr(fleet_mod, "run_mission", boom)
+    rep = run_fleet(load_fleet(_swap(tmp_path)), FleetRun(seed=0, solo=False, daemons_in=daemons_in)).report
+    assert rep["completed"] is False
+    assert {v["exit_reason"] for v in rep["vehicles"].values()} == {"daemon failed: ValueError: boom"}
+    assert rep["wall_time_s"] < 30.0
+
+
+@pytest.mark.timeout(120)
+def test_periods_stepped_on_a_wall_clock_stall_are_counted(tmp_path, monkeypatch):
+    """The report's lockstep_stalls counts the periods the clock stepped without every
+    daemon's setpoint (it does so after stall_s of wall time, so that a hung daemon does not
+    stop the others; those periods depend on the machine, not the seed). Forced here with
+    stall_s = 0: the clock no longer waits, and the count is large; a healthy flight's is 0
+    (test above)."""
+    import offboard.evaluation.fleet as fleet_mod
+
+    serve = fleet_mod.serve_fleet_lockstep
+    monkeypatch.setattr(fleet_mod, "serve_fleet_lockstep", lambda *a, **k: serve(*a, stall_s=0.0, **k))
+    rep = run_fleet(load_fleet(_swap(tmp_path)), FleetRun(seed=0, solo=False, daemons_in="thread")).report
+    assert rep["lockstep_stalls"] > 10
 
 
 def test_an_encounter_is_drawn_from_its_seed_and_conflicts_by_construction(tmp_path):
