@@ -301,6 +301,17 @@ def _adsb(encoder: Any, k: int, intr: Intruder, p: tuple[float, float, float]) -
     return bytes(msg.pack(encoder))
 
 
+def _separation(rows: list[tuple[float, str, float, float, float]], fleet: Fleet) -> _Separation:
+    """The separation over the record `rows` (one row per member and period, period by period)."""
+    sep = _Separation()
+    by_period: dict[float, list[tuple[str, tuple[float, float, float]]]] = {}
+    for t, name, e, n, u in rows:
+        by_period.setdefault(t, []).append((name, (e, n, u)))
+    for t, members in by_period.items():  # in period order (dicts keep insertion order)
+        sep.update(t, members, fleet.required_m)
+    return sep
+
+
 class _Separation:
     """Distances between every pair at every period: the smallest margin and the episodes."""
 
@@ -341,7 +352,6 @@ def _fly_fleet(fleet: Fleet, run: FleetRun, progress: Callable[[float], None] | 
         for i, fv in enumerate(fleet.vehicles):
             vehicles.append(_Vehicle(i, fv, run, fleet, sysids))
         rows: list[tuple[float, str, float, float, float]] = []
-        sep = _Separation()
         clock: dict[str, Any] = {"t0": None, "n": 0}
         traffic_every = max(1, round(_TRAFFIC_PERIOD_S / vehicles[0].sitl.period_s))
         adsb_every = max(1, round(_ADSB_PERIOD_S / vehicles[0].sitl.period_s))
@@ -390,7 +400,6 @@ def _fly_fleet(fleet: Fleet, run: FleetRun, progress: Callable[[float], None] | 
                 if q is not None:
                     rows.append((t_rel, intr.name, *q))
                     members.append((intr.name, q))
-            sep.update(t_rel, members, fleet.required_m)
             if progress is not None and clock["n"] % 50 == 0:
                 progress(t_rel)
 
@@ -410,7 +419,10 @@ def _fly_fleet(fleet: Fleet, run: FleetRun, progress: Callable[[float], None] | 
         # the last vehicle's end (disarm or last setpoint): a function of the seed, unlike the
         # clock's reading when the last daemon thread is seen to have stopped
         t_end = max(flight_end_s(v.sitl.sim) for v in vehicles) - t0
-        return vehicles, rows, sep, t0, t_end, wall_s, stats.get("stalled_periods", 0)
+        # the record ends there too: the clock runs on until the last daemon is seen to have
+        # stopped, a number of periods set by the machine's load (the vehicles hold meanwhile)
+        rows = [r for r in rows if r[0] <= t_end + 1e-6]
+        return vehicles, rows, _separation(rows, fleet), t0, t_end, wall_s, stats.get("stalled_periods", 0)
     finally:
         for v in vehicles:
             v.sitl.stop()

@@ -114,7 +114,9 @@ def test_the_symmetric_swap_keeps_separation_and_completes(tmp_path):
     """The head-on swap of two cooperative vehicles (px4-sih): both complete (no deadlock),
     separation_losses 0 and min_margin_m >= 0 from the plants' truth; fleet.csv holds both
     tracks (t_s, vehicle, e_m, n_m, u_m) and recounting it gives the same margin and losses;
-    each delay against its mission flown alone is stated (finite, >= -0.5 s)."""
+    the record and the closest approach end with the flight (sim_time_s: the clock runs on for a
+    load-dependent while until the daemons are seen to have stopped, and that tail is not the
+    seed's); each delay against its mission flown alone is stated (finite, >= -0.5 s)."""
     fleet = load_fleet(_swap(tmp_path))
     res = run_fleet(fleet, FleetRun(seed=1, log_dir=tmp_path / "logs"))
     rep = res.report
@@ -125,6 +127,10 @@ def test_the_symmetric_swap_keeps_separation_and_completes(tmp_path):
         assert next(csv.reader(f)) == ["t_s", "vehicle", "e_m", "n_m", "u_m"]
     worst, episodes = _recount(csv_path, 3.0)
     assert episodes == 0 and worst == pytest.approx(rep["min_margin_m"], abs=1e-3)
+    with csv_path.open() as f:
+        last_t = max(float(r["t_s"]) for r in csv.DictReader(f))
+    assert rep["sim_time_s"] - 0.02 <= last_t <= rep["sim_time_s"] + 1e-6
+    assert rep["closest"]["t_s"] <= rep["sim_time_s"]
     for name in ("a", "b"):
         v = rep["vehicles"][name]
         assert v["completed"] and v["delay_s"] is not None and v["delay_s"] > -0.5
