@@ -41,6 +41,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from offboard.control.traffic import TrafficParams
 from offboard.daemon.runner import run_mission
+from offboard.errors import ConfigError
 from offboard.evaluation.controllers import controller_params_for
 from offboard.evaluation.sim import _daemon_options, _report, _Setup
 from offboard.evaluation.sim_config import SimConfig
@@ -97,6 +98,12 @@ class FleetRun:
     #: process) or "auto": processes where forking is safe (`_can_fork`), else threads. The same
     #: flights either way (the lockstep clock paces them)
     daemons_in: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.daemons_in not in ("auto", "process", "thread"):
+            raise ConfigError(
+                "FleetRun.daemons_in", f"unknown {self.daemons_in!r}", "choose auto, process or thread"
+            )
 
 
 @dataclass
@@ -378,8 +385,6 @@ def _fly_fleet(fleet: Fleet, run: FleetRun, progress: Callable[[float], None] | 
 
         for v in vehicles:
             v.sitl.before_emit = before_emit_for(v)
-        if run.daemons_in not in ("auto", "process", "thread"):
-            raise ValueError(f"FleetRun.daemons_in: {run.daemons_in!r}, not auto, process or thread")
         in_process = run.daemons_in == "process" or (run.daemons_in == "auto" and _can_fork())
         for v in vehicles:
             v.start(in_process)
@@ -390,16 +395,12 @@ def _fly_fleet(fleet: Fleet, run: FleetRun, progress: Callable[[float], None] | 
                 clock["t0"] = t - vehicles[0].sitl.period_s
             t_rel = t - clock["t0"]
             clock["n"] += 1
-            members = []
             for v in vehicles:
-                p = v.truth_fleet()
-                rows.append((t_rel, v.fv.name, *p))
-                members.append((v.fv.name, p))
+                rows.append((t_rel, v.fv.name, *v.truth_fleet()))
             for intr in fleet.intruders:
                 q = intr.position_at(t_rel)
                 if q is not None:
                     rows.append((t_rel, intr.name, *q))
-                    members.append((intr.name, q))
             if progress is not None and clock["n"] % 50 == 0:
                 progress(t_rel)
 

@@ -276,3 +276,12 @@ def test_a_campaign_takes_fleet_files(tmp_path):
     assert len(r["delays_s"]) == r["vehicles_n"] == 2
     assert "min margin [m]" in (out / "campaign.md").read_text()
     assert (out / "campaign-delays.png").stat().st_size > 0
+
+
+def test_fleet_run_rejects_an_unknown_daemon_placement():
+    """FleetRun(daemons_in=...) takes auto, process or thread; anything else is a ConfigError
+    naming the field and the choices."""
+    from offboard.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="daemons_in.*auto, process or thread"):
+        FleetRun(daemons_in="cluster")
