@@ -283,5 +283,5 @@ def test_fleet_run_rejects_an_unknown_daemon_placement():
     naming the field and the choices."""
     from offboard.errors import ConfigError
 
-    with pytest.raises(ConfigError, match="daemons_in.*auto, process or thread"):
+    with pytest.raises(ConfigError, match=r"daemons_in.*auto, process or thread"):
         FleetRun(daemons_in="cluster")
