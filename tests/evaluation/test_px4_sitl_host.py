@@ -23,13 +23,13 @@ FAKE_PX4 = """\
 import signal, sys, time, os
 args = sys.argv[1:]
 open(os.path.join(args[args.index("-w") + 1], "args.txt"), "w").write(" ".join(args) + "\\n" + os.environ.get("PX4_SIM_MODEL", ""))
-print("INFO  [init] SIH simulator", flush=True)
-{before_ready}
-print("INFO  [commander] Ready for takeoff!", flush=True)
 def stop(*_):
     print("INFO  [px4] Exiting NOW.", flush=True)
     sys.exit(0)
-signal.signal(signal.SIGINT, stop)
+signal.signal(signal.SIGINT, stop)  # before "Ready": a stop may follow it at once (as PX4 does)
+print("INFO  [init] SIH simulator", flush=True)
+{before_ready}
+print("INFO  [commander] Ready for takeoff!", flush=True)
 while True:
     time.sleep(0.05)
 """
