@@ -158,6 +158,16 @@ def _fly(disable_jit: bool, script: str = FLIGHT) -> dict:
     return json.loads(proc.stdout)
 
 
+def _worst(rows_a, rows_b) -> float:
+    """The largest difference between two runs' rows, value by value: absolute, or relative
+    where a value exceeds 1 (both runs must have the same shape)."""
+    worst = 0.0
+    for a, b in zip(rows_a, rows_b, strict=True):
+        for x, y in zip(a, b, strict=True):
+            worst = max(worst, abs(x - y) / max(1.0, abs(y)))
+    return worst
+
+
 def test_compiled_kernels_fly_as_their_interpreted_source():
     """The px4-sih inner loop, the rigid plant and RK4 compiled vs interpreted: every period's
     state, rotor commands, integrators and commanded torque within 1e-12 (absolute, or relative
@@ -165,10 +175,7 @@ def test_compiled_kernels_fly_as_their_interpreted_source():
     jit, interp = _fly(False), _fly(True)
     assert jit["compiled"] and not interp["compiled"]
     assert len(jit["periods"]) == len(interp["periods"]) == 800
-    worst = 0.0
-    for a, b in zip(jit["periods"] + [jit["rk4"]], interp["periods"] + [interp["rk4"]], strict=True):
-        for x, y in zip(a, b, strict=True):
-            worst = max(worst, abs(x - y) / max(1.0, abs(y)))
+    worst = _worst(jit["periods"] + [jit["rk4"]], interp["periods"] + [interp["rk4"]])
     assert worst <= 1e-12, worst
     # the flight went where the branches are: saturated rotors, then spun down
     us = [p[13:17] for p in interp["periods"]]
@@ -185,10 +192,7 @@ def test_compiled_law_steps_as_its_interpreted_source():
     paper's law give the same attitude, thrust, command, clearance and active sets to 1e-12."""
     jit, interp = _fly(False, LAW), _fly(True, LAW)
     assert jit["compiled"] and not interp["compiled"]
-    worst = 0.0
-    for a, b in zip(jit["outputs"], interp["outputs"], strict=True):
-        for x, y in zip(a, b, strict=True):
-            worst = max(worst, abs(x - y) / max(1.0, abs(y)))
+    worst = _worst(jit["outputs"], interp["outputs"])
     assert worst <= 1e-12, worst
     # the steps went through every stage: free, one zone row, several constraints
     active = [o[-1] for o in interp["outputs"]]
@@ -204,11 +208,9 @@ def test_compiled_projection_solves_as_its_interpreted_source():
     rows, the ball by search and by vertical priority)."""
     jit, interp = _fly(False, QP), _fly(True, QP)
     assert jit["compiled"] and not interp["compiled"]
-    worst = 0.0
     for a, b in zip(jit["results"], interp["results"], strict=True):
         assert a[1] == b[1] and a[3:] == b[3:], (a, b)
-        for x, y in zip(a[0] + a[2], b[0] + b[2], strict=True):
-            worst = max(worst, abs(x - y) / max(1.0, abs(y)))
+    worst = _worst([r[0] + r[2] for r in jit["results"]], [r[0] + r[2] for r in interp["results"]])
     assert worst <= 1e-12, worst
     res = interp["results"]
     assert any(not r[3] for r in res) and any(r[3] for r in res)  # infeasible and feasible
@@ -252,10 +254,7 @@ def test_compiled_ekf2_model_estimates_as_its_interpreted_source():
     are the model's decimetres, not zero."""
     jit, interp = _fly(False, EKF2), _fly(True, EKF2)
     assert jit["compiled"] and not interp["compiled"]
-    worst = 0.0
-    for a, b in zip(jit["steps"], interp["steps"], strict=True):
-        for x, y in zip(a, b, strict=True):
-            worst = max(worst, abs(x - y) / max(1.0, abs(y)))
+    worst = _worst(jit["steps"], interp["steps"])
     assert worst <= 1e-12, worst
     assert max(abs(s[10]) for s in interp["steps"]) > 0.01  # the position error is not zero
 
