@@ -269,8 +269,9 @@ def serve_fleet_lockstep(
     if stats is not None:
         stats.setdefault("stalled_periods", 0)
     while not should_stop():
-        if all(ready[i] or not awaited(i) for i in range(n)) or time.monotonic() - last > stall_s:
-            if stats is not None and not all(ready[i] or not awaited(i) for i in range(n)):
+        heard_all = all(ready[i] or not awaited(i) for i in range(n))
+        if heard_all or time.monotonic() - last > stall_s:
+            if stats is not None and not heard_all:
                 stats["stalled_periods"] += 1
             step_all()
             last = time.monotonic()
