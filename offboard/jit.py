@@ -11,8 +11,9 @@ PX4's attitude controller (`offboard.control.baselines.px4`), the offset-free la
 and prediction and its whole step when no traffic is near (`offboard.control.lag_kernel`), the
 outer law's rows and shortcuts (`offboard.control.rows`), the exact projection's loops
 (`offboard.control.qp_kernels`), the attitude setpoint (`offboard.control.setpoint`,
-`offboard.frames.rotmat_elements_to_quat`), the right-of-way smoother
-(`offboard.control.traffic.smooth_yield`) and the polygon distance (`offboard.geometry`).
+`offboard.frames.rotmat_elements_to_quat`), other aircraft's prediction, right-of-way offset,
+rows and smoother (`offboard.control.traffic`), the EKF2 error model (`sitl.ekf2_model`) and
+the polygon distance (`offboard.geometry`).
 
 Kept to IEEE semantics (no ``fastmath``) and Python's error model (a division by zero raises), so
 that a compiled kernel computes what its source says, operation for operation.

@@ -213,8 +213,8 @@ def _update_case(seed: int):
 
 def _update_traffic_case(seed: int):
     """`_update_case` with 3 nearby aircraft as well: each call first hands the controller the
-    tracks (`set_traffic`, as the daemon does every sample with its picture's tracks: built
-    fresh, the reports 0-90 ms old) and then calls `update`. The aircraft fly the same circle
+    tracks (`set_traffic`, as the daemon does every sample with its picture's tracks: the
+    same records until the next report, built anew at 10 Hz, the reports 0-90 ms old) and then calls `update`. The aircraft fly the same circle
     with the vehicle, one 4.5 m ahead (its row active), one crossing it, one 9 m out."""
     from offboard.control.traffic import TrafficParams, TrafficTrack  # lazy: this case only
 
@@ -223,8 +223,12 @@ def _update_traffic_case(seed: int):
     params = TrafficParams()
     w = 0.5
 
+    last: list = [None, ()]  # the report time and its tracks
+
     def tracks_at(t: float) -> tuple:
         t_rep = math.floor(t * 10.0) / 10.0  # reports at 10 Hz
+        if t_rep == last[0]:
+            return last[1]  # no new report: the picture hands over the same records
         out = []
         for k, (dphi, r, z) in enumerate(((1.2, 4.0, 10.0), (-0.6, 6.0, 10.5), (2.5, 9.0, 9.0))):
             a = w * t_rep + dphi
@@ -232,7 +236,8 @@ def _update_traffic_case(seed: int):
             p = (r * math.cos(a), r * math.sin(a), z)
             v = (-sign * w * r * math.sin(a), sign * w * r * math.cos(a), 0.0)
             out.append(TrafficTrack(f"traffic:sys:{k + 2}", p, v, t_rep, 4.5, 0.5, 0.5))
-        return tuple(out)
+        last[0], last[1] = t_rep, tuple(out)
+        return last[1]
 
     def step(state, ref):
         ctl.set_traffic(tracks_at(state.t_s), params)

@@ -39,7 +39,15 @@ from offboard.control.offset_free import ObserverState, OffsetFreeLaw
 from offboard.control.params import ControllerParams
 from offboard.control.position import PositionLaw, PositionOutput, PositionParams
 from offboard.control.setpoint import attitude_from_thrust
-from offboard.control.traffic import Y_T, TrafficParams, TrafficTrack, new_yield_state, yield_at_rest
+from offboard.control.traffic import (
+    Y_T,
+    PackedTraffic,
+    TrafficParams,
+    TrafficTrack,
+    new_yield_state,
+    repack,
+    yield_at_rest,
+)
 from offboard.control.types import AttitudeTarget, Reference, VehicleState
 from offboard.frames import GRAVITY_M_S2, Vec3
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone, min_clearance
@@ -156,6 +164,7 @@ class PredictiveController:
         self._law = PositionLaw(pp, self.zones)  # zone constants, once
         self._of = OffsetFreeLaw(pp, self.zones) if self.offset_free else None
         self._traffic: tuple[TrafficTrack, ...] = ()
+        self._packed = PackedTraffic(())
         self._tparams = TrafficParams()
         #: the paper's law's right-of-way smoother (`traffic.smooth_yield`; the offset-free law
         #: keeps its own)
@@ -195,6 +204,8 @@ class PredictiveController:
         self._tparams = params
         if self._of is not None:
             self._of.set_traffic(self._traffic, params)
+        else:
+            self._packed = repack(self._packed, self._traffic)  # the paper's law's steps read it packed
 
     def update(self, state: VehicleState, ref: Reference) -> ControlOutput:
         try:
@@ -202,7 +213,7 @@ class PredictiveController:
             if of is None:
                 ys = self._ys
                 if self._traffic or ys[Y_T] == ys[Y_T]:  # traffic, or an offset still decaying
-                    out = self._law.step(state, ref, self._traffic, self._tparams, ys)
+                    out = self._law.step(state, ref, self._packed, self._tparams, ys)
                     if not self._traffic and yield_at_rest(ys):
                         ys[Y_T] = math.nan  # settled with nothing around: skip until traffic returns
                     return control_output(out)

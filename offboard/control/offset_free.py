@@ -61,7 +61,6 @@ from offboard.control.lag_kernel import (
     M_HIST,
     M_HN,
     M_Q,
-    M_RV,
     M_U,
     M_VH,
     M_W,
@@ -103,13 +102,14 @@ from offboard.control.rows import (
 )
 from offboard.control.traffic import (
     Y_T,
+    PackedTraffic,
     TrafficParams,
-    TrafficRow,
     TrafficTrack,
     new_yield_state,
-    predict_rows,
+    repack,
     smooth_yield,
-    yield_offset,
+    traffic_config,
+    traffic_rows_kernel,
 )
 from offboard.control.types import Reference, VehicleState
 from offboard.frames import GRAVITY_M_S2, Vec3
@@ -159,7 +159,10 @@ class OffsetFreeLaw:
         self._b1, self._b2 = 2.0 * wb, wb * wb
         self._vbias_on = wb > 0.0
         self._traffic: tuple[TrafficTrack, ...] = ()
+        self._packed = PackedTraffic(())
         self._tparams = TrafficParams()
+        self._tcfg = self._traffic_config(self._tparams)
+        self._yield_out = np.zeros(2)  # `traffic_rows_kernel`'s right-of-way offset
         self._hover = float(p.hover_thrust_norm)
         self._fast_out = np.zeros(5)  # `fast_step_kernel`'s attitude setpoint and thrust
         #: the estimates, the setpoint history and the step's intermediate values
@@ -188,7 +191,14 @@ class OffsetFreeLaw:
         """The other aircraft for the next steps (`offboard.control.traffic`): each step predicts
         them to its constraint instant (t + delay_s) and gives each nearby one a row; () clears."""
         self._traffic = tuple(tracks)
+        self._packed = repack(self._packed, self._traffic)
+        if params is not self._tparams:
+            self._tcfg = self._traffic_config(params)
         self._tparams = params
+
+    def _traffic_config(self, tp: TrafficParams) -> np.ndarray:
+        p = self.params
+        return traffic_config(tp, p.barrier_omega_rad_s, p._barrier_brake, p.barrier_omega_max_rad_s)
 
     @property
     def observer(self) -> ObserverState:
@@ -294,22 +304,19 @@ class OffsetFreeLaw:
         )  # fmt: skip
         # ---- 3. the law at the predicted state (other aircraft at the same instant; the
         # right-of-way rule moves the reference aside)
-        rows: tuple[TrafficRow, ...] = ()
+        n_rows = 0
         shifted = False
         if self._traffic or ys[Y_T] == ys[Y_T]:  # traffic now, or an offset that may still decay
             tp = self._tparams
             yx = yy = 0.0
             if self._traffic:
-                v = m[M_Q : M_RV + 3].tolist()
-                q, w, rp, rv = (
-                    (v[0], v[1], v[2]),
-                    (v[3], v[4], v[5]),
-                    (v[9], v[10], v[11]),
-                    (v[12], v[13], v[14]),
-                )
-                rows = predict_rows(self._traffic, t + self._delay, q, w, tp.horizon_s)
-                if rows and tp.right_of_way:
-                    yx, yy = yield_offset(rows, rp, rv, tp.yield_buffer_m, tp.yield_lead_s)
+                pk = self._packed
+                n_rows = traffic_rows_kernel(
+                    pk.tracks, pk.n, self._tcfg, f(t + self._delay), m, M_Q, pk.pred, pk.keep,
+                    work.room(work.n_zones + pk.n), work.n_zones, self._yield_out,
+                )  # fmt: skip
+                if n_rows:
+                    yx, yy = self._yield_out.tolist()
             shifted = smooth_yield(ys, t, yx, yy, tp.yield_smooth_s, tp.yield_max_m)
             if not shifted and not self._traffic:
                 ys[Y_T] = math.nan  # at rest and nothing around: skip the smoother until traffic returns
@@ -333,7 +340,8 @@ class OffsetFreeLaw:
             Dx,
             Dy,
             Dz,
-            rows,
+            self._packed.kept_labels(n_rows) if n_rows else (),
+            n_rows,
         )
         # ---- 4. remember what was sent (its effect is predicted from now on)
         u = out[0]

@@ -70,13 +70,12 @@ from offboard.control.traffic import (
     Y_AX,
     Y_OX,
     Y_VX,
+    PackedTraffic,
     TrafficParams,
-    TrafficRow,
     TrafficTrack,
-    moving_sphere_row,
-    predict_rows,
     smooth_yield,
-    yield_offset,
+    traffic_config,
+    traffic_rows_kernel,
 )
 from offboard.control.types import Reference, VehicleState
 from offboard.control.zones import zone_row
@@ -196,14 +195,15 @@ def _position_step(
     row_labels: tuple[str, ...],
     state: VehicleState,
     ref: Reference,
-    traffic: Sequence[TrafficTrack] = (),
+    traffic: Sequence[TrafficTrack] | PackedTraffic = (),
     tparams: TrafficParams | None = None,
     ys: np.ndarray | None = None,
 ) -> PositionOutput:
     """The outer step on prepared zones (`PositionLaw.step` is this function with the first
     three arguments bound). Never raises: bad input gives `_invalid`'s hover command. Unrolled
     per axis, like `_constrain` (see there for the measured reason): the daemon's per-step path.
-    `traffic`: other aircraft (`offboard.control.traffic`), predicted to the sample's time.
+    `traffic`: other aircraft (`offboard.control.traffic`; records, or packed once for many steps
+    as `PredictiveController` does), predicted to the sample's time.
     `ys`: the caller's right-of-way smoother (`traffic.new_yield_state`; the law itself keeps no
     state): the reference follows the offset through it, with its velocity and acceleration;
     None applies the offset as computed."""
@@ -214,14 +214,27 @@ def _position_step(
         pd, vd, ad = ref.p_enu_m, ref.v_enu_m_s, ref.a_enu_m_s2
         k0 = 2.0 / (h * h)
         k1 = 2.0 / h
-        rows: tuple[TrafficRow, ...] = ()
+        n_rows = 0
+        labels: tuple[str, ...] = ()
         if traffic or ys is not None:
             tp = tparams if tparams is not None else TrafficParams()
             yx = yy = 0.0
             if traffic:
-                rows = predict_rows(traffic, state.t_s, (px, py, pz), (vx, vy, vz), tp.horizon_s)
-                if rows and tp.right_of_way:
-                    yx, yy = yield_offset(rows, pd, vd, tp.yield_buffer_m, tp.yield_lead_s)
+                pk = traffic if isinstance(traffic, PackedTraffic) else PackedTraffic(traffic)
+                f = float  # the compiled kernel's argument types, whatever numbers the records carry
+                x = np.array((px, py, pz, vx, vy, vz, 0.0, 0.0, 0.0, *pd, *vd), dtype=np.float64)
+                out = np.zeros(2)
+                work = compiled.work
+                cfg = traffic_config(
+                    tp, params.barrier_omega_rad_s, params._barrier_brake, params.barrier_omega_max_rad_s
+                )
+                n_rows = traffic_rows_kernel(
+                    pk.tracks, pk.n, cfg, f(state.t_s), x, 0, pk.pred, pk.keep,
+                    work.room(work.n_zones + pk.n), work.n_zones, out,
+                )  # fmt: skip
+                if n_rows:
+                    yx, yy = out.tolist()
+                    labels = pk.kept_labels(n_rows)
             if ys is None:
                 pd = (pd[0] + yx, pd[1] + yy, pd[2])
             elif smooth_yield(ys, float(state.t_s), yx, yy, tp.yield_smooth_s, tp.yield_max_m):
@@ -236,7 +249,24 @@ def _position_step(
         if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(uz) and math.isfinite(yaw)):
             return _invalid(ref, params)
         return _constrain(
-            params, compiled, row_labels, px, py, pz, vx, vy, vz, ux, uy, uz, yaw, 0.0, 0.0, 0.0, rows
+            params,
+            compiled,
+            row_labels,
+            px,
+            py,
+            pz,
+            vx,
+            vy,
+            vz,
+            ux,
+            uy,
+            uz,
+            yaw,
+            0.0,
+            0.0,
+            0.0,
+            labels,
+            n_rows,
         )
     except (ArithmeticError, TypeError, ValueError, IndexError, AttributeError):
         return _invalid(ref, params)
@@ -259,14 +289,16 @@ def _constrain(
     dx: float,
     dy: float,
     dz: float,
-    traffic: Sequence[TrafficRow] = (),
+    traffic_labels: tuple[str, ...] = (),
+    n_traffic: int = 0,
 ) -> PositionOutput:
     """Limits and zones applied to the demand u* = (ux, uy, uz) at position p and velocity v,
     exactly (see the module docstring), and the attitude/thrust setpoint.
 
-    `traffic`: other aircraft predicted to the same instant (`offboard.control.traffic`), one
-    moving-sphere row each after the zones' (soft with them in the last stage; their gap does
-    not count in the clearance, which is the zones').
+    `n_traffic`, `traffic_labels`: other aircraft predicted to the same instant, whose
+    moving-sphere rows the caller has put after the zones' in `compiled.work.rows`
+    (`offboard.control.traffic.traffic_rows_kernel`), and their labels (soft with the zones in
+    the last stage; their gap does not count in the clearance, which is the zones').
 
     (dx, dy, dz) is a known acceleration acting on the vehicle besides the commanded one (the
     offset-free law's disturbance and drag estimate, 0 for the paper's law): the vehicle's
@@ -282,7 +314,7 @@ def _constrain(
         demand = (ux, uy, uz)
         work = compiled.work
         n_zones = work.n_zones
-        n_extra = len(traffic)
+        n_extra = n_traffic
         rows = work.room(n_zones + n_extra) if n_extra else work.rows
         if work.one_step:  # the paper's one-step rows (zones.zone_row), before the kernel
             omega = params.barrier_omega_rad_s
@@ -292,17 +324,7 @@ def _constrain(
                 )
                 rows[i] = (nx, ny, nz, b, d + params.zone_margin_m)
         if n_extra:
-            omega0 = params.barrier_omega_rad_s
-            for j, row in enumerate(traffic):
-                rows[n_zones + j] = moving_sphere_row(
-                    row,
-                    (px, py, pz),
-                    (vx, vy, vz),
-                    omega0,
-                    params._barrier_brake,
-                    params.barrier_omega_max_rad_s,
-                )
-            row_labels = row_labels[:n_zones] + tuple(r[0] for r in traffic) + row_labels[n_zones:]
+            row_labels = row_labels[:n_zones] + traffic_labels + row_labels[n_zones:]
         kr = work.res  # the kernel's results
         f = float  # the compiled step's argument types, whatever numbers the records carry
         constrain_kernel(

@@ -270,3 +270,38 @@ def test_position_law_without_traffic_is_unchanged():
     s = VehicleState(0.0, (1.0, 2.0, 3.0), (0.5, 0.0, 0.0))
     r = Reference((0.0, 0.0, 3.0))
     assert law.step(s, r) == law.step(s, r, ())
+
+
+@pytest.mark.parametrize("law", ["offset_free", "paper"])
+def test_a_new_report_replaces_the_packed_tracks_and_the_same_records_reuse_them(law):
+    """The law packs the tracks for its compiled rows once per set of records: handing over the
+    same records again reuses the pack, and a new record (a new report, the same label) is
+    flown from at once. Evidence: a controller that first saw the old report and then the new
+    one gives, step for step, the output of a controller that only ever saw the new one (a
+    stale pack would fly the old track, 3 m off), and the pack object is kept only while the
+    records are the same. (Both controllers fly the same steps: the laws keep state.)"""
+    from offboard.control.params import DEFAULT
+
+    params = DEFAULT if law == "offset_free" else PAPER
+    tp = TrafficParams()
+    old = TrafficTrack("traffic:x", (6.0, 0.5, 5.0), (-2.0, 0.0, 0.0), 0.0, 4.0, 1.0)
+    new = TrafficTrack("traffic:x", (6.0, 3.5, 5.0), (-2.0, 0.0, 0.0), 0.0, 4.0, 1.0)
+    seen_both, seen_new = PredictiveController(params), PredictiveController(params)
+    ref = Reference((2.0, 0.0, 5.0), (1.0, 0.0, 0.0))
+
+    def packed(ctl):
+        return ctl._of._packed if ctl._of is not None else ctl._packed
+
+    seen_both.set_traffic([old], tp)
+    before = packed(seen_both)
+    seen_both.set_traffic([old], tp)
+    assert packed(seen_both) is before  # the same record: the pack is reused
+    seen_both.set_traffic([new], tp)
+    assert packed(seen_both) is not before
+    for k in range(20):
+        s = VehicleState(0.01 * k, (0.01 * k, 0.0, 5.0), (1.0, 0.0, 0.0))
+        seen_both.set_traffic([new], tp)
+        seen_new.set_traffic([new], tp)
+        a, b = seen_both.update(s, ref), seen_new.update(s, ref)
+        assert a.accel_enu_m_s2 == b.accel_enu_m_s2
+        assert a.diagnostics.active_constraints == b.diagnostics.active_constraints
