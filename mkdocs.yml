@@ -81,3 +81,4 @@ nav:
       - Paper Table 1, 2026-12-12: figures/paper_table1.md
       - Random encounters, 2026-12-24: figures/fleets/encounters-64.md
       - 100 more random encounters on Ray, 2026-12-24: figures/fleets/encounters-100.md
+      - 1,000 random encounters on Ray, 2026-12-24: figures/fleets/encounters-1000.md
