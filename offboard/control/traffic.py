@@ -200,7 +200,6 @@ def repack(packed: PackedTraffic, tracks: Sequence[TrafficTrack]) -> PackedTraff
 #: a law's traffic configuration (`traffic_config`): horizon (s), right of way (1/0), yield
 #: buffer (m), yield lead (s), the barrier rate, the speed-aware brake and the rate's cap
 C_HORIZON, C_ROW, C_BUFFER, C_LEAD, C_OMEGA, C_BRAKE, C_OMEGA_MAX = range(7)
-CONFIG_N = 7
 
 
 def traffic_config(tp: TrafficParams, omega: float, brake: float, omega_max: float) -> np.ndarray:
