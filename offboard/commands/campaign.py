@@ -85,7 +85,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "--dynamics",
         choices=("jsbsim", "rigid"),
         default="jsbsim",
-        help="plant dynamics; default: %(default)s",
+        help="plant dynamics of single-vehicle missions; default: %(default)s (fleet files and "
+        "`encounters` fly the rigid plant, as `offboard fleet` does; the run key and table still "
+        "record this value)",
     )
     p.add_argument(
         "--profile",
