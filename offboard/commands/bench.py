@@ -213,9 +213,10 @@ def _update_case(seed: int):
 
 def _update_traffic_case(seed: int):
     """`_update_case` with 3 nearby aircraft as well: each call first hands the controller the
-    tracks (`set_traffic`, as the daemon does every sample with its picture's tracks: the
-    same records until the next report, built anew at 10 Hz, the reports 0-90 ms old) and then calls `update`. The aircraft fly the same circle
-    with the vehicle, one 4.5 m ahead (its row active), one crossing it, one 9 m out."""
+    tracks (`set_traffic`, as the daemon does every sample with its picture's tracks: the same
+    records until the next report, built anew at 10 Hz, the reports 0-90 ms old) and then calls
+    `update`. The aircraft fly the same circle with the vehicle, one 4.5 m ahead (its row
+    active), one crossing it, one 9 m out."""
     from offboard.control.traffic import TrafficParams, TrafficTrack  # lazy: this case only
 
     update, make_args, _ = _update_case(seed)
