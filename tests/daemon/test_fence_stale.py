@@ -61,10 +61,13 @@ def test_a_fence_that_cannot_be_downloaded_holds_after_fence_stale_s(flight, tmp
     sitl, ground, home, url = flight
     ground.uploads = [(MISSION_TYPE_FENCE, [_circle(home, (0.0, 60.0), 2.0, FENCE_CIRCLE_EXCLUSION)])]
     ground.trigger_x_m = 3.0
-    handle = sitl.missions.handle
+    missions = sitl.missions
+    handle = missions.handle
 
     def deaf_to_the_daemon(msg, link_name, now_s):
-        if link_name == "offboard" and ground.upload_results:
+        # deaf from the moment the SITL holds the new fence (not from when the ground station
+        # hears its MISSION_ACK: between the two, the daemon may already have downloaded it)
+        if link_name == "offboard" and missions.plans[MISSION_TYPE_FENCE]:
             return []  # the daemon's downloads after the upload go unanswered
         return handle(msg, link_name, now_s)
 
@@ -75,7 +78,7 @@ def test_a_fence_that_cannot_be_downloaded_holds_after_fence_stale_s(flight, tmp
     code = main(["run", "--connect", url, "--mission", "autopilot", "--arm", "--config", str(cfg)])
     err = capsys.readouterr().err.strip().splitlines()
     assert len(ground.upload_results) == 1 and getattr(ground.upload_results[0], "opaque_id", 0)
-    assert code == 5
+    assert code == 5, err
     line = [e for e in err if "could not be downloaded" in e]
     assert len(line) == 1 and "failsafe.fence_stale_s = 1 s" in line[0], err
     assert sitl.sim.mode == (4, 3) and sitl.sim.armed
