@@ -6,7 +6,9 @@ compilation is paid once per install). The same source runs
 interpreted for debugging with ``NUMBA_DISABLE_JIT=1`` (numba then hands back the Python function
 itself); `tests/sitl/test_kernels.py` checks that both give the same outputs.
 
-Compiled: the px4-sih inner loop (`sitl.px4_sih`), the rigid plant's RK4 (`sitl.dynamics.rigid`),
+Compiled: the px4-sih inner loop (`sitl.px4_sih`), the rigid plant's RK4 and step
+(`sitl.dynamics.rigid`), the gyro (`sitl.sensors`), the actuators' limits, SIH's damper and drag,
+and the rotor model's whole inner step, several a call on the rigid plant (`sitl.plant_kernels`),
 PX4's attitude controller (`offboard.control.baselines.px4`), the offset-free law's state update
 and prediction and its whole step when no traffic is near (`offboard.control.lag_kernel`), the
 outer law's rows and shortcuts (`offboard.control.rows`), the exact projection's loops

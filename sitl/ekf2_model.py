@@ -307,15 +307,29 @@ class Ekf2Estimator:
         self._now = state
         self._cache_t = None
 
+    def kernel_memory(self, pushes: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """What the next `pushes` `ekf2_push_kernel` calls work on: the state, the coefficients,
+        the normal draws and the row the first starts at (a block appended when fewer than their
+        draws are left: the same sequence whenever that happens). A caller that pushes itself
+        hands back the next row (`pushed`)."""
+        k, nb = self._k, self._nb
+        if k + pushes * _DRAWS_PER_PUSH > nb.shape[0]:
+            nb = self._nb = np.concatenate((nb[k:], self._rng.standard_normal((self._BLOCK, 6))))
+            k = self._k = 0
+        return self._s, self._c, nb, k
+
+    def pushed(self, k_next: int) -> None:
+        """A push ran elsewhere (`sitl.plant_kernels.rotor_rigid_step_kernel`) and left the draws
+        at row `k_next`; the truth at its end comes with the next `estimate`."""
+        self._k = k_next
+        self._now = None
+
     def push(self, state: PlantState) -> None:
         """One inner step of `dt_s` ending at `state`: propagate, and fuse what is due."""
         self._now = state
-        k, nb = self._k, self._nb
-        if k + _DRAWS_PER_PUSH > nb.shape[0]:
-            nb = self._nb = np.concatenate((nb[k:], self._rng.standard_normal((self._BLOCK, 6))))
-            k = 0
+        s, c, nb, k = self.kernel_memory()
         q = state.q_enu_flu
-        self._k = ekf2_push_kernel(self._s, self._c, nb, k, q[0], q[1], q[2], q[3], state.t_s)
+        self._k = ekf2_push_kernel(s, c, nb, k, q[0], q[1], q[2], q[3], state.t_s)
 
     @property
     def errors_enu(
@@ -325,8 +339,13 @@ class Ekf2Estimator:
         s, o = self._s.tolist(), S_O
         return (s[o], s[o + 2], s[o + 4]), (s[o + 1], s[o + 3], s[o + 5]), (-s[S_N + 2], s[S_E + 2])
 
-    def estimate(self) -> PlantState:
-        now = self._now
+    def estimate(self, now: PlantState | None = None) -> PlantState:
+        """The state on the wire; `now`: the plant's true state at this instant (the last
+        pushed one when not given)."""
+        if now is None:
+            now = self._now
+        else:
+            self._now = now
         assert now is not None, "reset() before estimate()"
         if self._cache_t == now.t_s and self._cache is not None:
             return self._cache

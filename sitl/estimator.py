@@ -64,7 +64,8 @@ class Estimator:
     def push(self, state: PlantState) -> None:
         self._buf.append(state)
 
-    def estimate(self) -> PlantState:
+    def estimate(self, now: PlantState | None = None) -> PlantState:
+        """The state on the wire (`now`, the truth at this instant, is the last pushed one)."""
         buf = self._buf
         now = buf[-1]
         if self._cache_t == now.t_s and self._cache is not None:

@@ -25,7 +25,17 @@ from offboard.frames import Vec3, deg_to_rad, quat_to_euler_zyx
 from offboard.jit import warmer
 from sitl.commander import Commander
 from sitl.disturbances import thrust_disturbance_n, torque_disturbance_nm
-from sitl.dynamics.rigid import rk4_step
+from sitl.dynamics.rigid import RigidBodyDynamics, rk4_step
+from sitl.ekf2_model import Ekf2Estimator, Ekf2Params
+from sitl.plant_kernels import (
+    IO_N,
+    IO_THRUST,
+    IO_TORQUE,
+    body_loads_kernel,
+    clamp_kernel,
+    rotor_actuate_kernel,
+    rotor_rigid_steps_kernel,
+)
 from sitl.px4_modes import AUTO_LAND, AUTO_LOITER, AUTO_TAKEOFF, MANUAL_MODES, OFFBOARD
 from sitl.px4_sih import (
     R_PER,
@@ -35,10 +45,13 @@ from sitl.px4_sih import (
     rotor_coefficients,
     rotor_output_kernel,
 )
+from sitl.sensors import Gyro, GyroNoiseParams
 from sitl.setpoints import SetpointIntake
 from sitl.vehicle import VehicleModel
 
 _NO_RATES = (0.0, 0.0, 0.0)
+#: the fused step's EKF2 memory without an EKF2 (empty: no push)
+_NO_EKF = (np.zeros(0), np.zeros(0), np.zeros((0, 6)), 0)
 
 
 class InnerLoop(Commander, SetpointIntake):
@@ -47,8 +60,9 @@ class InnerLoop(Commander, SetpointIntake):
     # ------------------------------------------------------------------ time
     def advance(self, duration_s: float) -> None:
         n = int(round(duration_s / self.dt_s))
-        for _ in range(max(n, 1) if duration_s > 0 else 0):
-            self._inner_step()
+        left = max(n, 1) if duration_s > 0 else 0
+        while left > 0:
+            left -= self._inner_step(left)
 
     def _apply_offboard(self) -> None:
         """The attitude/thrust (or rate) setpoint of OFFBOARD: the setpoint flown now."""
@@ -138,7 +152,9 @@ class InnerLoop(Commander, SetpointIntake):
             )
         return self._pp
 
-    def _inner_step(self) -> None:
+    def _inner_step(self, left: int = 1) -> int:
+        """One inner step, or with the fused step up to `left` of them (until the next outer
+        step or delayed setpoint); returns how many it took."""
         dt = self.dt_s
         m = self.model
         if self.t_s + 1e-12 >= self._outer_due:
@@ -157,6 +173,18 @@ class InnerLoop(Commander, SetpointIntake):
             # a delayed setpoint falls due between outer steps: the inner loop takes it now (PX4's
             # attitude controller reads the latest setpoint at every gyro sample)
             self._apply_offboard()
+        if (
+            self._fusable
+            and self.external_force_enu_n is None
+            and self.after_inner_step is None
+            and (self._rates_sp is not None or self.attitude_controller != "predictive" or not self.armed)
+        ):
+            if not self._rigid:
+                self._actuated_step(dt)
+                return 1
+            n = self._quiet_steps(left) if left > 1 else 1
+            self._fused_steps(dt, n)
+            return n
         s = self.state
         w = s.omega_flu_rad_s
         self.omega_meas = om = self.gyro.measure(w[0], w[1], w[2], dt)
@@ -165,8 +193,9 @@ class InnerLoop(Commander, SetpointIntake):
             b = fc.gyro_bias(self.t_s)
             if b is not None:
                 self.omega_meas = om = (om[0] + b[0], om[1] + b[1], om[2] + b[2])
+        lim, sat = self._lim, self.saturation.counts
         if self._px4_loop is not None:
-            f, tx, ty, tz = self._clamp_to_limits(*self._rotor_step(s, om, dt))
+            f, tx, ty, tz = clamp_kernel(lim, sat, *self._rotor_step(s, om, dt))
         else:
             if not self.armed:
                 f_cmd = 0.0
@@ -176,7 +205,7 @@ class InnerLoop(Commander, SetpointIntake):
                 tau = self._attitude_control(s, om, dt)
             self.torque_cmd = tau
             # the actuators saturate the command (whatever the inner law asked), then lag
-            f_cmd, tx, ty, tz = self._clamp_to_limits(f_cmd, tau[0], tau[1], tau[2])
+            f_cmd, tx, ty, tz = clamp_kernel(lim, sat, f_cmd, tau[0], tau[1], tau[2])
             if m.motor_tau_s > 0.0:
                 a = 1.0 - math.exp(-dt / m.motor_tau_s)
                 self._f_act += (f_cmd - self._f_act) * a
@@ -190,28 +219,22 @@ class InnerLoop(Commander, SetpointIntake):
                 tx, ty, tz = self._tau_act
             else:
                 f = f_cmd
-        self.thrust_applied_n = f
-        self.torque_applied_flu_nm = (tx, ty, tz)
-        kw = m.angular_damping_nm_per_rad_s
-        if kw > 0.0:  # SIH angular damper -k omega (true body rates)
-            w = s.omega_flu_rad_s
-            tx, ty, tz = tx - kw * w[0], ty - kw * w[1], tz - kw * w[2]
+        io = self._io
+        io[IO_THRUST], io[IO_TORQUE], io[IO_TORQUE + 1], io[IO_TORQUE + 2] = f, tx, ty, tz
+        # SIH's angular damper and its drag on airspeed (the wind's velocity), always on (the
+        # model's coefficients); a wind without drag pushes with its own force model
+        kv, wind, v = self._kv, self.wind, s.v_enu_m_s
+        air = wind.velocity_enu_m_s(dt) if kv > 0.0 and wind is not None else _NO_RATES
+        tx, ty, tz, fx, fy, fz = body_loads_kernel(
+            tx, ty, tz, w[0], w[1], w[2], self._kw, v[0], v[1], v[2], air[0], air[1], air[2], kv
+        )
+        if kv <= 0.0 and wind is not None:
+            fx, fy, fz = wind.force_enu_n(v, dt)
         if self.cfg.disturbances and self.armed:
             t = self.t_s
             f = f + thrust_disturbance_n(t)
             d = torque_disturbance_nm(t)
             tx, ty, tz = tx + d[0], ty + d[1], tz + d[2]
-        fx = fy = fz = 0.0
-        kv = m.drag_n_per_m_s
-        if kv > 0.0:  # SIH first-order drag on airspeed, always on (the model's coefficient)
-            v = s.v_enu_m_s
-            if self.wind is not None:
-                w = self.wind.velocity_enu_m_s(dt)
-                fx, fy, fz = -kv * (v[0] - w[0]), -kv * (v[1] - w[1]), -kv * (v[2] - w[2])
-            else:
-                fx, fy, fz = -kv * v[0], -kv * v[1], -kv * v[2]
-        elif self.wind is not None:
-            fx, fy, fz = self.wind.force_enu_n(s.v_enu_m_s, dt)
         xf = self.external_force_enu_n
         if xf is not None:  # a force the model does not explain (sitl.replay: the record's)
             fx, fy, fz = fx + xf[0], fy + xf[1], fz + xf[2]
@@ -223,45 +246,107 @@ class InnerLoop(Commander, SetpointIntake):
         self.dyn.step(max(f, 0.0), tx, ty, tz, dt, fx, fy, fz)
         self._n_steps += 1
         self.t_s = self._n_steps * dt
-        self.state = self.dyn.state()
+        self.state = state = self.dyn.state()
         if self.estimator is not None:
-            self.estimator.push(self.state)
+            self.estimator.push(state)
         if self.after_inner_step is not None:
             self.after_inner_step(self)
+        return 1
 
-    def _clamp_to_limits(
-        self, f: float, tx: float, ty: float, tz: float
-    ) -> tuple[float, float, float, float]:
-        """The plant's own actuator limits (`actuator_limits`): thrust into [0, thrust max],
-        each FLU torque into +-its limit, whatever the inner loop commanded; each clamp is
-        counted in `saturation` (steps, per axis). Unrolled: it runs on every inner step."""
-        lim = self.actuator_limits
-        sat = self.saturation
-        lx, ly, lz = lim.torque_max_flu_nm
-        if tx > lx or tx < -lx:
-            tx = lx if tx > 0.0 else -lx
-            sat.torque_clamped_steps[0] += 1
-        if ty > ly or ty < -ly:
-            ty = ly if ty > 0.0 else -ly
-            sat.torque_clamped_steps[1] += 1
-        if tz > lz or tz < -lz:
-            tz = lz if tz > 0.0 else -lz
-            sat.torque_clamped_steps[2] += 1
-        f_max = lim.thrust_max_n
-        if f > f_max or f < 0.0:
-            f = f_max if f > 0.0 else 0.0
-            sat.thrust_clamped_steps += 1
-        return f, tx, ty, tz
+    def _actuated_step(self, dt: float) -> None:
+        """`_inner_step` of the rotor model flown by PX4's inner loop with nothing else acting
+        (no faults, wind, disturbances, external force, recorder) on a plant other than the
+        rigid one: `rotor_actuate_kernel` (the same arithmetic in the same order as the general
+        step), then the plant's step and the estimator's push."""
+        loop = self._px4_loop
+        assert loop is not None
+        rc = self._rotor_coefficients(dt)
+        gyro = self.gyro
+        gk = gyro.next_rows(dt)
+        s = self.state
+        w, q, v = s.omega_flu_rad_s, s.q_enu_flu, s.v_enu_m_s
+        d, r = self._att_sp, self._rates_sp
+        use_rates = r is not None
+        if r is None:
+            r = _NO_RATES
+        f, tx, ty, tz, fx, fy, fz = rotor_actuate_kernel(
+            gyro.gs, gyro.nb, gk, loop.st, loop.c, rc, self._rotor_u, self._rotor_out, self._lim,
+            self.saturation.counts, self._io, w[0], w[1], w[2], q[0], q[1], q[2], q[3], s.on_ground,
+            v[0], v[1], v[2], d[0], d[1], d[2], d[3], use_rates, r[0], r[1], r[2], self._yaw_rate_sp,
+            self._thrust_sp, self.armed, self._kw, self._kv,
+        )  # fmt: skip
+        self.dyn.step(f, tx, ty, tz, dt, fx, fy, fz)
+        self._n_steps += 1
+        self.t_s = self._n_steps * dt
+        self.state = state = self.dyn.state()
+        if self.estimator is not None:
+            self.estimator.push(state)
+
+    def _quiet_steps(self, left: int) -> int:
+        """How many of the next `left` inner steps (this one and up to left - 1 more) run on
+        this step's setpoint: until an outer step falls due or a delayed setpoint comes in (the
+        tests `_inner_step` makes before each step, made ahead on the steps' own clock)."""
+        dt, k0, outer_due = self.dt_s, self._n_steps, self._outer_due
+        pending = self._sp_pending
+        sp_due = math.inf
+        if pending and self.armed and self.mode == OFFBOARD:
+            sp_due = pending[0].t_s + self.cfg.setpoint_delay_s
+        n = 1
+        while n < left:
+            t = (k0 + n) * dt  # the sim time before step n, as `_inner_step` computes it
+            if t + 1e-12 >= outer_due or sp_due <= t + 1e-9:
+                break
+            n += 1
+        return n
+
+    def _fused_steps(self, dt: float, n: int) -> None:
+        """`n` inner steps of the rotor model flown by PX4's inner loop on the rigid plant with
+        nothing else acting (no faults, wind, disturbances, external force, recorder) on one
+        setpoint: one call of `rotor_rigid_steps_kernel`, the same arithmetic in the same order
+        as `n` general steps. The plant's state (`state`) is built when it is next read."""
+        loop = self._px4_loop
+        assert loop is not None
+        rc = self._rotor_coefficients(dt)
+        gyro = self.gyro
+        gk = gyro.next_rows(dt, n)
+        est = self.estimator
+        if est is None:
+            es, ec, en, ek = _NO_EKF
+        else:
+            es, ec, en, ek = est.kernel_memory(n)
+        dyn = self.dyn
+        assert isinstance(dyn, RigidBodyDynamics)  # `_rigid`
+        d, r = self._att_sp, self._rates_sp
+        use_rates = r is not None
+        if r is None:
+            r = _NO_RATES
+        j = dyn.inertia_kg_m2
+        ek, dyn.t_s = rotor_rigid_steps_kernel(
+            n, gyro.gs, gyro.nb, gk, loop.st, loop.c, rc, self._rotor_u, self._rotor_out, self._lim,
+            self.saturation.counts, self._io, dyn.x, es, ec, en, ek,
+            d[0], d[1], d[2], d[3], use_rates, r[0], r[1], r[2], self._yaw_rate_sp, self._thrust_sp,
+            self.armed, dt, dyn.t_s, dyn.mass_kg, j[0], j[1], j[2], self._kw, self._kv,
+        )  # fmt: skip
+        if est is not None:
+            est.pushed(ek)
+        self._n_steps += n
+        self.t_s = self._n_steps * dt
+        self.state = None
+
+    def _rotor_coefficients(self, dt: float):
+        """The rotor model's per-call numbers for `dt` (recomputed when the model or dt changes)."""
+        m = self.model
+        if m is not self._per_unit_model or dt != self._rotor_dt:  # the model is frozen: once per model
+            self._per_unit_model, self._rotor_dt = m, dt
+            self._rotor_c = rotor_coefficients(m, dt)
+        return self._rotor_c
 
     def _rotor_step(self, s, om: Vec3, dt: float) -> tuple[float, float, float, float]:
         """Rotor model: PX4's inner loop (sitl.px4_sih, one compiled kernel per step) -> rotor
         commands -> SIH rotor lag -> (collective thrust N, FLU torque N m)."""
-        m = self.model
         loop = self._px4_loop
         assert loop is not None  # the rotor model's loop (sim_state builds it with the rotors)
-        if m is not self._per_unit_model or dt != self._rotor_dt:  # the model is frozen: once per model
-            self._per_unit_model, self._rotor_dt = m, dt
-            self._rotor_c = rotor_coefficients(m, dt)
+        self._rotor_coefficients(dt)
         out = self._rotor_out
         if self.armed and self._rates_sp is None and self.attitude_controller == "predictive":
             loop.filter_gyro(om)  # the filters run on every sample, whichever law flies
@@ -282,7 +367,6 @@ class InnerLoop(Commander, SetpointIntake):
                 q[0], q[1], q[2], q[3], use_rates, r[0], r[1], r[2],
                 d[0], d[1], d[2], d[3], self._yaw_rate_sp, self._thrust_sp, self.armed, s.on_ground, out,
             )  # fmt: skip
-        self.torque_cmd = (float(out[4]), float(out[5]), float(out[6]))
         return float(out[0]), float(out[1]), float(out[2]), float(out[3])
 
     def _attitude_control(self, s, om: Vec3, dt: float) -> Vec3:
@@ -320,3 +404,26 @@ def _warm_up_plant() -> None:
     loop.filter_gyro((0.0, 0.0, 0.0))
     rotor_output_kernel(loop.st, rc, u, 0.5, 0.0, 0.0, 0.0, True, out)
     rk4_step((0.0,) * 12, 0.0025, 9.8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, (0.025, 0.025, 0.03))
+    # the rest of the inner step: the general path's pieces and the fused step (with and
+    # without an EKF2), on the rigid plant
+    lim, sat, io = np.ones(4), np.zeros(4), np.zeros(IO_N)
+    clamp_kernel(lim, sat, 0.5, 0.0, 0.0, 0.0)
+    body_loads_kernel(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.1)
+    gyro = Gyro(GyroNoiseParams(), 0)
+    dyn = RigidBodyDynamics(VehicleModel())
+    dyn.step(0.0, 0.0, 0.0, 0.0, 0.0025)
+    est = Ekf2Estimator(Ekf2Params(), 0.0025, 0)
+    for es, ec, en, ek in (_NO_EKF, est.kernel_memory(2)):
+        gk = gyro.next_rows(0.0025, 2)  # before `gyro.nb` is read: it may draw a new block
+        rotor_rigid_steps_kernel(
+            2, gyro.gs, gyro.nb, gk, loop.st, loop.c, rc, u, out,
+            lim, sat, io, dyn.x, es, ec, en, ek, 1.0, 0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0, 0.5,
+            True, 0.0025, 0.0, 1.0, 0.025, 0.025, 0.03, 0.0, 0.0,
+        )  # fmt: skip
+    gyro.measure(0.0, 0.0, 0.0, 0.0025)
+    gk = gyro.next_rows(0.0025)
+    rotor_actuate_kernel(
+        gyro.gs, gyro.nb, gk, loop.st, loop.c, rc, u, out, lim, sat, io, 0.0, 0.0, 0.0,
+        1.0, 0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0, 0.5,
+        True, 0.0, 0.0,
+    )  # fmt: skip

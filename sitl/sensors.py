@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from offboard.jit import njit
+
 _DEG = math.pi / 180.0
 
 
@@ -55,6 +57,29 @@ SIH_GYRO = GyroNoiseParams(
 )
 
 
+#: the gyro kernel's memory (`Gyro.gs`): bias-instability states, constant bias, the
+#: Gauss-Markov coefficient and its drive, the per-axis white-noise deviations
+G_B, G_C, G_PHI, G_BSIG, G_W = 0, 3, 6, 7, 8
+G_N = 11
+
+
+@njit
+def gyro_kernel(gs, nb, k: int, wx: float, wy: float, wz: float) -> tuple[float, float, float]:
+    """One gyro sample of the true rates (wx, wy, wz) with the normal draws of row `k` of `nb`
+    (the bias-instability drive in columns 0-2, the white noise in 3-5); the bias states in `gs`
+    advance. omega_meas = omega + b_const + b_inst + sigma n, in this order."""
+    phi, bs = gs[G_PHI], gs[G_BSIG]
+    b0 = phi * gs[G_B] + bs * nb[k, 0]
+    b1 = phi * gs[G_B + 1] + bs * nb[k, 1]
+    b2 = phi * gs[G_B + 2] + bs * nb[k, 2]
+    gs[G_B], gs[G_B + 1], gs[G_B + 2] = b0, b1, b2
+    return (
+        wx + gs[G_C] + b0 + gs[G_W] * nb[k, 3],
+        wy + gs[G_C + 1] + b1 + gs[G_W + 1] * nb[k, 4],
+        wz + gs[G_C + 2] + b2 + gs[G_W + 2] * nb[k, 5],
+    )
+
+
 class Gyro:
     _BLOCK = 4096
 
@@ -65,9 +90,13 @@ class Gyro:
         s0 = params.const_bias_sigma_rad_s
         s = params.bias_instability_rad_s
         self.const_bias = (float(c[0]) * s0, float(c[1]) * s0, float(c[2]) * s0)
-        self._b = [float(c[3]) * s, float(c[4]) * s, float(c[5]) * s]
+        #: `gyro_kernel`'s memory (`G_*`)
+        self.gs = np.zeros(G_N)
+        self.gs[G_B : G_B + 3] = (float(c[3]) * s, float(c[4]) * s, float(c[5]) * s)
+        self.gs[G_C : G_C + 3] = self.const_bias
         self._dt = -1.0
-        self._buf: list = []
+        #: the normal draws, one row of six per sample (blocks drawn as they are used up)
+        self.nb = np.empty((0, 6))
         self._k = 0
         self._armed = False
 
@@ -80,27 +109,30 @@ class Gyro:
     def _coeffs(self, dt_s: float) -> None:
         p = self.params
         self._dt = dt_s
-        self._phi = math.exp(-dt_s / p.bias_corr_time_s)
-        self._bsig = p.bias_instability_rad_s * math.sqrt(max(1.0 - self._phi * self._phi, 0.0))
-        self._wsig = p.arw_rad_s_sqrt_hz / math.sqrt(dt_s)
+        phi = math.exp(-dt_s / p.bias_corr_time_s)
+        wsig = p.arw_rad_s_sqrt_hz / math.sqrt(dt_s)
         white = p.white_rad_s if self._armed else p.white_disarmed_rad_s
         scale = math.sqrt(1.0 / (p.white_ref_hz * dt_s))
-        self._wsig3 = tuple(math.hypot(self._wsig, w * scale) for w in white)
+        gs = self.gs
+        gs[G_PHI] = phi
+        gs[G_BSIG] = p.bias_instability_rad_s * math.sqrt(max(1.0 - phi * phi, 0.0))
+        gs[G_W : G_W + 3] = tuple(math.hypot(wsig, w * scale) for w in white)
 
-    def measure(self, wx: float, wy: float, wz: float, dt_s: float) -> tuple[float, float, float]:
+    def next_rows(self, dt_s: float, n: int = 1) -> int:
+        """The coefficients for samples `dt_s` apart, and the first of the `n` consecutive rows
+        of `nb` the next `n` samples take (what `gyro_kernel` needs). When fewer are left, the
+        next block is drawn and appended to the rest: the rows come in the same order whenever
+        that happens."""
         if dt_s != self._dt:
             self._coeffs(dt_s)
         k = self._k
-        if k >= len(self._buf):
-            self._buf = self._rng.standard_normal((self._BLOCK, 6)).tolist()
+        if self.nb.shape[0] - k < n:
+            self.nb = np.concatenate((self.nb[k:], self._rng.standard_normal((self._BLOCK, 6))))
             k = 0
-        n = self._buf[k]
-        self._k = k + 1
-        b = self._b
-        phi, bs = self._phi, self._bsig
-        w0, w1, w2 = self._wsig3
-        c = self.const_bias
-        b0 = b[0] = phi * b[0] + bs * n[0]
-        b1 = b[1] = phi * b[1] + bs * n[1]
-        b2 = b[2] = phi * b[2] + bs * n[2]
-        return (wx + c[0] + b0 + w0 * n[3], wy + c[1] + b1 + w1 * n[4], wz + c[2] + b2 + w2 * n[5])
+        self._k = k + n
+        return k
+
+    def measure(self, wx: float, wy: float, wz: float, dt_s: float) -> tuple[float, float, float]:
+        """One sample of the true body rates (FLU, rad/s), `dt_s` after the last."""
+        k = self.next_rows(dt_s)
+        return gyro_kernel(self.gs, self.nb, k, wx, wy, wz)

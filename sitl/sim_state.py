@@ -17,10 +17,13 @@ from offboard.errors import ConfigError
 from offboard.frames import Quat, Vec3, deg_to_rad, yaw_enu_from_ned
 from sitl.disturbances import Wind, WindParams
 from sitl.dynamics import make_dynamics
+from sitl.dynamics.base import PlantState
+from sitl.dynamics.rigid import RigidBodyDynamics
 from sitl.ekf2_model import Ekf2Estimator, Ekf2Params
 from sitl.estimator import Estimator, EstimatorParams
 from sitl.faults import FaultConfig
 from sitl.params import ParamStore
+from sitl.plant_kernels import IO_N, IO_OMEGA, IO_THRUST, IO_TORQUE
 from sitl.px4_modes import AUTO_LOITER, LANDED_ON_GROUND
 from sitl.px4_sih import Px4InnerParams, Px4RateLoop
 from sitl.sensors import Gyro, GyroNoiseParams
@@ -113,13 +116,24 @@ class ActuatorLimits:
         return cls(model.torque_max_nm, model.thrust_max_n)
 
 
-@dataclass(slots=True)
 class Saturation:
     """Plant-side actuator saturation: inner steps whose torque command was clamped, per FLU
-    axis, and whose thrust command was clamped (counters: mutable)."""
+    axis, and whose thrust command was clamped. The counters live in `counts` (torque x, y, z,
+    thrust; float64, counted by `sitl.plant_kernels.clamp_kernel`)."""
 
-    torque_clamped_steps: list[int] = field(default_factory=lambda: [0, 0, 0])
-    thrust_clamped_steps: int = 0
+    __slots__ = ("counts",)
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(4)
+
+    @property
+    def torque_clamped_steps(self) -> list[int]:
+        c = self.counts
+        return [int(c[0]), int(c[1]), int(c[2])]
+
+    @property
+    def thrust_clamped_steps(self) -> int:
+        return int(self.counts[3])
 
 
 def make_estimator(params: EstimatorParams | Ekf2Params | None, dt_s: float, seed: int):
@@ -208,29 +222,87 @@ class SimulationState:
         self._xi_src = "arrival"
         self._f_act = 0.0
         self._tau_act = (0.0, 0.0, 0.0)
-        self.omega_meas: Vec3 = (0.0, 0.0, 0.0)
-        #: what the inner law commanded (FLU, N m), before the actuators' limits
-        self.torque_cmd: Vec3 = (0.0, 0.0, 0.0)
+        #: the inner step's output (`sitl.plant_kernels.IO_*`): the gyro's sample, the applied
+        #: thrust and torque (views: `omega_meas`, `thrust_applied_n`, `torque_applied_flu_nm`)
+        self._io = np.zeros(IO_N)
+        self._torque_cmd: Vec3 = (0.0, 0.0, 0.0)
         #: what the airframe can apply, enforced by the plant itself (`saturation` counts it)
-        self.actuator_limits = ActuatorLimits.of(cfg.model)
+        self.actuator_limits = lim = ActuatorLimits.of(cfg.model)
+        self._lim = np.array((*lim.torque_max_flu_nm, lim.thrust_max_n), dtype=float)
+        self._kw = float(cfg.model.angular_damping_nm_per_rad_s)
+        self._kv = float(cfg.model.drag_n_per_m_s)
         self.saturation = Saturation()
-        #: what the actuators applied to the plant on the last step: torque (FLU, N m) and
-        #: collective thrust (N), within `actuator_limits` (before damping, disturbances, faults)
-        self.torque_applied_flu_nm: Vec3 = (0.0, 0.0, 0.0)
-        self.thrust_applied_n = 0.0
         #: called with this Simulation after every inner-loop step (recorders, plots); None = off
         self.after_inner_step = None
         #: a constant world-frame force (N, ENU) added to the plant's; None = off (the default)
         self.external_force_enu_n: Vec3 | None = None
-        self.state = self.dyn.state()
+        self._state: PlantState | None = self.dyn.state()
         self.estimator = make_estimator(cfg.estimator, self.dt_s, cfg.seed)
         if self.estimator is not None:
             self.estimator.reset(self.state)
+        #: the inner step may run compiled up to the plant (`InnerLoop._actuated_step`): the rotor
+        #: model, no faults, wind or disturbances, EKF2 or the truth on the wire; and on the
+        #: rigid plant whole, several steps a call (`InnerLoop._fused_steps`)
+        self._rigid = isinstance(self.dyn, RigidBodyDynamics)
+        self._fusable = (
+            self._px4_loop is not None
+            and cfg.faults is None
+            and self.wind is None
+            and not cfg.disturbances
+            and (self.estimator is None or isinstance(self.estimator, Ekf2Estimator))
+        )
+
+    @property
+    def state(self) -> PlantState:
+        """The plant's true state now (built from the plant's memory when first read)."""
+        s = self._state
+        if s is None:
+            s = self._state = self.dyn.state()
+        return s
+
+    @state.setter
+    def state(self, value: PlantState | None) -> None:
+        self._state = value
+
+    @property
+    def omega_meas(self) -> Vec3:
+        """The gyro's last sample (FLU, rad/s), faults included."""
+        io = self._io
+        return (float(io[IO_OMEGA]), float(io[IO_OMEGA + 1]), float(io[IO_OMEGA + 2]))
+
+    @omega_meas.setter
+    def omega_meas(self, om: Vec3) -> None:
+        self._io[IO_OMEGA : IO_OMEGA + 3] = om
+
+    @property
+    def thrust_applied_n(self) -> float:
+        """The collective thrust (N) the actuators applied on the last step, within
+        `actuator_limits` (before disturbances and faults)."""
+        return float(self._io[IO_THRUST])
+
+    @property
+    def torque_applied_flu_nm(self) -> Vec3:
+        """The torque (FLU, N m) the actuators applied on the last step, within
+        `actuator_limits` (before damping, disturbances and faults)."""
+        io = self._io
+        return (float(io[IO_TORQUE]), float(io[IO_TORQUE + 1]), float(io[IO_TORQUE + 2]))
+
+    @property
+    def torque_cmd(self) -> Vec3:
+        """What the inner law commanded (FLU, N m), before the actuators' limits."""
+        if self._px4_loop is not None:
+            out = self._rotor_out
+            return (float(out[4]), float(out[5]), float(out[6]))
+        return self._torque_cmd
+
+    @torque_cmd.setter
+    def torque_cmd(self, tau: Vec3) -> None:
+        self._torque_cmd = tau
 
     @property
     def wire_state(self):
         """The state the MAVLink telemetry reports: the estimate (sitl.estimator), or the truth."""
-        return self.state if self.estimator is None else self.estimator.estimate()
+        return self.state if self.estimator is None else self.estimator.estimate(self.state)
 
     @property
     def rotor_commands(self) -> tuple[float, float, float, float]:

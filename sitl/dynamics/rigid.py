@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
+
 from offboard.frames import GRAVITY_M_S2, Vec3, euler_zyx_to_quat, quat_to_euler_zyx
 from offboard.jit import njit
 from sitl.dynamics.base import PlantState
@@ -122,59 +124,81 @@ def rk4_kernel(
     )
 
 
+#: the rigid plant's memory (`RigidBodyDynamics.x`): the 12 states of `rk4_step`, then 1.0
+#: while landed (resting on the ground), else 0.0
+X_LANDED = 12
+X_N = 13
+
+
+@njit
+def rigid_step_kernel(
+    x, thrust_n: float, tx: float, ty: float, tz: float, dt_s: float,
+    fx: float, fy: float, fz: float, mass_kg: float, jx: float, jy: float, jz: float,
+) -> None:  # fmt: skip
+    """`RigidBodyDynamics.step` on its memory `x` (in place): resting on the ground until the
+    net vertical acceleration is upward, one `rk4_kernel` step, a touchdown at z <= 0
+    (velocities and tilt zeroed, yaw kept)."""
+    if x[X_LANDED] != 0.0:
+        az = thrust_n * _cos(x[6]) * _cos(x[7]) / mass_kg - GRAVITY_M_S2 + fz / mass_kg
+        if az <= 0.0:
+            return
+        x[X_LANDED] = 0.0
+    xt = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11])
+    nx = rk4_kernel(xt, dt_s, thrust_n, tx, ty, tz, fx, fy, fz, mass_kg, jx, jy, jz)
+    if nx[2] <= 0.0:  # touchdown
+        x[0], x[1], x[8] = nx[0], nx[1], nx[8]
+        for i in (2, 3, 4, 5, 6, 7, 9, 10, 11):
+            x[i] = 0.0
+        x[X_LANDED] = 1.0
+        return
+    for i in range(12):
+        x[i] = nx[i]
+
+
 class RigidBodyDynamics:
     name = "rigid"
 
     def __init__(self, model: VehicleModel) -> None:
         self.model = model
-        self._m = float(model.mass_kg)  # floats: the compiled step's argument types
-        self._inertia = tuple(float(v) for v in model.inertia_kg_m2)
+        #: the model's mass and principal inertia as floats (the compiled step's argument types)
+        self.mass_kg = float(model.mass_kg)
+        self.inertia_kg_m2 = (
+            float(model.inertia_kg_m2[0]),
+            float(model.inertia_kg_m2[1]),
+            float(model.inertia_kg_m2[2]),
+        )
+        #: `rigid_step_kernel`'s memory (`X_*`)
+        self.x = np.zeros(X_N)
         self.reset()
+
+    @property
+    def landed(self) -> bool:
+        """True while the vehicle rests on the ground."""
+        return self.x[X_LANDED] != 0.0
 
     def reset(self, p_enu_m: Vec3 = (0.0, 0.0, 0.0), yaw_enu_rad: float = 0.0) -> None:
         self.t_s = 0.0
-        x = [
-            float(p_enu_m[0]),
-            float(p_enu_m[1]),
-            float(p_enu_m[2]),
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            float(yaw_enu_rad),
-            0.0,
-            0.0,
-            0.0,
-        ]
-        self._landed = p_enu_m[2] <= 0.0
-        if self._landed:
+        x = self.x
+        x[:] = 0.0
+        x[0], x[1], x[2] = float(p_enu_m[0]), float(p_enu_m[1]), float(p_enu_m[2])
+        x[8] = float(yaw_enu_rad)
+        if p_enu_m[2] <= 0.0:
             x[2] = 0.0
-        self._x: tuple[float, ...] = tuple(x)
+            x[X_LANDED] = 1.0
 
     def set_state(self, p_enu_m: Vec3, v_enu_m_s: Vec3, q_enu_flu, omega_flu_rad_s: Vec3) -> None:
         """Put the vehicle in this state (airborne if z > 0; at z <= 0 it is landed at rest)."""
         phi, theta, psi = quat_to_euler_zyx(q_enu_flu)
-        x = [
-            float(p_enu_m[0]),
-            float(p_enu_m[1]),
-            float(p_enu_m[2]),
-            float(v_enu_m_s[0]),
-            float(v_enu_m_s[1]),
-            float(v_enu_m_s[2]),
-            phi,
-            theta,
-            psi,
-            float(omega_flu_rad_s[0]),
-            float(omega_flu_rad_s[1]),
-            float(omega_flu_rad_s[2]),
-        ]
-        self._landed = p_enu_m[2] <= 0.0
-        if self._landed:
-            x[2:6] = [0.0, 0.0, 0.0, 0.0]
-            x[6] = x[7] = 0.0
-            x[9:12] = [0.0, 0.0, 0.0]
-        self._x = tuple(x)
+        x = self.x
+        x[0:3] = p_enu_m
+        x[3:6] = v_enu_m_s
+        x[6], x[7], x[8] = phi, theta, psi
+        x[9:12] = omega_flu_rad_s
+        x[X_LANDED] = 0.0
+        if p_enu_m[2] <= 0.0:
+            x[2:8] = 0.0
+            x[9:12] = 0.0
+            x[X_LANDED] = 1.0
 
     def step(
         self,
@@ -187,25 +211,12 @@ class RigidBodyDynamics:
         fy: float = 0.0,
         fz: float = 0.0,
     ) -> None:
-        x = self._x
-        if self._landed:
-            # resting: lift off only when the net vertical force is upward
-            phi, theta = x[6], x[7]
-            az = thrust_n * _cos(phi) * _cos(theta) / self._m - GRAVITY_M_S2 + fz / self._m
-            if az <= 0.0:
-                self.t_s += dt_s
-                return
-            self._landed = False
-        j = self._inertia
-        nx = rk4_kernel(x, dt_s, thrust_n, tx, ty, tz, fx, fy, fz, self._m, j[0], j[1], j[2])
-        if nx[2] <= 0.0:  # touchdown: velocities and tilt zeroed, yaw kept
-            nx = (nx[0], nx[1], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, nx[8], 0.0, 0.0, 0.0)
-            self._landed = True
-        self._x = nx
+        j = self.inertia_kg_m2
+        rigid_step_kernel(self.x, thrust_n, tx, ty, tz, dt_s, fx, fy, fz, self.mass_kg, j[0], j[1], j[2])
         self.t_s += dt_s
 
     def state(self) -> PlantState:
-        x = self._x
+        x = self.x.tolist()
         q = euler_zyx_to_quat(x[6], x[7], x[8])
         return PlantState(
             self.t_s,
@@ -214,5 +225,5 @@ class RigidBodyDynamics:
             q,
             (x[6], x[7], x[8]),
             (x[9], x[10], x[11]),
-            self._landed,
+            x[X_LANDED] != 0.0,
         )

@@ -316,7 +316,9 @@ def test_flights_compile_nothing_after_the_warm_up():
     entries += ("px4_inner_step_kernel", "rk4_kernel", "polygon_sdf2_kernel", "smooth_yield")
     entries += ("_p3_kernel", "_pn_kernel", "_bs_scale", "_polish_kernel", "slack_rows_kernel")
     entries += ("fast_step_kernel", "attitude_from_thrust", "ekf2_push_kernel")
-    entries += ("predict_rows_kernel", "yield_offset_kernel", "sphere_rows_kernel")
+    # (traffic_rows_kernel compiles the traffic prediction, offset and rows it calls inside it)
+    entries += ("traffic_rows_kernel", "rotor_rigid_steps_kernel", "clamp_kernel", "body_loads_kernel")
+    entries += ("gyro_kernel", "rigid_step_kernel", "rotor_actuate_kernel")
     assert all(before.get(name, 0) >= 1 for name in entries), before
     for cfg in (
         SimConfig(mission="default", duration_s=8.0),
