@@ -176,14 +176,17 @@ class InnerLoop(Commander, SetpointIntake):
         if (
             self._fusable
             and self.external_force_enu_n is None
-            and self.after_inner_step is None
             and (self._rates_sp is not None or self.attitude_controller != "predictive" or not self.armed)
         ):
+            hook = self.after_inner_step
             if not self._rigid:
                 self._actuated_step(dt)
-                return 1
-            n = self._quiet_steps(left) if left > 1 else 1
-            self._fused_steps(dt, n)
+                n = 1
+            else:  # one step a call when a hook watches every step
+                n = self._quiet_steps(left) if left > 1 and hook is None else 1
+                self._fused_steps(dt, n)
+            if hook is not None:
+                hook(self)
             return n
         s = self.state
         w = s.omega_flu_rad_s
@@ -255,8 +258,7 @@ class InnerLoop(Commander, SetpointIntake):
 
     def _actuated_step(self, dt: float) -> None:
         """`_inner_step` of the rotor model flown by PX4's inner loop with nothing else acting
-        (no faults, wind, disturbances, external force, recorder) on a plant other than the
-        rigid one: `rotor_actuate_kernel` (the same arithmetic in the same order as the general
+        (no faults, wind, disturbances, external force) on a plant other than the rigid one: `rotor_actuate_kernel` (the same arithmetic in the same order as the general
         step), then the plant's step and the estimator's push."""
         loop = self._px4_loop
         assert loop is not None
@@ -301,8 +303,7 @@ class InnerLoop(Commander, SetpointIntake):
 
     def _fused_steps(self, dt: float, n: int) -> None:
         """`n` inner steps of the rotor model flown by PX4's inner loop on the rigid plant with
-        nothing else acting (no faults, wind, disturbances, external force, recorder) on one
-        setpoint: one call of `rotor_rigid_steps_kernel`, the same arithmetic in the same order
+        nothing else acting (no faults, wind, disturbances, external force) on one setpoint: one call of `rotor_rigid_steps_kernel`, the same arithmetic in the same order
         as `n` general steps. The plant's state (`state`) is built when it is next read."""
         loop = self._px4_loop
         assert loop is not None

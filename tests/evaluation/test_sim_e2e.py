@@ -109,12 +109,13 @@ def test_plant_applied_torque_stays_within_the_airframe(monkeypatch):
     seen: dict[int, list] = {}  # id(sim) -> [sim, armed steps, max |applied| per FLU axis]
     inner_step = InnerLoop._inner_step
 
-    def watched(sim):
-        inner_step(sim)
+    def watched(sim, left=1):
+        n = inner_step(sim, 1)  # one step a call: every step's applied torque seen
         if sim.armed:
             w = seen.setdefault(id(sim), [sim, 0, [0.0, 0.0, 0.0]])
             w[1] += 1
             w[2] = [max(m, abs(t)) for m, t in zip(w[2], sim.torque_applied_flu_nm)]
+        return n
 
     monkeypatch.setattr(InnerLoop, "_inner_step", watched)
     r = run_sim(SimConfig(mission="hover_step", dynamics="rigid", duration_s=3.0), sitl_in="thread")

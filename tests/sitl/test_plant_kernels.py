@@ -85,22 +85,23 @@ def test_the_compiled_inner_steps_fly_the_general_steps_numbers_bit_for_bit(dyna
         assert a == b, (k, [(i, x, y) for i, (x, y) in enumerate(zip(a, b)) if x != y][:4])
 
 
-def test_what_the_compiled_steps_cannot_fly_goes_the_general_way():
-    """A recorder on `after_inner_step`, or an external force, sends each step the general way
-    (the compiled steps know neither); without them the compiled steps run."""
+def test_a_hook_on_every_step_gets_one_compiled_step_a_call_and_a_force_the_general_way():
+    """A recorder on `after_inner_step` sees every step: the compiled step runs one step a call
+    and the hook after each; an external force (which the compiled steps do not model) sends
+    each step the general way; without either, several steps a call."""
     calls: list[int] = []
     sim = _sim("rigid", calls)
     seen: list[float] = []
     sim.after_inner_step = lambda s: seen.append(s.t_s)
     sim.advance(0.01)
-    assert len(seen) == 4 and not calls
+    assert seen == [0.0025, 0.005, 0.0075, 0.01] and calls == [1, 1, 1, 1]
     sim.after_inner_step = None
     sim.external_force_enu_n = (1.0, 0.0, 0.0)
     sim.advance(0.01)
-    assert not calls
+    assert calls == [1, 1, 1, 1]
     sim.external_force_enu_n = None
     sim.advance(0.01)
-    assert sum(calls) == 4
+    assert sum(calls) == 8 and len(calls) < 8
 
 
 @pytest.mark.parametrize("what", ["wind", "faults", "collective"])
