@@ -31,6 +31,7 @@ from sitl.plant_kernels import (
     IO_N,
     IO_THRUST,
     IO_TORQUE,
+    REC_N,
     body_loads_kernel,
     clamp_kernel,
     rotor_actuate_kernel,
@@ -50,8 +51,10 @@ from sitl.setpoints import SetpointIntake
 from sitl.vehicle import VehicleModel
 
 _NO_RATES = (0.0, 0.0, 0.0)
-#: the fused step's EKF2 memory without an EKF2 (empty: no push)
+#: the fused step's EKF2 memory without an EKF2 (empty: no push), and its record without a
+#: recorder
 _NO_EKF = (np.zeros(0), np.zeros(0), np.zeros((0, 6)), 0)
+_NO_REC = np.zeros((0, REC_N))
 
 
 class InnerLoop(Commander, SetpointIntake):
@@ -181,13 +184,15 @@ class InnerLoop(Commander, SetpointIntake):
             hook = self.after_inner_step
             if not self._rigid:
                 self._actuated_step(dt)
-                n = 1
-            else:  # one step a call when a hook watches every step
-                n = self._quiet_steps(left) if left > 1 and hook is None else 1
+            elif hook is None or self.after_inner_steps is not None:
+                n = self._quiet_steps(left) if left > 1 else 1
                 self._fused_steps(dt, n)
+                return n
+            else:  # one step a call: a hook watches every step
+                self._fused_steps(dt, 1)
             if hook is not None:
                 hook(self)
-            return n
+            return 1
         s = self.state
         w = s.omega_flu_rad_s
         self.omega_meas = om = self.gyro.measure(w[0], w[1], w[2], dt)
@@ -294,6 +299,7 @@ class InnerLoop(Commander, SetpointIntake):
         if pending and self.armed and self.mode == OFFBOARD:
             sp_due = pending[0].t_s + self.cfg.setpoint_delay_s
         n = 1
+        left = min(left, self._rec.shape[0])  # what a recorder's rows can hold
         while n < left:
             t = (k0 + n) * dt  # the sim time before step n, as `_inner_step` computes it
             if t + 1e-12 >= outer_due or sp_due <= t + 1e-9:
@@ -322,17 +328,21 @@ class InnerLoop(Commander, SetpointIntake):
         if r is None:
             r = _NO_RATES
         j = dyn.inertia_kg_m2
+        hook = self.after_inner_steps
+        rec = self._rec if hook is not None else _NO_REC
         ek, dyn.t_s = rotor_rigid_steps_kernel(
             n, gyro.gs, gyro.nb, gk, loop.st, loop.c, rc, self._rotor_u, self._rotor_out, self._lim,
             self.saturation.counts, self._io, dyn.x, es, ec, en, ek,
             d[0], d[1], d[2], d[3], use_rates, r[0], r[1], r[2], self._yaw_rate_sp, self._thrust_sp,
-            self.armed, dt, dyn.t_s, dyn.mass_kg, j[0], j[1], j[2], self._kw, self._kv,
+            self.armed, dt, dyn.t_s, dyn.mass_kg, j[0], j[1], j[2], self._kw, self._kv, self._n_steps, rec,
         )  # fmt: skip
         if est is not None:
             est.pushed(ek)
         self._n_steps += n
         self.t_s = self._n_steps * dt
         self.state = None
+        if hook is not None:
+            hook(self, rec[:n].tolist())
 
     def _rotor_coefficients(self, dt: float):
         """The rotor model's per-call numbers for `dt` (recomputed when the model or dt changes)."""
@@ -414,12 +424,12 @@ def _warm_up_plant() -> None:
     dyn = RigidBodyDynamics(VehicleModel())
     dyn.step(0.0, 0.0, 0.0, 0.0, 0.0025)
     est = Ekf2Estimator(Ekf2Params(), 0.0025, 0)
-    for es, ec, en, ek in (_NO_EKF, est.kernel_memory(2)):
+    for (es, ec, en, ek), rec in ((_NO_EKF, _NO_REC), (est.kernel_memory(2), np.zeros((2, REC_N)))):
         gk = gyro.next_rows(0.0025, 2)  # before `gyro.nb` is read: it may draw a new block
         rotor_rigid_steps_kernel(
             2, gyro.gs, gyro.nb, gk, loop.st, loop.c, rc, u, out,
             lim, sat, io, dyn.x, es, ec, en, ek, 1.0, 0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0, 0.5,
-            True, 0.0025, 0.0, 1.0, 0.025, 0.025, 0.03, 0.0, 0.0,
+            True, 0.0025, 0.0, 1.0, 0.025, 0.025, 0.03, 0.0, 0.0, 0, rec,
         )  # fmt: skip
     gyro.measure(0.0, 0.0, 0.0, 0.0025)
     gk = gyro.next_rows(0.0025)

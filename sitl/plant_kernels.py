@@ -123,16 +123,25 @@ def rotor_rigid_step_kernel(
     return ekf2_push_kernel(es, ec, en, ek, qw, qx, qy, qz, t_next)
 
 
+#: `rec`, one row per step of `rotor_rigid_steps_kernel`: the simulated time after the step
+#: (steps x dt), the applied FLU torque (N m), the plant's Euler angles (ENU/FLU ZYX, rad)
+REC_T, REC_TORQUE, REC_EULER = 0, 1, 4
+REC_N = 7
+
+
 @njit
 def rotor_rigid_steps_kernel(
     n: int, gs, gn, gk: int, st, c, rc, u, out, lim, sat, io, x, es, ec, en, ek: int,
     dw: float, dx: float, dy: float, dz: float, rates_sp: bool, s0: float, s1: float, s2: float,
     yaw_rate_sp: float, thrust_sp: float, armed: bool,
     dt: float, t: float, mass_kg: float, jx: float, jy: float, jz: float, kw: float, kv: float,
+    k0: int, rec,
 ) -> tuple[int, float]:  # fmt: skip
     """`n` consecutive `rotor_rigid_step_kernel` steps on one setpoint (the gyro's rows gk,
     gk + 1, ...; the plant's clock from `t`, t += dt per step): the EKF2's next row and the
-    plant's clock after them."""
+    plant's clock after them. With `rec` not empty, its row i records step i (`REC_*`; the
+    simulated time counted from `k0` steps)."""
+    record = rec.shape[0] > 0
     for i in range(n):
         t = t + dt
         ek = rotor_rigid_step_kernel(
@@ -140,4 +149,10 @@ def rotor_rigid_steps_kernel(
             dw, dx, dy, dz, rates_sp, s0, s1, s2, yaw_rate_sp, thrust_sp, armed,
             dt, t, mass_kg, jx, jy, jz, kw, kv,
         )  # fmt: skip
+        if record:
+            rec[i, REC_T] = (k0 + i + 1) * dt
+            rec[i, REC_TORQUE] = io[IO_TORQUE]
+            rec[i, REC_TORQUE + 1] = io[IO_TORQUE + 1]
+            rec[i, REC_TORQUE + 2] = io[IO_TORQUE + 2]
+            rec[i, REC_EULER], rec[i, REC_EULER + 1], rec[i, REC_EULER + 2] = x[6], x[7], x[8]
     return ek, t

@@ -23,7 +23,7 @@ from sitl.ekf2_model import Ekf2Estimator, Ekf2Params
 from sitl.estimator import Estimator, EstimatorParams
 from sitl.faults import FaultConfig
 from sitl.params import ParamStore
-from sitl.plant_kernels import IO_N, IO_OMEGA, IO_THRUST, IO_TORQUE
+from sitl.plant_kernels import IO_N, IO_OMEGA, IO_THRUST, IO_TORQUE, REC_N
 from sitl.px4_modes import AUTO_LOITER, LANDED_ON_GROUND
 from sitl.px4_sih import Px4InnerParams, Px4RateLoop
 from sitl.sensors import Gyro, GyroNoiseParams
@@ -234,6 +234,12 @@ class SimulationState:
         self.saturation = Saturation()
         #: called with this Simulation after every inner-loop step (recorders, plots); None = off
         self.after_inner_step = None
+        #: with `after_inner_step`, for a recorder that takes several steps at once: the
+        #: compiled steps of the rigid plant then run several a call and call this instead, with
+        #: this Simulation after them and one row per step (`sitl.plant_kernels.REC_*`: time,
+        #: applied torque, Euler angles); None: every step one at a time, `after_inner_step`
+        self.after_inner_steps = None
+        self._rec = np.zeros((16, REC_N))  # the rows of one such call (the most steps it takes)
         #: a constant world-frame force (N, ENU) added to the plant's; None = off (the default)
         self.external_force_enu_n: Vec3 | None = None
         self._state: PlantState | None = self.dyn.state()

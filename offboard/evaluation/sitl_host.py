@@ -34,7 +34,8 @@ class PlantRecorder:
     """Samples the SITL plant after every inner-loop step (what it applied, when armed):
     t_s, torque (FLU, N*m: what the actuators applied, after the plant's own clamp, not what the
     inner law asked for), measured Euler attitude, attitude setpoint (Euler), thrust (N).
-    Uses the SITL's public views only: the `after_inner_step` hook, `torque_applied_flu_nm`,
+    Uses the SITL's public views only: the `after_inner_step` hook (and `after_inner_steps`,
+    the same rows for several steps at once), `torque_applied_flu_nm`,
     `attitude_setpoint_q_enu_flu` and `thrust_setpoint_norm`."""
 
     def __init__(self, sim: Any, on_time: Callable[[float], None] | None = None) -> None:
@@ -68,7 +69,22 @@ class PlantRecorder:
             if on_time is not None:
                 on_time(sim.t_s)
 
+        def recorded_steps(sim: Any, steps: list[list[float]]) -> None:
+            # several steps on one setpoint (the rigid plant's compiled steps): rows of the
+            # same numbers (time, applied torque, Euler angles), the setpoint's once
+            nonlocal sp_q, sp_euler
+            if sim.armed:
+                q = sim.attitude_setpoint_q_enu_flu
+                if q is not sp_q:
+                    sp_q, sp_euler = q, q2e(q)
+                thrust_n = sim.thrust_setpoint_norm * thrust_max_n
+                for r in steps:
+                    append((r[0], r[1], r[2], r[3], r[4], r[5], r[6], *sp_euler, thrust_n))
+            if on_time is not None:
+                on_time(sim.t_s)
+
         sim.after_inner_step = recorded
+        sim.after_inner_steps = recorded_steps
 
 
 def _sitl_config(config: SimConfig, remote_port: int, gcs_remote_port: int):

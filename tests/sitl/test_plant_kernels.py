@@ -121,3 +121,28 @@ def test_a_plant_the_compiled_steps_do_not_model_is_not_compiled(what):
         profile = "paper"
     sim = ap.Simulation(sim_config(profile, **kw))
     assert not sim._fusable
+
+
+def test_a_recorder_of_several_steps_at_once_records_every_steps_numbers():
+    """`offboard sim`'s plant recorder takes the rigid plant's compiled steps several at a time
+    (`after_inner_steps`): its rows equal, bit for bit, those of the same recorder called after
+    every step one at a time (`after_inner_step` alone), over the flight of the test above."""
+    from offboard.evaluation.sitl_host import PlantRecorder
+
+    rows = {}
+    for batched in (True, False):
+        calls: list[int] = []
+        sim = _sim("rigid", calls)
+        rec = PlantRecorder(sim)
+        if not batched:
+            sim.after_inner_steps = None
+        sim.setpoint((1.0, 0.0, 0.0, 0.0), 0.8, 7, None)
+        assert sim.set_mode(ap.BASE_CUSTOM, ap.MAIN_OFFBOARD, 0) == ap.RESULT_ACCEPTED
+        assert sim.arm_disarm(True, False) == ap.RESULT_ACCEPTED
+        for k in range(300):
+            q = euler_zyx_to_quat(0.3 * math.sin(0.05 * k), -0.2 * math.cos(0.03 * k), 0.5)
+            sim.setpoint(q_ned_frd_from_q_enu_flu(q), 0.8 if k < 150 else 0.4, 7, None)
+            sim.advance(0.01)
+        assert (max(calls) > 1) == batched
+        rows[batched] = rec.rows
+    assert len(rows[True]) == 300 * 4 and rows[True] == rows[False]
