@@ -263,8 +263,9 @@ class InnerLoop(Commander, SetpointIntake):
 
     def _actuated_step(self, dt: float) -> None:
         """`_inner_step` of the rotor model flown by PX4's inner loop with nothing else acting
-        (no faults, wind, disturbances, external force) on a plant other than the rigid one: `rotor_actuate_kernel` (the same arithmetic in the same order as the general
-        step), then the plant's step and the estimator's push."""
+        (no faults, wind, disturbances, external force) on a plant other than the rigid one:
+        `rotor_actuate_kernel` (the same arithmetic in the same order as the general step),
+        then the plant's step and the estimator's push."""
         loop = self._px4_loop
         assert loop is not None
         rc = self._rotor_coefficients(dt)
@@ -309,8 +310,10 @@ class InnerLoop(Commander, SetpointIntake):
 
     def _fused_steps(self, dt: float, n: int) -> None:
         """`n` inner steps of the rotor model flown by PX4's inner loop on the rigid plant with
-        nothing else acting (no faults, wind, disturbances, external force) on one setpoint: one call of `rotor_rigid_steps_kernel`, the same arithmetic in the same order
-        as `n` general steps. The plant's state (`state`) is built when it is next read."""
+        nothing else acting (no faults, wind, disturbances, external force) on one setpoint:
+        one call of `rotor_rigid_steps_kernel`, the same arithmetic in the same order as `n`
+        general steps; a recorder that takes several steps (`after_inner_steps`) gets their
+        rows. The plant's state (`state`) is built when it is next read."""
         loop = self._px4_loop
         assert loop is not None
         rc = self._rotor_coefficients(dt)
