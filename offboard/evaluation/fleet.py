@@ -54,8 +54,6 @@ from sitl.autopilot import OFFBOARD
 from sitl.clock import serve_fleet_lockstep
 from sitl.server import Sitl
 
-#: how often (wall time, s) the clock looks whether a daemon's process has finished
-_RUNNING_POLL_S = 0.01
 #: the fleet frame's geodetic origin (PX4 SITL's default home)
 FLEET_ORIGIN = (47.397742, 8.545594, 488.0)
 FLEET_REPORT_KEYS = (
@@ -180,7 +178,6 @@ class _Vehicle:
         self.thread = threading.Thread(target=self._fly, name=f"daemon-{fv.name}", daemon=True)
         self.proc: Any = None  # the daemon's process (`start(in_process=True)`)
         self._conn: Any = None  # the read end of its pipe: ("result", Result) or ("error", text)
-        self._running, self._running_at = True, -math.inf  # `running()`'s last look at the process
         self.was_offboard = False
 
     def _fly(self) -> None:
@@ -210,21 +207,10 @@ class _Vehicle:
         self._conn = r
 
     def running(self) -> bool:
-        """The daemon has not finished (a process whose result is in the pipe has). A process is
-        looked at once per `_RUNNING_POLL_S` of wall time at most: the clock asks every time a
-        datagram comes in, and each look is two system calls and a selector (~15 us; ~0.3 ms a
-        period for four vehicles). The clock waits for a finished daemon's setpoint that much
-        longer, and flies no period more: the flight does not depend on it."""
+        """The daemon has not finished (a process whose result is in the pipe has)."""
         if self.proc is None:
             return self.thread.is_alive()
-        if not self._running:
-            return False
-        now = time.monotonic()
-        if now - self._running_at < _RUNNING_POLL_S:
-            return True
-        self._running_at = now
-        self._running = bool(self.proc.is_alive() and not self._conn.poll())
-        return self._running
+        return bool(self.proc.is_alive() and not self._conn.poll())
 
     def finish(self, timeout_s: float) -> None:
         """Wait for the daemon's end; a process's result (or its error) is read back here."""
