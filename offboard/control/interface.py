@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from typing import NamedTuple, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 from offboard.control.offset_free import ObserverState, OffsetFreeLaw
 from offboard.control.params import ControllerParams
@@ -49,41 +49,11 @@ from offboard.control.traffic import (
     yield_at_rest,
 )
 from offboard.control.types import AttitudeTarget, Reference, VehicleState
-from offboard.frames import GRAVITY_M_S2, Vec3
+from offboard.control.types import ControlOutput as ControlOutput  # re-exported (was defined here)
+from offboard.control.types import Diagnostics as Diagnostics  # re-exported (was defined here)
+from offboard.frames import GRAVITY_M_S2
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone, min_clearance
 from offboard.jit import warmer
-
-
-class Diagnostics(NamedTuple):
-    """Per-step diagnostics (immutable; a NamedTuple rather than a frozen dataclass because
-    one is built in every control step and a frozen dataclass this size costs ~2 us to build).
-    `active_constraints`: labels "zone:<name|index>", "tilt",
-    "thrust_min", "thrust_max"; `multipliers`: their KKT multipliers (m/s^2); flags as in
-    `offboard.control.position.PositionOutput`; `clearance_m`: smallest signed distance to a
-    zone (inf without zones); `accel_demand_enu_m_s2`: the unconstrained demand."""
-
-    active_constraints: tuple[str, ...] = ()
-    multipliers: tuple[float, ...] = ()
-    thrust_limited: bool = False
-    tilt_limited: bool = False
-    tilt_relaxed: bool = False
-    infeasible: bool = False
-    zone_slack_m_s2: float = 0.0
-    clearance_m: float = math.inf
-    accel_demand_enu_m_s2: Vec3 = (0.0, 0.0, 0.0)
-    valid: bool = True
-    #: the offset-free law's modelled disturbance acceleration D = d_hat - c_hat v (m/s^2) and
-    #: drag estimate c_hat (1/s); NaN for controllers without an observer
-    disturbance_enu_m_s2: Vec3 = (math.nan, math.nan, math.nan)
-    drag_per_s: float = math.nan
-
-
-class ControlOutput(NamedTuple):
-    """What a controller returns for one sample (ENU/FLU; immutable)."""
-
-    target: AttitudeTarget
-    accel_enu_m_s2: Vec3
-    diagnostics: Diagnostics
 
 
 @runtime_checkable
@@ -210,31 +180,15 @@ class PredictiveController:
     def update(self, state: VehicleState, ref: Reference) -> ControlOutput:
         try:
             of = self._of
-            if of is None:
-                ys = self._ys
-                if self._traffic or ys[Y_T] == ys[Y_T]:  # traffic, or an offset still decaying
-                    out = self._law.step(state, ref, self._packed, self._tparams, ys)
-                    if not self._traffic and yield_at_rest(ys):
-                        ys[Y_T] = math.nan  # settled with nothing around: skip until traffic returns
-                    return control_output(out)
-                return control_output(self._law.step(state, ref))
-            out, dist = of.step(state, ref)
-            # the offset-free law's fields as control_output's, plus its disturbance and drag
-            diag = Diagnostics(
-                out.active,
-                out.multipliers,
-                out.thrust_limited,
-                out.tilt_limited,
-                out.tilt_relaxed,
-                out.infeasible,
-                out.zone_slack_m_s2,
-                out.clearance_m,
-                out.accel_demand_enu_m_s2,
-                out.valid,
-                dist,
-                of.drag_estimate_per_s,
-            )
-            return ControlOutput(AttitudeTarget(out.q_enu_flu, out.thrust_norm), out.accel_enu_m_s2, diag)
+            if of is not None:
+                return of.control(state, ref)
+            ys = self._ys
+            if self._traffic or ys[Y_T] == ys[Y_T]:  # traffic, or an offset still decaying
+                out = self._law.step(state, ref, self._packed, self._tparams, ys)
+                if not self._traffic and yield_at_rest(ys):
+                    ys[Y_T] = math.nan  # settled with nothing around: skip until traffic returns
+                return control_output(out)
+            return control_output(self._law.step(state, ref))
         except Exception:
             return invalid_output(self.hover_thrust_norm, self.zones, state, ref)
 
@@ -242,8 +196,8 @@ class PredictiveController:
 @warmer
 def _warm_up_laws() -> None:
     """The outer laws' compiled steps as flight calls them (`offboard.jit.warm_up`): the
-    offset-free default and the paper's law in the one_step mode, over every zone kind, with
-    and without another aircraft nearby."""
+    offset-free default and the paper's law in the one_step and barrier modes, over every zone
+    kind, with and without another aircraft nearby."""
     from dataclasses import replace  # lazy: the warm-up alone needs it
 
     from offboard.control.params import DEFAULT, PAPER  # lazy: params imports this module's types
@@ -261,6 +215,7 @@ def _warm_up_laws() -> None:
             track = TrafficTrack("traffic:warm-up:1", (3.0, 0.0, 10.0), (-1.0, 0.0, 0.0), 0.02, 1.0)
             ctl.set_traffic((track,), TrafficParams())
         ctl.update(VehicleState(0.01 * k, (0.0, 0.0, 10.0), (1.0, 0.0, 0.0)), ref)
-    PositionLaw(replace(PAPER.position, zone_mode="one_step"), zones).step(
-        VehicleState(0.0, (0.0, 0.0, 10.0), (1.0, 0.0, 0.0)), ref
-    )
+    for mode in ("one_step", "barrier"):  # barrier: `rows.outer_step_kernel`, the one-call step
+        PositionLaw(replace(PAPER.position, zone_mode=mode), zones).step(
+            VehicleState(0.0, (0.0, 0.0, 10.0), (1.0, 0.0, 0.0)), ref
+        )

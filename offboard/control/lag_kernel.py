@@ -14,7 +14,9 @@ import numpy as np
 
 from offboard.control.rows import (
     FAST,
+    INVALID,
     ONE_ROW,
+    R_N,
     R_STATUS,
     R_SX,
     R_SY,
@@ -427,3 +429,40 @@ def fast_step_kernel(
     out[0], out[1], out[2], out[3] = w, qx, qy, qz
     out[4] = hover * math.sqrt(tx * tx + ty * ty + tz * tz) / g
     remember_kernel(m, t, x0, x1, x2, kr[R_THRUST_LIM] != 0.0 or kr[R_TILT_LIM] != 0.0)
+
+
+#: `update_kernel`'s result array (`new_io()`): rows.R_* first (the row results, the status),
+#: then the attitude setpoint q (w, x, y, z) and thrust, u* (the demand), D and c_hat
+IO_Q, IO_THRUST, IO_U, IO_D, IO_C = R_N, R_N + 4, R_N + 5, R_N + 8, R_N + 11
+IO_N = R_N + 12
+
+
+def new_io() -> np.ndarray:
+    """A result array for `update_kernel` (IO_N float64)."""
+    return np.zeros(IO_N)
+
+
+@njit
+def update_kernel(
+    m: np.ndarray, ws: np.ndarray, rows: np.ndarray, io: np.ndarray, ys: np.ndarray,
+    t: float, px: float, py: float, pz: float, vx: float, vy: float, vz: float,
+    pdx: float, pdy: float, pdz: float, vdx: float, vdy: float, vdz: float,
+    adx: float, ady: float, adz: float, yaw: float, hover: float,
+) -> None:  # fmt: skip
+    """The daemon's usual step (no traffic, no right-of-way offset) in one call with everything
+    its answer needs in `io` (one `tolist()`): `fast_step_kernel` into io[:R_N] (status, rows)
+    and io[IO_Q:IO_THRUST + 1] (the setpoint, when a shortcut settles the step), then u*, D and
+    c_hat. A non-finite input (the same sum `OffsetFreeLaw.step` tests) sets io[R_STATUS] to
+    INVALID and leaves the memory untouched."""
+    if not math.isfinite(
+        t + px + py + pz + vx + vy + vz + yaw + pdx + pdy + pdz + vdx + vdy + vdz + adx + ady + adz
+    ):
+        io[R_STATUS] = INVALID
+        return
+    fast_step_kernel(
+        m, ws, rows, io[:R_N], ys, False, t, px, py, pz, vx, vy, vz,
+        pdx, pdy, pdz, vdx, vdy, vdz, adx, ady, adz, yaw, hover, io[IO_Q : IO_THRUST + 1],
+    )  # fmt: skip
+    io[IO_U], io[IO_U + 1], io[IO_U + 2] = m[M_U], m[M_U + 1], m[M_U + 2]
+    io[IO_D], io[IO_D + 1], io[IO_D + 2] = m[M_DT], m[M_DT + 1], m[M_DT + 2]
+    io[IO_C] = m[M_C]

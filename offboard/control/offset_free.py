@@ -54,6 +54,11 @@ from collections.abc import Iterable
 import numpy as np
 
 from offboard.control.lag_kernel import (
+    IO_C,
+    IO_D,
+    IO_Q,
+    IO_THRUST,
+    IO_U,
     M_A,
     M_C,
     M_D,
@@ -66,12 +71,13 @@ from offboard.control.lag_kernel import (
     M_W,
     M_WGT,
     demand_kernel,
-    fast_step_kernel,
+    new_io,
     new_memory,
     pred_weights_kernel,
     predict_kernel,
     remember_kernel,
     reset_memory,
+    update_kernel,
 )
 from offboard.control.position import (
     PositionOutput,
@@ -85,9 +91,11 @@ from offboard.control.position import (
 )
 from offboard.control.rows import (
     FAST,
-    GENERAL,
+    INVALID,
+    ONE_ROW,
     R_CLEAR,
     R_IWORST,
+    R_N,
     R_STATUS,
     R_SX,
     R_SY,
@@ -111,11 +119,12 @@ from offboard.control.traffic import (
     traffic_config,
     traffic_rows_kernel,
 )
-from offboard.control.types import Reference, VehicleState
+from offboard.control.types import ControlOutput, Diagnostics, Reference, VehicleState, new_attitude_target
 from offboard.frames import GRAVITY_M_S2, Vec3
 from offboard.geometry import Zone
 
 _ZERO = (0.0, 0.0, 0.0)
+_new_tuple = tuple.__new__  # a NamedTuple without its __new__'s Python frame
 
 
 class ObserverState:
@@ -144,6 +153,7 @@ class OffsetFreeLaw:
         self.params = params
         self.zones = tuple(zones)
         self._compiled = _compile_zones(self.zones, params)
+        self._work = self._compiled.work
         self._labels = _row_labels(self._compiled, params)
         p = params
         w = p.observer_bandwidth_rad_s
@@ -164,7 +174,10 @@ class OffsetFreeLaw:
         self._tcfg = self._traffic_config(self._tparams)
         self._yield_out = np.zeros(2)  # `traffic_rows_kernel`'s right-of-way offset
         self._hover = float(p.hover_thrust_norm)
-        self._fast_out = np.zeros(5)  # `fast_step_kernel`'s attitude setpoint and thrust
+        #: `update_kernel`'s results: the row results (a Workspace.res for `_general`), the
+        #: attitude setpoint, u*, D, c_hat
+        self._io = new_io()
+        self._kr = self._io[:R_N]
         #: the estimates, the setpoint history and the step's intermediate values
         #: (`offboard.control.lag_kernel`): one float64 array the compiled steps work on
         self._m = new_memory(
@@ -185,6 +198,7 @@ class OffsetFreeLaw:
         estimates and the setpoint history are kept (unlike `reset`)."""
         self.zones = tuple(zones)
         self._compiled = _compile_zones(self.zones, self.params)
+        self._work = self._compiled.work
         self._labels = _row_labels(self._compiled, self.params)
 
     def set_traffic(self, tracks: Iterable[TrafficTrack], params: TrafficParams) -> None:
@@ -293,7 +307,7 @@ class OffsetFreeLaw:
         m = self._m
         f = float  # the compiled step's argument types, whatever numbers the records carry
         ys = self._ys
-        work = self._compiled.work
+        work = self._work
         if not self._traffic and ys[Y_T] != ys[Y_T] and not work.one_step:
             return self._fast_step(
                 m, work, f(t), f(px), f(py), f(pz), f(vx), f(vy), f(vz), pd, vd, ad, f(yaw)
@@ -365,28 +379,19 @@ class OffsetFreeLaw:
         yaw: float,
     ) -> tuple[PositionOutput, Vec3]:
         """`_step` with no other aircraft and no right-of-way offset in force: the whole step in
-        one compiled call (`lag_kernel.fast_step_kernel`), the general projection finished here
+        one compiled call (`lag_kernel.update_kernel`), the general projection finished here
         when a shortcut does not settle it. The same results as `_step`'s separate calls."""
-        kr = work.res
-        o = self._fast_out
         f = float
-        fast_step_kernel(
-            m, work.ws, work.rows, kr, self._ys, False, t, px, py, pz, vx, vy, vz,
+        io = self._io
+        update_kernel(
+            m, work.ws, work.rows, io, self._ys, t, px, py, pz, vx, vy, vz,
             f(pd[0]), f(pd[1]), f(pd[2]), f(vd[0]), f(vd[1]), f(vd[2]), f(ad[0]), f(ad[1]), f(ad[2]),
-            yaw, self._hover, o,
+            yaw, self._hover,
         )  # fmt: skip
-        r = kr.tolist()
-        ux, uy, uz, Dx, Dy, Dz = m[M_U : M_DT + 3].tolist()
+        r = io.tolist()
         status = r[R_STATUS]
-        thrust_limited, tilt_limited = r[R_THRUST_LIM] != 0.0, r[R_TILT_LIM] != 0.0
-        if status == GENERAL:
-            out = _general(
-                self.params, work, self._labels, kr, (ux, uy, uz), yaw, work.n_zones, thrust_limited,
-                tilt_limited, r[R_CLEAR],
-            )  # fmt: skip
-            u = out[0]
-            remember_kernel(m, t, u[0], u[1], u[2], out[7] or out[8])  # thrust_limited, tilt_limited
-            return out, (Dx, Dy, Dz)
+        if status != FAST and status != ONE_ROW:
+            return self._finish(r, t, yaw)
         if status == FAST:
             x = (r[R_SX], r[R_SY], r[R_SZ])
             labels: tuple[str, ...] = ()
@@ -395,12 +400,97 @@ class OffsetFreeLaw:
             x = (r[R_X0], r[R_X1], r[R_X2])
             labels = (self._labels[int(r[R_IWORST])],)
             mults = (r[R_T],)
-        q = o.tolist()
+        q = IO_Q
         out = _new_output(
             PositionOutput,
             (
-                x, (ux, uy, uz), (x[0], x[1], x[2] + GRAVITY_M_S2), (q[0], q[1], q[2], q[3]), q[4], labels,
-                mults, thrust_limited, tilt_limited, False, False, 0.0, r[R_CLEAR], True,
+                x, (r[IO_U], r[IO_U + 1], r[IO_U + 2]), (x[0], x[1], x[2] + GRAVITY_M_S2),
+                (r[q], r[q + 1], r[q + 2], r[q + 3]), r[IO_THRUST], labels, mults,
+                r[R_THRUST_LIM] != 0.0, r[R_TILT_LIM] != 0.0, False, False, 0.0, r[R_CLEAR], True,
             ),
         )  # fmt: skip
-        return out, (Dx, Dy, Dz)
+        return out, (r[IO_D], r[IO_D + 1], r[IO_D + 2])
+
+    def _finish(self, r: list[float], t: float, yaw: float) -> tuple[PositionOutput, Vec3]:
+        """`update_kernel`'s step when no shortcut settled it (results `r`): the general
+        projection, the setpoint and `remember_kernel` (GENERAL), or the hover command for a
+        non-finite input (INVALID: the memory untouched)."""
+        if r[R_STATUS] == INVALID:
+            return _invalid_yaw(yaw, self.params), _ZERO
+        work = self._work
+        out = _general(
+            self.params, work, self._labels, self._kr, (r[IO_U], r[IO_U + 1], r[IO_U + 2]), yaw,
+            work.n_zones, r[R_THRUST_LIM] != 0.0, r[R_TILT_LIM] != 0.0, r[R_CLEAR],
+        )  # fmt: skip
+        u = out[0]
+        remember_kernel(self._m, t, u[0], u[1], u[2], out[7] or out[8])  # thrust_limited, tilt_limited
+        return out, (r[IO_D], r[IO_D + 1], r[IO_D + 2])
+
+    def answer(self, out: PositionOutput, dist: Vec3) -> ControlOutput:
+        """A step's result (`step`) as a controller's answer: the law's fields as
+        `interface.control_output`'s, plus its disturbance D and drag estimate c_hat."""
+        diag = Diagnostics(
+            out.active,
+            out.multipliers,
+            out.thrust_limited,
+            out.tilt_limited,
+            out.tilt_relaxed,
+            out.infeasible,
+            out.zone_slack_m_s2,
+            out.clearance_m,
+            out.accel_demand_enu_m_s2,
+            out.valid,
+            dist,
+            float(self._m[M_C]),
+        )
+        return ControlOutput(new_attitude_target(out.q_enu_flu, out.thrust_norm), out.accel_enu_m_s2, diag)
+
+    def control(self, state: VehicleState, ref: Reference) -> ControlOutput:
+        """`answer(*step(state, ref))`, the daemon's call, with its usual step (no traffic, no
+        right-of-way offset: `update_kernel`) answered without the intermediate PositionOutput:
+        the same ControlOutput, field for field (tests/control/test_offset_free.py). Never raises
+        for bad input (the hover command, valid=False)."""
+        ys = self._ys
+        work = self._work
+        if self._traffic or ys[Y_T] == ys[Y_T] or work.one_step:
+            return self.answer(*self.step(state, ref))
+        try:
+            f = float
+            px, py, pz = state.p_enu_m
+            vx, vy, vz = state.v_enu_m_s
+            pdx, pdy, pdz = ref.p_enu_m
+            vdx, vdy, vdz = ref.v_enu_m_s
+            adx, ady, adz = ref.a_enu_m_s2
+            t = f(state.t_s)
+            yaw = f(ref.yaw_enu_rad)
+            io = self._io
+            update_kernel(
+                self._m, work.ws, work.rows, io, ys, t, f(px), f(py), f(pz), f(vx), f(vy), f(vz),
+                f(pdx), f(pdy), f(pdz), f(vdx), f(vdy), f(vdz), f(adx), f(ady), f(adz), yaw,
+                self._hover,
+            )  # fmt: skip
+            r = io.tolist()
+            status = r[R_STATUS]
+            if status == FAST:
+                x = (r[R_SX], r[R_SY], r[R_SZ])
+                labels: tuple[str, ...] = ()
+                mults: tuple[float, ...] = ()
+            elif status == ONE_ROW:  # the most violated row alone is the KKT point
+                x = (r[R_X0], r[R_X1], r[R_X2])
+                labels = (self._labels[int(r[R_IWORST])],)
+                mults = (r[R_T],)
+            else:
+                return self.answer(*self._finish(r, t, yaw))
+        except (ArithmeticError, TypeError, ValueError, IndexError, AttributeError):
+            return self.answer(_invalid_yaw(getattr(ref, "yaw_enu_rad", 0.0), self.params), _ZERO)
+        q = IO_Q
+        diag = _new_tuple(
+            Diagnostics,
+            (
+                labels, mults, r[R_THRUST_LIM] != 0.0, r[R_TILT_LIM] != 0.0, False, False, 0.0,
+                r[R_CLEAR], (r[IO_U], r[IO_U + 1], r[IO_U + 2]), True,
+                (r[IO_D], r[IO_D + 1], r[IO_D + 2]), r[IO_C],
+            ),
+        )  # fmt: skip
+        target = new_attitude_target((r[q], r[q + 1], r[q + 2], r[q + 3]), r[IO_THRUST])
+        return _new_tuple(ControlOutput, (target, x, diag))

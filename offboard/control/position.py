@@ -45,6 +45,10 @@ from offboard.control.position_params import PositionParams as PositionParams  #
 from offboard.control.qp import project3_arrays, project_arrays
 from offboard.control.rows import (
     FAST,
+    INVALID,
+    O_Q,
+    O_THRUST,
+    O_U,
     ONE_ROW,
     R_CLEAR,
     R_IWORST,
@@ -63,6 +67,7 @@ from offboard.control.rows import (
     ZONE_SLACK_W,
     Workspace,
     constrain_kernel,
+    outer_step_kernel,
     slack_rows_kernel,
 )
 from offboard.control.setpoint import attitude_from_thrust
@@ -146,9 +151,13 @@ class PositionLaw:
         self.zones = tuple(zones)
         compiled = _compile_zones(self.zones, params)
         #: step(state, ref) -> PositionOutput: one step of the outer law (see `position_step`),
-        #: never raises; a partial, so that a call costs one Python frame
-        self.step: Callable[..., PositionOutput] = partial(
-            _position_step, params, compiled, _row_labels(compiled, params)
+        #: never raises; one Python frame a call: with barrier zones the one-call step, in the
+        #: one_step mode a partial of `_position_step`
+        labels = _row_labels(compiled, params)
+        self.step: Callable[..., PositionOutput] = (
+            partial(_position_step, params, compiled, labels)
+            if compiled.work.one_step
+            else _one_call_step(params, compiled, labels)
         )
 
 
@@ -270,6 +279,72 @@ def _position_step(
         )
     except (ArithmeticError, TypeError, ValueError, IndexError, AttributeError):
         return _invalid(ref, params)
+
+
+def _one_call_step(
+    params: PositionParams, compiled: CompiledZones, row_labels: tuple[str, ...]
+) -> Callable[..., PositionOutput]:
+    """`PositionLaw.step` with barrier zones: the usual step (no traffic, no right-of-way
+    smoother) in one compiled call (`rows.outer_step_kernel`: u*, the presaturation, the rows,
+    the shortcuts and the attitude setpoint), the general projection finished by `_general` when
+    no shortcut settles it; with traffic or a smoother, `_position_step`. The same outputs as
+    `position_step` (tests/control/test_position_one_call.py)."""
+    work = compiled.work
+    ws, io = work.ws, work.io
+    h = params.h_s
+    k0, k1 = 2.0 / (h * h), 2.0 / h
+    hover = params.hover_thrust_norm
+    general = partial(_position_step, params, compiled, row_labels)
+
+    def step(
+        state: VehicleState,
+        ref: Reference,
+        traffic: Sequence[TrafficTrack] | PackedTraffic = (),
+        tparams: TrafficParams | None = None,
+        ys: np.ndarray | None = None,
+    ) -> PositionOutput:
+        if traffic or ys is not None:
+            return general(state, ref, traffic, tparams, ys)
+        try:
+            f = float  # the compiled step's argument types, whatever numbers the records carry
+            px, py, pz = state.p_enu_m
+            vx, vy, vz = state.v_enu_m_s
+            pd, vd, ad = ref.p_enu_m, ref.v_enu_m_s, ref.a_enu_m_s2
+            yaw = f(ref.yaw_enu_rad)
+            outer_step_kernel(
+                ws, work.rows, io, f(px), f(py), f(pz), f(vx), f(vy), f(vz), f(pd[0]), f(pd[1]),
+                f(pd[2]), f(vd[0]), f(vd[1]), f(vd[2]), f(ad[0]), f(ad[1]), f(ad[2]), yaw, k0, k1, hover,
+            )  # fmt: skip
+            r = io.tolist()
+            status = r[R_STATUS]
+            if status == FAST:
+                x = (r[R_SX], r[R_SY], r[R_SZ])
+                labels: tuple[str, ...] = ()
+                mults: tuple[float, ...] = ()
+            elif status == ONE_ROW:  # the most violated row alone is the KKT point
+                x = (r[R_X0], r[R_X1], r[R_X2])
+                labels = (row_labels[int(r[R_IWORST])],)
+                mults = (r[R_T],)
+            elif status == INVALID:
+                return _invalid(ref, params)
+            else:
+                return _general(
+                    params, work, row_labels, work.res, (r[O_U], r[O_U + 1], r[O_U + 2]), yaw,
+                    work.n_zones, r[R_THRUST_LIM] != 0.0, r[R_TILT_LIM] != 0.0, r[R_CLEAR],
+                )  # fmt: skip
+        except (ArithmeticError, TypeError, ValueError, IndexError, AttributeError):
+            return _invalid(ref, params)
+        q = O_Q
+        return _new_output(
+            PositionOutput,
+            (
+                x, (r[O_U], r[O_U + 1], r[O_U + 2]), (x[0], x[1], x[2] + GRAVITY_M_S2),
+                (r[q], r[q + 1], r[q + 2], r[q + 3]), r[O_THRUST], labels, mults,
+                r[R_THRUST_LIM] != 0.0, r[R_TILT_LIM] != 0.0, False, False, 0.0, r[R_CLEAR], True,
+            ),
+        )  # fmt: skip
+
+    return step
 
 
 def _constrain(

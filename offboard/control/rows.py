@@ -21,6 +21,7 @@ import numpy as np
 from offboard.control.position_params import PositionParams
 from offboard.control.qp import QPScratch
 from offboard.control.qp_kernels import FEAS_TOL  # the projection's tolerance, one value
+from offboard.control.setpoint import attitude_from_thrust
 from offboard.frames import GRAVITY_M_S2
 from offboard.geometry import CylinderZone, PolygonZone, SphereZone, Zone, polygon_buffer, polygon_sdf2_kernel
 from offboard.jit import njit, warmer
@@ -34,7 +35,13 @@ ZONE_STRIDE = 8  # kind, then up to 7 numbers (see `Workspace`)
 R_STATUS, R_SX, R_SY, R_SZ, R_THRUST_LIM, R_TILT_LIM, R_CLEAR, R_WORST, R_IWORST, R_T = range(10)
 R_X0, R_X1, R_X2, R_LAZY_C, R_NROWS = 10, 11, 12, 13, 14
 R_N = 15
+#: `outer_step_kernel`'s results after the R_* ones (`Workspace.io`): the attitude setpoint q
+#: (w, x, y, z) and thrust, u* (the demand)
+O_Q, O_THRUST, O_U = R_N, R_N + 4, R_N + 5
+O_N = R_N + 8
 FAST, ONE_ROW, GENERAL = 0.0, 1.0, 2.0
+#: res[R_STATUS] of a one-call step whose input was not finite (nothing computed, nothing kept)
+INVALID = -1.0
 ROW_COLS = 5  # nx, ny, nz, b, signed distance
 #: weights of the slack variables of the general projection's fallback stages (soft tilt, then
 #: soft zones): the slack's cost relative to the demand's
@@ -64,6 +71,7 @@ class Workspace:
         "a5",
         "b4",
         "b5",
+        "io",
         "la",
         "lb",
         "n_zones",
@@ -121,7 +129,9 @@ class Workspace:
             zbuf += row + [0.0] * (ZONE_STRIDE - len(row))
         self.ws = np.array(head + zbuf + pbuf, dtype=np.float64)
         self.rows = np.zeros((max(len(zones), 1) + 4, ROW_COLS))
-        self.res = np.zeros(R_N)
+        #: `outer_step_kernel`'s results (O_N); `res`, the row results, is its head (a view)
+        self.io = np.zeros(O_N)
+        self.res = self.io[:R_N]
         #: the limit rows (minimum thrust, tilt facets) as the general projection takes them
         self.la = np.array(la, dtype=np.float64).reshape(-1, 3)
         self.lb = np.array(lb, dtype=np.float64)
@@ -351,3 +361,39 @@ def _warm_up_rows() -> None:
     a = np.zeros((3, 3))
     b = np.zeros(3)
     slack_rows_kernel(a, b, 2, 1, 1, 1.0 / TILT_SLACK_W, 3, np.zeros((3, 4)), np.zeros(3))
+
+
+@njit
+def outer_step_kernel(
+    ws: np.ndarray, rows: np.ndarray, io: np.ndarray, px: float, py: float, pz: float,
+    vx: float, vy: float, vz: float, pdx: float, pdy: float, pdz: float,
+    vdx: float, vdy: float, vdz: float, adx: float, ady: float, adz: float,
+    yaw: float, k0: float, k1: float, hover: float,
+) -> None:  # fmt: skip
+    """The paper's law's whole step in one call when no traffic and no right-of-way offset are
+    in it and the zones are barriers (`position.PositionLaw.step`'s usual step): u* of eq. 20
+    (gains k0 = 2/h^2, k1 = 2/h) into io[O_U:O_U + 3], `constrain_kernel` into io[:R_N], and,
+    when a shortcut settles the step (FAST or ONE_ROW), the attitude setpoint into io[O_Q:O_Q + 4]
+    and the thrust (hover * |T| / g) into io[O_THRUST]; GENERAL leaves the projection to the
+    caller. A non-finite u* or yaw sets io[R_STATUS] to INVALID. The arithmetic of
+    `position._position_step` and `_constrain`, in the same order."""
+    ux = adx - k0 * (px - pdx) - k1 * (vx - vdx)
+    uy = ady - k0 * (py - pdy) - k1 * (vy - vdy)
+    uz = adz - k0 * (pz - pdz) - k1 * (vz - vdz)
+    io[O_U], io[O_U + 1], io[O_U + 2] = ux, uy, uz
+    if not (math.isfinite(ux) and math.isfinite(uy) and math.isfinite(uz) and math.isfinite(yaw)):
+        io[R_STATUS] = INVALID
+        return
+    constrain_kernel(ws, rows, io, 0, px, py, pz, vx, vy, vz, ux, uy, uz, 0.0, 0.0, 0.0)
+    status = io[R_STATUS]
+    if status == FAST:
+        x0, x1, x2 = io[R_SX], io[R_SY], io[R_SZ]
+    elif status == ONE_ROW:
+        x0, x1, x2 = io[R_X0], io[R_X1], io[R_X2]
+    else:
+        return
+    g = GRAVITY_M_S2
+    tx, ty, tz = x0, x1, x2 + g
+    w, qx, qy, qz = attitude_from_thrust(tx, ty, tz, yaw)
+    io[O_Q], io[O_Q + 1], io[O_Q + 2], io[O_Q + 3] = w, qx, qy, qz
+    io[O_THRUST] = hover * math.sqrt(tx * tx + ty * ty + tz * tz) / g

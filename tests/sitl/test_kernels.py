@@ -58,7 +58,7 @@ print(json.dumps(out))
 """
 
 
-#: the outer laws (the offset-free default and the paper's law in one_step mode) over noisy
+#: the outer laws (the offset-free default, the paper's law in one_step and barrier modes) over noisy
 #: samples of a circle through every zone kind and past three other aircraft: every output
 LAW = r"""
 import json, math, random
@@ -81,6 +81,7 @@ rng = random.Random(7)
 out = {"compiled": compiled(), "outputs": []}
 ctl = PredictiveController(DEFAULT, zones)
 one_step = PositionLaw(replace(PAPER.position, zone_mode="one_step"), zones)
+barrier = PositionLaw(replace(PAPER.position, zone_mode="barrier"), zones)  # its one-call step
 for k in range(3000):
     t = 0.01 * k
     w = 0.7
@@ -96,7 +97,9 @@ for k in range(3000):
         ctl.set_traffic([], TrafficParams())
     o = ctl.update(VehicleState(t, p, v, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), ref)
     q = one_step.step(VehicleState(t, p, v), ref)
+    b = barrier.step(VehicleState(t, p, v), ref)
     out["outputs"].append([*o.target.q_enu_flu, o.target.thrust_norm, *o.accel_enu_m_s2, *q.accel_enu_m_s2, q.clearance_m, len(q.active),
+                           *b.q_enu_flu, b.thrust_norm, *b.accel_enu_m_s2, b.clearance_m, len(b.active),
                            len(o.diagnostics.active_constraints)])
 print(json.dumps(out))
 """
@@ -186,10 +189,10 @@ def test_compiled_kernels_fly_as_their_interpreted_source():
 def test_compiled_law_steps_as_its_interpreted_source():
     """The outer law's compiled steps (the offset-free law's observer, lag filter, setpoint
     history and dead-time prediction; the presaturation, the zone rows of sphere, cylinder,
-    convex and notched polygon prisms and the one_step mode; the shortcuts) against the same
-    source interpreted: 3,000
-    steps of the offset-free default (with three other aircraft coming and going) and of the
-    paper's law give the same attitude, thrust, command, clearance and active sets to 1e-12."""
+    convex and notched polygon prisms and the one_step mode; the shortcuts; the one-call steps)
+    against the same source interpreted: 3,000 steps of the offset-free default (with three
+    other aircraft coming and going) and of the paper's law (one_step and barrier zones) give
+    the same attitude, thrust, command, clearance and active sets to 1e-12."""
     jit, interp = _fly(False, LAW), _fly(True, LAW)
     assert jit["compiled"] and not interp["compiled"]
     worst = _worst(jit["outputs"], interp["outputs"])
@@ -315,7 +318,7 @@ def test_flights_compile_nothing_after_the_warm_up():
     entries = ("predict_kernel", "demand_kernel", "remember_kernel", "constrain_kernel")
     entries += ("px4_inner_step_kernel", "rk4_kernel", "polygon_sdf2_kernel", "smooth_yield")
     entries += ("_p3_kernel", "_pn_kernel", "_bs_scale", "_polish_kernel", "slack_rows_kernel")
-    entries += ("fast_step_kernel", "attitude_from_thrust", "ekf2_push_kernel")
+    entries += ("update_kernel", "outer_step_kernel", "attitude_from_thrust", "ekf2_push_kernel")
     # (traffic_rows_kernel compiles the traffic prediction, offset and rows it calls inside it)
     entries += ("traffic_rows_kernel", "rotor_rigid_steps_kernel", "clamp_kernel", "body_loads_kernel")
     entries += ("gyro_kernel", "rigid_step_kernel", "rotor_actuate_kernel")
