@@ -288,12 +288,14 @@ def time_steps(
     n: int,
     progress: Callable[[int], None] | None = None,
     gc_on: bool = False,
+    between: Callable[[], object] | None = None,
 ) -> list[int]:
     """Per-call wall time in ns of step(*args[i % len(args)]) for n calls (after a warm-up of
     1 % of n, at least 10 calls); `args` may be a function of the call index that builds the
     arguments (outside the timed interval). Only the call is inside the timed interval; the
     garbage collector is disabled during the loop (and restored after) unless `gc_on` (as in
-    flight: a collection that falls in a call is charged to it)."""
+    flight: a collection that falls in a call is charged to it). `between` runs before every
+    timed call, outside its interval (`cache_evictor`: each call starts cold, as in flight)."""
     clock = time.perf_counter_ns
     build = args if callable(args) else None
     # `args` is a list when `build` is None (mypy cannot narrow the union through `build`)
@@ -310,6 +312,8 @@ def time_steps(
     try:
         for i in range(n):
             a = build(n_warm + i) if build is not None else args[i % m]  # type: ignore[index]  # as above
+            if between is not None:
+                between()
             t0 = clock()
             step(*a)
             out[i] = clock() - t0
@@ -321,14 +325,31 @@ def time_steps(
     return out
 
 
+def cache_evictor(mb: int) -> Callable[[], object]:
+    """A function that writes one byte in every 64-byte line of `mb` MiB of memory: run between
+    two timed calls, it leaves the CPU caches holding that memory instead of the law's code and
+    data, as the plant, the link and the rest of the daemon leave them between two steps in
+    flight (where the step costs several times what a hot loop gives)."""
+    junk = bytearray(mb << 20)
+    zeros = bytes(len(junk[::64]))
+
+    def evict() -> None:
+        junk[::64] = zeros
+
+    return evict
+
+
 def percentile(sorted_ns: list[int], q: float) -> float:
     """Nearest-rank percentile (q in [0, 100]) of sorted samples."""
     k = min(len(sorted_ns) - 1, max(0, math.ceil(q / 100.0 * len(sorted_ns)) - 1))
     return float(sorted_ns[k])
 
 
-def run_cases(names: list[str], steps: int, seed: int, show_progress: bool = True) -> dict[str, dict]:
+def run_cases(
+    names: list[str], steps: int, seed: int, show_progress: bool = True, evict_mb: int = 0
+) -> dict[str, dict]:
     results = {}
+    between = cache_evictor(evict_mb) if evict_mb > 0 else None
     for name in names:
         desc, builder = CASES[name]
         step, args, stats = builder(seed)
@@ -342,7 +363,7 @@ def run_cases(names: list[str], steps: int, seed: int, show_progress: bool = Tru
             lines_every_s=5.0 if show_progress else None,
         )
         gc_on = name in GC_ON_CASES
-        ns = sorted(time_steps(step, args, steps, bar.update if show_progress else None, gc_on))
+        ns = sorted(time_steps(step, args, steps, bar.update if show_progress else None, gc_on, between))
         if show_progress:
             bar.update(steps)
         bar.close()
@@ -354,6 +375,7 @@ def run_cases(names: list[str], steps: int, seed: int, show_progress: bool = Tru
             "steps": steps,
             "states": STATES_PER_CASE if callable(args) else len(args),
             "gc": "on" if gc_on else "off",
+            "evict_mb": evict_mb,
             **stats(),
         }
     return results
@@ -389,6 +411,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=1, help="seed of the generated states (default 1)")
     p.add_argument(
+        "--evict-mb",
+        type=int,
+        default=0,
+        metavar="MiB",
+        help="before every timed call, write over this many MiB of memory (outside the timed "
+        "interval) so that each call starts with cold CPU caches, as a step does in flight "
+        "(default 0: a hot loop; 8 covers this machine's L3; use fewer --steps, each call then "
+        "costs ~0.2 ms more of wall time)",
+    )
+    p.add_argument(
         "--no-progress",
         action="store_true",
         help="do not print progress to stderr (a bar on a terminal, a line every 5 s per case elsewhere)",
@@ -406,6 +438,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--px4-sitl", "only goes with --suite", "add --suite")
     if args.steps < 1000:
         raise ConfigError("--steps", f"{args.steps} is too few", "give at least 1000 steps")
+    if not 0 <= args.evict_mb <= 4096:
+        raise ConfigError("--evict-mb", f"{args.evict_mb} MiB is out of range", "give 0 to 4096")
     names = args.case or list(CASES)
     print(
         f"offboard bench: {args.steps} steps per case, Python {platform.python_version()} "
@@ -413,9 +447,14 @@ def run(args: argparse.Namespace) -> int:
         f"load average {os.getloadavg()[0]:.2f}; 'update' is the daemon's call "
         "(PredictiveController.update on fresh records, garbage collector ON as in flight); "
         "the other cases time the bare laws with the garbage collector off"
+        + (
+            f"; {args.evict_mb} MiB written over before every call (cold caches, as in flight)"
+            if args.evict_mb
+            else ""
+        )
     )
     show = not args.no_progress
-    res = run_cases(names, args.steps, args.seed, show_progress=show)
+    res = run_cases(names, args.steps, args.seed, show_progress=show, evict_mb=args.evict_mb)
     print(f"{'case':<7} {'median us':>10} {'p99 us':>9} {'max us':>9} {'gc':>3}  what")
     for name in names:
         r = res[name]
@@ -427,7 +466,7 @@ def run(args: argparse.Namespace) -> int:
         extra = {
             k: v
             for k, v in res[name].items()
-            if k not in ("description", "median_us", "p99_us", "max_us", "steps", "states", "gc")
+            if k not in ("description", "median_us", "p99_us", "max_us", "steps", "states", "gc", "evict_mb")
         }
         print(f"  {name}: distinct states cycled: {res[name]['states']}")
         for k, v in extra.items():
