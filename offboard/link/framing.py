@@ -26,6 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink
 _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
 _crc_hqx = binascii.crc_hqx
 _HDR = struct.Struct("<BBBBBBBHB")
+_HEADER = mavlink.MAVLink_header
 #: MAVLink 2 incompat_flags bit: the frame carries a signature
 IFLAG_SIGNED = 0x01
 
@@ -192,9 +193,19 @@ class FastDecode:
         d["_msgbuf"] = buf
         d["_payload"] = buf[6:-2]
         d["_crc"] = crc
-        d["_header"] = mavlink.MAVLink_header(
-            self.msgid, frame[2], frame[3], plen, frame[4], frame[5], frame[6]
-        )
+        # the header as `MAVLink_header.__init__` leaves it (its attributes in its order),
+        # without its Python frame
+        h = self.new(_HEADER)
+        h.__dict__ = {
+            "mlen": plen,
+            "seq": frame[4],
+            "srcSystem": frame[5],
+            "srcComponent": frame[6],
+            "msgId": self.msgid,
+            "incompat_flags": frame[2],
+            "compat_flags": frame[3],
+        }
+        d["_header"] = h
         m = self.new(self.cls)
         m.__dict__ = d
         return m

@@ -56,6 +56,7 @@ def _assert_identical(frame: bytes) -> None:
         r.srcSystem,
         r.srcComponent,
     )
+    assert type(h) is type(r) and list(vars(h).items()) == list(vars(r).items())
     assert got.get_type() == ref.get_type() and got.get_srcSystem() == ref.get_srcSystem()
     # the whole object state: the same attributes, in the same order, with the same values
     gv, rv = vars(got), vars(ref)
