@@ -160,6 +160,10 @@ class PositionLaw:
             else _one_call_step(params, compiled, labels)
         )
 
+    def __reduce__(self) -> tuple[type[PositionLaw], tuple[PositionParams, tuple[Zone, ...]]]:
+        # pickled as what it is made of (stateless: the same law; the one-call step is a closure)
+        return (PositionLaw, (self.params, self.zones))
+
 
 def _row_labels(compiled: CompiledZones, params: PositionParams) -> tuple[str, ...]:
     """Label of every row of the stage-1 problem: zones, minimum thrust, tilt facets."""

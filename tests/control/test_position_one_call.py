@@ -68,3 +68,23 @@ def test_one_call_step_equals_the_separate_calls_output_for_output():
         n_active += len(got.active) >= 2
     assert statuses == {FAST, ONE_ROW, GENERAL, INVALID}
     assert n_active > 0  # the general projection found several active constraints
+
+
+def test_the_law_and_the_controller_pickle_to_objects_that_step_the_same():
+    """A PositionLaw (its one-call step a closure) and a PredictiveController of the paper's law
+    survive pickle (multiprocessing, Ray) and copy.deepcopy: the copies give the originals'
+    outputs."""
+    import copy
+    import pickle
+    from dataclasses import replace
+
+    from offboard.control.interface import PredictiveController
+    from offboard.control.params import PAPER
+
+    law = PositionLaw(DEFAULT.position, ZONES)
+    ctl = PredictiveController(replace(PAPER, position=replace(PAPER.position, zone_mode="barrier")), ZONES)
+    cases = _cases(50)
+    for a, b in ((law, pickle.loads(pickle.dumps(law))), (law, copy.deepcopy(law))):
+        assert [b.step(s, r) for s, r in cases] == [a.step(s, r) for s, r in cases]
+    twin = pickle.loads(pickle.dumps(ctl))
+    assert [twin.update(s, r) for s, r in cases] == [ctl.update(s, r) for s, r in cases]
