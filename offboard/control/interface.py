@@ -37,7 +37,8 @@ from typing import Protocol, runtime_checkable
 
 from offboard.control.offset_free import ObserverState, OffsetFreeLaw
 from offboard.control.params import ControllerParams
-from offboard.control.position import PositionLaw, PositionOutput, PositionParams
+from offboard.control.position import PositionLaw, PositionParams
+from offboard.control.position import control_output as control_output  # re-exported (was defined here)
 from offboard.control.setpoint import attitude_from_thrust
 from offboard.control.traffic import (
     Y_T,
@@ -76,23 +77,6 @@ def hover_output(
         (0.0, 0.0, 0.0),
         Diagnostics(valid=valid, clearance_m=clearance_m),
     )
-
-
-def control_output(out: PositionOutput) -> ControlOutput:
-    """A position law's output (`PositionOutput`) as a controller's answer (`ControlOutput`)."""
-    diag = Diagnostics(
-        out.active,
-        out.multipliers,
-        out.thrust_limited,
-        out.tilt_limited,
-        out.tilt_relaxed,
-        out.infeasible,
-        out.zone_slack_m_s2,
-        out.clearance_m,
-        out.accel_demand_enu_m_s2,
-        out.valid,
-    )
-    return ControlOutput(AttitudeTarget(out.q_enu_flu, out.thrust_norm), out.accel_enu_m_s2, diag)
 
 
 def invalid_output(

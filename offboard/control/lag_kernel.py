@@ -13,23 +13,17 @@ import math
 import numpy as np
 
 from offboard.control.rows import (
-    FAST,
     INVALID,
-    ONE_ROW,
-    R_N,
+    O_N,
+    O_Q,
+    O_THRUST,
+    O_U,
     R_STATUS,
-    R_SX,
-    R_SY,
-    R_SZ,
     R_THRUST_LIM,
     R_TILT_LIM,
-    R_X0,
-    R_X1,
-    R_X2,
     constrain_kernel,
+    settle_kernel,
 )
-from offboard.control.setpoint import attitude_from_thrust
-from offboard.frames import GRAVITY_M_S2
 from offboard.jit import njit
 
 #: a gap in the samples longer than this restarts the observer's velocity estimate (s)
@@ -396,45 +390,11 @@ def remember_kernel(m: np.ndarray, t: float, ux: float, uy: float, uz: float, li
         m[M_HN] = float(n + 1)
 
 
-@njit
-def fast_step_kernel(
-    m: np.ndarray, ws: np.ndarray, rows: np.ndarray, kr: np.ndarray, ys: np.ndarray, shifted: bool,
-    t: float, px: float, py: float, pz: float, vx: float, vy: float, vz: float,
-    pdx: float, pdy: float, pdz: float, vdx: float, vdy: float, vdz: float,
-    adx: float, ady: float, adz: float, yaw: float, hover: float, out: np.ndarray,
-) -> None:  # fmt: skip
-    """One whole step of the offset-free law in one call when no traffic row is in it (the
-    daemon's usual step): `predict_kernel`, `demand_kernel`, the rows and shortcuts of
-    `offboard.control.rows.constrain_kernel` at the predicted state, and, when a shortcut
-    settles the step (kr[R_STATUS] FAST or ONE_ROW), the attitude setpoint (out[0:4], the thrust
-    in out[4]) and `remember_kernel`. When the general projection is needed (GENERAL) the caller
-    finishes the step (projection, setpoint, remember). The same arithmetic as the separate
-    calls, in the same order."""
-    predict_kernel(m, t, px, py, pz, vx, vy, vz, pdx, pdy, pdz, vdx, vdy, vdz, adx, ady, adz)
-    demand_kernel(m, ys, shifted)
-    constrain_kernel(
-        ws, rows, kr, 0, m[M_Q], m[M_Q + 1], m[M_Q + 2], m[M_W], m[M_W + 1], m[M_W + 2],
-        m[M_U], m[M_U + 1], m[M_U + 2], m[M_DT], m[M_DT + 1], m[M_DT + 2],
-    )  # fmt: skip
-    status = kr[R_STATUS]
-    if status == FAST:
-        x0, x1, x2 = kr[R_SX], kr[R_SY], kr[R_SZ]
-    elif status == ONE_ROW:
-        x0, x1, x2 = kr[R_X0], kr[R_X1], kr[R_X2]
-    else:
-        return
-    g = GRAVITY_M_S2
-    tx, ty, tz = x0, x1, x2 + g
-    w, qx, qy, qz = attitude_from_thrust(tx, ty, tz, yaw)
-    out[0], out[1], out[2], out[3] = w, qx, qy, qz
-    out[4] = hover * math.sqrt(tx * tx + ty * ty + tz * tz) / g
-    remember_kernel(m, t, x0, x1, x2, kr[R_THRUST_LIM] != 0.0 or kr[R_TILT_LIM] != 0.0)
-
-
-#: `update_kernel`'s result array (`new_io()`): rows.R_* first (the row results, the status),
-#: then the attitude setpoint q (w, x, y, z) and thrust, u* (the demand), D and c_hat
-IO_Q, IO_THRUST, IO_U, IO_D, IO_C = R_N, R_N + 4, R_N + 5, R_N + 8, R_N + 11
-IO_N = R_N + 12
+#: `update_kernel`'s result array (`new_io()`): the outer law's (`rows.O_N`: the row results and
+#: status, the attitude setpoint q (w, x, y, z) and thrust, u*), then D and c_hat
+IO_Q, IO_THRUST, IO_U = O_Q, O_THRUST, O_U
+IO_D, IO_C = O_N, O_N + 3
+IO_N = O_N + 4
 
 
 def new_io() -> np.ndarray:
@@ -449,20 +409,29 @@ def update_kernel(
     pdx: float, pdy: float, pdz: float, vdx: float, vdy: float, vdz: float,
     adx: float, ady: float, adz: float, yaw: float, hover: float,
 ) -> None:  # fmt: skip
-    """The daemon's usual step (no traffic, no right-of-way offset) in one call with everything
-    its answer needs in `io` (one `tolist()`): `fast_step_kernel` into io[:R_N] (status, rows)
-    and io[IO_Q:IO_THRUST + 1] (the setpoint, when a shortcut settles the step), then u*, D and
-    c_hat. A non-finite input (the same sum `OffsetFreeLaw.step` tests) sets io[R_STATUS] to
-    INVALID and leaves the memory untouched."""
+    """One whole step of the offset-free law in one call when no traffic and no right-of-way
+    offset are in it (the daemon's usual step), with everything its answer needs in `io` (one
+    `tolist()`): `predict_kernel`, `demand_kernel`, the rows and shortcuts of
+    `rows.constrain_kernel` at the predicted state into io[:R_N], and, when a shortcut settles
+    the step (FAST or ONE_ROW), the attitude setpoint and thrust (`rows.settle_kernel`) and
+    `remember_kernel`; then u*, D and c_hat. GENERAL leaves the projection, the setpoint and
+    `remember_kernel` to the caller. A non-finite input (the same sum `OffsetFreeLaw.step`
+    tests) sets io[R_STATUS] to INVALID and leaves the memory untouched. The arithmetic of the
+    separate calls, in the same order."""
     if not math.isfinite(
         t + px + py + pz + vx + vy + vz + yaw + pdx + pdy + pdz + vdx + vdy + vdz + adx + ady + adz
     ):
         io[R_STATUS] = INVALID
         return
-    fast_step_kernel(
-        m, ws, rows, io[:R_N], ys, False, t, px, py, pz, vx, vy, vz,
-        pdx, pdy, pdz, vdx, vdy, vdz, adx, ady, adz, yaw, hover, io[IO_Q : IO_THRUST + 1],
+    predict_kernel(m, t, px, py, pz, vx, vy, vz, pdx, pdy, pdz, vdx, vdy, vdz, adx, ady, adz)
+    demand_kernel(m, ys, False)
+    constrain_kernel(
+        ws, rows, io, 0, m[M_Q], m[M_Q + 1], m[M_Q + 2], m[M_W], m[M_W + 1], m[M_W + 2],
+        m[M_U], m[M_U + 1], m[M_U + 2], m[M_DT], m[M_DT + 1], m[M_DT + 2],
     )  # fmt: skip
+    settled, x0, x1, x2 = settle_kernel(io, yaw, hover)
+    if settled:
+        remember_kernel(m, t, x0, x1, x2, io[R_THRUST_LIM] != 0.0 or io[R_TILT_LIM] != 0.0)
     io[IO_U], io[IO_U + 1], io[IO_U + 2] = m[M_U], m[M_U + 1], m[M_U + 2]
     io[IO_D], io[IO_D + 1], io[IO_D + 2] = m[M_DT], m[M_DT + 1], m[M_DT + 2]
     io[IO_C] = m[M_C]

@@ -86,8 +86,8 @@ from offboard.control.position import (
     _constrain,
     _general,
     _invalid_yaw,
-    _new_output,
     _row_labels,
+    control_output,
 )
 from offboard.control.rows import (
     FAST,
@@ -106,7 +106,6 @@ from offboard.control.rows import (
     R_X0,
     R_X1,
     R_X2,
-    Workspace,
 )
 from offboard.control.traffic import (
     Y_T,
@@ -120,7 +119,7 @@ from offboard.control.traffic import (
     traffic_rows_kernel,
 )
 from offboard.control.types import ControlOutput, Diagnostics, Reference, VehicleState, new_attitude_target
-from offboard.frames import GRAVITY_M_S2, Vec3
+from offboard.frames import Vec3
 from offboard.geometry import Zone
 
 _ZERO = (0.0, 0.0, 0.0)
@@ -308,10 +307,6 @@ class OffsetFreeLaw:
         f = float  # the compiled step's argument types, whatever numbers the records carry
         ys = self._ys
         work = self._work
-        if not self._traffic and ys[Y_T] != ys[Y_T] and not work.one_step:
-            return self._fast_step(
-                m, work, f(t), f(px), f(py), f(pz), f(vx), f(vy), f(vz), pd, vd, ad, f(yaw)
-            )
         predict_kernel(
             m, f(t), f(px), f(py), f(pz), f(vx), f(vy), f(vz), f(pd[0]), f(pd[1]), f(pd[2]),
             f(vd[0]), f(vd[1]), f(vd[2]), f(ad[0]), f(ad[1]), f(ad[2]),
@@ -362,55 +357,6 @@ class OffsetFreeLaw:
         remember_kernel(m, t, u[0], u[1], u[2], out[7] or out[8])  # thrust_limited, tilt_limited
         return out, (Dx, Dy, Dz)
 
-    def _fast_step(
-        self,
-        m: np.ndarray,
-        work: Workspace,
-        t: float,
-        px: float,
-        py: float,
-        pz: float,
-        vx: float,
-        vy: float,
-        vz: float,
-        pd: Vec3,
-        vd: Vec3,
-        ad: Vec3,
-        yaw: float,
-    ) -> tuple[PositionOutput, Vec3]:
-        """`_step` with no other aircraft and no right-of-way offset in force: the whole step in
-        one compiled call (`lag_kernel.update_kernel`), the general projection finished here
-        when a shortcut does not settle it. The same results as `_step`'s separate calls."""
-        f = float
-        io = self._io
-        update_kernel(
-            m, work.ws, work.rows, io, self._ys, t, px, py, pz, vx, vy, vz,
-            f(pd[0]), f(pd[1]), f(pd[2]), f(vd[0]), f(vd[1]), f(vd[2]), f(ad[0]), f(ad[1]), f(ad[2]),
-            yaw, self._hover,
-        )  # fmt: skip
-        r = io.tolist()
-        status = r[R_STATUS]
-        if status != FAST and status != ONE_ROW:
-            return self._finish(r, t, yaw)
-        if status == FAST:
-            x = (r[R_SX], r[R_SY], r[R_SZ])
-            labels: tuple[str, ...] = ()
-            mults: tuple[float, ...] = ()
-        else:  # ONE_ROW: the most violated row alone is the KKT point
-            x = (r[R_X0], r[R_X1], r[R_X2])
-            labels = (self._labels[int(r[R_IWORST])],)
-            mults = (r[R_T],)
-        q = IO_Q
-        out = _new_output(
-            PositionOutput,
-            (
-                x, (r[IO_U], r[IO_U + 1], r[IO_U + 2]), (x[0], x[1], x[2] + GRAVITY_M_S2),
-                (r[q], r[q + 1], r[q + 2], r[q + 3]), r[IO_THRUST], labels, mults,
-                r[R_THRUST_LIM] != 0.0, r[R_TILT_LIM] != 0.0, False, False, 0.0, r[R_CLEAR], True,
-            ),
-        )  # fmt: skip
-        return out, (r[IO_D], r[IO_D + 1], r[IO_D + 2])
-
     def _finish(self, r: list[float], t: float, yaw: float) -> tuple[PositionOutput, Vec3]:
         """`update_kernel`'s step when no shortcut settled it (results `r`): the general
         projection, the setpoint and `remember_kernel` (GENERAL), or the hover command for a
@@ -427,23 +373,9 @@ class OffsetFreeLaw:
         return out, (r[IO_D], r[IO_D + 1], r[IO_D + 2])
 
     def answer(self, out: PositionOutput, dist: Vec3) -> ControlOutput:
-        """A step's result (`step`) as a controller's answer: the law's fields as
-        `interface.control_output`'s, plus its disturbance D and drag estimate c_hat."""
-        diag = Diagnostics(
-            out.active,
-            out.multipliers,
-            out.thrust_limited,
-            out.tilt_limited,
-            out.tilt_relaxed,
-            out.infeasible,
-            out.zone_slack_m_s2,
-            out.clearance_m,
-            out.accel_demand_enu_m_s2,
-            out.valid,
-            dist,
-            float(self._m[M_C]),
-        )
-        return ControlOutput(new_attitude_target(out.q_enu_flu, out.thrust_norm), out.accel_enu_m_s2, diag)
+        """A step's result (`step`) as a controller's answer: `position.control_output` with
+        this law's disturbance D and drag estimate c_hat."""
+        return control_output(out, dist, float(self._m[M_C]))
 
     def control(self, state: VehicleState, ref: Reference) -> ControlOutput:
         """`answer(*step(state, ref))`, the daemon's call, with its usual step (no traffic, no

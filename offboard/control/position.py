@@ -82,7 +82,7 @@ from offboard.control.traffic import (
     traffic_config,
     traffic_rows_kernel,
 )
-from offboard.control.types import Reference, VehicleState
+from offboard.control.types import ControlOutput, Diagnostics, Reference, VehicleState, new_attitude_target
 from offboard.control.zones import zone_row
 from offboard.frames import GRAVITY_M_S2, Quat, Vec3
 from offboard.geometry import Zone
@@ -163,6 +163,33 @@ class PositionLaw:
     def __reduce__(self) -> tuple[type[PositionLaw], tuple[PositionParams, tuple[Zone, ...]]]:
         # pickled as what it is made of (stateless: the same law; the one-call step is a closure)
         return (PositionLaw, (self.params, self.zones))
+
+
+_NO_OBSERVER = Diagnostics._field_defaults  # the observer's fields of a law without one (NaN)
+
+
+def control_output(
+    out: PositionOutput,
+    disturbance_enu_m_s2: Vec3 = _NO_OBSERVER["disturbance_enu_m_s2"],
+    drag_per_s: float = _NO_OBSERVER["drag_per_s"],
+) -> ControlOutput:
+    """A position law's output (`PositionOutput`) as a controller's answer (`ControlOutput`); the
+    offset-free law adds its disturbance D and drag estimate c_hat."""
+    diag = Diagnostics(
+        out.active,
+        out.multipliers,
+        out.thrust_limited,
+        out.tilt_limited,
+        out.tilt_relaxed,
+        out.infeasible,
+        out.zone_slack_m_s2,
+        out.clearance_m,
+        out.accel_demand_enu_m_s2,
+        out.valid,
+        disturbance_enu_m_s2,
+        drag_per_s,
+    )
+    return ControlOutput(new_attitude_target(out.q_enu_flu, out.thrust_norm), out.accel_enu_m_s2, diag)
 
 
 def _row_labels(compiled: CompiledZones, params: PositionParams) -> tuple[str, ...]:

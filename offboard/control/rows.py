@@ -373,9 +373,8 @@ def outer_step_kernel(
     """The paper's law's whole step in one call when no traffic and no right-of-way offset are
     in it and the zones are barriers (`position.PositionLaw.step`'s usual step): u* of eq. 20
     (gains k0 = 2/h^2, k1 = 2/h) into io[O_U:O_U + 3], `constrain_kernel` into io[:R_N], and,
-    when a shortcut settles the step (FAST or ONE_ROW), the attitude setpoint into io[O_Q:O_Q + 4]
-    and the thrust (hover * |T| / g) into io[O_THRUST]; GENERAL leaves the projection to the
-    caller. A non-finite u* or yaw sets io[R_STATUS] to INVALID. The arithmetic of
+    when a shortcut settles the step (FAST or ONE_ROW), the attitude setpoint and the thrust
+    (`settle_kernel`); GENERAL leaves the projection to the caller. A non-finite u* or yaw sets io[R_STATUS] to INVALID. The arithmetic of
     `position._position_step` and `_constrain`, in the same order."""
     ux = adx - k0 * (px - pdx) - k1 * (vx - vdx)
     uy = ady - k0 * (py - pdy) - k1 * (vy - vdy)
@@ -385,15 +384,24 @@ def outer_step_kernel(
         io[R_STATUS] = INVALID
         return
     constrain_kernel(ws, rows, io, 0, px, py, pz, vx, vy, vz, ux, uy, uz, 0.0, 0.0, 0.0)
+    settle_kernel(io, yaw, hover)
+
+
+@njit
+def settle_kernel(io: np.ndarray, yaw: float, hover: float) -> tuple[bool, float, float, float]:
+    """When a shortcut settled the step (io[R_STATUS] FAST or ONE_ROW): the attitude setpoint of
+    its command x into io[O_Q:O_Q + 4] and the thrust (hover * |x + g e3| / g) into
+    io[O_THRUST]; returns (True, x). Otherwise nothing is written: (False, 0, 0, 0)."""
     status = io[R_STATUS]
     if status == FAST:
         x0, x1, x2 = io[R_SX], io[R_SY], io[R_SZ]
     elif status == ONE_ROW:
         x0, x1, x2 = io[R_X0], io[R_X1], io[R_X2]
     else:
-        return
+        return False, 0.0, 0.0, 0.0
     g = GRAVITY_M_S2
     tx, ty, tz = x0, x1, x2 + g
     w, qx, qy, qz = attitude_from_thrust(tx, ty, tz, yaw)
     io[O_Q], io[O_Q + 1], io[O_Q + 2], io[O_Q + 3] = w, qx, qy, qz
     io[O_THRUST] = hover * math.sqrt(tx * tx + ty * ty + tz * tz) / g
+    return True, x0, x1, x2
