@@ -13,6 +13,7 @@ import math
 import random
 
 import numpy as np
+import pytest
 
 from offboard.control.lag_kernel import update_kernel
 from offboard.control.offset_free import OffsetFreeLaw
@@ -123,9 +124,5 @@ def test_new_attitude_target_is_the_constructors_object():
     a = new_attitude_target(q, 0.47)
     assert a == AttitudeTarget(q, 0.47) and type(a) is AttitudeTarget
     assert a.q_enu_flu is q and a.thrust_norm == 0.47
-    try:
+    with pytest.raises(AttributeError):
         a.thrust_norm = 0.5  # type: ignore[misc]
-    except AttributeError:
-        pass
-    else:
-        raise AssertionError("AttitudeTarget from new_attitude_target is not frozen")
