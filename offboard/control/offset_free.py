@@ -95,7 +95,6 @@ from offboard.control.rows import (
     ONE_ROW,
     R_CLEAR,
     R_IWORST,
-    R_N,
     R_STATUS,
     R_SX,
     R_SY,
@@ -173,10 +172,9 @@ class OffsetFreeLaw:
         self._tcfg = self._traffic_config(self._tparams)
         self._yield_out = np.zeros(2)  # `traffic_rows_kernel`'s right-of-way offset
         self._hover = float(p.hover_thrust_norm)
-        #: `update_kernel`'s results: the row results (a Workspace.res for `_general`), the
-        #: attitude setpoint, u*, D, c_hat
+        #: `update_kernel`'s results: the row results (read by `_general` as a Workspace.res),
+        #: the attitude setpoint, u*, D, c_hat
         self._io = new_io()
-        self._kr = self._io[:R_N]
         #: the estimates, the setpoint history and the step's intermediate values
         #: (`offboard.control.lag_kernel`): one float64 array the compiled steps work on
         self._m = new_memory(
@@ -365,7 +363,7 @@ class OffsetFreeLaw:
             return _invalid_yaw(yaw, self.params), _ZERO
         work = self._work
         out = _general(
-            self.params, work, self._labels, self._kr, (r[IO_U], r[IO_U + 1], r[IO_U + 2]), yaw,
+            self.params, work, self._labels, self._io, (r[IO_U], r[IO_U + 1], r[IO_U + 2]), yaw,
             work.n_zones, r[R_THRUST_LIM] != 0.0, r[R_TILT_LIM] != 0.0, r[R_CLEAR],
         )  # fmt: skip
         u = out[0]
@@ -380,7 +378,7 @@ class OffsetFreeLaw:
     def control(self, state: VehicleState, ref: Reference) -> ControlOutput:
         """`answer(*step(state, ref))`, the daemon's call, with its usual step (no traffic, no
         right-of-way offset: `update_kernel`) answered without the intermediate PositionOutput:
-        the same ControlOutput, field for field (tests/control/test_offset_free.py). Never raises
+        the same ControlOutput, field for field (tests/control/test_offset_free_answer.py). Never raises
         for bad input (the hover command, valid=False)."""
         ys = self._ys
         work = self._work

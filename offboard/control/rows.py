@@ -374,8 +374,9 @@ def outer_step_kernel(
     in it and the zones are barriers (`position.PositionLaw.step`'s usual step): u* of eq. 20
     (gains k0 = 2/h^2, k1 = 2/h) into io[O_U:O_U + 3], `constrain_kernel` into io[:R_N], and,
     when a shortcut settles the step (FAST or ONE_ROW), the attitude setpoint and the thrust
-    (`settle_kernel`); GENERAL leaves the projection to the caller. A non-finite u* or yaw sets io[R_STATUS] to INVALID. The arithmetic of
-    `position._position_step` and `_constrain`, in the same order."""
+    (`settle_kernel`); GENERAL leaves the projection to the caller. A non-finite u* or yaw sets
+    io[R_STATUS] to INVALID. The arithmetic of `position._position_step` and `_constrain`, in
+    the same order."""
     ux = adx - k0 * (px - pdx) - k1 * (vx - vdx)
     uy = ady - k0 * (py - pdy) - k1 * (vy - vdy)
     uz = adz - k0 * (pz - pdz) - k1 * (vz - vdz)
