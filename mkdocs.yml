@@ -68,6 +68,7 @@ nav:
       - Reliability: guide/reliability.md
       - The paper reproduction: guide/paper.md
       - Fleets and deconfliction: guide/fleets.md
+      - Speed: guide/speed.md
   - Reference:
       - Command line: reference/cli.md
       - Python API: reference/api.md

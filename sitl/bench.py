@@ -3,7 +3,8 @@
 * lockstep over UDP: the SITL (this process) against a scripted client in a child process that
   asks for LOCAL_POSITION_NED at 100 Hz and answers every sample with one SET_ATTITUDE_TARGET
   (as the offboard daemon does), arms in OFFBOARD and hovers; real-time factor = simulated time /
-  wall time over the measured window;
+  wall time over the measured window; both ends on one CPU (they take turns), as `offboard sim`
+  runs them, unless --no-pin-cpu;
 * plant cost per 10 ms control period in process (inner-loop steps + dynamics + telemetry
   encoding and sending), median and p99 of wall time per period, and CPU time per period;
 * `--derivatives`: RMS attitude tracking error of the predictive inner loop for a sinusoidal
@@ -24,6 +25,7 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 from offboard.frames import euler_zyx_to_quat, q_ned_frd_from_q_enu_flu
+from sitl.affinity import one_cpu
 from sitl.autopilot import SimConfig, Simulation
 from sitl.profiles import sim_config
 from sitl.sensors import NO_NOISE
@@ -101,10 +103,19 @@ def lockstep_rtf(
     attitude_controller: str | None,
     inner_hz: float | None,
     profile: str = "paper",
+    pin_cpu: bool = True,
 ) -> tuple[float, float, float, float]:
     """(real-time factor, simulated s, wall s, SITL CPU real-time factor) of a lockstep run
     against the scripted client. The CPU factor is simulated time per CPU second of the SITL
-    process over the whole run: what the plant would reach with a core to itself."""
+    process over the whole run: what the plant would reach with a core to itself. `pin_cpu`:
+    the SITL and the client on one CPU (`sitl.affinity`), as `offboard sim` runs them."""
+    with one_cpu(pin_cpu):
+        return _lockstep_rtf(dynamics, sim_s, attitude_controller, inner_hz, profile)
+
+
+def _lockstep_rtf(
+    dynamics: str, sim_s: float, attitude_controller: str | None, inner_hz: float | None, profile: str
+) -> tuple[float, float, float, float]:
     ctx = mp.get_context("fork")
     port_q, result_q = ctx.Queue(), ctx.Queue()
     n = 400 + int(round(sim_s / 0.01))
@@ -266,6 +277,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--inner-hz", type=float, default=None, help="inner loop rate, Hz; default: the profile's")
     p.add_argument("--derivatives", action="store_true", help="also measure the setpoint-derivative effect")
+    p.add_argument(
+        "--no-pin-cpu",
+        action="store_true",
+        help="let the OS place the SITL and the scripted client on any CPUs (default: the "
+        "lockstep run's two ends share one CPU, as `offboard sim` runs them: they take turns, "
+        "and a hand-off between CPUs costs a wake-up, ~55 us on a VM)",
+    )
     return p
 
 
@@ -278,12 +296,13 @@ def main(argv=None) -> int:
         cfg = sim_config(prof, attitude_controller=args.attitude_controller, inner_hz=args.inner_hz)
         print(
             f"sitl bench: profile {prof}, lockstep, 10 ms period, inner loop {cfg.inner_hz:g} Hz, "
-            f"{cfg.attitude_controller} attitude law, telemetry on both links"
+            f"{cfg.attitude_controller} attitude law, telemetry on both links, "
+            f"{'ends placed by the OS' if args.no_pin_cpu else 'both ends on one CPU'}"
         )
         for b in backends:
             med, p99, cpu = plant_cost_us(b, args.periods, args.attitude_controller, args.inner_hz, prof)
             rtf, sim, wall, cpu_rtf = lockstep_rtf(
-                b, args.sim_s, args.attitude_controller, args.inner_hz, prof
+                b, args.sim_s, args.attitude_controller, args.inner_hz, prof, not args.no_pin_cpu
             )
             print(
                 f"  {b:7s} plant per period: median {med:4.0f} us, p99 {p99:5.0f} us, CPU {cpu:4.0f} us | "

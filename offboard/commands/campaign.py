@@ -161,6 +161,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="reuse the runs already in --out (campaign-runs.jsonl, written as each "
         "run finishes) whose inputs match, and run only the rest",
     )
+    p.add_argument(
+        "--no-pin-cpu",
+        action="store_true",
+        help="local engine: let the OS place every run's SITL and daemon (by default each "
+        "worker takes one CPU in turn and keeps both ends of its lockstep runs on it: they "
+        "take turns, and a hand-off between CPUs costs a wake-up, ~55 us on a VM)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -222,6 +229,7 @@ def run(args) -> int:
             store=store,
             on_result=on_result,
             on_done=(lambda d, n: bar.update(d)) if bar else None,
+            pin_cpus=not args.no_pin_cpu,
         )
     except KeyboardInterrupt:
         if bar:

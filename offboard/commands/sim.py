@@ -169,6 +169,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "messages/s); the same flight, a faster one. Default: PX4's streams on both links",
     )
     p.add_argument(
+        "--no-pin-cpu",
+        action="store_true",
+        help="lockstep: let the OS place the SITL and the daemon on any CPUs. By default a "
+        "lockstep run keeps both on one CPU for its length: they take turns, so a second CPU "
+        "buys nothing, and a hand-off between CPUs costs a wake-up (~55 us each on a VM, two per "
+        "10 ms period). --realtime is never pinned",
+    )
+    p.add_argument(
         "--sitl-in",
         choices=("auto", "thread", "process"),
         default="auto",
@@ -403,7 +411,15 @@ def run_compare(args, specs) -> int:
             gcs_streams=not args.no_gcs_streams,
         )
         bar = None if args.quiet else ProgressBar(1.0, config.label, unit="s")
-        results.append(run_sim(config, progress=bar, sitl_in=args.sitl_in, trim=not args.all_streams))
+        results.append(
+            run_sim(
+                config,
+                progress=bar,
+                sitl_in=args.sitl_in,
+                trim=not args.all_streams,
+                pin_cpu=not args.no_pin_cpu,
+            )
+        )
         if bar:
             bar.close()
     reports = [r.report.to_dict() for r in results]
@@ -462,7 +478,9 @@ def run(args) -> int:
         gcs_streams=not args.no_gcs_streams,
     )
     bar = None if args.quiet else ProgressBar(1.0, "sim", unit="s")
-    result = run_sim(config, progress=bar, sitl_in=args.sitl_in, trim=not args.all_streams)
+    result = run_sim(
+        config, progress=bar, sitl_in=args.sitl_in, trim=not args.all_streams, pin_cpu=not args.no_pin_cpu
+    )
     if bar:
         bar.close()
     report = result.report.to_dict()

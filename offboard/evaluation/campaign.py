@@ -325,6 +325,7 @@ def run_campaign(
     max_retries: int | None = None,
     store: RunStore | None = None,
     on_result: Callable[[RunSpec, dict[str, Any]], None] | None = None,
+    pin_cpus: bool = True,
 ) -> CampaignResult:
     """Run `specs` on an engine (`offboard.evaluation.engines`: "local", a process pool of `workers`
     processes, default the CPU count; "ray", Ray tasks, `address` as `--address`; or an engine
@@ -333,7 +334,8 @@ def run_campaign(
     A run that raises becomes a report with completed = False and the exception as exit_reason;
     the campaign goes on. With a `store`, runs it already has are reused and not run again, and
     every run is added to it as it finishes. `on_done(done, total)` counts the runs actually
-    run; `on_result(spec, report)` sees each of their reports as it arrives."""
+    run; `on_result(spec, report)` sees each of their reports as it arrives. `pin_cpus`: the
+    local engine's workers each on a CPU of their own (`engines.LocalEngine`)."""
     clock = clock or time.monotonic
     t0 = clock()
     reports: list[dict[str, Any] | None] = [None] * len(specs)
@@ -362,7 +364,11 @@ def run_campaign(
     todo_specs = [specs[i] for i in todo]
     if isinstance(engine, str):
         eng = open_engine(
-            engine, workers, address, DEFAULT_MAX_RETRIES if max_retries is None else max_retries
+            engine,
+            workers,
+            address,
+            DEFAULT_MAX_RETRIES if max_retries is None else max_retries,
+            pin_cpus,
         )
         with eng:
             if todo_specs:

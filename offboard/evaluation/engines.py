@@ -4,7 +4,9 @@ An engine maps `worker(spec)` over run specs and hands each report back as it fi
 (`on_result(index, report)`), in completion order. Both engines turn a run that raises into a
 not-completed report naming the exception (`failed_report`); the campaign goes on.
 
-* `LocalEngine`: today's behaviour, a spawned `ProcessPoolExecutor` on this machine.
+* `LocalEngine`: a spawned `ProcessPoolExecutor` on this machine; each worker claims one CPU in
+  turn for its lockstep runs (`sitl.affinity`: a run's two ends share it, and two workers never
+  share one while another CPU idles); `pin_cpus=False` leaves placement to the OS.
 * `RayEngine`: every run is one Ray task (one CPU). `address` None starts a local Ray cluster of
   its own with `workers` CPUs (`ray.init(address="local")`: never one that `ray start` left on
   the machine) and stops it at the end; `auto`, `HOST:PORT` or `ray://HOST:PORT` joins a
@@ -39,6 +41,7 @@ from types import ModuleType
 from typing import Any
 
 from offboard.errors import ConfigError
+from sitl.affinity import claim_worker_cpu
 
 ENGINES = ("local", "ray")
 #: Ray's retries of a task whose worker process died, by default
@@ -101,18 +104,35 @@ def run_shipped(worker: Worker, spec: Any, shipped: ShippedMission | None) -> di
         return worker(dataclasses.replace(spec, mission=str(path)))
 
 
+def _claim_cpu(counter: Any, pin: bool) -> None:
+    """A local pool worker's initializer: the next CPU in turn for its lockstep runs."""
+    if not pin:
+        claim_worker_cpu(None)
+        return
+    with counter.get_lock():
+        index = counter.value
+        counter.value += 1
+    claim_worker_cpu(index)
+
+
 class LocalEngine:
-    """A spawned process pool on this machine (`workers` processes, default the CPU count)."""
+    """A spawned process pool on this machine (`workers` processes, default the CPU count; each
+    worker's lockstep runs on a CPU of its own in turn unless `pin_cpus` is False)."""
 
     name = "local"
 
-    def __init__(self, workers: int | None = None) -> None:
+    def __init__(self, workers: int | None = None, pin_cpus: bool = True) -> None:
         self.workers = max(1, int(workers or os.cpu_count() or 1))
+        self.pin_cpus = pin_cpus
         self._pool: cf.ProcessPoolExecutor | None = None
 
     def __enter__(self) -> LocalEngine:
+        ctx = multiprocessing.get_context("spawn")
         self._pool = cf.ProcessPoolExecutor(
-            max_workers=self.workers, mp_context=multiprocessing.get_context("spawn")
+            max_workers=self.workers,
+            mp_context=ctx,
+            initializer=_claim_cpu,
+            initargs=(ctx.Value("i", 0), self.pin_cpus),
         )
         return self
 
@@ -238,9 +258,14 @@ def refused_error(address: str | None, exc: BaseException) -> ConfigError:
 
 
 def open_engine(
-    name: str, workers: int | None = None, address: str | None = None, max_retries: int = DEFAULT_MAX_RETRIES
+    name: str,
+    workers: int | None = None,
+    address: str | None = None,
+    max_retries: int = DEFAULT_MAX_RETRIES,
+    pin_cpus: bool = True,
 ) -> LocalEngine | RayEngine:
-    """The engine `name` (not yet entered): `with open_engine(...) as engine: engine.map(...)`."""
+    """The engine `name` (not yet entered): `with open_engine(...) as engine: engine.map(...)`.
+    `pin_cpus`: the local engine's workers each on a CPU of their own (`LocalEngine`)."""
     if name not in ENGINES:
         raise ConfigError("--engine", f"unknown engine {name!r}", "choose local or ray")
     if name == "local":
@@ -250,5 +275,5 @@ def open_engine(
                 "joins a Ray cluster, so it needs --engine ray",
                 "add --engine ray, or drop --address",
             )
-        return LocalEngine(workers)
+        return LocalEngine(workers, pin_cpus)
     return RayEngine(workers, address, max_retries)

@@ -77,6 +77,7 @@ from offboard.link.address import parse_connection
 from offboard.link.protocol import ProtocolConfig
 from offboard.link.signing import secure_transport
 from offboard.link.transport import MavlinkTransport
+from sitl.affinity import one_cpu
 
 __all__ = [
     "CONTROLLERS",
@@ -268,6 +269,7 @@ def run_sim(
     clock: Callable[[], float] = time.perf_counter,
     sitl_in: str = "auto",
     trim: bool = True,
+    pin_cpu: bool = True,
 ) -> SimResult:
     """Fly `config.mission` with the bundled SITL and the daemon over loopback UDP.
 
@@ -277,7 +279,10 @@ def run_sim(
     time (median ~19.6x), process 15-20x (median ~15.6x): the two ends alternate, so a second
     core buys nothing and the process costs a ~1 s interpreter start. In real time the thread
     starves the SITL's wall-clock loop (a 28 s flight took 58 s), the process keeps 0.98x.
-    `trim`: switch off the offboard-link streams the daemon does not read (see UNUSED_STREAMS)."""
+    `trim`: switch off the offboard-link streams the daemon does not read (see UNUSED_STREAMS).
+    `pin_cpu`: in lockstep, the SITL and the daemon on one CPU for the run (`sitl.affinity`: they
+    take turns, and a hand-off between CPUs costs a wake-up); the calling thread's CPUs are
+    restored afterwards. Real time is never pinned (the SITL keeps its own clock)."""
     if sitl_in == "auto":
         sitl_in = "process" if config.realtime else "thread"
     if sitl_in not in ("process", "thread"):
@@ -291,5 +296,6 @@ def run_sim(
             progress.update(min(t, setup.expected_s))
 
     t_wall0 = clock()
-    result, done, link = _fly(config, setup, sitl_in, trim, on_time)
+    with one_cpu(pin_cpu and not config.realtime):
+        result, done, link = _fly(config, setup, sitl_in, trim, on_time)
     return _report(config, setup, result, done, link, clock() - t_wall0)

@@ -81,3 +81,17 @@ def param_worker(spec):
         "min_clearance_m": h - 0.5,
         "infeasible_steps": 0,
     }
+
+
+def cpu_worker(spec):
+    """`fake_worker`'s report plus `cpus`: the CPUs this worker's run may use inside
+    `sitl.affinity.one_cpu` as the kernel reports them (after a short wait, so that every worker
+    of a small pool gets a run)."""
+    import time
+
+    from sitl.affinity import one_cpu
+
+    time.sleep(0.3)
+    with one_cpu():
+        cpus = sorted(os.sched_getaffinity(0))
+    return {**fake_worker(spec), "cpus": cpus}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from offboard.errors import ConfigError
@@ -15,7 +17,7 @@ from offboard.evaluation.campaign import (
     run_campaign,
     spec_key,
 )
-from tests.evaluation._workers import fake_worker
+from tests.evaluation._workers import cpu_worker, fake_worker
 
 
 def test_parse_seeds_forms():
@@ -102,3 +104,27 @@ def test_gcs_streams_is_not_part_of_a_runs_key():
     assert spec_key(RunSpec("default", seed=4)) != spec_key(RunSpec("default", seed=5))
     specs = expand(["default", "encounters"], ["predictive"], [0, 1], gcs_streams=False)
     assert specs and all(s.gcs_streams is False for s in specs)
+
+
+@pytest.mark.skipif(
+    not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+    reason="pinning needs os.sched_setaffinity and at least two allowed CPUs",
+)
+@pytest.mark.parametrize("pin", [True, False])
+def test_local_workers_each_run_on_a_cpu_of_their_own(pin):
+    """Two local workers, pinned (the default): each worker's runs use one CPU, the two workers
+    different ones (the kernel's mask inside the run); `pin_cpus=False` (--no-pin-cpu) leaves
+    every run all the CPUs."""
+    specs = expand(["m"], ["c"], list(range(6)))
+    res = run_campaign(specs, workers=2, worker=cpu_worker, pin_cpus=pin)
+    by_pid: dict[int, set[tuple[int, ...]]] = {}
+    for r in res.reports:
+        by_pid.setdefault(r["pid"], set()).add(tuple(r["cpus"]))
+    assert len(by_pid) == 2
+    allowed = tuple(sorted(os.sched_getaffinity(0)))
+    if pin:
+        masks = [next(iter(m)) for m in by_pid.values()]
+        assert all(len(m) == 1 for m in by_pid.values())
+        assert all(len(mask) == 1 for mask in masks) and masks[0] != masks[1]
+    else:
+        assert all(m == {allowed} for m in by_pid.values())

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from types import SimpleNamespace
 
 import pytest
@@ -231,3 +232,47 @@ def test_no_gcs_streams_flies_the_same_flight():
     assert seen == [True, False]
     assert reports[0]["completed"] is True
     assert reports[0] == reports[1]
+
+
+@pytest.mark.skipif(
+    not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+    reason="pinning needs os.sched_setaffinity and at least two allowed CPUs",
+)
+def test_lockstep_run_keeps_both_ends_on_one_cpu_and_flies_the_same_flight():
+    """A lockstep run (SITL in a thread) keeps the daemon's thread and every thread the run
+    started (the SITL's) on one CPU while it flies, gives the caller its CPUs back, and flies the
+    same flight as `pin_cpu=False`, key for key but the wall-clock ones. Evidence: the kernel's
+    CPU list of each thread (/proc/self/task/<tid>/status), read mid-flight; the unpinned run."""
+    import threading
+
+    def kernel_cpus(tid: int) -> str:
+        with open(f"/proc/self/task/{tid}/status") as f:
+            return next(ln for ln in f if ln.startswith("Cpus_allowed_list:")).split(":")[1].strip()
+
+    before_threads = {t.native_id for t in threading.enumerate()}
+    before_mask = os.sched_getaffinity(0)
+    masks: list[dict[str, str]] = []
+
+    daemon_tid = threading.get_native_id()  # the daemon flies in the calling thread
+
+    class Spy:
+        """The progress bar's place: called by the SITL's recorder (in the calling thread while
+        the SITL boots, then in the SITL's thread)."""
+
+        def update(self, t_s: float) -> None:
+            if not masks and threading.get_native_id() != daemon_tid:
+                started = [t.native_id for t in threading.enumerate() if t.native_id not in before_threads]
+                assert threading.get_native_id() in started, "the SITL runs in a thread the run started"
+                masks.append({"daemon": kernel_cpus(daemon_tid)})
+                masks[0].update({f"started{i}": kernel_cpus(n) for i, n in enumerate(started)})
+
+    cfg = SimConfig(mission="hover_step", dynamics="rigid", seed=3, duration_s=4.0)
+    pinned = run_sim(cfg, progress=Spy(), sitl_in="thread").report.to_dict()
+    assert os.sched_getaffinity(0) == before_mask
+    assert len(masks) == 1 and len(set(masks[0].values())) == 1
+    assert masks[0]["daemon"].isdigit() and len(masks[0]) >= 2, masks[0]
+    free = run_sim(cfg, sitl_in="thread", pin_cpu=False).report.to_dict()
+    assert pinned["completed"]
+    assert {k: v for k, v in pinned.items() if k not in TIMING_KEYS} == {
+        k: v for k, v in free.items() if k not in TIMING_KEYS
+    }
