@@ -220,7 +220,8 @@ def build_serve_parser() -> argparse.ArgumentParser:
         "--lockstep-timeout-s",
         type=float,
         default=0.2,
-        help="wall seconds without a setpoint after which lockstep runs at real time (default 0.2)",
+        help="wall seconds without a setpoint after which lockstep runs at real time (default 0.2; "
+        "before the first setpoint: without any datagram from a client)",
     )
     g.add_argument(
         "--home",

@@ -7,7 +7,9 @@ telemetry due in it; commands, parameters and requests are answered at once with
 time. When no setpoint comes, the plant runs on its own ("free run"), after a silence and at a
 speed that `FreeRun` sets per situation:
 
-* before the client's first setpoint: after `lockstep_timeout_s`, at real time;
+* before the client's first setpoint: once nothing has been heard on any link for
+  `FreeRun.before_first_s` (a client still setting up talks: its commands and requests are
+  answered at once, and it goes silent when it waits for a state sample), at real time;
 * the client has flown OFFBOARD and the autopilot now flies itself (e.g. AUTO.LAND after the
   mission): after `FreeRun.after_offboard_s`, at `FreeRun.after_offboard_speed` x real time;
 * otherwise (a client silent in OFFBOARD has stopped: the offboard-loss failsafe must get to
@@ -65,6 +67,9 @@ class FreeRun:
     """How the lockstep clock runs the plant while no setpoint comes (see the module doc).
     Wall-clock seconds of silence; None = `SitlConfig.lockstep_timeout_s`."""
 
+    #: silence before the first setpoint (nothing heard on any link since the loop started or
+    #: the last datagram) before the plant runs on its own at real time
+    before_first_s: float | None = None
     #: silence before the free run once the client has flown OFFBOARD and the autopilot flies
     #: itself
     after_offboard_s: float | None = None
@@ -81,7 +86,7 @@ class FreeRun:
     step_per_read: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("after_offboard_s", "stalled_s"):
+        for name in ("before_first_s", "after_offboard_s", "stalled_s"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"free_run.{name}", f"must be a positive number of seconds, got {v!r}")
@@ -90,13 +95,18 @@ class FreeRun:
             raise ConfigError("free_run.after_offboard_speed", f"must be a positive factor, got {v!r}")
 
 
-#: The free run of `offboard sim` and the fault matrix: 20x real time 50 ms after the daemon has
-#: left OFFBOARD (the autopilot's own landing then takes ~1 wall second instead of ~15); a
-#: client silent in OFFBOARD for 2 s has stopped (1x, so that the failsafe runs); one period
-#: per read (no backlog). Before the first setpoint: `lockstep_timeout_s` (0.2 s) at 1x, so the
-#: hand-over to lockstep happens at the first state sample, deterministically; a slow
-#: controller step (tens of ms) never advances the plant on its own.
-SIM_FREE_RUN = FreeRun(after_offboard_s=0.05, after_offboard_speed=20.0, stalled_s=2.0, step_per_read=True)
+#: The free run of `offboard sim` and the fault matrix: 50x real time 10 ms after the daemon has
+#: left OFFBOARD (it streams no more; the autopilot's own landing, ~12 s, then takes ~0.25 wall
+#: seconds: on the 2-core VM the plant's period costs ~140 us of the 200, the rest leaves the
+#: daemon time to decode what it is sent; 100x and 1000x flew no faster); a client silent in
+#: OFFBOARD for 2 s has stopped (1x, so that the failsafe runs); one period per read (no
+#: backlog). Before the first setpoint: 50 ms of silence, then 1x, so that the hand-over to
+#: lockstep happens at the first state sample, deterministically (the daemon's set-up, ~1 ms of
+#: answered requests, is over; it waits for a state sample); a slow controller step (tens of
+#: ms) never advances the plant on its own.
+SIM_FREE_RUN = FreeRun(
+    before_first_s=0.05, after_offboard_s=0.01, after_offboard_speed=50.0, stalled_s=2.0, step_per_read=True
+)
 
 
 def serve_realtime(sitl: Sitl, should_stop: Callable[[], bool]) -> None:
@@ -132,9 +142,10 @@ def serve_lockstep(
     timeout_s = cfg.lockstep_timeout_s
     stalled_s = timeout_s if fr.stalled_s is None else fr.stalled_s
     after_offboard_s = timeout_s if fr.after_offboard_s is None else fr.after_offboard_s
+    before_first_s = timeout_s if fr.before_first_s is None else fr.before_first_s
     fast_period = sitl.period_s / fr.after_offboard_speed
     per_read = fr.step_per_read
-    last_setpoint = time.monotonic()
+    last_setpoint = time.monotonic()  # before the first setpoint: the last datagram heard
     next_free: float | None = None
     period = sitl.period_s
     seen_setpoint = False
@@ -144,7 +155,7 @@ def serve_lockstep(
         if sim.mode == OFFBOARD:
             was_offboard = True
         fast = seen_setpoint and was_offboard and sim.mode != OFFBOARD
-        wait_s = after_offboard_s if fast else stalled_s if seen_setpoint else timeout_s
+        wait_s = after_offboard_s if fast else stalled_s if seen_setpoint else before_first_s
         if next_free is None and now - last_setpoint >= wait_s:
             period = fast_period if fast else sitl.period_s
             next_free = now  # silent client: run on its own
@@ -165,6 +176,8 @@ def serve_lockstep(
         for s in r:
             if sitl._drain(s, lockstep=True, per_read=per_read):
                 stepped = True
+        if r and not seen_setpoint and next_free is None:
+            last_setpoint = time.monotonic()  # a client still setting up: not silent
         if stepped:
             seen_setpoint = True
             last_setpoint = time.monotonic()

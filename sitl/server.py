@@ -22,8 +22,9 @@ Every timestamp (time_boot_ms, time_usec) is simulated time.
 Clocks (`sitl.clock`): `realtime` steps the plant one period every period / speed wall seconds.
 `lockstep` steps one period per SET_ATTITUDE_TARGET received on the offboard link and emits the
 telemetry due in it; commands, parameters and requests are answered at once without advancing
-time; when no setpoint has come for `lockstep_timeout_s` wall seconds, it advances on its own at
-real time (`SitlConfig.free_run` refines that free run per situation).
+time; when no setpoint has come for `lockstep_timeout_s` wall seconds (before the first one: no
+datagram at all), it advances on its own at real time (`SitlConfig.free_run` refines that free
+run per situation).
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ What the sim adds to running the two programs, each for a stated reason (see the
 the daemon's wall-clock setpoint watchdog is off and its wall-clock link checks are relaxed; the
 offboard-link streams the daemon does not read are switched off over its own link
 (`trim_streams`); the SITL's lockstep clock runs with `sitl.clock.SIM_FREE_RUN` (one period per
-read of its socket, no backlog; free at 20x only after the daemon has left OFFBOARD).
+read of its socket, no backlog; free at 50x only after the daemon has left OFFBOARD).
 
 Split by job: `sim_config` (SimConfig, the mission as flown), `controllers` (the controllers
 behind the daemon's interface), `sitl_host` (the SITL hosted in a thread or a process, plant

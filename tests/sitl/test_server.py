@@ -407,8 +407,8 @@ def test_lockstep_one_period_per_setpoint_or_per_read():
 def test_lockstep_free_run_after_offboard_at_its_speed(monkeypatch):
     """Once the client has flown OFFBOARD and the autopilot flies itself (AUTO.LAND after the
     mission), a silent client's plant runs free after `after_offboard_s` at
-    `after_offboard_speed` x real time: with SIM_FREE_RUN the first free period 0.05 s after the
-    last setpoint, then 10 ms periods at 20x (0.5 ms of the driven clock each)."""
+    `after_offboard_speed` x real time: with SIM_FREE_RUN the first free period 0.01 s after the
+    last setpoint, then 10 ms periods at 50x (0.2 ms of the driven clock each)."""
     clock = DrivenClock(monkeypatch)
     srv = Sitl(
         SitlConfig(
@@ -439,15 +439,64 @@ def test_lockstep_free_run_after_offboard_at_its_speed(monkeypatch):
         srv.serve_forever(on_period=on_period, should_stop=lambda: srv.sim.t_s >= 1.0 - 1e-9)
     finally:
         srv.stop()
-    assert at[1] - at[0] == pytest.approx(0.05, abs=1e-5)  # the silence before the free run
+    assert (SIM_FREE_RUN.after_offboard_s, SIM_FREE_RUN.after_offboard_speed) == (0.01, 50.0)
+    assert at[1] - at[0] == pytest.approx(0.01, abs=1e-5)  # the silence before the free run
     assert len(at) == 1 + 100  # the read (no period stepped here) and 100 free periods to 1 s
-    assert at[-1] - at[1] == pytest.approx(99 * 0.01 / 20.0, abs=1e-5)
+    assert at[-1] - at[1] == pytest.approx(99 * 0.01 / 50.0, abs=1e-5)
+
+
+def test_lockstep_first_free_run_waits_for_the_clients_silence(monkeypatch):
+    """Before the first setpoint the plant runs on its own only once nothing has been heard for
+    `before_first_s` (SIM_FREE_RUN: 0.05 s): a client that is still setting up (here a datagram
+    every 0.03 s for 0.3 s of the driven clock: commands, requests) holds it; the first free
+    period comes 0.05 s after its last datagram, then real time."""
+    clock = DrivenClock(monkeypatch)
+    srv = Sitl(
+        SitlConfig(
+            sim=quick_sim(),
+            clock="lockstep",
+            free_run=SIM_FREE_RUN,
+            offboard_port=0,
+            gcs_port=0,
+            offboard_remote_port=9,
+            gcs_remote_port=9,
+        )
+    ).start()
+    t0 = clock.now_s
+    heard = [t0 + 0.03 * k for k in range(1, 11)]  # the client's datagrams, the last at +0.3 s
+
+    def select(r, w, x, timeout_s):  # the driven clock, a datagram due within the wait: ready
+        due = [t for t in heard if clock.now_s < t <= clock.now_s + timeout_s]
+        if due:
+            clock.now_s = due[0]
+            return r[:1], [], []
+        clock.now_s += max(timeout_s, 1e-6)
+        return [], [], []
+
+    monkeypatch.setattr(sitl.clock, "select", types.SimpleNamespace(select=select))
+    monkeypatch.setattr(srv, "_drain", lambda s, lockstep, per_read=False: False)  # no setpoint
+    first: list[float] = []
+
+    def stop() -> bool:
+        if srv.sim.t_s > 0 and not first:
+            first.append(clock.now_s - t0)
+        return srv.sim.t_s >= 0.1 - 1e-9 or clock.now_s - t0 > 5.0
+
+    try:
+        srv.serve_forever(should_stop=stop)
+    finally:
+        srv.stop()
+    assert SIM_FREE_RUN.before_first_s == 0.05
+    assert first == [pytest.approx(0.3 + 0.05, abs=1e-5)]
+    assert clock.now_s - t0 == pytest.approx(0.35 + 0.09, abs=1e-4)  # then 10 ms periods at 1x
 
 
 def test_free_run_rejects_nonsense():
     """A free run that cannot run (non-positive speed or silence) is refused, naming the field."""
     with pytest.raises(ConfigError, match="after_offboard_speed"):
         FreeRun(after_offboard_speed=0.0)
+    with pytest.raises(ConfigError, match="before_first_s"):
+        FreeRun(before_first_s=-1.0)
     with pytest.raises(ConfigError, match="stalled_s"):
         FreeRun(stalled_s=-1.0)
 
