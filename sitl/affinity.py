@@ -16,6 +16,7 @@ now (where the scheduler put it). Where the platform cannot pin threads (no
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -72,14 +73,19 @@ def run_cpu() -> int | None:
 def one_cpu(enabled: bool = True) -> Iterator[int | None]:
     """Pin the calling thread (and what it starts inside the block: threads and processes
     inherit the mask) to `run_cpu()`; yields that CPU (None: nothing pinned). On exit the
-    thread's CPUs are what they were. `enabled=False` pins nothing (the OS places the ends)."""
+    thread's CPUs are what they were. `enabled=False` pins nothing (the OS places the ends), nor
+    does a platform that refuses the call (the run goes on unpinned)."""
     cpu = run_cpu() if enabled else None
-    if cpu is None:
-        yield None
-        return
-    before = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, {cpu})
+    before: set[int] | None = None
+    if cpu is not None:
+        try:
+            before = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, {cpu})
+        except OSError:  # e.g. a container's seccomp policy: the run goes on, placed by the OS
+            cpu, before = None, None
     try:
         yield cpu
     finally:
-        os.sched_setaffinity(0, before)
+        if before is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, before)

@@ -99,3 +99,20 @@ def test_workers_claim_cpus_in_turn():
     with affinity.one_cpu() as cpu:
         assert cpu is None
         assert len(os.sched_getaffinity(0)) == len(cpus)
+
+
+@needs_two_cpus
+def test_one_cpu_goes_on_unpinned_where_the_platform_refuses(monkeypatch):
+    """Where setting the affinity fails (a container's policy: OSError), the block still runs,
+    told None, and the thread keeps all its CPUs: a flight is never lost to its placement."""
+    before = os.sched_getaffinity(0)
+
+    def refuse(pid, cpus):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setaffinity", refuse)
+    ran = []
+    with affinity.one_cpu() as cpu:
+        ran.append(cpu)
+    assert ran == [None]
+    assert os.sched_getaffinity(0) == before
