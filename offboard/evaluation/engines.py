@@ -7,11 +7,12 @@ not-completed report naming the exception (`failed_report`); the campaign goes o
 * `LocalEngine`: a spawned `ProcessPoolExecutor` on this machine; each worker claims one CPU in
   turn for its lockstep runs (`sitl.affinity`: a run's two ends share it, and two workers never
   share one while another CPU idles); `pin_cpus=False` leaves placement to the OS.
-* `RayEngine`: every run is one Ray task (one CPU). `address` None starts a local Ray cluster of
-  its own with `workers` CPUs (`ray.init(address="local")`: never one that `ray start` left on
-  the machine) and stops it at the end; `auto`, `HOST:PORT` or `ray://HOST:PORT` joins a
-  running one (`ray start --head`). A cluster that refuses the client (Ray >= 2.61 requires a
-  token on every cluster, `ray get-auth-token`) is a one-line ConfigError naming the fix. A
+* `RayEngine`: every run is one Ray task (one CPU, placed by the OS: not pinned). `address`
+  None starts a local Ray cluster of its own with `workers` CPUs (`ray.init(address="local")`:
+  never one that `ray start` left on the machine) and stops it at the end; `auto`,
+  `HOST:PORT` or `ray://HOST:PORT` joins a running one (`ray start --head`). A cluster that
+  refuses the client (Ray >= 2.61 requires a token on every cluster, `ray get-auth-token`) is a
+  one-line ConfigError naming the fix. A
   worker process that dies (killed, out of memory, a node lost) takes only its task with it:
   Ray re-runs that task up to `max_retries` times (Ray's own task retries; an exception raised
   by the run itself is a result, not retried), and a run that still has no result becomes a
@@ -159,7 +160,10 @@ class LocalEngine:
 
 
 def _ray_entry(worker: Worker, spec: Any, shipped: ShippedMission | None) -> dict[str, Any]:
-    """The body of one Ray task (module level, so Ray pickles it by reference)."""
+    """The body of one Ray task (module level, so Ray pickles it by reference). Its runs are not
+    pinned: Ray's worker processes share the node's CPUs with no turn of their own to claim, and
+    two tasks pinned to the CPU each happened to be on could share one while another idles."""
+    claim_worker_cpu(None)
     return run_shipped(worker, spec, shipped)
 
 

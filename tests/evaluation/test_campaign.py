@@ -128,3 +128,17 @@ def test_local_workers_each_run_on_a_cpu_of_their_own(pin):
         assert all(len(mask) == 1 for mask in masks) and masks[0] != masks[1]
     else:
         assert all(m == {allowed} for m in by_pid.values())
+
+
+def test_a_ray_task_pins_nothing():
+    """A Ray task's runs are placed by the OS: inside the task body `one_cpu` pins nothing and
+    the run keeps all the CPUs (the kernel's mask), even in a process that had claimed one."""
+    from offboard.evaluation.engines import _ray_entry
+    from sitl import affinity
+
+    affinity.claim_worker_cpu(0)
+    try:
+        report = _ray_entry(cpu_worker, expand(["m"], ["c"], [1])[0], None)
+    finally:
+        affinity._worker_cpu, affinity._worker_unpinned = None, False
+    assert report["cpus"] == sorted(os.sched_getaffinity(0))
