@@ -30,12 +30,30 @@ position_m = [30.0, 0.0, 2.0]
 """
 
 
-@pytest.fixture
-def flight():
+#: 200 m at 2 m/s: the stale-fence failsafe counts wall seconds (as on a vehicle), and lockstep
+#: flies many simulated seconds a wall second (30x on the 2-core VM on 2026-12-24, where the
+#: 30 m leg's 13.5 s took 0.5 s and ended before a 1 s failsafe could); 100 s of route outlasts
+#: it on any machine slower than 100x, and the test still ends ~1 s after the upload
+VERY_LONG = LONG.replace("position_m = [30.0, 0.0, 2.0]", "position_m = [200.0, 0.0, 2.0]")
+
+
+def _flight(text: str):
     with sitl_with_ground(true_positions=True) as (sitl, ground, url):
-        upload_mission(ground.link, ground.sysid, loads_mission(LONG))
+        upload_mission(ground.link, ground.sysid, loads_mission(text))
         home = Home(sitl.cfg.home_lat_deg, sitl.cfg.home_lon_deg, sitl.cfg.home_alt_m)
         yield sitl, ground, home, url
+
+
+@pytest.fixture
+def flight():
+    """The SITL with the 30 m leg on the autopilot, a ground station on its GCS link."""
+    yield from _flight(LONG)
+
+
+@pytest.fixture
+def long_flight():
+    """The same with the 200 m leg (VERY_LONG)."""
+    yield from _flight(VERY_LONG)
 
 
 def _circle(home: Home, center_enu_m, radius_m: float, command: int) -> MissionItem:
@@ -53,12 +71,12 @@ def _circle(home: Home, center_enu_m, radius_m: float, command: int) -> MissionI
 
 
 @pytest.mark.timeout(120)
-def test_a_fence_that_cannot_be_downloaded_holds_after_fence_stale_s(flight, tmp_path, capsys):
+def test_a_fence_that_cannot_be_downloaded_holds_after_fence_stale_s(long_flight, tmp_path, capsys):
     """A harmless exclusion circle far off the route is uploaded at x = 3 m; from then on the
     SITL answers none of the daemon's mission-protocol messages (its fence re-downloads all
     fail). With failsafe.fence_stale_s = 1 s: exit 5, one stderr line naming the stale fence and
-    the key, the SITL holding (AUTO.LOITER, armed) short of the route's end (x < 28 m)."""
-    sitl, ground, home, url = flight
+    the key, the SITL holding (AUTO.LOITER, armed) short of the route's end (x < 198 m)."""
+    sitl, ground, home, url = long_flight
     ground.uploads = [(MISSION_TYPE_FENCE, [_circle(home, (0.0, 60.0), 2.0, FENCE_CIRCLE_EXCLUSION)])]
     ground.trigger_x_m = 3.0
     missions = sitl.missions
@@ -82,7 +100,7 @@ def test_a_fence_that_cannot_be_downloaded_holds_after_fence_stale_s(flight, tmp
     line = [e for e in err if "could not be downloaded" in e]
     assert len(line) == 1 and "failsafe.fence_stale_s = 1 s" in line[0], err
     assert sitl.sim.mode == (4, 3) and sitl.sim.armed
-    assert sitl.sim.state.p_enu_m[0] < 28.0
+    assert sitl.sim.state.p_enu_m[0] < 198.0
 
 
 @pytest.mark.timeout(120)
