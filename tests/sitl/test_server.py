@@ -404,13 +404,9 @@ def test_lockstep_one_period_per_setpoint_or_per_read():
     assert SIM_FREE_RUN.step_per_read
 
 
-def test_lockstep_free_run_after_offboard_at_its_speed(monkeypatch):
-    """Once the client has flown OFFBOARD and the autopilot flies itself (AUTO.LAND after the
-    mission), a silent client's plant runs free after `after_offboard_s` at
-    `after_offboard_speed` x real time: with SIM_FREE_RUN the first free period 0.01 s after the
-    last setpoint, then 10 ms periods at 50x (0.2 ms of the driven clock each)."""
-    clock = DrivenClock(monkeypatch)
-    srv = Sitl(
+def _sim_free_run_sitl() -> Sitl:
+    """A started lockstep SITL with `offboard sim`'s free run, sending nowhere (port 9)."""
+    return Sitl(
         SitlConfig(
             sim=quick_sim(),
             clock="lockstep",
@@ -421,6 +417,15 @@ def test_lockstep_free_run_after_offboard_at_its_speed(monkeypatch):
             gcs_remote_port=9,
         )
     ).start()
+
+
+def test_lockstep_free_run_after_offboard_at_its_speed(monkeypatch):
+    """Once the client has flown OFFBOARD and the autopilot flies itself (AUTO.LAND after the
+    mission), a silent client's plant runs free after `after_offboard_s` at
+    `after_offboard_speed` x real time: with SIM_FREE_RUN the first free period 0.01 s after the
+    last setpoint, then 10 ms periods at 50x (0.2 ms of the driven clock each)."""
+    clock = DrivenClock(monkeypatch)
+    srv = _sim_free_run_sitl()
     # what the loop reads first: one setpoint (the offboard socket ready, the read "ticks"), in
     # OFFBOARD; then nothing (the driven clock's select)
     reads = iter([True])
@@ -451,17 +456,7 @@ def test_lockstep_first_free_run_waits_for_the_clients_silence(monkeypatch):
     every 0.03 s for 0.3 s of the driven clock: commands, requests) holds it; the first free
     period comes 0.05 s after its last datagram, then real time."""
     clock = DrivenClock(monkeypatch)
-    srv = Sitl(
-        SitlConfig(
-            sim=quick_sim(),
-            clock="lockstep",
-            free_run=SIM_FREE_RUN,
-            offboard_port=0,
-            gcs_port=0,
-            offboard_remote_port=9,
-            gcs_remote_port=9,
-        )
-    ).start()
+    srv = _sim_free_run_sitl()
     t0 = clock.now_s
     heard = [t0 + 0.03 * k for k in range(1, 11)]  # the client's datagrams, the last at +0.3 s
 
