@@ -282,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="let the OS place the SITL and the scripted client on any CPUs (default: the "
         "lockstep run's two ends share one CPU, as `offboard sim` runs them: they take turns, "
-        "and a hand-off between CPUs costs a wake-up, ~55 us on a VM)",
+        "and a hand-off between CPUs costs a wake-up, ~30 us on the 2-core VM)",
     )
     return p
 

@@ -166,7 +166,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         action="store_true",
         help="local engine: let the OS place every run's SITL and daemon (by default each "
         "worker takes one CPU in turn and keeps both ends of its lockstep runs on it: they "
-        "take turns, and a hand-off between CPUs costs a wake-up, ~55 us on a VM); "
+        "take turns, and a hand-off between CPUs costs a wake-up, ~30 us on the 2-core VM); "
         "--engine ray never pins",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -173,7 +173,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         action="store_true",
         help="lockstep: let the OS place the SITL and the daemon on any CPUs. By default a "
         "lockstep run keeps both on one CPU for its length: they take turns, so a second CPU "
-        "buys nothing, and a hand-off between CPUs costs a wake-up (~55 us each on a VM, two per "
+        "buys nothing, and a hand-off between CPUs costs a wake-up (~30 us each on the 2-core VM, two per "
         "10 ms period). --realtime is never pinned",
     )
     p.add_argument(
