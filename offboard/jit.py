@@ -14,8 +14,9 @@ and prediction and its whole step when no traffic is near (`offboard.control.lag
 outer law's rows and shortcuts (`offboard.control.rows`), the exact projection's loops
 (`offboard.control.qp_kernels`), the attitude setpoint (`offboard.control.setpoint`,
 `offboard.frames.rotmat_elements_to_quat`), other aircraft's prediction, right-of-way offset,
-rows and smoother (`offboard.control.traffic`), the EKF2 error model (`sitl.ekf2_model`) and
-the polygon distance (`offboard.geometry`).
+rows and smoother (`offboard.control.traffic`), the EKF2 error model (`sitl.ekf2_model`), the SITL's
+state streams' MAVLink framing (`sitl.telemetry_kernels`) and the polygon distance
+(`offboard.geometry`).
 
 Kept to IEEE semantics (no ``fastmath``) and Python's error model (a division by zero raises), so
 that a compiled kernel computes what its source says, operation for operation.

@@ -73,6 +73,20 @@ class Link:
         self._out_len += len(data)
         self.tx_count += 1
 
+    def send_frames(self, data: bytes, count: int) -> None:
+        """Queue `count` whole frames at once (`sitl.telemetry_kernels`' output): exactly what
+        `send` of each in turn does, datagram boundaries included."""
+        if self._out_len + len(data) <= MAX_DATAGRAM:
+            self._out.append(data)
+            self._out_len += len(data)
+            self.tx_count += count
+            return
+        pos, n = 0, len(data)
+        while pos < n:
+            end = pos + 12 + data[pos + 1] + (13 if data[pos + 2] & 1 else 0)
+            self.send(data[pos:end])
+            pos = end
+
     def flush(self) -> None:
         if not self._out:
             return

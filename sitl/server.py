@@ -166,7 +166,8 @@ class Sitl(Commands):
         self._cache_t = None
         self._cache = None
         self._pl_t = None
-        self._pl_cache: dict[str, bytes] = {}
+        self._pl_cache: dict[str, Any] = {}
+        self._kbufs: dict[str, tuple[Any, Any]] = {}
         #: mission, fence and rally plans and the mission-protocol server (sitl.missions)
         self.missions = MissionServer(self.cfg.sysid)
         self._mission_current_due_s = 0.0

@@ -24,8 +24,9 @@ from offboard.frames import (
     yaw_ned_from_enu,
 )
 from sitl import autopilot as ap
+from sitl import telemetry_kernels as tk
 from sitl.link import Link
-from sitl.wire import FORMATS
+from sitl.wire import FORMATS, IFLAG_SIGNED
 
 log = logging.getLogger("sitl")
 
@@ -70,10 +71,21 @@ NORMAL_RATES = {
     "OPEN_DRONE_ID_LOCATION": 1.0,
 }
 STREAMABLE = set(ONBOARD_RATES) | set(NORMAL_RATES)
+#: the state streams framed by `sitl.telemetry_kernels` (name -> code)
+_STATE_CODES = tk.CODES
+_GPI = tk.GLOBAL_POSITION_INT
+_TARGET = tk.ATTITUDE_TARGET
+_NO_GPI = (0, 0, 0, 0, 0, 0, 0, 0)
+_NO_TARGET = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 class Telemetry:
-    """The streams, payloads, STATUSTEXT and battery of the SITL server (see the module doc)."""
+    """The streams, payloads, STATUSTEXT and battery of the SITL server (see the module doc).
+
+    A period's state streams (`sitl.telemetry_kernels.CODES`) are framed on an unsigned link in
+    one compiled call per run of consecutive due ones (`_send_state_frames`), in the link's
+    stream order; every other message, and each one on a signed link, one at a time through
+    `_encode` (what a subclass observing `_encode` sees)."""
 
     # set by `sitl.server.Sitl.__init__` / `start` (declared here for the type checker)
     sim: Any
@@ -87,7 +99,9 @@ class Telemetry:
     _cache_t: float | None
     _cache: Any
     _pl_t: float | None
-    _pl_cache: dict[str, bytes]
+    _pl_cache: dict[str, Any]
+    #: per link name: (out, scratch) of `sitl.telemetry_kernels.buffers()`
+    _kbufs: dict[str, tuple[Any, Any]]
 
     def _emit_telemetry(self) -> None:
         t = self.sim.t_s + 1e-9
@@ -109,14 +123,26 @@ class Telemetry:
                 nd["EXTENDED_SYS_STATE"] = t - 1e-9  # a landed-state change goes out at once
             if t < min(nd.values(), default=t + 1.0):
                 continue
+            batch = tk.LITTLE_ENDIAN and link.framer.signer is None
+            codes = n = 0
             for name, iv in link.interval_s.items():
                 due = nd[name]
                 if t >= due:
-                    link.send(encode(link, name))
+                    code = _STATE_CODES.get(name) if batch else None
+                    if code is None:
+                        if n:  # the state frames due before it go first: the stream order
+                            self._send_state_frames(link, codes, n)
+                            codes = n = 0
+                        link.send(encode(link, name))
+                    else:
+                        codes = (codes << 3) | code  # tk.pack_code, inline (per due stream)
+                        n += 1
                     if name == "EXTENDED_SYS_STATE":
                         link.landed_sent = landed
                     due += iv
                     nd[name] = due if due > t else t - 1e-9 + iv
+            if n:
+                self._send_state_frames(link, codes, n)
 
     def _flush_statustext(self) -> None:
         texts = self.sim.statustexts
@@ -162,81 +188,111 @@ class Telemetry:
             self._cache_t = sim.t_s
         return self._cache
 
-    def _encode(self, link: Link, name: str) -> bytes:
-        """Frame of telemetry message `name` for `link`; the payload is packed once per simulated
-        instant and shared by both links (cache dropped whenever input is handled)."""
+    def _instant(self) -> dict[str, Any]:
+        """The per-instant cache of payloads and kernel arguments, shared by both links
+        (dropped whenever input is handled: `Sitl._handle_now` resets `_pl_t`)."""
         t = self.sim.t_s
         if self._pl_t != t:
             self._pl_cache.clear()
             self._pl_t = t
-        pl = self._pl_cache.get(name)
+        return self._pl_cache
+
+    def _encode(self, link: Link, name: str) -> bytes:
+        """Frame of telemetry message `name` for `link`; the payload is packed once per simulated
+        instant and shared by both links (cache dropped whenever input is handled)."""
+        code = _STATE_CODES.get(name)
+        if code is not None and tk.LITTLE_ENDIAN:
+            framer = link.framer
+            signer = framer.signer
+            frame = self._state_frames(link, code, 1, 0 if signer is None else IFLAG_SIGNED)
+            framer.seq = (framer.seq + 1) & 0xFF
+            return frame if signer is None else signer.sign(frame)
+        cache = self._instant()
+        pl = cache.get(name)
         if pl is None:
-            pl = self._pl_cache[name] = self._payload(name)
+            pl = cache[name] = self._payload(name)
         return link.framer.frame(FORMATS[name], pl)
+
+    def _send_state_frames(self, link: Link, codes: int, n: int) -> None:
+        """Frame the `n` state messages packed in `codes` into `link`'s datagram."""
+        framer = link.framer
+        link.send_frames(self._state_frames(link, codes, n, 0), n)
+        framer.seq = (framer.seq + n) & 0xFF
+
+    def _state_frames(self, link: Link, codes: int, n: int, incompat: int) -> bytes:
+        """The frames of the `n` state messages packed in `codes` (`tk.pack_code`), from
+        `link`'s sequence number on (the caller advances it), with the values of this instant."""
+        bufs = self._kbufs.get(link.name)
+        if bufs is None:
+            bufs = self._kbufs[link.name] = tk.buffers()
+        cache = self._instant()
+        base = cache.get("_state")
+        if base is None:
+            base = cache["_state"] = self._state_values()
+        gpi = target = None
+        c = codes
+        for _ in range(n):
+            k = c & 7
+            if k == _GPI:
+                gpi = cache.get("_gpi")
+                if gpi is None:
+                    gpi = cache["_gpi"] = self._gpi_values()
+            elif k == _TARGET:
+                target = cache.get("_target")
+                if target is None:
+                    target = cache["_target"] = self._target_values()
+            c >>= 3
+        framer = link.framer
+        out = bufs[0]
+        size = tk.state_frames_kernel(
+            out, bufs[1], codes, n, framer.seq, framer.sysid, framer.compid, incompat,
+            *base, *(gpi or _NO_GPI), *(target or _NO_TARGET),
+        )  # fmt: skip
+        return out[:size].tobytes()
+
+    def _state_values(self) -> tuple:
+        """(time_boot_ms, time_usec, q NED/FRD, roll/pitch/yaw NED, p NED, v NED, omega FRD) of
+        this instant, in `state_frames_kernel`'s argument order."""
+        t = self.sim.t_s
+        q, (r, p, y), pn, vn, om = self._cached()
+        return (
+            int(t * 1000.0 + 1e-6), int(t * 1e6), q[0], q[1], q[2], q[3], r, p, y,
+            pn[0], pn[1], pn[2], vn[0], vn[1], vn[2], om[0], om[1], om[2],
+        )  # fmt: skip
+
+    def _gpi_values(self) -> tuple:
+        """GLOBAL_POSITION_INT's integer fields (but time_boot_ms). EKF2's global position is its
+        local one projected about its origin: the estimate, like LOCAL_POSITION_NED."""
+        w = self.sim.wire_state
+        lat, lon, alt = self._geo(w.p_enu_m)
+        v = self._cached()[3]
+        hdg = int(round(math.degrees(yaw_ned_from_enu(w.euler_rad[2])) * 100.0)) % 36000
+        return (
+            lat, lon, int(round(alt * 1000)), int(round(w.p_enu_m[2] * 1000)),
+            _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), hdg,
+        )  # fmt: skip
+
+    def _target_values(self) -> tuple:
+        """ATTITUDE_TARGET's quaternion, body rates and thrust: the OFFBOARD setpoint being flown
+        (as PX4 echoes it), else the autopilot's own attitude setpoint."""
+        sim = self.sim
+        sp = sim.last_setpoint
+        if sim.mode == ap.OFFBOARD and sp is not None:
+            q, thrust = sp.q_ned_frd_echo, sp.thrust_norm
+            r = flu_to_frd(sp.rates_flu_rad_s) if sp.rates_flu_rad_s is not None else (0.0, 0.0, 0.0)
+        else:
+            q, thrust = q_ned_frd_from_q_enu_flu(sim._att_sp), (sim._thrust_sp if sim.armed else 0.0)
+            r = (0.0, 0.0, 0.0)
+        return (
+            float(q[0]), float(q[1]), float(q[2]), float(q[3]),
+            float(r[0]), float(r[1]), float(r[2]), float(thrust),
+        )  # fmt: skip
 
     def _payload(self, name: str) -> bytes:
         """Packed payload of telemetry message `name` for the current state (link-independent)."""
         sim = self.sim
         s = sim.state
         t = sim.t_s
-        ms = int(t * 1000.0 + 1e-6)
-        if name == "ATTITUDE":
-            q, (r, p, y), _, _, om = self._cached()
-            return _P("ATTITUDE", ms, r, p, y, om[0], om[1], om[2])
-        if name == "LOCAL_POSITION_NED":
-            _, _, p, v, _ = self._cached()
-            return _P("LOCAL_POSITION_NED", ms, p[0], p[1], p[2], v[0], v[1], v[2])
-        if name == "ATTITUDE_QUATERNION":
-            q, _, _, _, om = self._cached()
-            return _P(
-                "ATTITUDE_QUATERNION", ms, q[0], q[1], q[2], q[3], om[0], om[1], om[2], 0.0, 0.0, 0.0, 0.0
-            )
-        if name == "ODOMETRY":
-            q, _, p, v, om = self._cached()
-            cov = (NAN,) * 21
-            return _P(
-                "ODOMETRY",
-                int(t * 1e6),
-                p[0],
-                p[1],
-                p[2],
-                q[0],
-                q[1],
-                q[2],
-                q[3],
-                v[0],
-                v[1],
-                v[2],
-                om[0],
-                om[1],
-                om[2],
-                *cov,
-                *cov,
-                1,
-                1,
-                0,
-                8,
-                100,
-            )
-        if name == "GLOBAL_POSITION_INT":
-            # EKF2's global position is its local one projected about its origin: the estimate,
-            # like LOCAL_POSITION_NED (it was the truth here: the two disagreed by EKF2's error)
-            w = sim.wire_state
-            lat, lon, alt = self._geo(w.p_enu_m)
-            v = self._cached()[3]
-            hdg = int(round(math.degrees(yaw_ned_from_enu(w.euler_rad[2])) * 100.0)) % 36000
-            return _P(
-                "GLOBAL_POSITION_INT",
-                ms,
-                lat,
-                lon,
-                int(round(alt * 1000)),
-                int(round(w.p_enu_m[2] * 1000)),
-                _i16(v[0] * 100),
-                _i16(v[1] * 100),
-                _i16(v[2] * 100),
-                hdg,
-            )
         if name == "OPEN_DRONE_ID_LOCATION":
             # the vehicle's own location for a Remote ID transponder, as PX4 sends it: empty
             # id_or_mac, geodetic altitude, direction/speeds from the estimate
@@ -321,15 +377,6 @@ class Telemetry:
                 0.0,
                 tu,
             )
-        if name == "ATTITUDE_TARGET":
-            sp = sim.last_setpoint
-            if sim.mode == ap.OFFBOARD and sp is not None:
-                q, thrust = sp.q_ned_frd_echo, sp.thrust_norm
-                r = flu_to_frd(sp.rates_flu_rad_s) if sp.rates_flu_rad_s is not None else (0.0, 0.0, 0.0)
-            else:
-                q, thrust = q_ned_frd_from_q_enu_flu(sim._att_sp), (sim._thrust_sp if sim.armed else 0.0)
-                r = (0.0, 0.0, 0.0)
-            return _P("ATTITUDE_TARGET", ms, q[0], q[1], q[2], q[3], r[0], r[1], r[2], thrust, 0)
         if name == "VFR_HUD":
             v = s.v_enu_m_s
             hdg = int(round(math.degrees(yaw_ned_from_enu(s.euler_rad[2])))) % 360

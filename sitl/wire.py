@@ -3,6 +3,6 @@ daemon's setpoint path uses it too; sitl may import offboard, never the reverse)
 
 from __future__ import annotations
 
-from offboard.link.framing import FORMATS, Framer, FrameSigner, MessageFormat, crc_mcrf4xx
+from offboard.link.framing import FORMATS, IFLAG_SIGNED, Framer, FrameSigner, MessageFormat, crc_mcrf4xx
 
-__all__ = ["FORMATS", "FrameSigner", "Framer", "MessageFormat", "crc_mcrf4xx"]
+__all__ = ["FORMATS", "IFLAG_SIGNED", "FrameSigner", "Framer", "MessageFormat", "crc_mcrf4xx"]
