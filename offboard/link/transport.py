@@ -556,23 +556,9 @@ class MavlinkTransport:
             out.append((msg, t_recv))
 
     def poll(self, timeout_s: float) -> list[tuple[MAVLinkMessage, float]]:
-        """What arrived within `timeout_s`. A datagram link returns one datagram's messages a
-        call (a caller polls again at once while more are queued: `wait` does not block then):
-        reading on until the socket is empty would put a failed read, its exception and all,
-        between the state sample's receipt and its control step every period (measured in
-        `offboard sim --realtime` on the 2-core VM: 25 us median, 98 us p99 of the daemon's
-        cold per-sample path, against 1.5 us in a hot loop). A stream link reads up to
-        `_MAX_READS_PER_POLL` chunks."""
         out: list[tuple[MAVLinkMessage, float]] = []
         self._ep.flush()
         if not self._ep.wait(timeout_s):
-            return out
-        if self._datagrams:
-            data, addr = self._ep.read()
-            if data:
-                t_recv = self.clock()
-                self.bytes_in += len(data)
-                self._parse_datagram(data, addr, t_recv, out)
             return out
         for _ in range(_MAX_READS_PER_POLL):
             data, addr = self._ep.read()
@@ -580,7 +566,10 @@ class MavlinkTransport:
                 break
             t_recv = self.clock()
             self.bytes_in += len(data)
-            self._parse_stream(data, addr, t_recv, out)
+            if self._datagrams:
+                self._parse_datagram(data, addr, t_recv, out)
+            else:
+                self._parse_stream(data, addr, t_recv, out)
         return out
 
     def send(self, msg: MAVLinkMessage) -> float:

@@ -62,28 +62,6 @@ def test_two_messages_in_one_datagram_are_both_parsed(transport):
     s.close()
 
 
-def test_a_poll_hands_over_one_datagram_and_the_next_poll_does_not_wait(transport):
-    """Three datagrams queued: each poll returns one datagram's message, in order (no failed read
-    between a state sample's receipt and its control step), and a poll with a long timeout
-    returns at once while one is queued; none is lost. Evidence: pymavlink's encoder on a plain
-    socket."""
-    s, enc = peer(1)
-    port = transport.local_address[1]
-    for ms in (10, 20, 30):
-        lpn = mavlink2.MAVLink_local_position_ned_message(ms, 1, 2, 3, 0, 0, 0)
-        s.sendto(lpn.pack(enc), ("127.0.0.1", port))
-    # loopback queues a datagram at the receiver before `sendto` returns: all three are there
-    seen = []
-    for _ in range(3):
-        t0 = time.monotonic()
-        got = transport.poll(5.0)
-        assert time.monotonic() - t0 < 1.0, "a queued datagram must not wait for the timeout"
-        seen.append([m.time_boot_ms for m, _ in got])
-    assert seen == [[10], [20], [30]]
-    assert transport.poll(0.05) == []
-    s.close()
-
-
 def test_sends_go_only_to_the_target_system(transport):
     """Two systems send to the listening port; after set_target(1) our messages reach system 1's
     address only."""
