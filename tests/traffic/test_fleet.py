@@ -217,6 +217,24 @@ def test_a_daemon_that_fails_is_reported_not_waited_for(tmp_path, monkeypatch, d
 
 
 @pytest.mark.timeout(120)
+def test_a_daemon_process_that_dies_without_a_word_is_not_waited_for(tmp_path, monkeypatch):
+    """A forked daemon that ends without sending anything back (here `os._exit(3)`, as a crash
+    of the interpreter would) ends the fleet at once: its pipe's end-of-file is the end the
+    clock sees, and the exit code is its exit reason."""
+    import os
+
+    import offboard.evaluation.fleet as fleet_mod
+
+    monkeypatch.setattr(fleet_mod, "run_mission", lambda *a, **k: os._exit(3))
+    rep = run_fleet(load_fleet(_swap(tmp_path)), FleetRun(seed=0, solo=False, daemons_in="process")).report
+    assert rep["completed"] is False
+    assert {v["exit_reason"] for v in rep["vehicles"].values()} == {
+        "daemon failed: the daemon's process ended without a result (exit code 3)"
+    }
+    assert rep["wall_time_s"] < 30.0
+
+
+@pytest.mark.timeout(120)
 def test_periods_stepped_on_a_wall_clock_stall_are_counted(tmp_path, monkeypatch):
     """The report's lockstep_stalls counts the periods the clock stepped without every
     daemon's setpoint (it does so after stall_s of wall time, so that a hung daemon does not
