@@ -309,6 +309,7 @@ def test_flights_compile_nothing_after_the_warm_up():
         pytest.skip("NUMBA_DISABLE_JIT is set")
     import offboard.control.interface  # noqa: F401 (registers the law's warm-up)
     import sitl.inner_loop  # noqa: F401 (registers the plant's warm-up)
+    import sitl.telemetry_kernels  # noqa: F401 (registers the state streams' warm-up)
     from offboard.evaluation.sim import run_sim
     from offboard.evaluation.sim_config import SimConfig
     from offboard.jit import warm_up
@@ -321,7 +322,7 @@ def test_flights_compile_nothing_after_the_warm_up():
     entries += ("update_kernel", "outer_step_kernel", "attitude_from_thrust", "ekf2_push_kernel")
     # (traffic_rows_kernel compiles the traffic prediction, offset and rows it calls inside it)
     entries += ("traffic_rows_kernel", "rotor_rigid_steps_kernel", "clamp_kernel", "body_loads_kernel")
-    entries += ("gyro_kernel", "rigid_step_kernel", "rotor_actuate_kernel")
+    entries += ("gyro_kernel", "rigid_step_kernel", "rotor_actuate_kernel", "state_frames_kernel")
     assert all(before.get(name, 0) >= 1 for name in entries), before
     for cfg in (
         SimConfig(mission="default", duration_s=8.0),
