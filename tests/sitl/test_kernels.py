@@ -308,7 +308,7 @@ def test_flights_compile_nothing_after_the_warm_up():
     if os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0"):
         pytest.skip("NUMBA_DISABLE_JIT is set")
     import offboard.control.interface  # noqa: F401 (registers the law's warm-up)
-    import sitl.inner_loop  # noqa: F401 (registers the plant's warm-up)
+    import sitl.inner_loop  # (registers the plant's warm-up)
     import sitl.telemetry_kernels  # noqa: F401 (registers the state streams' warm-up)
     from offboard.evaluation.sim import run_sim
     from offboard.evaluation.sim_config import SimConfig
