@@ -123,7 +123,7 @@ class Telemetry:
                 nd["EXTENDED_SYS_STATE"] = t - 1e-9  # a landed-state change goes out at once
             if t < min(nd.values(), default=t + 1.0):
                 continue
-            batch = tk.LITTLE_ENDIAN and link.framer.signer is None
+            batch = link.framer.signer is None
             codes = n = 0
             for name, iv in link.interval_s.items():
                 due = nd[name]
@@ -201,7 +201,7 @@ class Telemetry:
         """Frame of telemetry message `name` for `link`; the payload is packed once per simulated
         instant and shared by both links (cache dropped whenever input is handled)."""
         code = _STATE_CODES.get(name)
-        if code is not None and tk.LITTLE_ENDIAN:
+        if code is not None:
             framer = link.framer
             signer = framer.signer
             frame = self._state_frames(link, code, 1, 0 if signer is None else IFLAG_SIGNED)

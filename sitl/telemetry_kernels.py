@@ -39,8 +39,11 @@ CODES = {
     "GLOBAL_POSITION_INT": GLOBAL_POSITION_INT,
     "ATTITUDE_TARGET": ATTITUDE_TARGET,
 }
-#: the views below write in the machine's byte order; MAVLink's is little-endian
-LITTLE_ENDIAN = sys.byteorder == "little"
+if sys.byteorder != "little":  # the views below write in the machine's byte order
+    raise ImportError(
+        "sitl.telemetry_kernels writes MAVLink's little-endian layouts through native views: it "
+        "needs a little-endian machine (as numba does: x86-64, aarch64, ppc64le)"
+    )
 #: bytes of a link's output buffer: every state message once (at most 12 + 233 bytes each)
 OUT_BYTES = 2048
 #: bytes of the payload scratch (the largest payload, ODOMETRY's 233, rounded up to 8)
