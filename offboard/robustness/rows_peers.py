@@ -172,9 +172,14 @@ def row_daemon_killed() -> Row:
             time.sleep(0.05)
         flying = sitl.sim.armed and sitl.sim.mode == ap.OFFBOARD
         alt = sitl.sim.state.p_enu_m[2]
+        # the kill's instant on the SITL's clock is when the signal goes, not when the kernel has
+        # reaped the process: the SITL runs on meanwhile, and a reap slower than COM_OF_LOSS_T
+        # would put the failsafe's mode change before a `killed_at` read after `wait`
+        killed_at = sitl.sim.t_s
+        t_kill = time.monotonic()
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10.0)
-        killed_at = sitl.sim.t_s
+        reap_s = time.monotonic() - t_kill
         loss_t = sitl.sim.params["COM_OF_LOSS_T"]
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline and sitl.sim.mode == ap.OFFBOARD:
@@ -208,12 +213,14 @@ def row_daemon_killed() -> Row:
         "daemon process SIGKILLed mid-flight",
         "SITL's COM_OF_LOSS_T failsafe leaves OFFBOARD (holds/descends or lands); nothing crashes",
         f"killed at {alt:.1f} m; OFFBOARD left {((left or math.nan) - killed_at):.2f} s later "
-        f"(COM_OF_LOSS_T {loss_t:g} s) to {mode_name}; SITL still serving: {alive}",
+        f"(COM_OF_LOSS_T {loss_t:g} s) to {mode_name}; SITL still serving: {alive}; "
+        f"process reaped {reap_s:.3f} s after the signal",
         ok,
         {
             "flying_when_killed": flying,
             "alt_when_killed_m": alt,
             "killed_at_s": killed_at,
+            "reap_wall_s": reap_s,
             "com_of_loss_t_s": loss_t,
             "last_setpoint_s": last_sp_s,
             "left_offboard_s": left,
