@@ -35,7 +35,6 @@ MSG = {name: FORMATS[name].msgid for name in FORMATS}
 #: AUTOPILOT_VERSION as recorded (capabilities 0xE8FF, version 1.17.0 dev)
 CAPABILITIES = 0xE8FF
 FLIGHT_SW_VERSION = 0x01110000
-NAN = float("nan")
 
 #: default streams, Hz per simulated second (PX4 "onboard" on the offboard link, "normal" on GCS)
 ONBOARD_RATES = {
